@@ -1,0 +1,377 @@
+"""The one place that talks to Zenoh: session from CLI flags, namespaced keys, safe subscribe,
+latched topics, liveliness and the config queryable.
+
+Every process opens one :class:`Bus` (``with Bus.open(args, "sim") as bus:``). Keys are
+namespaced (``{ns}/{name}``). Callbacks run on Zenoh threads: keep them short.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, TypeVar
+
+import msgpack
+import zenoh
+
+from schemas import SchemaError, keys
+from .config import ConfigError, ServiceConfig
+from .runtime import RateLimitedLog
+
+log = logging.getLogger("lasernav.bus")
+
+M = TypeVar("M")
+MODES = ("peer", "client", "router")
+DEFAULT_ROUTER_PORT = 7447
+
+
+class BusError(RuntimeError):
+    """The Zenoh session could not be opened or used."""
+
+
+def _env_list(name: str) -> list[str]:
+    value = os.environ.get(name, "")
+    return [item.strip() for item in value.split(",") if item.strip()]
+
+
+def _env_flag(name: str) -> bool:
+    return os.environ.get(name, "").strip().lower() in ("1", "true", "yes", "on")
+
+
+def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
+    """The connection flags every lasernav program shares (defaults from LASERNAV_* variables)."""
+    group = parser.add_argument_group("bus (Zenoh) options")
+    group.add_argument("--mode", choices=MODES, default=os.environ.get("LASERNAV_MODE", "peer"),
+                       help="Zenoh mode: peer, client (needs --connect to a router) or router "
+                            "[env LASERNAV_MODE, default: %(default)s]")
+    group.add_argument("-e", "--connect", action="append", default=None, metavar="ENDPOINT",
+                       help="endpoint to connect to, e.g. tcp/192.168.1.10:7447; repeatable "
+                            "[env LASERNAV_CONNECT, comma-separated]")
+    group.add_argument("-l", "--listen", action="append", default=None, metavar="ENDPOINT",
+                       help="endpoint to listen on, e.g. tcp/0.0.0.0:7447; repeatable [env LASERNAV_LISTEN]")
+    group.add_argument("--namespace", default=os.environ.get("LASERNAV_NAMESPACE", keys.DEFAULT_NAMESPACE),
+                       help="key prefix, so several robots share one network [env LASERNAV_NAMESPACE, "
+                            "default: %(default)s]")
+    group.add_argument("-c", "--config", default=os.environ.get("LASERNAV_CONFIG"), metavar="FILE",
+                       help="JSON file of this service's options (flags override it) [env LASERNAV_CONFIG]")
+    group.add_argument("--zenoh-config", default=os.environ.get("LASERNAV_ZENOH_CONFIG"), metavar="FILE",
+                       help="a Zenoh JSON5 configuration file, applied before the flags [env LASERNAV_ZENOH_CONFIG]")
+    group.add_argument("--no-multicast-scouting", action="store_true",
+                       default=_env_flag("LASERNAV_NO_MULTICAST_SCOUTING"),
+                       help="disable multicast discovery of peers [env LASERNAV_NO_MULTICAST_SCOUTING=1]")
+    group.add_argument("--connect-wait-s", type=float, default=float(os.environ.get("LASERNAV_CONNECT_WAIT_S", "10")),
+                       help="in client mode, how long to keep retrying to reach a router before giving up, "
+                            "0 = forever [s, env LASERNAV_CONNECT_WAIT_S, default: %(default)s]")
+    group.add_argument("--log-level", default=os.environ.get("LASERNAV_LOG_LEVEL", "INFO"),
+                       choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="log verbosity [default: %(default)s]")
+
+
+def validate_namespace(namespace: str) -> str:
+    bad = set("*$?#") & set(namespace)
+    if not namespace or namespace.startswith("/") or namespace.endswith("/") or "//" in namespace or bad:
+        raise BusError(f"namespace {namespace!r} is not a valid Zenoh key prefix "
+                       "(use letters, digits, '_', '-' and single '/' separators, e.g. 'robot' or 'lab/robot1')")
+    return namespace
+
+
+def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
+    """Build a zenoh.Config: the --zenoh-config file first, then the flags."""
+    path = getattr(args, "zenoh_config", None)
+    try:
+        conf = zenoh.Config.from_file(path) if path else zenoh.Config()
+    except Exception as exc:  # zenoh raises ZError for unreadable / invalid files
+        raise BusError(f"Zenoh config file '{path}': {exc}") from exc
+    mode = getattr(args, "mode", "peer")
+    connect = getattr(args, "connect", None) or _env_list("LASERNAV_CONNECT")
+    listen = getattr(args, "listen", None) or _env_list("LASERNAV_LISTEN")
+    if mode == "client" and not connect:
+        raise BusError("--mode client needs a router to connect to: add --connect tcp/HOST:7447 "
+                       "(start one with `lasernav router`)")
+    try:
+        conf.insert_json5("mode", json.dumps(mode))
+        if connect:
+            conf.insert_json5("connect/endpoints", json.dumps(connect))
+        if listen:
+            conf.insert_json5("listen/endpoints", json.dumps(listen))
+        if getattr(args, "no_multicast_scouting", False):
+            conf.insert_json5("scouting/multicast/enabled", "false")
+    except Exception as exc:
+        raise BusError(f"invalid Zenoh option ({exc}); endpoints look like tcp/127.0.0.1:7447") from exc
+    return conf
+
+
+def open_session(args: argparse.Namespace, stop: threading.Event | None = None) -> zenoh.Session:
+    """Open a Zenoh session; in client mode retry (with backoff) until a router answers."""
+    conf = zenoh_config(args)
+    mode = getattr(args, "mode", "peer")
+    wait_s = float(getattr(args, "connect_wait_s", 10.0))
+    deadline = time.monotonic() + wait_s if wait_s > 0 else float("inf")
+    delay = 0.2
+    while True:
+        try:
+            return zenoh.open(conf)
+        except Exception as exc:  # zenoh.ZError: endpoint unreachable / invalid / address in use
+            text = str(exc).split(" at /")[0]
+            retriable = mode == "client" and "Unable to connect" in text
+            if not retriable or time.monotonic() + delay > deadline or (stop is not None and stop.is_set()):
+                endpoints = getattr(args, "connect", None) or getattr(args, "listen", None) or []
+                hint = (" - is a router running there? start one with `lasernav router`"
+                        if retriable else "")
+                raise BusError(f"cannot open Zenoh session ({mode}, {', '.join(endpoints) or 'defaults'}): "
+                               f"{text}{hint}") from exc
+            log.info("waiting for a Zenoh router at %s (%s); retrying in %.1f s",
+                     ", ".join(getattr(args, "connect", None) or []), text, delay)
+            if stop is not None:
+                stop.wait(delay)
+            else:
+                time.sleep(delay)
+            delay = min(delay * 2, 2.0)
+
+
+def _payload_bytes(payload: Any) -> bytes | None:
+    if payload is None:
+        return None
+    if isinstance(payload, (bytes, bytearray)):
+        return bytes(payload)
+    return payload.to_bytes()
+
+
+@dataclass
+class Reply:
+    """One answer to a query: ok or error, and its payload bytes."""
+
+    ok: bool
+    payload: bytes
+    key: str = ""
+
+
+class Latched:
+    """A publisher that also answers ``get`` on its key with the last sample (late joiners)."""
+
+    def __init__(self, bus: "Bus", name: str) -> None:
+        self.bus = bus
+        self.name = name
+        self.key = bus.key(name)
+        self._last: bytes | None = None
+        self._lock = threading.Lock()
+        self._queryable = bus.session.declare_queryable(self.key, self._answer)
+
+    def put(self, msg: Any) -> bytes:
+        payload = msg if isinstance(msg, (bytes, bytearray)) else msg.encode()
+        with self._lock:
+            self._last = bytes(payload)
+        self.bus.publish(self.name, payload)
+        return self._last
+
+    @property
+    def last(self) -> bytes | None:
+        with self._lock:
+            return self._last
+
+    def _answer(self, query: zenoh.Query) -> None:
+        last = self.last
+        if last is not None:
+            query.reply(self.key, last)
+
+
+class Bus:
+    """One process's connection: namespaced publish/subscribe/query plus its liveliness token."""
+
+    def __init__(self, session: zenoh.Session, namespace: str, service: str) -> None:
+        self.session = session
+        self.namespace = validate_namespace(namespace)
+        self.service = service
+        self.bad = RateLimitedLog(logging.getLogger(f"lasernav.{service}"))
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._entities: list[Any] = []
+        self._lock = threading.Lock()
+        self._token = session.liveliness().declare_token(self.key(keys.alive_key(service)))
+        self._closed = False
+
+    # -- construction -----------------------------------------------------------
+
+    @classmethod
+    def open(cls, args: argparse.Namespace, service: str, stop: threading.Event | None = None) -> "Bus":
+        namespace = validate_namespace(getattr(args, "namespace", keys.DEFAULT_NAMESPACE))
+        session = open_session(args, stop)
+        return cls(session, namespace, service)
+
+    def __enter__(self) -> "Bus":
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._token.undeclare()
+        except Exception:  # session may already be closing
+            pass
+        self.session.close()
+
+    # -- keys and data ----------------------------------------------------------
+
+    def key(self, name: str) -> str:
+        return f"{self.namespace}/{name}"
+
+    def publish(self, name: str, msg: Any) -> None:
+        """Put an encoded message (or raw bytes) on ``{ns}/{name}``."""
+        payload = msg if isinstance(msg, (bytes, bytearray)) else msg.encode()
+        with self._lock:
+            pub = self._publishers.get(name)
+            if pub is None:
+                pub = self.session.declare_publisher(self.key(name))
+                self._publishers[name] = pub
+        pub.put(bytes(payload))
+
+    def subscribe(self, name: str, msg_cls: type[M], callback: Callable[[M], None]) -> None:
+        """Decode each sample on ``{ns}/{name}`` as ``msg_cls``; a bad payload is logged and dropped."""
+        key = self.key(name)
+
+        def on_bytes(payload: bytes) -> None:
+            try:
+                msg = msg_cls.decode(payload, key)  # type: ignore[attr-defined]
+            except SchemaError as exc:
+                self.bad.warning(key, f"dropped bad payload on '{key}': {exc}")
+                return
+            callback(msg)
+
+        self._subscribe_bytes(key, on_bytes)
+
+    def subscribe_raw(self, name: str, callback: Callable[[bytes], None]) -> None:
+        """Raw payload bytes of every sample on ``{ns}/{name}`` (wildcards allowed)."""
+        self._subscribe_bytes(self.key(name), callback)
+
+    def subscribe_samples(self, name: str, callback: Callable[[str, bytes], None]) -> None:
+        """(key, payload) of every sample on ``{ns}/{name}``; use with wildcards like ``**``."""
+        key = self.key(name)
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                callback(str(sample.key_expr), sample.payload.to_bytes())
+            except Exception:
+                self.bad.logger.exception("handler for '%s' failed", key)
+
+        self._entities.append(self.session.declare_subscriber(key, on_sample))
+
+    def _subscribe_bytes(self, key: str, callback: Callable[[bytes], None]) -> None:
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                callback(sample.payload.to_bytes())
+            except Exception as exc:  # a bug in a handler must not kill the Zenoh thread silently
+                self.bad.warning(f"handler:{key}", f"handler for '{key}' failed: {type(exc).__name__}: {exc}")
+
+        self._entities.append(self.session.declare_subscriber(key, on_sample))
+
+    def latched(self, name: str) -> Latched:
+        latched = Latched(self, name)
+        self._entities.append(latched)
+        return latched
+
+    # -- queries ----------------------------------------------------------------
+
+    def query(self, name: str, payload: bytes | None = None, timeout_s: float = 2.0) -> list[Reply]:
+        """All replies (ok and error) to a get on ``{ns}/{name}``."""
+        replies = []
+        kwargs: dict[str, Any] = {"timeout": timeout_s}
+        if payload is not None:
+            kwargs["payload"] = payload
+        for reply in self.session.get(self.key(name), **kwargs):
+            if reply.ok is not None:
+                replies.append(Reply(True, reply.ok.payload.to_bytes(), str(reply.ok.key_expr)))
+            elif reply.err is not None:
+                replies.append(Reply(False, reply.err.payload.to_bytes()))
+        return replies
+
+    def get(self, name: str, payload: bytes | None = None, timeout_s: float = 2.0) -> list[bytes]:
+        """Payloads of the ok replies to a get on ``{ns}/{name}``."""
+        return [r.payload for r in self.query(name, payload, timeout_s) if r.ok]
+
+    def get_latest(self, name: str, msg_cls: type[M], timeout_s: float = 2.0) -> M | None:
+        """The latched sample of ``{ns}/{name}`` decoded, or None (nothing there, or undecodable)."""
+        for payload in self.get(name, timeout_s=timeout_s):
+            try:
+                return msg_cls.decode(payload, self.key(name))  # type: ignore[attr-defined]
+            except SchemaError as exc:
+                log.warning("latched '%s' undecodable: %s", self.key(name), exc)
+        return None
+
+    def queryable(self, name: str, handler: Callable[[bytes | None], bytes]) -> None:
+        """Answer gets on ``{ns}/{name}``; a handler raising ValueError sends an error reply."""
+        key = self.key(name)
+
+        def on_query(query: zenoh.Query) -> None:
+            try:
+                answer = handler(_payload_bytes(query.payload))
+            except ValueError as exc:  # ConfigError, SchemaError, bad request
+                query.reply_err(json.dumps({"error": str(exc)}).encode())
+                return
+            except Exception as exc:
+                self.bad.warning(f"query:{key}", f"query on '{key}' failed: {type(exc).__name__}: {exc}")
+                query.reply_err(json.dumps({"error": f"{type(exc).__name__}: {exc}"}).encode())
+                return
+            query.reply(key, answer)
+
+        self._entities.append(self.session.declare_queryable(key, on_query))
+
+    def serve_config(self, config: ServiceConfig) -> None:
+        """``{ns}/{service}/config``: get -> JSON values; get with a JSON/msgpack map -> apply, reply new values.
+
+        ``{ns}/{service}/config/describe`` replies each parameter's value, type, bounds, choices and help.
+        """
+
+        def on_config(payload: bytes | None) -> bytes:
+            if payload:
+                config.apply(decode_map(payload))
+                log.info("%s config changed: %s", self.service, config.get())
+            return json.dumps(config.get()).encode()
+
+        self.queryable(keys.config_key(self.service), on_config)
+        self.queryable(keys.config_key(self.service) + "/describe", lambda _p: json.dumps(config.describe()).encode())
+
+    # -- liveliness -------------------------------------------------------------
+
+    def alive_services(self, timeout_s: float = 1.0) -> set[str]:
+        """Names of the services whose liveliness token is present now."""
+        prefix = self.key(keys.ALIVE) + "/"
+        names = set()
+        for reply in self.session.liveliness().get(prefix + "*", timeout=timeout_s):
+            if reply.ok is not None:
+                names.add(str(reply.ok.key_expr)[len(prefix):])
+        return names
+
+    def watch_alive(self, callback: Callable[[str, bool], None]) -> None:
+        """Call ``callback(service, alive)`` for every token now present and on every change."""
+        prefix = self.key(keys.ALIVE) + "/"
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            callback(str(sample.key_expr)[len(prefix):], sample.kind == zenoh.SampleKind.PUT)
+
+        self._entities.append(self.session.liveliness().declare_subscriber(prefix + "*", on_sample, history=True))
+
+
+def decode_map(payload: bytes) -> dict[str, Any]:
+    """A request map sent as a UTF-8 JSON object or as msgpack; ValueError otherwise."""
+    text = payload.lstrip()
+    if text.startswith(b"{"):
+        try:
+            body = json.loads(text.decode("utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ConfigError(f"request is not valid JSON ({exc})") from exc
+    else:
+        try:
+            body = msgpack.unpackb(payload, raw=False)
+        except Exception as exc:
+            raise ConfigError(f"request is neither a JSON object nor a msgpack map ({type(exc).__name__})") from exc
+    if not isinstance(body, dict):
+        raise ConfigError("request must be a map of names to values")
+    return body
+

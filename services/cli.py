@@ -1,0 +1,198 @@
+"""The ``lasernav`` command: one subcommand per service, plus ``up``, ``bench`` and bus tools.
+
+Only the module of the command asked for is imported, so ``lasernav a1m8`` on a Raspberry
+Pi never loads OpenCV or Textual. Each command module defines ``add_arguments(parser)``
+and ``run(args) -> int``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import os
+import sys
+from typing import Any
+
+# command -> (module, one-line help, takes the shared bus flags)
+COMMANDS: dict[str, tuple[str, str, bool]] = {
+    "up": ("services.sim.up", "start router + sim + slam + planner on loopback, with the TUI in front", False),
+    "router": ("services.router.service", "run a Zenoh router", True),
+    "sim": ("services.sim.service", "simulate an omnidirectional/differential robot with an A1M8 on a map", True),
+    "slam": ("services.slam.service", "lidar-only SLAM: scans in, pose and occupancy map out", True),
+    "planner": ("services.planner.service", "cell decomposition + A* + path following to a goal", True),
+    "tui": ("tui.app", "terminal UI: map, teleop with the arrow keys, goals", True),
+    "a1m8": ("services.a1m8.service", "driver for a real Slamtec RPLIDAR A1M8 on a serial port", True),
+    "a1m8-emulator": ("services.a1m8.emulator", "emulate an A1M8 on a pseudo-terminal or TCP port", False),
+    "status": ("services.tools.status", "alive services, and each key's rate and last-message age", True),
+    "echo": ("services.tools.echo", "print messages on a key as JSON lines", True),
+    "hz": ("services.tools.hz", "measure the publishing rate of a key", True),
+    "goal": ("services.tools.goal", "send a navigation goal (x y in the map frame, metres)", True),
+    "cancel": ("services.tools.cancel", "cancel the current navigation goal", True),
+}
+
+BENCHES: dict[str, str] = {
+    "sim": "services.sim.bench",
+    "slam": "services.slam.bench",
+    "planner": "services.planner.bench",
+    "a1m8": "services.a1m8.bench",
+    "tui": "tui.bench",
+}
+
+EXIT_USAGE = 2
+
+
+def _root_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="lasernav", description="lasernav: a low-cost autonomous indoor lidar robot stack over Zenoh.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="commands:\n" + "\n".join(f"  {name:<14} {help_}" for name, (_m, help_, _b) in COMMANDS.items())
+        + f"\n  {'bench':<14} benchmarks: bench {{{','.join(BENCHES)}}}\n\n"
+          "Run `lasernav COMMAND --help` for a command's options.")
+    parser.add_argument("command", nargs="?", help="one of the commands below")
+    return parser
+
+
+def _env_name(dest: str) -> str:
+    return "LASERNAV_" + dest.upper()
+
+
+def _coerce(action: argparse.Action, raw: Any) -> Any:
+    """A value from the environment or a config file, converted like the flag would be."""
+    if isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction)):
+        if isinstance(raw, bool):
+            return raw
+        return str(raw).strip().lower() in ("1", "true", "yes", "on")
+    if isinstance(action, argparse._AppendAction):
+        items = raw if isinstance(raw, list) else [x.strip() for x in str(raw).split(",") if x.strip()]
+        return [action.type(x) if action.type and isinstance(x, str) else x for x in items]
+    if isinstance(raw, str) and action.type is not None:
+        return action.type(raw)
+    return raw
+
+
+def _explicit_dests(parser: argparse.ArgumentParser, argv: list[str]) -> set[str]:
+    """Destinations given on the command line itself (not defaults)."""
+    saved = {a.dest: a.default for a in parser._actions}
+    for action in parser._actions:
+        action.default = argparse.SUPPRESS
+    try:
+        given, _ = parser.parse_known_args(argv)
+    finally:
+        for action in parser._actions:
+            action.default = saved[action.dest]
+    return set(vars(given))
+
+
+def _apply_env_and_config(parser: argparse.ArgumentParser, args: argparse.Namespace, argv: list[str],
+                          command: str) -> None:
+    """Precedence: defaults < config file (--config) < LASERNAV_* environment < command-line flags."""
+    from services.config import ConfigError, load_overrides
+
+    explicit = _explicit_dests(parser, argv)
+    actions = {a.dest: a for a in parser._actions if a.option_strings and a.dest != "help"}
+    try:
+        overrides = load_overrides(getattr(args, "config", None))
+    except ConfigError as exc:
+        parser.exit(EXIT_USAGE, f"lasernav {command}: {exc}\n")
+    args.config_overrides = {}
+    for name, value in overrides.items():
+        dest = name.replace("-", "_")
+        if dest in actions and dest not in explicit:
+            try:
+                setattr(args, dest, _coerce(actions[dest], value))
+            except (TypeError, ValueError, argparse.ArgumentTypeError) as exc:
+                parser.exit(EXIT_USAGE, f"lasernav {command}: config file option '{name}': {exc}\n")
+        elif dest not in actions:
+            args.config_overrides[name] = value
+    bus_dests = {"mode", "connect", "listen", "namespace", "config", "zenoh_config", "no_multicast_scouting",
+                 "connect_wait_s", "log_level"}
+    for dest, action in actions.items():
+        env = os.environ.get(_env_name(dest))
+        if env is None or dest in explicit or dest in bus_dests:
+            continue
+        try:
+            setattr(args, dest, _coerce(action, env))
+        except (TypeError, ValueError, argparse.ArgumentTypeError) as exc:
+            parser.exit(EXIT_USAGE, f"lasernav {command}: environment {_env_name(dest)}={env!r}: {exc}\n")
+    if hasattr(args, "connect") and args.connect is None:
+        args.connect = [x.strip() for x in os.environ.get("LASERNAV_CONNECT", "").split(",") if x.strip()] or None
+    if hasattr(args, "listen") and args.listen is None:
+        args.listen = [x.strip() for x in os.environ.get("LASERNAV_LISTEN", "").split(",") if x.strip()] or None
+
+
+def _load(module_name: str, command: str) -> Any:
+    try:
+        return importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        if exc.name and (module_name == exc.name or module_name.startswith(exc.name + ".")):
+            sys.stderr.write(f"lasernav: '{command}' is not available in this installation ({module_name} missing)\n")
+            raise SystemExit(EXIT_USAGE) from exc
+        sys.stderr.write(f"lasernav {command}: missing dependency '{exc.name}': install it with "
+                         f"`pip install -r requirements.txt` (or requirements-pi.txt for the driver)\n")
+        raise SystemExit(EXIT_USAGE) from exc
+
+
+def build_parser(command: str) -> tuple[argparse.ArgumentParser, Any]:
+    """The parser of one command and its module (used by main and by tests)."""
+    if command == "bench":
+        raise ValueError("use build_bench_parser")
+    module_name, help_, bus_flags = COMMANDS[command]
+    module = _load(module_name, command)
+    parser = argparse.ArgumentParser(prog=f"lasernav {command}", description=help_,
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    module.add_arguments(parser)
+    if bus_flags:
+        from services.bus import add_bus_arguments
+
+        add_bus_arguments(parser)
+    return parser, module
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    root = _root_parser()
+    if not argv or argv[0] in ("-h", "--help"):
+        root.print_help()
+        return 0 if argv else EXIT_USAGE
+    command, rest = argv[0], argv[1:]
+    if command == "bench":
+        if not rest or rest[0] not in BENCHES:
+            sys.stderr.write(f"usage: lasernav bench {{{','.join(BENCHES)}}} [options]\n")
+            return EXIT_USAGE
+        module = _load(BENCHES[rest[0]], f"bench {rest[0]}")
+        parser = argparse.ArgumentParser(prog=f"lasernav bench {rest[0]}",
+                                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        module.add_arguments(parser)
+        args = parser.parse_args(rest[1:])
+        from services.runtime import setup_logging
+
+        setup_logging(getattr(args, "log_level", "WARNING"))
+        return int(module.run(args) or 0)
+    if command not in COMMANDS:
+        root.print_usage(sys.stderr)
+        sys.stderr.write(f"lasernav: unknown command '{command}' (see `lasernav --help`)\n")
+        return EXIT_USAGE
+    parser, module = build_parser(command)
+    args = parser.parse_args(rest)
+    _apply_env_and_config(parser, args, rest, command)
+    from services.runtime import setup_logging
+
+    setup_logging(getattr(args, "log_level", "INFO"))
+    args.command = command
+    try:
+        return int(module.run(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+    except Exception as exc:
+        # Known user-facing errors carry a one-line message; anything else is a bug worth a traceback.
+        from services.bus import BusError
+
+        if isinstance(exc, BusError):
+            logging.getLogger(f"lasernav.{command}").error("%s", exc)
+            return EXIT_USAGE
+        raise
+
+
+if __name__ == "__main__":
+    sys.exit(main())

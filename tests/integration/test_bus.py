@@ -1,0 +1,104 @@
+"""services.bus against a real router process: subscribe safety, latched topics, config, liveliness."""
+
+from __future__ import annotations
+
+import json
+
+import msgpack
+import pytest
+
+from schemas import Pose, Twist, keys
+from services.config import Param, ServiceConfig
+from tests.conftest import open_client_bus
+from tests.helpers import Collector, wait_for
+
+
+def test_publish_subscribe_and_bad_payload_is_logged_and_dropped(router, client, caplog):
+    other = open_client_bus(router, name="other")
+    try:
+        got = Collector(Twist)
+        other.subscribe(keys.CMD_VEL, Twist, got)
+        wait_for(lambda: (client.bus.publish(keys.CMD_VEL, Twist(1.0, 0.1)) or True) and got.items, 5.0,
+                 what="first Twist")
+        with caplog.at_level("WARNING"):
+            client.bus.publish(keys.CMD_VEL, b"\x00garbage")
+            client.bus.publish(keys.CMD_VEL, msgpack.packb({"v": 1, "stamp": 1.0, "vx": float("nan")}))
+            client.bus.publish(keys.CMD_VEL, Twist(2.0, 0.5, source="planner"))
+            got.wait(where=lambda m: m.source == "planner")
+        warnings = [r.getMessage() for r in caplog.records if "dropped bad payload" in r.getMessage()]
+        assert warnings and "robot/cmd_vel" in warnings[0]
+        assert other.bad.counts["robot/cmd_vel"] == 2
+        assert all(m.vx == m.vx for m in got.items)  # no NaN got through
+    finally:
+        other.close()
+
+
+def test_latched_topic_answers_late_get(router, client):
+    latched = client.bus.latched(keys.POSE)
+    early = open_client_bus(router, name="early")
+    try:
+        assert early.get(keys.POSE, timeout_s=1.0) == []
+    finally:
+        early.close()
+    latched.put(Pose(1.0, 7, 1.5, -2.0, 0.3))
+    late = open_client_bus(router, name="late2")
+    try:
+        pose = late.get_latest(keys.POSE, Pose, timeout_s=2.0)
+        assert pose is not None and pose.seq == 7 and pose.x == 1.5
+    finally:
+        late.close()
+
+
+def test_config_queryable_get_patch_and_error(router, client):
+    changes = []
+    cfg = ServiceConfig({"speed": Param(1.0, float, min=0.1, max=20.0, help="sim speed factor"),
+                         "heuristic": Param("octile", str, choices=("manhattan", "euclidean", "octile"))},
+                        on_change=changes.append)
+    client.bus.serve_config(cfg)
+    other = open_client_bus(router, name="ui")
+    try:
+        name = keys.config_key("test")
+        assert json.loads(other.get(name)[0]) == {"speed": 1.0, "heuristic": "octile"}
+        assert json.loads(other.get(name, json.dumps({"speed": 4}).encode())[0])["speed"] == 4.0
+        assert json.loads(other.get(name, msgpack.packb({"heuristic": "euclidean"}))[0])["heuristic"] == "euclidean"
+        bad = other.query(name, json.dumps({"speed": 100}).encode())
+        assert len(bad) == 1 and not bad[0].ok and "speed" in json.loads(bad[0].payload)["error"]
+        unknown = other.query(name, b'{"warp": 1}')
+        assert not unknown[0].ok and "warp" in json.loads(unknown[0].payload)["error"]
+        assert cfg.get() == {"speed": 4.0, "heuristic": "euclidean"}
+        assert len(changes) == 2
+        described = json.loads(other.get(name + "/describe")[0])
+        assert described["heuristic"]["choices"] == ["manhattan", "euclidean", "octile"]
+    finally:
+        other.close()
+
+
+def test_liveliness_tokens_appear_and_vanish(router, client):
+    seen: dict[str, bool] = {}
+    client.bus.watch_alive(lambda name, alive: seen.__setitem__(name, alive))
+    other = open_client_bus(router, name="planner")
+    wait_for(lambda: "planner" in client.bus.alive_services(), 5.0, what="planner token")
+    wait_for(lambda: seen.get("planner") is True, 5.0, what="liveliness PUT")
+    other.close()
+    wait_for(lambda: seen.get("planner") is False, 5.0, what="liveliness DELETE")
+    assert "planner" not in client.bus.alive_services()
+
+
+def test_client_mode_without_router_fails_with_a_clear_message():
+    import argparse
+
+    from services.bus import Bus, BusError
+
+    args = argparse.Namespace(mode="client", connect=["tcp/127.0.0.1:1"], listen=None, namespace="robot",
+                              zenoh_config=None, no_multicast_scouting=True, connect_wait_s=0.5)
+    with pytest.raises(BusError, match="is a router running there"):
+        Bus.open(args, "x")
+
+
+def test_bad_namespace_rejected():
+    from services.bus import BusError, validate_namespace
+
+    for bad in ("", "/robot", "robot/", "ro*bot", "a//b"):
+        with pytest.raises(BusError):
+            validate_namespace(bad)
+    assert validate_namespace("lab/robot1") == "lab/robot1"
