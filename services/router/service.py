@@ -1,38 +1,69 @@
-"""``lasernav router``: a Zenoh router for compose, ``lasernav up`` and networks without multicast."""
+"""``lasernav router``: a Zenoh router (zenoh-python session in router mode).
+
+    lasernav router                              # listens on tcp/0.0.0.0:7447
+    lasernav router --listen tcp/127.0.0.1:7448  # any endpoint(s), repeatable
+
+Stays up until SIGINT/SIGTERM. Logs its listen endpoints and its Zenoh id. An invalid or
+busy endpoint -> one error line, exit 2. Declares the liveliness token ``{ns}/alive/router``.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
+import re
 
-from services import runtime
-from services.bus import BusError, open_session
+from services.runtime import stop_event
 
 log = logging.getLogger("lasernav.router")
 
 DEFAULT_LISTEN = "tcp/0.0.0.0:7447"
+EXIT_USAGE = 2
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.set_defaults(router_defaults=True)
+    """The router has no options of its own: use --listen (default tcp/0.0.0.0:7447)."""
+    parser.epilog = f"Without --listen the router listens on {DEFAULT_LISTEN}."
 
 
 def run(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from services.bus import Bus, BusError, zenoh_config
+
     args.mode = "router"
-    if not args.listen:
+    if not getattr(args, "listen", None):
         args.listen = [DEFAULT_LISTEN]
-    stop = runtime.stop_event()
+    stop = stop_event()
     try:
-        session = open_session(args, stop)
+        conf = zenoh_config(args)
     except BusError as exc:
-        log.error("%s (is another router already listening there? pick another port with --listen tcp/0.0.0.0:PORT)",
-                  exc)
-        return 2
+        text = re.sub(r" at /\S+", "", str(exc)).replace("\n", " ")
+        inner = re.search(r'msg: "(.*?)(?: at /\S+)?"', str(exc))
+        if inner:
+            text = f"invalid --listen endpoint ({inner.group(1)}); endpoints look like tcp/0.0.0.0:7447"
+        log.error("%s", text)
+        return EXIT_USAGE
     try:
-        token = session.liveliness().declare_token(f"{args.namespace}/alive/router")
-        log.info("Zenoh router %s listening on %s", session.zid(), ", ".join(args.listen))
-        stop.wait()
-        token.undeclare()
-    finally:
+        session = zenoh.open(conf)
+    except Exception as exc:  # zenoh.ZError: invalid endpoint, address in use, ...
+        text = str(exc).split(" at /")[0].replace("\n", " ")
+        log.error("cannot start the router on %s: %s (is another router already using that port? "
+                  "pick another with --listen tcp/0.0.0.0:PORT)", ", ".join(args.listen), text)
+        return EXIT_USAGE
+    try:
+        bus = Bus(session, args.namespace, "router")
+    except BusError as exc:
         session.close()
+        log.error("%s", exc)
+        return EXIT_USAGE
+    with bus:
+        try:
+            endpoints = json.loads(conf.get_json("listen/endpoints"))
+        except Exception:  # older/newer config layouts: fall back to the flags
+            endpoints = args.listen
+        log.info("Zenoh router %s listening on %s", session.info.zid(), ", ".join(map(str, endpoints)))
+        stop.wait()
+    log.info("router stopped")
     return 0

@@ -1,0 +1,40 @@
+# lasernav: one image for every service (router, sim, slam, planner, tui, a1m8).
+#   docker build -t lasernav .          docker compose up        (see docs/deploy.md)
+# The entrypoint is the `lasernav` command; a container's command is the subcommand,
+# e.g. `docker run --rm lasernav sim --map maps/maze.yaml`. Bus flags come from LASERNAV_* env vars.
+FROM python:3.11-slim
+
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    PIP_ROOT_USER_ACTION=ignore
+
+# Non-root user; `dialout` lets it open the lidar's serial device (compose maps it in).
+RUN useradd --create-home --uid 10001 --user-group --groups dialout lasernav
+
+WORKDIR /opt/lasernav
+
+# Pinned dependencies in their own layer: cached while only the code changes.
+COPY requirements.txt ./
+RUN pip install -r requirements.txt
+
+# The code, then the same install command as the README (dependencies already satisfied).
+COPY pyproject.toml README.md ./
+COPY schemas ./schemas
+COPY services ./services
+COPY tui ./tui
+# The symlink lets the installed package find the bundled maps by name (`--map maze`):
+# services/sim/map_io.py looks for maps/ two levels above itself.
+RUN pip install -r requirements.txt && pip install --no-deps . \
+    && rm -rf build ./*.egg-info \
+    && ln -s /opt/lasernav/maps "$(python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')/maps"
+
+# Bundled maps (compose also bind-mounts ./maps read-only over this folder).
+COPY maps ./maps
+
+USER lasernav
+# Bus settings (LASERNAV_MODE, LASERNAV_CONNECT, ...) are set per service in docker-compose.yml.
+EXPOSE 7447/tcp
+ENTRYPOINT ["lasernav"]
+CMD ["--help"]

@@ -1,0 +1,443 @@
+"""Resynchronising decoders for the RPLIDAR byte stream, and revolution assembly.
+
+``ScanStreamDecoder`` turns the bytes that follow a SCAN / EXPRESS_SCAN request into HQ
+``Nodes``: it skips the response descriptor, decodes packets in bulk (numpy), and when a packet
+fails validation (garbage, a truncated packet, a boot banner) it searches for the next offset
+where valid packets start again, counting every discarded byte in ``bad_bytes``. It never
+raises on input bytes.
+
+Validation: standard nodes carry only 3 check bits (S/!S and the check bit), so a node must also
+have an angle below 360 deg and be within ``max_jump_deg`` of the previous node; after a loss of
+sync ``resync_nodes`` consecutive such nodes are required. Express capsules carry sync nibbles and
+an 8-bit checksum; after a loss of sync a capsule confirmed by a valid successor is preferred.
+
+``ResponseReader`` extracts single replies (GET_INFO, ...) after skipping anything that is not
+the expected descriptor. ``RevolutionAssembler`` cuts the node stream at start flags into
+revolutions with a stamp (time of the first sample) and measured duration.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import nodes as nd
+from .nodes import ExpressDecoder, Nodes
+from .protocol import (DESCRIPTOR_LEN, EXPRESS_CAPSULE_LEN, EXPRESS_DESCRIPTOR, SCAN_DESCRIPTOR, STANDARD_NODE_LEN,
+                       Descriptor)
+
+SCAN_MODES = ("express", "standard")
+SEARCH_WINDOW = 128
+"""Bytes searched per resynchronisation step (bounds the work per step; the search then moves on)."""
+COPY_LIMIT = SEARCH_WINDOW + 4 * EXPRESS_CAPSULE_LEN
+
+
+@dataclass(frozen=True)
+class StreamOptions:
+    """Resynchronisation tuning."""
+
+    max_jump_deg: float = 20.0  # standard: largest angle step between consecutive nodes [deg]
+    resync_nodes: int = 3  # standard: consecutive plausible nodes needed to regain sync
+    near_jump_deg: float = 3.0  # standard: a single node this close after the last one resyncs
+    max_buffer_bytes: int = 1 << 16  # bytes kept while waiting for a decision
+
+
+def _angle_q6(raw: np.ndarray) -> np.ndarray:
+    return ((raw[:, 1].astype(np.int64) >> 1) | (raw[:, 2].astype(np.int64) << 7))
+
+
+BACK_TOLERANCE_Q6 = 64
+"""Standard nodes may step back by up to 1 deg (angle jitter) and still count as continuous."""
+
+
+def _step_ok(a: np.ndarray, b: np.ndarray, max_jump_q6: int) -> np.ndarray:
+    """Node angle ``b`` continues ``a`` (q6): a forward step <= max_jump, or a tiny step back."""
+    d = np.mod(b - a, nd.ANGLE_360_Q6)
+    return (d <= max_jump_q6) | (d >= nd.ANGLE_360_Q6 - BACK_TOLERANCE_Q6)
+
+
+HOLD_SLACK = 64
+"""Standard: bytes of garbage after a held node searched for its continuation before it is accepted."""
+START_WINDOW_Q6 = 10 * 64
+"""A standard node flagged as a revolution start must be at a wrap or within 10 deg of 0 deg."""
+
+
+def _start_plausible(raw: np.ndarray, q6: np.ndarray, prev_q6: np.ndarray | None) -> np.ndarray:
+    """False for nodes whose start flag is set away from the 0 deg crossing (garbage).
+
+    With a previous node the step must wrap through 0 deg; without one the angle must lie
+    within 10 deg of 0 deg.
+    """
+    s = (raw[:, 0] & 1) == 1
+    if prev_q6 is None:
+        return ~s | (q6 < START_WINDOW_Q6) | (q6 > nd.ANGLE_360_Q6 - START_WINDOW_Q6)
+    return ~s | (prev_q6 - q6 > nd.ANGLE_360_Q6 // 2)
+
+
+class ScanStreamDecoder:
+    """Bytes of a scan response (descriptor + packets) -> HQ nodes; counts discarded bytes."""
+
+    def __init__(self, mode: str = "express", expect_descriptor: bool = True,
+                 options: StreamOptions = StreamOptions()) -> None:
+        if mode not in SCAN_MODES:
+            raise ValueError(f"scan mode must be one of {SCAN_MODES}, got {mode!r}")
+        self.mode = mode
+        self.options = options
+        self.descriptor: Descriptor = EXPRESS_DESCRIPTOR if mode == "express" else SCAN_DESCRIPTOR
+        self._descriptor_bytes = self.descriptor.encode()
+        self._need_descriptor = expect_descriptor
+        self._buf = bytearray()
+        self._synced = True
+        self._last_q6: int | None = None  # standard: angle of the last accepted node
+        self._suspect = False  # standard: the node at the front of the buffer awaits confirmation
+        self._skip0 = True  # standard resync: offset 0 is known not to start valid nodes
+        self._express = ExpressDecoder()
+        self.bad_bytes = 0  # bytes discarded while resynchronising
+        self.resyncs = 0  # times sync was lost
+        self.packets = 0  # valid packets decoded
+
+    @property
+    def started(self) -> bool:
+        """The response descriptor has been seen (or was not expected)."""
+        return not self._need_descriptor
+
+    @property
+    def packet_len(self) -> int:
+        return EXPRESS_CAPSULE_LEN if self.mode == "express" else STANDARD_NODE_LEN
+
+    def feed(self, data: bytes) -> Nodes:
+        """Consume ``data``; return the nodes completed by it (possibly none)."""
+        if data:
+            self._buf += data
+        out: list[Nodes] = []
+        if self._need_descriptor and not self._find_descriptor():
+            return Nodes.empty()
+        if self.mode == "standard":
+            self._standard(out)
+        else:
+            self._capsules(out)
+        if len(self._buf) > self.options.max_buffer_bytes:  # undecidable garbage: cap memory
+            drop = len(self._buf) - self.options.max_buffer_bytes
+            self.bad_bytes += drop
+            del self._buf[:drop]
+        return Nodes.concat(out)
+
+    def flush(self) -> Nodes:
+        """End of stream: decode what waits for confirmation (a held node, a capsule's successor)."""
+        out: list[Nodes] = []
+        if self.mode == "standard":
+            if not self._need_descriptor:
+                self._standard(out, final=True)
+            return Nodes.concat(out)
+        if not self._need_descriptor:
+            self._capsules(out, final=True)
+        out.append(self._express.flush())
+        return Nodes.concat(out)
+
+    # ------------------------------------------------------------ descriptor
+    def _find_descriptor(self) -> bool:
+        i = self._buf.find(self._descriptor_bytes)
+        if i < 0:
+            keep = DESCRIPTOR_LEN - 1  # a descriptor may be split across reads
+            if len(self._buf) > keep:
+                self.bad_bytes += len(self._buf) - keep
+                del self._buf[:len(self._buf) - keep]
+            return False
+        self.bad_bytes += i
+        del self._buf[:i + DESCRIPTOR_LEN]
+        self._need_descriptor = False
+        return True
+
+    def _discard(self, n: int) -> None:
+        self.bad_bytes += n
+        del self._buf[:n]
+
+    # ------------------------------------------------------------ standard nodes
+    def _standard(self, out: list[Nodes], final: bool = False) -> None:
+        """Standard nodes. The last accepted node is held back until the node after it validates:
+        if that fails and valid nodes start inside the held one, it was garbage (e.g. the head of
+        a truncated node) and is dropped; otherwise it is emitted."""
+        L = STANDARD_NODE_LEN
+        max_jump_q6 = int(self.options.max_jump_deg * 64)
+        while True:
+            arr = np.frombuffer(bytes(self._buf if self._synced else self._buf[:COPY_LIMIT]), np.uint8)
+            n = arr.shape[0] // L
+            if self._synced:
+                if n == 0:
+                    return
+                raw = arr[:n * L].reshape(n, L)
+                q6 = _angle_q6(raw)
+                ok = nd.standard_valid(raw)
+                prev = np.concatenate([[q6[0] if self._last_q6 is None else self._last_q6], q6[:-1]])
+                ok &= _step_ok(prev, q6, max_jump_q6) & _start_plausible(raw, q6, prev)
+                if self._last_q6 is None:  # the first node has no predecessor to wrap from
+                    ok[0] = bool(nd.standard_valid(raw[:1])[0] and _start_plausible(raw[:1], q6[:1], None)[0])
+                good = n if ok.all() else int(np.argmin(ok))
+                if good == n:
+                    emit = n if final else n - 1  # hold the last one back
+                else:
+                    emit = max(good - 1, 0)  # node good-1 is suspect
+                if emit:
+                    self._emit_standard(out, raw[:emit], int(q6[emit - 1]))
+                if good == n:
+                    return
+                self._synced = False
+                self._suspect = good >= 1
+                self._skip0 = True  # offset 0 is the failed (or the held) node
+                self.resyncs += 1
+                continue
+            hit, wait = self._standard_resync(arr, max_jump_q6, final)
+            if self._suspect:
+                if hit is not None and 0 < hit <= L:
+                    # valid nodes start inside the held node, or right after it without continuing
+                    # it: the held node was garbage (e.g. the head of a truncated node)
+                    self._discard(hit)
+                    self._synced = True
+                elif hit is not None or final or arr.shape[0] >= L + L * self.options.resync_nodes + HOLD_SLACK:
+                    held = arr[:L].reshape(1, L)
+                    held_q6 = _angle_q6(held)
+                    if hit is not None:
+                        nxt = _angle_q6(arr[hit:hit + L].reshape(1, L))
+                        if (not _step_ok(held_q6, nxt, max_jump_q6)[0] and (
+                                self._last_q6 is None or _step_ok(np.array([self._last_q6]), nxt, max_jump_q6)[0])):
+                            self._discard(L)  # what follows continues the past, not the held node
+                            self._suspect = False
+                            continue
+                    self._emit_standard(out, held, int(held_q6[0]))  # the held node was real
+                else:
+                    return  # wait for enough bytes to decide
+                self._suspect = False
+                continue
+            if hit is None:
+                if wait:
+                    return
+                continue
+            self._discard(hit)
+            self._synced = True
+
+    def _emit_standard(self, out: list[Nodes], raw: np.ndarray, last_q6: int) -> None:
+        out.append(nd.decode_standard(raw))
+        self._last_q6 = last_q6
+        self.packets += raw.shape[0]
+        del self._buf[:raw.shape[0] * STANDARD_NODE_LEN]
+
+    def _standard_resync(self, arr: np.ndarray, max_jump_q6: int, final: bool) -> tuple[int | None, bool]:
+        """First offset >= 1 where plausible nodes start again: (offset or None, wait for more data).
+
+        With no hit, the offsets that can no longer start a chain are discarded (unless the held
+        node is still undecided). A node closely continuing the last accepted one needs no chain
+        (short runs between bursts of garbage); a chain continuing it is preferred over others.
+        """
+        L = STANDARD_NODE_LEN
+        k = self.options.resync_nodes
+        tight_q6 = int(self.options.near_jump_deg * 64)
+        span = L * k
+        if arr.shape[0] < L + 1 or (arr.shape[0] < span + 1 and not final):
+            return None, not final or arr.shape[0] < L + 1
+        b = arr[:SEARCH_WINDOW + span + L].astype(np.int64)
+        total = b.shape[0] - (L - 1)  # offsets holding a whole node
+        b0, b1, b2 = b[:total], b[1:total + 1], b[2:total + 2]
+        q6 = (b1 >> 1) | (b2 << 7)
+        s0 = (b0 & 1) == 1
+        v = (s0 != (((b0 >> 1) & 1) == 1)) & ((b1 & 1) == 1) & (q6 < nd.ANGLE_360_Q6)
+        m = total - L * (k - 1) if not final else total  # offsets whose whole chain is visible
+        m = max(m, 0)
+        # link[q]: the node at q+5 validly continues the node at q
+        nxt_q6, nxt_s, nxt_v = q6[L:], s0[L:], v[L:]
+        link = nxt_v & _step_ok(q6[:-L], nxt_q6, max_jump_q6) & (~nxt_s | (q6[:-L] - nxt_q6 > nd.ANGLE_360_Q6 // 2))
+        link = np.concatenate([link, np.ones(L * k, bool)])  # beyond the data (final only): no evidence against
+        near_zero = (q6 < START_WINDOW_Q6) | (q6 > nd.ANGLE_360_Q6 - START_WINDOW_Q6)
+        chain = (v & (~s0 | near_zero))[:m]
+        for j in range(k - 1):
+            chain &= link[L * j:L * j + m]
+        if m and self._skip0:
+            chain[0] = False
+        cand = np.flatnonzero(chain)
+        if self._last_q6 is not None:
+            last = np.full(m, self._last_q6)
+            starts_ok = ~s0[:m] | (last - q6[:m] > nd.ANGLE_360_Q6 // 2)
+            near = _step_ok(last, q6[:m], tight_q6) & v[:m] & starts_ok
+            if m and self._skip0:
+                near[0] = False
+            if self._suspect:  # only a whole chain continuing the past may overrule the held node
+                near[:] = False
+            cont = np.flatnonzero(near | (chain & _step_ok(last, q6[:m], max_jump_q6) & starts_ok))
+            if cont.size:
+                return int(cont[0]), False
+            if self._suspect:
+                chain[:L + 1] = False
+                cand = np.flatnonzero(chain)
+        if cand.size:
+            if not self._suspect:
+                self._last_q6 = None  # a chain that does not continue the past: judge it on its own
+            return int(cand[0]), False
+        if self._suspect:
+            return None, True
+        drop = max(m, 1) if not final else b.shape[0]
+        self._discard(drop)
+        self._skip0 = False  # the new front has not been tried yet
+        return None, not final and len(self._buf) < span + 1
+
+    # ------------------------------------------------------------ express capsules
+    def _capsules(self, out: list[Nodes], final: bool = False) -> None:
+        L = EXPRESS_CAPSULE_LEN
+        while True:
+            arr = np.frombuffer(bytes(self._buf if self._synced else self._buf[:COPY_LIMIT]), np.uint8)
+            n = arr.shape[0] // L
+            if self._synced:
+                if n == 0:
+                    return
+                raw = arr[:n * L].reshape(n, L)
+                ok = nd.capsule_valid(raw)
+                good = n if ok.all() else int(np.argmin(ok))
+                if good:
+                    out.append(self._express.push(raw[:good]))
+                    self.packets += good
+                    del self._buf[:good * L]
+                if good == n:
+                    return
+                self._synced = False
+                self.resyncs += 1
+                self._discard(1)
+                continue
+            if arr.shape[0] < L:
+                return
+            arr = arr[:SEARCH_WINDOW + 2 * L]
+            cand = self._capsule_candidates(arr)
+            m = arr.shape[0] - L + 1  # offsets that hold a whole capsule
+            if cand.size == 0:
+                self._discard(m)
+                continue
+            c0 = int(cand[0])
+            if not np.isin(c0 + L, cand):
+                # unconfirmed: prefer a confirmed rival overlapping it; else wait for its successor
+                rivals = cand[(cand > c0) & (cand < c0 + L) & np.isin(cand + L, cand)]
+                if rivals.size:
+                    c0 = int(rivals[0])
+                elif c0 + 2 * L > len(self._buf) and not final:
+                    self._discard(c0)
+                    return
+            self._discard(c0)
+            self._synced = True
+
+    @staticmethod
+    def _capsule_candidates(arr: np.ndarray) -> np.ndarray:
+        """Offsets where a capsule with valid sync nibbles and checksum starts."""
+        L = EXPRESS_CAPSULE_LEN
+        m = arr.shape[0] - L + 1
+        px = np.concatenate([[0], np.bitwise_xor.accumulate(arr)]).astype(np.uint8)
+        idx = np.arange(m)
+        cs = px[idx + L] ^ px[idx + 2]
+        b0 = arr[:m]
+        b1 = arr[1:m + 1]
+        stored = (b0 & 0x0F) | ((b1 & 0x0F) << 4)
+        return np.flatnonzero(((b0 >> 4) == 0xA) & ((b1 >> 4) == 0x5) & (cs == stored))
+
+
+class ResponseReader:
+    """Extracts one single-mode reply (descriptor + payload) from a byte stream."""
+
+    def __init__(self, descriptor: Descriptor) -> None:
+        self.descriptor = descriptor
+        self._head = descriptor.encode()
+        self._buf = bytearray()
+        self.bad_bytes = 0
+
+    def feed(self, data: bytes) -> bytes | None:
+        """Consume ``data``; return the payload once complete (bytes before it are counted bad)."""
+        self._buf += data
+        i = self._buf.find(self._head)
+        if i < 0:
+            keep = DESCRIPTOR_LEN - 1
+            if len(self._buf) > keep:
+                self.bad_bytes += len(self._buf) - keep
+                del self._buf[:len(self._buf) - keep]
+            return None
+        if i:
+            self.bad_bytes += i
+            del self._buf[:i]
+        end = DESCRIPTOR_LEN + self.descriptor.size
+        if len(self._buf) < end:
+            return None
+        payload = bytes(self._buf[DESCRIPTOR_LEN:end])
+        del self._buf[:end]
+        return payload
+
+    @property
+    def leftover(self) -> bytes:
+        return bytes(self._buf)
+
+
+@dataclass(frozen=True)
+class Revolution:
+    """One full turn of HQ nodes; ``stamp`` [s] = time of the first sample, ``scan_time`` [s]."""
+
+    nodes: Nodes
+    stamp: float
+    scan_time: float
+
+
+class RevolutionAssembler:
+    """Cuts a node stream at start flags (bit 0) into revolutions.
+
+    The partial revolution before the first start flag is dropped, and so are revolutions with
+    fewer than ``min_samples`` nodes (a stream break). Sample times are estimated from the
+    arrival time of each batch (its last node) and the sample period (``sample_period_s`` until
+    one revolution has been measured).
+    """
+
+    def __init__(self, sample_period_s: float = 1.0 / 4000.0, min_samples: int = 50,
+                 max_samples: int = 8192) -> None:
+        self.sample_period_s = sample_period_s
+        self.min_samples = min_samples
+        self.max_samples = max_samples
+        self._parts: list[Nodes] = []
+        self._count = 0
+        self._stamp: float | None = None  # time of the current revolution's first sample
+        self.dropped = 0  # revolutions dropped (too short / too long)
+
+    def reset(self) -> None:
+        self._parts = []
+        self._count = 0
+        self._stamp = None
+
+    def push(self, batch: Nodes, t_last_s: float) -> list[Revolution]:
+        """Add a batch whose last node arrived at ``t_last_s``; return completed revolutions."""
+        n = len(batch)
+        if n == 0:
+            return []
+        out: list[Revolution] = []
+        starts = np.flatnonzero(batch.flag & 1)
+        prev = 0
+        for s in starts.tolist():
+            t_s = t_last_s - (n - 1 - s) * self.sample_period_s
+            if self._stamp is not None:
+                if s > prev:
+                    self._append(batch.slice(prev, s))
+                rev = self._finish(t_s)
+                if rev is not None:
+                    out.append(rev)
+            self._parts, self._count = [], 0
+            self._stamp = t_s
+            prev = s
+        if self._stamp is not None:
+            self._append(batch.slice(prev, n))
+            if self._count > self.max_samples:  # flags lost: do not grow without bound
+                self.dropped += 1
+                self.reset()
+        return out
+
+    def _append(self, part: Nodes) -> None:
+        self._parts.append(part)
+        self._count += len(part)
+
+    def _finish(self, t_next_s: float) -> Revolution | None:
+        if self._count < self.min_samples or self._stamp is None:
+            self.dropped += 1
+            return None
+        nodes = Nodes.concat(self._parts)
+        scan_time = max(t_next_s - self._stamp, 0.0)
+        if scan_time > 0:  # measured period refines the per-sample time estimate
+            self.sample_period_s = 0.8 * self.sample_period_s + 0.2 * (scan_time / len(nodes))
+        return Revolution(nodes, self._stamp, scan_time)

@@ -1,0 +1,511 @@
+"""The navigation state machine (pure: no bus, no clock; the caller passes ``now``).
+
+Inputs: ``set_goal`` / ``cancel`` / ``teleop_override``, ``set_pose`` (map frame),
+``set_map`` (occupancy grid), ``set_scan`` (robot-frame polar). ``update(now)`` returns
+the velocity command to publish (or None), and any new path or decomposition.
+
+States (schemas.NAV_STATES): ``idle`` -> ``navigating`` -> ``reached`` | ``no_path`` |
+``blocked`` | ``canceled``. While navigating, every update:
+
+1. reached? -- the robot within ``goal_tolerance_m`` of the goal stops and latches
+   ``reached`` (checked before replanning, so it never oscillates around the goal);
+2. replan on every new pose or map (the thesis replanned every step): decomposition of
+   the map (+ obstacle points remembered from recent scans) -> A* from the robot's cell,
+   or from the nearest traversable cell when the robot's own cell reads blocked;
+   a goal outside the map or inside an obstacle -> ``no_path`` at once with a message;
+   ``no_path_patience`` failed replans in a row -> ``no_path`` (one noisy map does not
+   abort a run);
+3. obstacle stop: a point of the latest scan within the robot's radius of the next
+   ``stop_distance_m`` of motion (ahead of the robot) stops it at once; the scan points
+   around it are remembered as occupied for ``obstacle_memory_s`` and a replan is forced;
+4. follow the path (follower.py);
+5. progress watch: no progress of ``progress_m`` for ``blocked_timeout_s`` runs a
+   recovery (back off from the nearest scan point, rotate in place, replan), at most
+   ``max_recoveries`` times, then ``blocked``.
+A Twist from teleop cancels navigation (``canceled``, "manual override").
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import astar as astar_mod
+from .decomposition import OCCUPIED, Decomposition, DecompositionOptions, decompose, mark_points
+from .follower import FollowerOptions, follow, point_at, project_on_path
+
+TERMINAL = ("reached", "no_path", "blocked", "canceled")
+
+
+@dataclass(frozen=True)
+class NavigatorOptions:
+    """Navigation parameters (decomposition and follower options nested)."""
+
+    decomposition: DecompositionOptions = field(default_factory=DecompositionOptions)
+    follower: FollowerOptions = field(default_factory=FollowerOptions)
+    heuristic: str = "octile"  # manhattan | euclidean | octile
+    connectivity: int = 8  # 4 | 8
+    stop_distance_m: float = 0.35  # obstacle look-ahead along the motion [m]
+    obstacle_margin_m: float = 0.03  # a scan point closer than radius + this to the motion stops [m]
+    shortcut_margin_m: float = 0.05  # follower shortcuts keep radius + this from mapped walls [m]
+    obstacle_memory_s: float = 4.0  # how long stop-triggering scan points stay occupied [s]
+    obstacle_mark_radius_m: float = 1.5  # scan points within this of the robot are remembered [m]
+    blocked_timeout_s: float = 6.0  # no progress for this long starts a recovery [s]
+    progress_m: float = 0.10  # remaining distance must shrink by this to count as progress [m]
+    max_recoveries: int = 2  # recoveries before giving up with "blocked"
+    backoff_speed_mps: float = 0.12  # recovery back-off speed [m/s]
+    backoff_s: float = 1.0  # recovery back-off duration [s]
+    recovery_wz_radps: float = 0.8  # recovery rotation speed [rad/s]
+    recovery_rotate_s: float = 2.0  # recovery rotation duration [s]
+    unknown_margin_m: float = 20.0  # goals farther than this outside the map are "outside the map" [m]
+    grid_margin_m: float = 1.0  # unknown (free) margin kept around robot and goal [m]
+    map_margin_m: float = 2.0  # unknown (free) margin planned in around the map [m] (SLAM maps
+    #                            grow as the robot explores; 0 for a fixed, walled map)
+    start_search_m: float = 1.0  # how far to look for a free start cell [m]
+    goal_search_m: float = 0.5  # a goal too close to a wall moves to a free cell this near [m]
+    no_path_patience: int = 3  # consecutive failed replans before no_path
+    scan_timeout_s: float = 1.0  # older scans are not used for the obstacle stop [s]
+
+    def __post_init__(self) -> None:
+        astar_mod.heuristic_code(self.heuristic)
+        if self.connectivity not in astar_mod.CONNECTIVITIES:
+            raise ValueError(f"connectivity must be 4 or 8, got {self.connectivity}")
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A planned path: points f[N, 2] (map frame, cell centres, last = target) [m], cells i[N, 2]."""
+
+    points: np.ndarray
+    cells: np.ndarray
+    length_m: float
+    cost_cells: float
+    plan_ms: float
+    expanded: int
+    heuristic: str
+    start_moved: bool  # the robot's cell was blocked: planned from the nearest free cell
+
+
+@dataclass(frozen=True)
+class NavOutput:
+    """What one update produced. cmd: (vx, vy, wz) to publish or None (nothing to publish)."""
+
+    cmd: tuple[float, float, float] | None
+    plan: Plan | None = None
+    decomposition: Decomposition | None = None
+    status_changed: bool = False
+
+
+class _NoPath(Exception):
+    def __init__(self, message: str, terminal: bool):
+        super().__init__(message)
+        self.terminal = terminal
+
+
+class Navigator:
+    """One robot's navigation; not thread-safe (the service serialises calls)."""
+
+    def __init__(self, options: NavigatorOptions | None = None) -> None:
+        self.options = options or NavigatorOptions()
+        self.state = "idle"
+        self.message = "no goal"
+        self.goal: tuple[float, float] | None = None
+        self.remaining_m = 0.0
+        self.replans = 0
+        self.obstacle_stops = 0
+        self.recoveries = 0
+        self.status_version = 0
+        self.plan: Plan | None = None
+        self.decomposition: Decomposition | None = None
+        self.plan_times_ms: list[float] = []
+        self._pose: tuple[float, float, float] | None = None
+        self._pose_seq = 0
+        self._planned_pose_seq = -1
+        self._map = None  # (data, resolution, origin_x, origin_y)
+        self._map_seq = 0
+        self._decomp_key: tuple | None = None
+        self._scan_xy: np.ndarray | None = None  # robot frame points
+        self._scan_time = -math.inf
+        self._memory: list[tuple[float, np.ndarray]] = []  # (stamp, map-frame points)
+        self._memory_seq = 0
+        self._fails = 0
+        self._stop_repeat = 0
+        self._best_remaining = math.inf
+        self._progress_time = 0.0
+        self._recovery: list[tuple[float, tuple[float, float, float]]] = []
+        self._target: tuple[float, float] | None = None
+        self._checkpoint: tuple[float, float] | None = None
+        self._force_replan = False
+
+    # ----------------------------------------------------------------------------- inputs
+    def set_options(self, options: NavigatorOptions) -> None:
+        """New parameters (config change); the decomposition and path are recomputed."""
+        self.options = options
+        self._decomp_key = None
+        self._force_replan = True
+
+    def set_pose(self, x: float, y: float, theta: float, now: float) -> None:
+        """Latest robot pose (map frame) [m, m, rad]."""
+        self._pose = (float(x), float(y), float(theta))
+        self._pose_seq += 1
+
+    def set_map(self, data: np.ndarray, resolution: float, origin_x: float, origin_y: float, now: float) -> None:
+        """Latest occupancy grid (i1[H, W], row 0 = lowest y, -1 unknown, 0..100)."""
+        self._map = (np.asarray(data), float(resolution), float(origin_x), float(origin_y))
+        self._map_seq += 1
+
+    def set_scan(self, angles_rad: np.ndarray, ranges_m: np.ndarray, now: float) -> None:
+        """Latest scan, robot frame (CCW rad, m; invalid returns already dropped)."""
+        a = np.asarray(angles_rad, dtype=float)
+        r = np.asarray(ranges_m, dtype=float)
+        ok = np.isfinite(a) & np.isfinite(r) & (r > 0)
+        self._scan_xy = np.stack([r[ok] * np.cos(a[ok]), r[ok] * np.sin(a[ok])], axis=1)
+        self._scan_time = float(now)
+
+    def set_goal(self, x: float, y: float, now: float) -> None:
+        """Start navigating to (x, y) [m, map frame]; replaces any current goal."""
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise ValueError("goal must be finite")
+        self.goal = (float(x), float(y))
+        self._target = self.goal
+        self.plan = None
+        self.replans = 0
+        self.recoveries = 0
+        self._fails = 0
+        self._recovery = []
+        self._best_remaining = math.inf
+        self._progress_time = now
+        self._checkpoint = None
+        self._force_replan = True
+        self._set_state("navigating", f"navigating to ({x:.2f}, {y:.2f})")
+
+    def cancel(self, now: float, message: str = "canceled by request") -> bool:
+        """Stop navigating (state canceled). True when a navigation was running."""
+        if self.state != "navigating":
+            return False
+        self._finish("canceled", message)
+        return True
+
+    def teleop_override(self, now: float) -> bool:
+        """A teleop Twist arrived: manual override cancels navigation."""
+        return self.cancel(now, "manual override")
+
+    # ----------------------------------------------------------------------------- status
+    def status(self) -> dict:
+        """Fields of a NavStatus (without stamp)."""
+        goal = None if self.goal is None else {"x": self.goal[0], "y": self.goal[1]}
+        return {"state": self.state, "goal": goal, "remaining_m": float(self.remaining_m),
+                "replans": int(self.replans), "message": self.message}
+
+    def _set_state(self, state: str, message: str) -> None:
+        if state != self.state or message != self.message:
+            self.state = state
+            self.message = message
+            self.status_version += 1
+
+    def _finish(self, state: str, message: str) -> None:
+        self._set_state(state, message)
+        self._recovery = []
+        self._stop_repeat = 3
+
+    # ----------------------------------------------------------------------------- update
+    def update(self, now: float) -> NavOutput:
+        """One control step at time ``now`` [s]."""
+        version = self.status_version
+        out = self._update(now)
+        if self.status_version != version:
+            out = NavOutput(out.cmd, out.plan, out.decomposition, True)
+        return out
+
+    def _stop(self, plan=None, decomposition=None) -> NavOutput:
+        return NavOutput((0.0, 0.0, 0.0), plan, decomposition)
+
+    def _update(self, now: float) -> NavOutput:
+        o = self.options
+        if self.state != "navigating":
+            if self._stop_repeat > 0:
+                self._stop_repeat -= 1
+                return self._stop()
+            return NavOutput(None)
+        if self._pose is None or self._map is None:
+            self._set_state("navigating", "waiting for " + ("pose" if self._pose is None else "map"))
+            return self._stop()
+        x, y, theta = self._pose
+
+        # 1. reached (before any replanning: no oscillation at the goal)
+        tx, ty = self._target if self._target is not None else self.goal
+        if math.hypot(tx - x, ty - y) <= o.follower.goal_tolerance_m:
+            self.remaining_m = math.hypot(tx - x, ty - y)
+            self._finish("reached", f"reached ({self.goal[0]:.2f}, {self.goal[1]:.2f})")
+            return self._stop()
+
+        # recovery in progress: play it, replan when done
+        if self._recovery:
+            while self._recovery and now >= self._recovery[0][0]:
+                self._recovery.pop(0)
+            if self._recovery:
+                return NavOutput(self._recovery[0][1])
+            self._force_replan = True
+            self._progress_time = now
+            self._best_remaining = math.inf
+            self._checkpoint = None
+
+        # 2. replan
+        new_plan = new_decomp = None
+        self._expire_memory(now)
+        if self._force_replan or self._pose_seq != self._planned_pose_seq or self.plan is None:
+            new_decomp = self._decompose()
+            try:
+                new_plan = self._plan(self.decomposition)
+            except _NoPath as exc:
+                self._fails += 1
+                if exc.terminal or self._fails >= o.no_path_patience:
+                    self.plan = None
+                    self._finish("no_path", str(exc))
+                    return self._stop(None, new_decomp)
+                if self.plan is None:
+                    self._set_state("navigating", f"replanning: {exc}")
+                    return self._stop(None, new_decomp)
+            else:
+                self._fails = 0
+                self.plan = new_plan
+                self.replans += 1
+                self.plan_times_ms.append(new_plan.plan_ms)
+                self._planned_pose_seq = self._pose_seq
+                self._force_replan = False
+                if self.message.startswith(("replanning", "obstacle", "waiting", "recover")):
+                    self._set_state("navigating", f"navigating to ({self.goal[0]:.2f}, {self.goal[1]:.2f})")
+        plan = self.plan
+        decomp = self.decomposition
+
+        # 4. follower command (computed first: the obstacle check looks along its motion)
+        radius = o.decomposition.robot_radius_m
+        need = radius + o.shortcut_margin_m
+
+        def segment_ok(x0, y0, x1, y1):
+            return decomp.segment_clear(x0, y0, x1, y1, need)
+
+        cmd = follow((x, y, theta), plan.points, o.follower, segment_ok if radius > 0 else None)
+        self.remaining_m = cmd.remaining_m
+        if cmd.at_goal:
+            self._finish("reached", f"reached ({self.goal[0]:.2f}, {self.goal[1]:.2f})")
+            return self._stop(new_plan, new_decomp)
+
+        # 3. obstacle stop on the latest scan
+        if self._scan_xy is not None and now - self._scan_time <= o.scan_timeout_s and radius > 0:
+            if self._obstacle_ahead((x, y, theta), cmd.target, plan.points):
+                self.obstacle_stops += 1
+                self._remember_scan((x, y, theta), now)
+                self._force_replan = True
+                self._set_state("navigating", "obstacle ahead: stopped, replanning")
+                self._watch_progress(now)
+                return self._stop(new_plan, new_decomp)
+
+        # 5. progress watch
+        if self._watch_progress(now):
+            return self._stop(new_plan, new_decomp)
+        return NavOutput((cmd.vx, cmd.vy, cmd.wz), new_plan, new_decomp)
+
+    # ----------------------------------------------------------------------------- helpers
+    def _watch_progress(self, now: float) -> bool:
+        """Track progress; start a recovery or give up. True when the caller must stop.
+
+        Progress = the robot moved ``progress_m`` since the last checkpoint, or the remaining
+        path shrank by that much (the remaining length alone can grow when new walls appear).
+        """
+        o = self.options
+        x, y, _ = self._pose
+        if self._checkpoint is None:
+            self._checkpoint = (x, y)
+        moved = math.hypot(x - self._checkpoint[0], y - self._checkpoint[1]) >= o.progress_m
+        if moved or self.remaining_m < self._best_remaining - o.progress_m:
+            self._best_remaining = min(self._best_remaining, self.remaining_m)
+            self._checkpoint = (x, y)
+            self._progress_time = now
+            return False
+        if now - self._progress_time < o.blocked_timeout_s:
+            return False
+        if self.recoveries >= o.max_recoveries:
+            self._finish("blocked", f"stuck for {o.blocked_timeout_s:.0f} s; {self.recoveries} recoveries failed")
+            return True
+        self.recoveries += 1
+        self._recovery = self._recovery_plan(now)
+        self._set_state("navigating", f"recovering ({self.recoveries}/{o.max_recoveries}): back off and rotate")
+        return True
+
+    def _recovery_plan(self, now: float) -> list[tuple[float, tuple[float, float, float]]]:
+        """Back off from the nearest scan point, then rotate in place: [(end_time, cmd)]."""
+        o = self.options
+        steps: list[tuple[float, tuple[float, float, float]]] = []
+        pts = self._scan_xy
+        if pts is not None and len(pts):
+            d = np.hypot(pts[:, 0], pts[:, 1])
+            i = int(np.argmin(d))
+            ax, ay = -pts[i, 0] / max(d[i], 1e-9), -pts[i, 1] / max(d[i], 1e-9)  # away, robot frame
+            if o.follower.kinematics == "diff":
+                ax, ay = (math.copysign(1.0, ax), 0.0)
+            # only back off if nothing else is right behind
+            along = pts @ np.array([ax, ay])
+            lateral = np.abs(pts @ np.array([-ay, ax]))
+            radius = o.decomposition.robot_radius_m
+            room = not np.any((along > 0) & (along < radius + o.backoff_speed_mps * o.backoff_s + 0.05)
+                              & (lateral < radius))
+            if room:
+                v = o.backoff_speed_mps
+                steps.append((now + o.backoff_s, (v * ax, v * ay, 0.0)))
+        t0 = steps[-1][0] if steps else now
+        steps.append((t0 + o.recovery_rotate_s, (0.0, 0.0, o.recovery_wz_radps)))
+        return steps
+
+    def _expire_memory(self, now: float) -> None:
+        keep = [(t, p) for t, p in self._memory if now - t <= self.options.obstacle_memory_s]
+        if len(keep) != len(self._memory):
+            self._memory = keep
+            self._memory_seq += 1
+
+    def _remember_scan(self, pose, now: float) -> None:
+        x, y, theta = pose
+        pts = self._scan_xy
+        near = pts[np.hypot(pts[:, 0], pts[:, 1]) <= self.options.obstacle_mark_radius_m]
+        c, s = math.cos(theta), math.sin(theta)
+        world = np.stack([x + c * near[:, 0] - s * near[:, 1], y + s * near[:, 0] + c * near[:, 1]], axis=1)
+        self._memory.append((now, world))
+        self._memory_seq += 1
+
+    def _obstacle_ahead(self, pose, target, path_points) -> bool:
+        """A scan point within radius + margin of the motion ahead (robot -> target, path) ?"""
+        o = self.options
+        x, y, theta = pose
+        pts = self._scan_xy
+        if pts is None or len(pts) == 0:
+            return False
+        c, s = math.cos(theta), math.sin(theta)
+        world = np.stack([x + c * pts[:, 0] - s * pts[:, 1], y + s * pts[:, 0] + c * pts[:, 1]], axis=1)
+        tx, ty = target
+        ux, uy = tx - x, ty - y
+        n = math.hypot(ux, uy)
+        if n < 1e-9:
+            return False
+        ux, uy = ux / n, uy / n
+        rel = world - np.array([x, y])
+        ahead = rel @ np.array([ux, uy]) > 0.0
+        if not np.any(ahead):
+            return False
+        cand = world[ahead]
+        need = o.decomposition.robot_radius_m + o.obstacle_margin_m
+        # motion: the straight segment to the look-ahead target, clipped to stop_distance_m
+        reach = min(n, o.stop_distance_m)
+        segs = [((x, y), (x + ux * reach, y + uy * reach))]
+        if reach < o.stop_distance_m:  # target closer than the stop distance: continue along the path
+            segs.append(((tx, ty), _walk_from(path_points, tx, ty, o.stop_distance_m - reach)))
+        for (ax, ay), (bx, by) in segs:
+            if _min_dist_to_segment(cand, ax, ay, bx, by) < need:
+                return True
+        return False
+
+    def _decompose(self) -> Decomposition | None:
+        """Recompute the decomposition when the map, memory, goal or extent changed."""
+        o = self.options
+        data, res, ox, oy = self._map
+        x, y, _ = self._pose
+        gx, gy = self.goal
+        # grid extent must cover robot and goal; re-decompose when they leave the covered area
+        d = self.decomposition
+        covered = d is not None and all(
+            d.contains(*d.world_to_cell(px, py)) and 0 < d.world_to_cell(px, py)[0] < d.height - 1
+            and 0 < d.world_to_cell(px, py)[1] < d.width - 1 for px, py in ((x, y), (gx, gy)))
+        key = (self._map_seq, self._memory_seq, self.goal)
+        if covered and key == self._decomp_key:
+            return None
+        if self._memory:
+            data = mark_points(data, res, ox, oy, np.concatenate([p for _, p in self._memory]))
+        h, w = data.shape
+        mm, gm = o.map_margin_m, o.grid_margin_m
+        pts = [(x, y)]
+        if self._outside_distance(gx, gy) <= o.unknown_margin_m:  # not absurdly far outside the map
+            pts.append((gx, gy))
+        xs = [p[0] for p in pts]
+        ys = [p[1] for p in pts]
+        cover = (min(ox - mm, min(xs) - gm), min(oy - mm, min(ys) - gm),
+                 max(ox + w * res + mm, max(xs) + gm), max(oy + h * res + mm, max(ys) + gm))
+        self.decomposition = decompose(data, res, ox, oy, o.decomposition, cover=cover)
+        self._decomp_key = key
+        return self.decomposition
+
+    def _outside_distance(self, px: float, py: float) -> float:
+        """How far (m) a point lies outside the map's extent (0 inside)."""
+        data, res, ox, oy = self._map
+        h, w = data.shape
+        dx = max(ox - px, 0.0, px - (ox + w * res))
+        dy = max(oy - py, 0.0, py - (oy + h * res))
+        return math.hypot(dx, dy)
+
+    def _plan(self, d: Decomposition) -> Plan:
+        o = self.options
+        gx, gy = self.goal
+        x, y, _ = self._pose
+        out = self._outside_distance(gx, gy)
+        if out > o.unknown_margin_m:
+            raise _NoPath(f"no path: goal ({gx:.2f}, {gy:.2f}) is outside the map ({out:.1f} m beyond its edge)",
+                          terminal=True)
+        gr, gc = d.world_to_cell(gx, gy)
+        if not d.contains(gr, gc) or d.state[gr, gc] == OCCUPIED:
+            raise _NoPath(f"no path: goal ({gx:.2f}, {gy:.2f}) is inside an obstacle", terminal=True)
+        target = (gx, gy)
+        if not d.traversable[gr, gc]:
+            near = d.nearest_traversable(gr, gc, max_cells=max(1, int(o.goal_search_m / d.cell_m)))
+            if near is None:
+                raise _NoPath(f"no path: goal ({gx:.2f}, {gy:.2f}) is too close to an obstacle for a "
+                              f"{o.decomposition.robot_radius_m:.2f} m robot", terminal=True)
+            gr, gc = near
+            cx, cy = d.cell_to_world(gr, gc)
+            target = (float(cx), float(cy))
+        sr, sc = d.world_to_cell(x, y)
+        start_moved = False
+        if not (d.contains(sr, sc) and d.traversable[sr, sc]):
+            near = d.nearest_traversable(sr, sc, max_cells=max(1, int(o.start_search_m / d.cell_m)))
+            if near is None:
+                raise _NoPath(f"no free cell within {o.start_search_m:.1f} m of the robot", terminal=False)
+            sr, sc = near
+            start_moved = True
+        t0 = time.perf_counter()
+        res = astar_mod.astar(d.traversable, (sr, sc), (gr, gc), connectivity=o.connectivity,
+                              heuristic=o.heuristic)
+        plan_ms = (time.perf_counter() - t0) * 1e3
+        if res is None:
+            raise _NoPath(f"no path: no free route to goal ({gx:.2f}, {gy:.2f}) (path not found)", terminal=False)
+        cx, cy = d.cell_to_world(res.cells[:, 0], res.cells[:, 1])
+        points = np.stack([cx, cy], axis=1).astype(float)
+        # end exactly at the goal when the last stretch inside the goal cell is clear
+        need = o.decomposition.robot_radius_m + o.obstacle_margin_m
+        if target == (gx, gy) and (need <= 0 or d.segment_clear(points[-1, 0], points[-1, 1], gx, gy, need)):
+            points[-1] = (gx, gy)
+        else:
+            target = (float(points[-1, 0]), float(points[-1, 1]))
+        self._target = target
+        seg = np.diff(points, axis=0)
+        length = float(np.hypot(seg[:, 0], seg[:, 1]).sum()) if len(points) > 1 else 0.0
+        return Plan(points=points, cells=res.cells, length_m=length, cost_cells=res.cost, plan_ms=plan_ms,
+                    expanded=res.expanded, heuristic=o.heuristic, start_moved=start_moved)
+
+
+def _min_dist_to_segment(pts: np.ndarray, ax: float, ay: float, bx: float, by: float) -> float:
+    """Smallest distance [m] of points f[N, 2] to segment a-b."""
+    if len(pts) == 0:
+        return math.inf
+    a = np.array([ax, ay])
+    ab = np.array([bx - ax, by - ay])
+    denom = float(ab @ ab)
+    rel = pts - a
+    t = np.zeros(len(pts)) if denom <= 0 else np.clip(rel @ ab / denom, 0.0, 1.0)
+    d = rel - t[:, None] * ab
+    return float(np.sqrt((d * d).sum(axis=1)).min())
+
+
+def _walk_from(points: np.ndarray, x: float, y: float, dist: float) -> tuple[float, float]:
+    """Point ``dist`` further along the polyline than its closest point to (x, y)."""
+    s, cum = project_on_path(points, x, y)
+    return point_at(points, cum, s + dist)

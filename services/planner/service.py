@@ -1,0 +1,290 @@
+"""``lasernav planner``: goals in, velocity commands out (wiring only; the core is navigator.py).
+
+    lasernav planner                                  # omni base, octile A*, SLAM's map and pose
+    lasernav planner --kinematics diff --heuristic euclidean --safety-distance-m 0.25
+    lasernav planner --map-key sim/map --pose-key sim/truth   # plan on the simulator's true map
+
+- subscribes ``{ns}/pose`` (Pose; or ``--pose-key sim/truth``: the simulator's Truth),
+  ``{ns}/map`` (OccupancyGrid, latched: fetched with a get at start), ``{ns}/scan`` (for the
+  obstacle stop), ``{ns}/goal`` (Goal as msgpack or a JSON object ``{"x": 2, "y": 1.5}``),
+  ``{ns}/goal/cancel`` (any payload) and ``{ns}/cmd_vel`` (a Twist whose source is
+  ``teleop`` cancels navigation: "manual override");
+- publishes ``{ns}/cmd_vel`` (Twist, source ``planner``) at ``--rate-hz`` while navigating
+  (and a few zero Twists when navigation ends), latched ``{ns}/path`` (per replan; empty
+  when there is none), latched ``{ns}/nav/status`` (on change and at 1 Hz), latched
+  ``{ns}/planner/cells`` (the CellGrid, per map update);
+- queryable ``{ns}/planner/config``: safety_distance_m, perc_occupancy, heuristic,
+  connectivity, robot_radius_m, speeds, tolerances, ... settable at run time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import threading
+import time
+
+import numpy as np
+
+log = logging.getLogger("lasernav.planner")
+EXIT_USAGE = 2
+STATUS_PERIOD_S = 1.0
+MAP_RETRY_S = 2.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from services.planner.astar import HEURISTICS
+    from services.planner.follower import KINEMATICS
+
+    g = parser.add_argument_group("planner options")
+    g.add_argument("--kinematics", choices=KINEMATICS, default="omni",
+                   help="omni: velocity towards a look-ahead point (the thesis's base); diff: pure pursuit")
+    g.add_argument("--heuristic", choices=HEURISTICS, default="octile",
+                   help="A* heuristic (manhattan is not admissible on 8-connected grids)")
+    g.add_argument("--connectivity", type=int, choices=(4, 8), default=8,
+                   help="A* moves: 4 (thesis) or 8 (diagonals, no corner cutting)")
+    g.add_argument("--safety-distance-m", type=float, default=0.20, help="cell side of the decomposition [m]")
+    g.add_argument("--perc-occupancy", type=float, default=25.0,
+                   help="%% of occupied (or partially occupied) pixels that makes a cell occupied")
+    g.add_argument("--robot-radius-m", type=float, default=0.20,
+                   help="robot disc radius [m]; cells keep it clear of obstacles (0 = point robot)")
+    g.add_argument("--max-speed-mps", type=float, default=0.40, help="translation speed limit [m/s]")
+    g.add_argument("--max-wz-radps", type=float, default=1.0, help="rotation speed limit [rad/s]")
+    g.add_argument("--lookahead-m", type=float, default=1.0, help="follower look-ahead distance [m]")
+    g.add_argument("--goal-tolerance-m", type=float, default=0.10, help="distance that counts as reached [m]")
+    g.add_argument("--stop-distance-m", type=float, default=0.35,
+                   help="obstacle stop: scan points within the robot radius of this much motion ahead [m]")
+    g.add_argument("--blocked-timeout-s", type=float, default=6.0,
+                   help="no progress for this long runs a recovery, then reports blocked [s]")
+    g.add_argument("--rate-hz", type=float, default=15.0, help="control loop / cmd_vel rate (10-20) [Hz]")
+    g.add_argument("--map-key", default="map",
+                   help="key of the occupancy grid to plan on (sim/map = the simulator's true map)")
+    g.add_argument("--pose-key", default="pose",
+                   help="key of the robot pose: pose (SLAM's Pose) or sim/truth (the simulator's Truth)")
+    g.add_argument("--lidar-yaw-rad", type=float, default=0.0, help="lidar front vs robot +x, CCW [rad]")
+
+
+def build_config(args):
+    from services.config import Param, ServiceConfig
+    from services.planner.astar import HEURISTICS
+    from services.planner.follower import KINEMATICS
+
+    p = {
+        "safety_distance_m": Param(args.safety_distance_m, float, min=0.01, max=5.0, help="cell side [m]"),
+        "perc_occupancy": Param(args.perc_occupancy, float, min=0.0, max=100.0,
+                                help="% of blocked pixels that makes a cell occupied"),
+        "heuristic": Param(args.heuristic, str, choices=HEURISTICS, help="A* heuristic"),
+        "connectivity": Param(args.connectivity, int, choices=(4, 8), help="A* moves"),
+        "robot_radius_m": Param(args.robot_radius_m, float, min=0.0, max=5.0, help="robot radius [m]"),
+        "kinematics": Param(args.kinematics, str, choices=KINEMATICS, help="omni or diff controller"),
+        "max_speed_mps": Param(args.max_speed_mps, float, min=0.01, max=10.0, help="speed limit [m/s]"),
+        "max_wz_radps": Param(args.max_wz_radps, float, min=0.01, max=20.0, help="rotation limit [rad/s]"),
+        "lookahead_m": Param(args.lookahead_m, float, min=0.05, max=10.0, help="look-ahead [m]"),
+        "goal_tolerance_m": Param(args.goal_tolerance_m, float, min=0.01, max=5.0, help="goal tolerance [m]"),
+        "slow_down_m": Param(0.6, float, min=0.0, max=10.0, help="slow down within this of the goal [m]"),
+        "stop_distance_m": Param(args.stop_distance_m, float, min=0.0, max=5.0, help="obstacle stop look-ahead [m]"),
+        "blocked_timeout_s": Param(args.blocked_timeout_s, float, min=0.5, max=600.0,
+                                   help="no-progress time before recovery [s]"),
+        "max_recoveries": Param(2, int, min=0, max=20, help="recoveries before blocked"),
+    }
+    return ServiceConfig(p)
+
+
+def options_from_config(values: dict):
+    """NavigatorOptions from config values (ValueError when the combination is invalid)."""
+    from services.planner.decomposition import DecompositionOptions
+    from services.planner.follower import FollowerOptions
+    from services.planner.navigator import NavigatorOptions
+
+    dec = DecompositionOptions(safety_distance_m=values["safety_distance_m"], perc_occupancy=values["perc_occupancy"],
+                               robot_radius_m=values["robot_radius_m"])
+    fol = FollowerOptions(kinematics=values["kinematics"], max_speed_mps=values["max_speed_mps"],
+                          min_speed_mps=min(0.06, values["max_speed_mps"]), max_wz_radps=values["max_wz_radps"],
+                          lookahead_m=values["lookahead_m"], goal_tolerance_m=values["goal_tolerance_m"],
+                          slow_down_m=values["slow_down_m"])
+    return NavigatorOptions(decomposition=dec, follower=fol, heuristic=values["heuristic"],
+                            connectivity=values["connectivity"], stop_distance_m=values["stop_distance_m"],
+                            blocked_timeout_s=values["blocked_timeout_s"], max_recoveries=values["max_recoveries"])
+
+
+class PlannerService:
+    """Owns the Navigator; bus callbacks and the control loop share one lock."""
+
+    def __init__(self, nav, bus, args, stop: threading.Event):
+        from schemas import keys
+
+        self.nav = nav
+        self.bus = bus
+        self.args = args
+        self.stop = stop
+        self.lock = threading.Lock()
+        self.period_s = 1.0 / args.rate_hz
+        self.path_pub = bus.latched(keys.PATH)
+        self.status_pub = bus.latched(keys.NAV_STATUS)
+        self.cells_pub = bus.latched(keys.PLANNER_CELLS)
+        self._last_status = -math.inf
+        self._map_seen = False
+        self.commands = 0
+
+    # -- bus callbacks (zenoh threads) -------------------------------------------------------
+    def on_pose(self, msg) -> None:
+        if not all(math.isfinite(v) for v in (msg.x, msg.y, msg.theta)):
+            self.bus.bad.warning("pose:nonfinite", "ignored a pose with non-finite values")
+            return
+        with self.lock:
+            self.nav.set_pose(msg.x, msg.y, msg.theta, time.monotonic())
+
+    def on_map(self, grid) -> None:
+        if grid.width == 0 or grid.height == 0:
+            self.bus.bad.warning("map:empty", "ignored an empty map")
+            return
+        with self.lock:
+            self.nav.set_map(grid.data, grid.resolution, grid.origin_x, grid.origin_y, time.monotonic())
+            self._map_seen = True
+
+    def on_scan(self, scan) -> None:
+        try:
+            angles, ranges = scan.to_polar(lidar_yaw_rad=self.args.lidar_yaw_rad, range_min_m=0.05)
+        except ValueError as exc:
+            self.bus.bad.warning("scan:bad", f"ignored a scan: {exc}")
+            return
+        with self.lock:
+            self.nav.set_scan(angles, ranges, time.monotonic())
+
+    def on_goal(self, goal) -> None:
+        with self.lock:
+            try:
+                self.nav.set_goal(goal.x, goal.y, time.monotonic())
+            except ValueError as exc:
+                self.bus.bad.warning("goal:bad", f"ignored goal: {exc}")
+                return
+        log.info("goal (%.2f, %.2f) received", goal.x, goal.y)
+
+    def on_cancel(self, _payload: bytes) -> None:
+        with self.lock:
+            canceled = self.nav.cancel(time.monotonic())
+        if canceled:
+            log.info("navigation canceled by request")
+
+    def on_cmd_vel(self, twist) -> None:
+        if twist.source != "teleop":
+            return
+        with self.lock:
+            canceled = self.nav.teleop_override(time.monotonic())
+        if canceled:
+            log.info("manual override: teleop Twist received, navigation canceled")
+
+    def on_config_change(self, values: dict) -> None:
+        from services.config import ConfigError
+
+        try:
+            options = options_from_config(values)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from exc
+        with self.lock:
+            self.nav.set_options(options)
+
+    # -- main loop -----------------------------------------------------------------------------
+    def publish_status(self) -> None:
+        from schemas import NavStatus
+
+        self.status_pub.put(NavStatus(stamp=time.time(), **self.nav.status()))
+        self._last_status = time.monotonic()
+
+    def fetch_map(self) -> None:
+        """Latched map for a late joiner (SLAM or sim published it before we started)."""
+        from schemas import OccupancyGrid
+
+        grid = self.bus.get_latest(self.args.map_key, OccupancyGrid, timeout_s=1.0)
+        if grid is not None:
+            self.on_map(grid)
+
+    def step(self) -> None:
+        from schemas import Path, Twist, keys
+
+        with self.lock:
+            state_before = self.nav.state
+            out = self.nav.update(time.monotonic())
+            status = self.nav.status()
+        stamp = time.time()
+        if out.cmd is not None:
+            vx, vy, wz = out.cmd
+            self.bus.publish(keys.CMD_VEL, Twist(stamp=stamp, vx=vx, vy=vy, wz=wz, source="planner"))
+            self.commands += 1
+        if out.decomposition is not None:
+            self.cells_pub.put(out.decomposition.to_cell_grid(stamp))
+        if out.plan is not None:
+            p = out.plan
+            self.path_pub.put(Path(stamp=stamp, points=p.points, length_m=p.length_m, cells=len(p.cells),
+                                   plan_ms=p.plan_ms, heuristic=p.heuristic))
+        if out.status_changed:
+            if status["state"] != state_before or status["state"] != "navigating":
+                log.info("nav: %s - %s", status["state"], status["message"])
+            if status["state"] in ("no_path", "canceled", "blocked") and state_before == "navigating":
+                self.path_pub.put(Path(stamp=stamp, points=np.zeros((0, 2), np.float32)))  # no path any more
+        if out.status_changed or time.monotonic() - self._last_status >= STATUS_PERIOD_S:
+            self.publish_status()
+
+    def run(self) -> None:
+        next_map_try = time.monotonic()
+        self.publish_status()
+        next_t = time.monotonic()
+        while not self.stop.is_set():
+            if not self._map_seen and time.monotonic() >= next_map_try:
+                self.fetch_map()
+                next_map_try = time.monotonic() + MAP_RETRY_S
+            self.step()
+            next_t += self.period_s
+            delay = next_t - time.monotonic()
+            if delay < -1.0:  # fell far behind (a slow replan): do not try to catch up
+                next_t = time.monotonic()
+                delay = 0.0
+            self.stop.wait(max(0.0, delay))
+
+
+def run(args: argparse.Namespace) -> int:
+    from schemas import Goal, OccupancyGrid, Pose, Scan, Truth, Twist, keys
+    from services.bus import Bus
+    from services.config import ConfigError
+    from services.planner import astar
+    from services.planner.navigator import Navigator
+    from services.runtime import stop_event
+
+    try:
+        if not (math.isfinite(args.rate_hz) and 1.0 <= args.rate_hz <= 100.0):
+            raise ValueError(f"--rate-hz must be within 1..100, got {args.rate_hz}")
+        if args.pose_key not in (keys.POSE, keys.SIM_TRUTH):
+            raise ValueError(f"--pose-key must be {keys.POSE} or {keys.SIM_TRUTH}, got {args.pose_key!r}")
+        config = build_config(args)
+        overrides = getattr(args, "config_overrides", None) or {}
+        if overrides:
+            config.apply(overrides)
+        nav = Navigator(options_from_config(config.get()))
+    except (ValueError, ConfigError) as exc:
+        log.error("%s", exc)
+        return EXIT_USAGE
+
+    t0 = time.perf_counter()
+    astar.warm_up()  # compile / load the A* kernel before announcing ourselves
+    log.info("A* kernel '%s' ready in %.2f s", astar.default_kernel(), time.perf_counter() - t0)
+    stop = stop_event()
+    with Bus.open(args, "planner", stop) as bus:
+        service = PlannerService(nav, bus, args, stop)
+        config.on_change = service.on_config_change
+        pose_cls = Truth if args.pose_key == keys.SIM_TRUTH else Pose
+        bus.subscribe(args.pose_key, pose_cls, service.on_pose)
+        bus.subscribe(args.map_key, OccupancyGrid, service.on_map)
+        bus.subscribe(keys.SCAN, Scan, service.on_scan)
+        bus.subscribe(keys.GOAL, Goal, service.on_goal)
+        bus.subscribe_raw(keys.GOAL_CANCEL, service.on_cancel)
+        bus.subscribe(keys.CMD_VEL, Twist, service.on_cmd_vel)
+        bus.serve_config(config)
+        o = nav.options
+        log.info("planner up: %s base, %s A* (%d-connected), cells %.2f m, robot radius %.2f m, map '%s', pose '%s'",
+                 o.follower.kinematics, o.heuristic, o.connectivity, o.decomposition.safety_distance_m,
+                 o.decomposition.robot_radius_m, args.map_key, args.pose_key)
+        service.run()
+    log.info("planner stopped (%d replans, %d cmd_vel published)", nav.replans, service.commands)
+    return 0
+

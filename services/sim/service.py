@@ -1,0 +1,310 @@
+"""``lasernav sim``: the simulated robot (omni or diff base + A1M8) on a map, over the bus.
+
+    lasernav sim                                   # bundled generic map, its start pose
+    lasernav sim --map maps/maze.yaml --start 1.5,1.5,0 --kinematics diff --speed 5
+
+Bus wiring only (the physics and the scan model are in world.py / scan_model.py):
+- subscribes ``{ns}/cmd_vel`` (Twist, robot frame); the deadman stops the robot 0.5 s of
+  SIM time after the last one;
+- publishes ``{ns}/scan`` (Scan, source "sim", one per revolution at ``--rate-hz`` of sim
+  time, ``scan_time`` = 1 / rate) and ``{ns}/sim/truth`` (Truth at ``--truth-hz`` of sim
+  time; velocities robot frame, achieved, not commanded);
+- latched ``{ns}/sim/map``: the true map as an OccupancyGrid (ground truth for UIs);
+- queryable ``{ns}/sim/config`` (speed, rates, limits, radius, kinematics, noise; settable
+  at run time) and ``{ns}/sim/pose`` (get -> JSON pose; get with ``{"x", "y", "theta"}`` ->
+  teleport, error reply if that pose is not free);
+- liveliness token ``{ns}/alive/sim``.
+
+Time: sim time advances at ``speed`` x wall time. Message stamps are
+``wall epoch at start + sim time`` (so at speed 1 they are ordinary epoch stamps). If the
+process cannot keep up (very high speed), sim time is re-anchored and a warning logged, so
+every revolution is still computed by the same scan model (statistics do not depend on
+speed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import os
+import threading
+import time
+from dataclasses import replace
+
+from services.sim.kinematics import KINEMATICS
+
+log = logging.getLogger("lasernav.sim")
+EXIT_USAGE = 2
+MAX_LAG_WALL_S = 1.0  # behind by more than this -> re-anchor sim time
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("simulator options")
+    g.add_argument("--map", default="generic",
+                   help="map: a bundled name (generic, maze, complex), a map_server .yaml or a bare .png/.pgm")
+    g.add_argument("--start", default=None, metavar="X,Y[,THETA]",
+                   help="start pose in the map frame [m, m, rad]; default: the bundled map's start, "
+                        "or the most open point of a user map")
+    g.add_argument("--kinematics", choices=KINEMATICS, default="omni",
+                   help="omni: vx, vy, wz (the thesis's base); diff: vx, wz")
+    g.add_argument("--speed", type=float, default=1.0, help="sim time / wall time (10 = ten times faster)")
+    g.add_argument("--rate-hz", type=float, default=7.0, help="lidar revolutions per second of sim time [Hz]")
+    g.add_argument("--truth-hz", type=float, default=30.0, help="ground-truth publishing rate, sim time [Hz]")
+    g.add_argument("--seed", type=int, default=0, help="random seed of the scan model")
+    g.add_argument("--robot-radius-m", type=float, default=0.2, help="collision radius of the robot [m]")
+    g.add_argument("--max-vx-mps", "--max-vx", dest="max_vx_mps", type=float, default=0.5, help="|vx| limit [m/s]")
+    g.add_argument("--max-vy-mps", "--max-vy", dest="max_vy_mps", type=float, default=0.5,
+                   help="|vy| limit [m/s] (omni)")
+    g.add_argument("--max-wz-radps", "--max-wz", dest="max_wz_radps", type=float, default=1.5,
+                   help="|wz| limit [rad/s]")
+    g.add_argument("--deadman-s", type=float, default=0.5, help="stop after this long without cmd_vel [s, sim time]")
+    g.add_argument("--physics-hz", type=float, default=50.0, help="integration rate, >= 50 [Hz, sim time]")
+    g.add_argument("--noise-std-m", type=float, default=0.005, help="constant part of the range noise std [m]")
+    g.add_argument("--noise-std-frac", type=float, default=0.005,
+                   help="range-proportional part of the range noise std [fraction of range]")
+    g.add_argument("--lidar-yaw-rad", type=float, default=0.0, help="lidar front vs robot +x, CCW [rad]")
+
+
+def parse_pose(text: str) -> tuple[float, float, float]:
+    """'x,y[,theta]' -> floats; ValueError with a readable message."""
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) not in (2, 3):
+        raise ValueError(f"--start {text!r}: expected X,Y or X,Y,THETA (metres, radians), e.g. 2.0,1.5,0")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise ValueError(f"--start {text!r}: expected numbers, e.g. 2.0,1.5,0") from None
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError(f"--start {text!r}: values must be finite")
+    if len(values) == 2:
+        values.append(0.0)
+    return values[0], values[1], values[2]
+
+
+def default_start(map_image, map_path: str) -> tuple[float, float, float]:
+    """The bundled map's start, else the free pixel farthest from any obstacle."""
+    import cv2
+    import numpy as np
+
+    from services.sim.map_io import BUNDLED_MAPS, bundled_map_info, bundled_map_path
+
+    for name in BUNDLED_MAPS:
+        if os.path.abspath(map_path) == os.path.abspath(bundled_map_path(name)):
+            return tuple(bundled_map_info(name)["start"])  # type: ignore[return-value]
+    free = map_image.free.astype(np.uint8)
+    free[0, :] = free[-1, :] = free[:, 0] = free[:, -1] = 0
+    dist = cv2.distanceTransform(free, cv2.DIST_L2, 5)
+    row, col = np.unravel_index(int(np.argmax(dist)), dist.shape)
+    x, y = map_image.pixel_to_world(row, col)
+    return float(x), float(y), 0.0
+
+
+def build_config(args, sim_options, scan_options):
+    from services.config import Param, ServiceConfig
+
+    params = {
+        "speed": Param(args.speed, float, min=0.01, max=1000.0, help="sim time / wall time"),
+        "rate_hz": Param(scan_options.rate_hz, float, min=0.1, max=100.0, help="scan rate [Hz, sim time]"),
+        "truth_hz": Param(args.truth_hz, float, min=20.0, max=500.0, help="truth rate [Hz, sim time]"),
+        "kinematics": Param(sim_options.kinematics, str, choices=KINEMATICS, help="omni or diff base"),
+        "robot_radius_m": Param(sim_options.robot_radius_m, float, min=0.0, max=5.0, help="collision radius [m]"),
+        "max_vx_mps": Param(sim_options.max_vx_mps, float, min=0.0, max=20.0, help="|vx| limit [m/s]"),
+        "max_vy_mps": Param(sim_options.max_vy_mps, float, min=0.0, max=20.0, help="|vy| limit [m/s]"),
+        "max_wz_radps": Param(sim_options.max_wz_radps, float, min=0.0, max=50.0, help="|wz| limit [rad/s]"),
+        "deadman_s": Param(sim_options.deadman_s, float, min=0.0, max=60.0, help="deadman timeout [s, sim time]"),
+        "noise_std_m": Param(scan_options.noise_std_m, float, min=0.0, max=1.0, help="range noise std, constant [m]"),
+        "noise_std_frac": Param(scan_options.noise_std_frac, float, min=0.0, max=0.5,
+                                help="range noise std, fraction of range"),
+        "dropout_prob": Param(scan_options.dropout_prob, float, min=0.0, max=1.0, help="chance a hit is dropped"),
+    }
+    return ServiceConfig(params)
+
+
+class SimService:
+    """Owns the World; all access under one lock (zenoh callbacks run on other threads)."""
+
+    def __init__(self, world, bus, config, stop: threading.Event):
+        self.world = world
+        self.bus = bus
+        self.config = config
+        self.stop = stop
+        self.lock = threading.Lock()
+        self.speed = float(config["speed"])
+        self.rate_hz = float(config["rate_hz"])
+        self.truth_hz = float(config["truth_hz"])
+        self.epoch0 = time.time()
+        self._anchor_wall = time.monotonic()
+        self._anchor_sim = 0.0
+        self.scan_seq = 0
+        self.commands = 0
+
+    # -- time ------------------------------------------------------------------------------
+    def sim_now(self) -> float:
+        return self._anchor_sim + (time.monotonic() - self._anchor_wall) * self.speed
+
+    def _reanchor(self, sim_time: float) -> None:
+        self._anchor_wall = time.monotonic()
+        self._anchor_sim = sim_time
+
+    def _advance_to(self, sim_t: float) -> None:
+        """Step the world up to sim time ``sim_t`` (lock held)."""
+        dt = sim_t - self.world.time_s
+        if dt > 1e-9:
+            self.world.step(dt)
+
+    # -- bus callbacks ---------------------------------------------------------------------
+    def on_cmd_vel(self, msg) -> None:
+        with self.lock:
+            self._advance_to(self.sim_now())
+            if not self.world.command(msg.vx, msg.vy, msg.wz):
+                self.bus.bad.warning("cmd_vel:nonfinite", "ignored a Twist with non-finite values")
+                return
+            self.commands += 1
+
+    def on_config_change(self, values: dict) -> None:
+        from services.config import ConfigError
+
+        with self.lock:
+            try:
+                sim_opts = replace(self.world.options, kinematics=values["kinematics"],
+                                   robot_radius_m=values["robot_radius_m"], max_vx_mps=values["max_vx_mps"],
+                                   max_vy_mps=values["max_vy_mps"], max_wz_radps=values["max_wz_radps"],
+                                   deadman_s=values["deadman_s"])
+                scan_opts = replace(self.world.scan_model.options, rate_hz=values["rate_hz"],
+                                    noise_std_m=values["noise_std_m"], noise_std_frac=values["noise_std_frac"],
+                                    dropout_prob=values["dropout_prob"])
+            except ValueError as exc:
+                raise ConfigError(str(exc)) from exc
+            self._advance_to(self.sim_now())
+            self._reanchor(self.world.time_s)
+            self.world.set_options(sim_opts)
+            self.world.scan_model.options = scan_opts
+            self.speed = float(values["speed"])
+            self.rate_hz = float(values["rate_hz"])
+            self.truth_hz = float(values["truth_hz"])
+
+    def on_pose_query(self, payload: bytes | None) -> bytes:
+        from services.bus import decode_map
+        from services.sim.world import StartPoseError
+
+        with self.lock:
+            if payload:
+                body = decode_map(payload)
+                try:
+                    x, y = float(body["x"]), float(body["y"])
+                    theta = float(body.get("theta", self.world.pose[2]))
+                except (KeyError, TypeError, ValueError) as exc:
+                    raise ValueError(f"sim/pose: need numbers x, y (and optional theta): {exc}") from exc
+                try:
+                    self.world.set_pose(x, y, theta)
+                except StartPoseError as exc:
+                    raise ValueError(str(exc)) from exc
+                log.info("teleported to (%.2f, %.2f, %.2f)", x, y, theta)
+            x, y, theta = self.world.pose
+            return json.dumps({"x": x, "y": y, "theta": theta, "time_s": self.world.time_s}).encode()
+
+    # -- main loop -------------------------------------------------------------------------
+    def publish_truth(self) -> None:
+        from schemas import Truth, keys
+
+        x, y, theta = self.world.pose
+        vx, vy, wz = self.world.velocity
+        self.bus.publish(keys.SIM_TRUTH, Truth(stamp=self.epoch0 + self.world.time_s, x=x, y=y, theta=theta,
+                                               vx=vx, vy=vy, wz=wz, collisions=self.world.collisions))
+
+    def publish_scan(self) -> None:
+        from schemas import Scan, keys
+
+        angles, ranges, quality = self.world.scan()
+        opts = self.world.scan_model.options
+        scan = Scan.from_polar(angles, ranges, stamp=self.epoch0 + self.world.time_s, seq=self.scan_seq, source="sim",
+                               scan_time=1.0 / self.rate_hz, quality=quality, lidar_yaw_rad=opts.lidar_yaw_rad)
+        self.scan_seq += 1
+        self.bus.publish(keys.SCAN, scan)
+
+    def run(self) -> None:
+        next_scan = next_truth = 0.0
+        with self.lock:
+            self._reanchor(0.0)
+        while not self.stop.is_set():
+            with self.lock:
+                now = self.sim_now()
+                lag_wall = (now - min(next_scan, next_truth)) / self.speed
+                if lag_wall > MAX_LAG_WALL_S:
+                    log.warning("simulation %.1f s (wall) behind at speed %g; skipping ahead", lag_wall, self.speed)
+                    self.bus.bad.warning("lag", "cannot keep up with --speed; sim time re-anchored")
+                    self._reanchor(min(next_scan, next_truth))
+                    now = self.sim_now()
+                # handle due events in time order, stepping the world exactly to each
+                while min(next_scan, next_truth) <= now and not self.stop.is_set():
+                    if next_truth <= next_scan:
+                        self._advance_to(next_truth)
+                        self.publish_truth()
+                        next_truth += 1.0 / self.truth_hz
+                    else:
+                        self._advance_to(next_scan)
+                        self.publish_scan()
+                        next_scan += 1.0 / self.rate_hz
+                self._advance_to(now)
+                wait_wall = (min(next_scan, next_truth) - self.sim_now()) / self.speed
+            self.stop.wait(max(0.0, min(wait_wall, 0.05)))
+
+
+def run(args: argparse.Namespace) -> int:
+    from schemas import Twist, keys
+    from services.bus import Bus
+    from services.config import ConfigError
+    from services.runtime import stop_event
+    from services.sim.map_io import MapError, load_map, resolve_map_argument
+    from services.sim.scan_model import ScanModelOptions
+    from services.sim.world import SimOptions, StartPoseError, World
+
+    try:
+        map_path = resolve_map_argument(args.map)
+        map_image = load_map(map_path)
+    except MapError as exc:
+        log.error("%s", exc)
+        return EXIT_USAGE
+    try:
+        start = parse_pose(args.start) if args.start else default_start(map_image, map_path)
+        sim_options = SimOptions(kinematics=args.kinematics, robot_radius_m=args.robot_radius_m,
+                                 max_vx_mps=args.max_vx_mps, max_vy_mps=args.max_vy_mps,
+                                 max_wz_radps=args.max_wz_radps, deadman_s=args.deadman_s,
+                                 physics_hz=args.physics_hz)
+        scan_options = ScanModelOptions(rate_hz=args.rate_hz, noise_std_m=args.noise_std_m,
+                                        noise_std_frac=args.noise_std_frac, lidar_yaw_rad=args.lidar_yaw_rad)
+        if not (math.isfinite(args.speed) and args.speed > 0):
+            raise ValueError(f"--speed must be > 0, got {args.speed}")
+        if not (math.isfinite(args.truth_hz) and args.truth_hz >= 20.0):
+            raise ValueError(f"--truth-hz must be >= 20, got {args.truth_hz}")
+        world = World(map_image, start, sim_options, scan_options, seed=args.seed)
+        config = build_config(args, sim_options, scan_options)
+        overrides = getattr(args, "config_overrides", None) or {}
+        if overrides:
+            config.apply(overrides)
+    except StartPoseError as exc:
+        log.error("map '%s': %s", map_image.name, exc)
+        return EXIT_USAGE
+    except (ValueError, ConfigError) as exc:
+        log.error("%s", exc)
+        return EXIT_USAGE
+
+    stop = stop_event()
+    with Bus.open(args, "sim", stop) as bus:
+        service = SimService(world, bus, config, stop)
+        if overrides:
+            service.on_config_change(config.get())
+        config.on_change = service.on_config_change
+        bus.subscribe(keys.CMD_VEL, Twist, service.on_cmd_vel)
+        bus.serve_config(config)
+        bus.queryable("sim/pose", service.on_pose_query)
+        bus.latched("sim/map").put(map_image.to_occupancy_grid(stamp=service.epoch0))
+        log.info("sim on map '%s' (%.1f x %.1f m, %s), start (%.2f, %.2f, %.2f), %s base, speed %g, scans %g Hz",
+                 map_image.name, map_image.width_m, map_image.height_m, map_path, *world.pose,
+                 world.options.kinematics, service.speed, service.rate_hz)
+        service.run()
+    log.info("sim stopped after %.1f s sim time, %d scans, %d collisions", world.time_s, service.scan_seq,
+             world.collisions)
+    return 0

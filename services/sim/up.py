@@ -1,0 +1,335 @@
+"""``lasernav up``: the whole stack on loopback, one process per service.
+
+    lasernav up                       # router :7447 + sim + slam + planner, TUI in front
+    lasernav up --map maze --headless # no TUI: a live one-line status instead
+    lasernav up --port 7450 --speed 2
+
+Starts ``lasernav router`` on ``tcp/127.0.0.1:PORT``, then ``lasernav sim`` and every other
+service module present in this installation (``slam``, ``planner``) as client processes
+of that router. SLAM gets the simulator's start pose as ``--initial-pose``, so SLAM's map,
+the true map and goals share one frame. Once every liveliness token is up it runs the TUI
+in the foreground (``lasernav tui --connect tcp/127.0.0.1:PORT``) or, with ``--headless``
+(or without a TUI), prints a live status line: true pose, scan rate, alive services.
+
+Ctrl-C / SIGTERM (or quitting the TUI) stops all children (SIGTERM, then SIGKILL after
+``--stop-timeout-s``); if a child dies unexpectedly, ``up`` says which, shows its last log
+lines, stops the rest and exits 1. Children also get SIGTERM if ``up`` itself is killed
+(Linux parent-death signal). Each child's output goes to ``LOG_DIR/NAME.log``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+
+log = logging.getLogger("lasernav.up")
+EXIT_USAGE = 2
+OPTIONAL_SERVICES = ("slam", "planner")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--map", default="generic",
+                        help="bundled map name (generic, maze, complex) or a map .yaml/.png/.pgm path")
+    parser.add_argument("--port", type=int, default=7447, help="router TCP port on 127.0.0.1")
+    parser.add_argument("--headless", action="store_true", help="no TUI: print a live one-line status")
+    parser.add_argument("--start", default=None, metavar="X,Y[,THETA]", help="sim start pose [m, m, rad]")
+    parser.add_argument("--kinematics", choices=("omni", "diff"), default="omni", help="sim base kinematics")
+    parser.add_argument("--speed", type=float, default=1.0, help="sim time / wall time")
+    parser.add_argument("--namespace", default="robot", help="key prefix of every service")
+    parser.add_argument("--log-dir", default=None, help="directory for the children's logs; unset = a new temp dir")
+    parser.add_argument("--ready-timeout-s", type=float, default=60.0,
+                        help="how long to wait for every service's liveliness token [s]")
+    parser.add_argument("--stop-timeout-s", type=float, default=5.0, help="SIGTERM grace before SIGKILL [s]")
+    parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+                        help="log level of up and its children")
+
+
+def available_services() -> list[str]:
+    """Optional service modules present in this installation, in start order."""
+    present = []
+    for name in OPTIONAL_SERVICES:
+        try:
+            if importlib.util.find_spec(f"services.{name}.service") is not None:
+                present.append(name)
+        except (ImportError, ValueError):
+            pass
+    return present
+
+
+def tui_available() -> bool:
+    try:
+        return importlib.util.find_spec("tui.app") is not None
+    except (ImportError, ValueError):
+        return False
+
+
+def _port_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        try:
+            sock.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def _port_open(port: int) -> bool:
+    with socket.socket() as sock:
+        sock.settimeout(0.2)
+        return sock.connect_ex(("127.0.0.1", port)) == 0
+
+
+def _set_parent_death_signal() -> None:  # runs in the child between fork and exec
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except Exception:
+        pass
+
+
+@dataclass
+class Child:
+    name: str
+    popen: subprocess.Popen
+    log_path: str | None
+
+    def tail(self, lines: int = 8) -> str:
+        if not self.log_path:
+            return ""
+        try:
+            with open(self.log_path, errors="replace") as handle:
+                return "".join(handle.readlines()[-lines:])
+        except OSError:
+            return ""
+
+
+class Stack:
+    """The child processes of one `up`."""
+
+    def __init__(self, log_dir: str, env: dict[str, str]):
+        self.log_dir = log_dir
+        self.env = env
+        self.children: list[Child] = []
+        self.stopping = False
+
+    def start(self, name: str, argv: list[str], foreground: bool = False) -> Child:
+        cmd = [sys.executable, "-m", "services.cli", *argv]
+        preexec = _set_parent_death_signal if sys.platform.startswith("linux") else None
+        if foreground:
+            popen = subprocess.Popen(cmd, env=self.env, preexec_fn=preexec)
+            child = Child(name, popen, None)
+        else:
+            path = os.path.join(self.log_dir, f"{name}.log")
+            with open(path, "wb") as handle:
+                # own session: a terminal Ctrl-C reaches only `up`, which stops children in order
+                popen = subprocess.Popen(cmd, env=self.env, stdout=handle, stderr=subprocess.STDOUT,
+                                         stdin=subprocess.DEVNULL, start_new_session=True, preexec_fn=preexec)
+            child = Child(name, popen, path)
+        self.children.append(child)
+        log.debug("started %s (pid %d): %s", name, popen.pid, " ".join(cmd))
+        return child
+
+    def dead(self) -> Child | None:
+        for child in self.children:
+            if child.popen.poll() is not None:
+                return child
+        return None
+
+    def stop_all(self, timeout_s: float) -> None:
+        self.stopping = True
+        for child in reversed(self.children):
+            if child.popen.poll() is None:
+                try:
+                    child.popen.send_signal(signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + timeout_s
+        for child in reversed(self.children):
+            try:
+                child.popen.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                log.warning("%s did not stop within %.1f s; killing it", child.name, timeout_s)
+                child.popen.kill()
+                child.popen.wait(5)
+
+
+class StatusLine:
+    """Collects truth, scan counts and liveliness for the headless status line."""
+
+    def __init__(self, bus):
+        from schemas import Truth, keys
+
+        self.bus = bus
+        self.lock = threading.Lock()
+        self.truth = None
+        self.scan_times: list[float] = []
+        self.alive: set[str] = set()
+        bus.subscribe(keys.SIM_TRUTH, Truth, self._on_truth)
+        bus.subscribe_raw(keys.SCAN, self._on_scan)
+        bus.watch_alive(self._on_alive)
+
+    def _on_truth(self, msg) -> None:
+        with self.lock:
+            self.truth = msg
+
+    def _on_scan(self, _payload: bytes) -> None:
+        with self.lock:
+            now = time.monotonic()
+            self.scan_times.append(now)
+            self.scan_times = [t for t in self.scan_times if now - t <= 2.0]
+
+    def _on_alive(self, service: str, alive: bool) -> None:
+        with self.lock:
+            (self.alive.add if alive else self.alive.discard)(service)
+
+    def text(self) -> str:
+        with self.lock:
+            now = time.monotonic()
+            recent = [t for t in self.scan_times if now - t <= 2.0]
+            rate = len(recent) / 2.0
+            truth = self.truth
+            alive = sorted(self.alive - {"up"})
+        pose = (f"pose x={truth.x:6.2f} y={truth.y:6.2f} th={truth.theta:+5.2f}  collisions={truth.collisions}"
+                if truth else "pose -")
+        return f"{pose}  scan {rate:4.1f} Hz  alive: {' '.join(alive) or '-'}"
+
+
+def run(args: argparse.Namespace) -> int:
+    from services.runtime import stop_event
+    from services.sim.map_io import MapError, load_map, resolve_map_argument
+    from services.sim.service import default_start, parse_pose
+
+    # Validate everything we can before starting a single process.
+    try:
+        map_path = os.path.abspath(resolve_map_argument(args.map))
+        map_image = load_map(map_path)
+        start = parse_pose(args.start) if args.start else default_start(map_image, map_path)
+    except (MapError, ValueError) as exc:
+        log.error("%s", exc)
+        return EXIT_USAGE
+    if not (0 < args.port < 65536):
+        log.error("--port %d: must be 1..65535", args.port)
+        return EXIT_USAGE
+    if not _port_free(args.port):
+        log.error("port %d on 127.0.0.1 is busy (another `lasernav up` or router?); pick one with --port", args.port)
+        return EXIT_USAGE
+
+    stop = stop_event()
+    log_dir = args.log_dir or tempfile.mkdtemp(prefix="lasernav-up-")
+    os.makedirs(log_dir, exist_ok=True)
+    env = dict(os.environ)
+    repo = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    env["PYTHONPATH"] = repo + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env["PYTHONUNBUFFERED"] = "1"
+    endpoint = f"tcp/127.0.0.1:{args.port}"
+    common = ["--mode", "client", "--connect", endpoint, "--namespace", args.namespace, "--no-multicast-scouting",
+              "--log-level", args.log_level]
+    pose_text = ",".join(f"{v:.4f}" for v in start)
+    services = ["sim", *available_services()]
+    stack = Stack(log_dir, env)
+    log.info("starting router on %s and %s (logs in %s)", endpoint, ", ".join(services), log_dir)
+    rc = 0
+    bus = None
+    try:
+        router = stack.start("router", ["router", "--listen", endpoint, "--namespace", args.namespace,
+                                        "--no-multicast-scouting", "--log-level", args.log_level])
+        deadline = time.monotonic() + 15.0
+        while not _port_open(args.port):
+            if router.popen.poll() is not None or time.monotonic() > deadline or stop.is_set():
+                if not stop.is_set():
+                    log.error("router did not start:\n%s", router.tail())
+                    rc = 1
+                return rc
+            time.sleep(0.05)
+        stack.start("sim", ["sim", "--map", map_path, "--start", pose_text, "--kinematics", args.kinematics,
+                            "--speed", repr(float(args.speed)), *common])
+        for name in services[1:]:
+            extra = ["--initial-pose", pose_text] if name == "slam" else []
+            stack.start(name, [name, *extra, *common])
+
+        from services.bus import Bus
+
+        bus_args = argparse.Namespace(mode="client", connect=[endpoint], listen=None, namespace=args.namespace,
+                                      zenoh_config=None, no_multicast_scouting=True, connect_wait_s=10.0)
+        bus = Bus.open(bus_args, "up", stop)
+        status = StatusLine(bus)
+        expected = {"router", *services}
+        deadline = time.monotonic() + args.ready_timeout_s
+        while not stop.is_set():
+            dead = stack.dead()
+            if dead is not None:
+                return _report_death(dead)
+            with status.lock:
+                missing = expected - status.alive
+            if not missing:
+                break
+            if time.monotonic() > deadline:
+                log.error("services not alive after %.0f s: %s (see logs in %s)", args.ready_timeout_s,
+                          ", ".join(sorted(missing)), log_dir)
+                return 1
+            stop.wait(0.1)
+        if stop.is_set():
+            return 0
+        log.info("all up: %s", ", ".join(sorted(expected)))
+
+        interactive = sys.stdin.isatty() and sys.stdout.isatty()
+        if not args.headless and tui_available() and not interactive:
+            log.info("not on a terminal; running headless (no TUI)")
+        if not args.headless and tui_available() and interactive:
+            tui = stack.start("tui", ["tui", "--mode", "client", "--connect", endpoint, "--namespace",
+                                      args.namespace, "--no-multicast-scouting"], foreground=True)
+            while not stop.is_set():
+                if tui.popen.poll() is not None:
+                    return 0 if tui.popen.returncode in (0, 130, -signal.SIGINT) else tui.popen.returncode
+                dead = stack.dead()
+                if dead is not None:
+                    return _report_death(dead)
+                stop.wait(0.2)
+            return 0
+
+        if not args.headless and not tui_available():
+            log.info("no TUI in this installation; running headless")
+        tty = sys.stdout.isatty()
+        last_line = 0.0
+        while not stop.is_set():
+            dead = stack.dead()
+            if dead is not None:
+                if tty:
+                    sys.stdout.write("\n")
+                return _report_death(dead)
+            now = time.monotonic()
+            if tty:
+                sys.stdout.write("\r\x1b[2K" + status.text())
+                sys.stdout.flush()
+            elif now - last_line >= 5.0:
+                sys.stdout.write(status.text() + "\n")
+                sys.stdout.flush()
+                last_line = now
+            stop.wait(0.5)
+        if tty:
+            sys.stdout.write("\n")
+        return 0
+    finally:
+        if bus is not None:
+            try:
+                bus.close()
+            except Exception:  # the router may be gone already
+                pass
+        stack.stop_all(args.stop_timeout_s)
+        log.info("stopped %s", ", ".join(c.name for c in stack.children) or "nothing")
+
+
+def _report_death(child: Child) -> int:
+    log.error("%s exited unexpectedly with code %s; stopping the stack. Last lines of its log:\n%s",
+              child.name, child.popen.returncode, child.tail())
+    return 1

@@ -1,0 +1,256 @@
+"""The SLAM occupancy grid: a growable 2-D array of log-odds (or thesis-weighted) cell values.
+
+Cell ``(row, col)`` covers ``x in [origin_x + col*res, origin_x + (col+1)*res)`` and
+``y in [origin_y + row*res, ...)`` (map frame, row 0 = lowest y, as schemas.OccupancyGrid).
+
+Update semantics per scan (each touched cell is updated at most once per scan):
+- a cell holding a return (ray end) gets a *hit*;
+- a cell crossed by a ray (or by a no-return beam up to ``no_return_free_m``) and holding
+  no return of this scan gets a *miss*;
+- nothing else changes. ``logodds``: value += logit(hit_prob | miss_prob), clamped.
+  ``weighted`` (thesis): value = w * value + (1 - w) * m, m = 1 for a hit, 0 for a miss,
+  values are probabilities starting at 0.5.
+Rays are rasterised in one ``cv2.polylines`` call onto a local mask (no Python loop).
+The allocation grows (re-allocated, by at least ``grow_step_m`` per side) when asked to
+contain a region outside it, so memory follows the mapped area.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from schemas import OccupancyGrid
+
+_SHIFT = 4            # fractional bits for cv2 drawing (sub-cell ray endpoints)
+_SCALE = 1 << _SHIFT
+HIT_COUNT_CAP = 30    # running-mean memory of a cell's return position [returns]
+
+
+def _logit(p: float) -> float:
+    return math.log(p / (1.0 - p))
+
+
+class GridMap:
+    """Occupancy values + an "observed" mask, in one growable allocation."""
+
+    def __init__(self, resolution_m: float, center_x_m: float, center_y_m: float, size_m: float, *,
+                 mode: str = "logodds", w: float = 0.7, hit_prob: float = 0.7, miss_prob: float = 0.4,
+                 clamp: float = 4.0, grow: bool = True, grow_step_m: float = 10.0) -> None:
+        self.resolution = float(resolution_m)
+        self.mode = mode
+        self.grow = grow
+        self.grow_step_cells = max(1, int(math.ceil(grow_step_m / resolution_m)))
+        n = max(8, int(math.ceil(size_m / resolution_m)))
+        self.origin_x = center_x_m - (n // 2) * self.resolution
+        self.origin_y = center_y_m - (n // 2) * self.resolution
+        self._unknown_value = 0.0 if mode == "logodds" else 0.5
+        self.value = np.full((n, n), self._unknown_value, np.float32)
+        self.known = np.zeros((n, n), np.uint8)
+        # Sub-cell position of the returns seen in each cell (running mean, [0, 1) cells)
+        # and their count (capped so the mean follows a moved wall): lets the likelihood
+        # field put walls where they are, not at cell centres.
+        self.hit_x = np.full((n, n), 0.5, np.float32)
+        self.hit_y = np.full((n, n), 0.5, np.float32)
+        self.hit_n = np.zeros((n, n), np.uint8)
+        self.generation = 0        # bumped on every re-allocation (cell indices change)
+        self._bbox: list[int] | None = None   # [r0, r1, c0, c1) of observed cells
+        if mode == "logodds":
+            lh, lm = _logit(hit_prob), _logit(miss_prob)
+            self._mul = None
+            self._add = np.array([0.0, lm, lh, lh], np.float32)
+        else:
+            self._mul = np.array([1.0, w, w, w], np.float32)
+            self._add = np.array([0.0, 0.0, 1.0 - w, 1.0 - w], np.float32)
+        self._clamp = float(clamp)
+        self.updates = 0
+
+    # --- geometry ------------------------------------------------------------------------
+    @property
+    def height(self) -> int:
+        return self.value.shape[0]
+
+    @property
+    def width(self) -> int:
+        return self.value.shape[1]
+
+    @property
+    def nbytes(self) -> int:
+        return self.value.nbytes + self.known.nbytes + self.hit_x.nbytes + self.hit_y.nbytes + self.hit_n.nbytes
+
+    def world_to_cell(self, x: np.ndarray | float, y: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+        """Map-frame metres -> fractional (row, col); floor gives the cell index."""
+        return (np.asarray(y) - self.origin_y) / self.resolution, (np.asarray(x) - self.origin_x) / self.resolution
+
+    def ensure_contains(self, x0: float, y0: float, x1: float, y1: float) -> bool:
+        """Grow the allocation so the map-frame box [x0, x1] x [y0, y1] lies inside it.
+
+        Returns True when it re-allocated. A fixed-size grid (grow=False) never changes.
+        """
+        if not self.grow:
+            return False
+        res = self.resolution
+        c0 = math.floor((x0 - self.origin_x) / res)
+        c1 = math.floor((x1 - self.origin_x) / res) + 1
+        r0 = math.floor((y0 - self.origin_y) / res)
+        r1 = math.floor((y1 - self.origin_y) / res) + 1
+        h, w = self.value.shape
+        add_l = max(0, -c0)
+        add_r = max(0, c1 - w)
+        add_b = max(0, -r0)
+        add_t = max(0, r1 - h)
+        if not (add_l or add_r or add_b or add_t):
+            return False
+        step = self.grow_step_cells
+        add_l, add_r, add_b, add_t = (max(a, step) if a else 0 for a in (add_l, add_r, add_b, add_t))
+        nh, nw = h + add_b + add_t, w + add_l + add_r
+        def grown(a: np.ndarray, fill: float) -> np.ndarray:
+            out = np.full((nh, nw), fill, a.dtype)
+            out[add_b:add_b + h, add_l:add_l + w] = a
+            return out
+
+        self.value = grown(self.value, self._unknown_value)
+        self.known = grown(self.known, 0)
+        self.hit_x = grown(self.hit_x, 0.5)
+        self.hit_y = grown(self.hit_y, 0.5)
+        self.hit_n = grown(self.hit_n, 0)
+        self.generation += 1
+        self.origin_x -= add_l * res
+        self.origin_y -= add_b * res
+        if self._bbox is not None:
+            self._bbox = [self._bbox[0] + add_b, self._bbox[1] + add_b, self._bbox[2] + add_l, self._bbox[3] + add_l]
+        return True
+
+    # --- update --------------------------------------------------------------------------
+    def integrate(self, robot_x: float, robot_y: float, hits_xy: np.ndarray,
+                  free_ends_xy: np.ndarray | None = None, free_stop_m: float = 0.0) -> None:
+        """Integrate one scan: rays from the robot to ``hits_xy`` (N, 2) [m, map frame] and
+        to ``free_ends_xy`` (K, 2) (no-return beams, miss only). Rays to hits mark free space
+        only up to ``free_stop_m`` before the hit (keeps the near face of a wall)."""
+        hits_xy = np.asarray(hits_xy, np.float64).reshape(-1, 2)
+        ray_ends = hits_xy
+        if free_stop_m > 0 and len(hits_xy):
+            v = hits_xy - (robot_x, robot_y)
+            r = np.sqrt((v * v).sum(axis=1))
+            f = np.maximum(r - free_stop_m, 0.0) / np.maximum(r, 1e-9)
+            ray_ends = (robot_x, robot_y) + v * f[:, None]
+        ends = ray_ends if free_ends_xy is None or len(free_ends_xy) == 0 else \
+            np.vstack([ray_ends, np.asarray(free_ends_xy, np.float64).reshape(-1, 2)])
+        if len(ends) == 0:
+            return
+        res = self.resolution
+        h, w = self.value.shape
+        fc = (ends[:, 0] - self.origin_x) / res
+        fr = (ends[:, 1] - self.origin_y) / res
+        rc = (robot_x - self.origin_x) / res
+        rr = (robot_y - self.origin_y) / res
+        allc = fc if len(hits_xy) == 0 else np.concatenate([fc, (hits_xy[:, 0] - self.origin_x) / res])
+        allr = fr if len(hits_xy) == 0 else np.concatenate([fr, (hits_xy[:, 1] - self.origin_y) / res])
+        c0 = max(0, int(math.floor(min(allc.min(), rc))) - 1)
+        c1 = min(w, int(math.floor(max(allc.max(), rc))) + 2)
+        r0 = max(0, int(math.floor(min(allr.min(), rr))) - 1)
+        r1 = min(h, int(math.floor(max(allr.max(), rr))) + 2)
+        if c1 <= c0 or r1 <= r0:
+            return
+        ph, pw = r1 - r0, c1 - c0
+        code = np.zeros((ph, pw), np.uint8)
+        # Segments in drawing coordinates: pixel centres at integers, fixed point with _SHIFT bits.
+        seg = np.empty((len(ends), 2, 2), np.int32)
+        seg[:, 0, 0] = int(round((rc - 0.5 - c0) * _SCALE))
+        seg[:, 0, 1] = int(round((rr - 0.5 - r0) * _SCALE))
+        seg[:, 1, 0] = np.round((fc - 0.5 - c0) * _SCALE)
+        seg[:, 1, 1] = np.round((fr - 0.5 - r0) * _SCALE)
+        cv2.polylines(code, seg, False, 1, thickness=1, lineType=cv2.LINE_8, shift=_SHIFT)
+        if len(hits_xy):
+            hfc = (hits_xy[:, 0] - self.origin_x) / res
+            hfr = (hits_xy[:, 1] - self.origin_y) / res
+            hc = np.floor(hfc).astype(np.int64) - c0
+            hr = np.floor(hfr).astype(np.int64) - r0
+            ok = (hc >= 0) & (hc < pw) & (hr >= 0) & (hr < ph)
+            hr, hc = hr[ok], hc[ok]
+            code[hr, hc] = 2
+            self._accumulate_hits(r0 + hr, c0 + hc, hfc[ok] - (c0 + hc), hfr[ok] - (r0 + hr))
+        # update only the touched cells (flat indices into the allocation)
+        idx = np.flatnonzero(code)
+        kind = code.ravel()[idx]
+        pr, pc = np.divmod(idx, pw)
+        flat = (pr + r0) * w + (pc + c0)
+        vals = self.value.ravel()
+        v = vals[flat]
+        if self._mul is None:
+            vals[flat] = np.clip(v + self._add[kind], -self._clamp, self._clamp)
+        else:
+            vals[flat] = v * self._mul[kind] + self._add[kind]
+        self.known.ravel()[flat] = 1
+        if self._bbox is None:
+            self._bbox = [r0, r1, c0, c1]
+        else:
+            b = self._bbox
+            self._bbox = [min(b[0], r0), max(b[1], r1), min(b[2], c0), max(b[3], c1)]
+        self.updates += 1
+
+    def _accumulate_hits(self, rows: np.ndarray, cols: np.ndarray, off_x: np.ndarray, off_y: np.ndarray) -> None:
+        """Fold this scan's returns into the per-cell running mean of their sub-cell position."""
+        if len(rows) == 0:
+            return
+        key = rows * self.width + cols
+        uk, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+        sx = np.bincount(inv, weights=off_x)
+        sy = np.bincount(inv, weights=off_y)
+        ur, uc = np.divmod(uk, self.width)
+        n_old = self.hit_n[ur, uc].astype(np.float64)
+        tot = n_old + cnt
+        self.hit_x[ur, uc] = (self.hit_x[ur, uc] * n_old + sx) / tot
+        self.hit_y[ur, uc] = (self.hit_y[ur, uc] * n_old + sy) / tot
+        self.hit_n[ur, uc] = np.minimum(tot, HIT_COUNT_CAP).astype(np.uint8)
+
+    # --- read ----------------------------------------------------------------------------
+    def occupied(self, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
+        """uint8 mask (1 = occupied) of rows r0:r1, cols c0:c1; outside the allocation = 0."""
+        out = np.zeros((r1 - r0, c1 - c0), np.uint8)
+        h, w = self.value.shape
+        a0, a1, b0, b1 = max(r0, 0), min(r1, h), max(c0, 0), min(c1, w)
+        if a1 > a0 and b1 > b0:
+            thr = 0.0 if self.mode == "logodds" else 0.5
+            out[a0 - r0:a1 - r0, b0 - c0:b1 - c0] = self.value[a0:a1, b0:b1] > thr
+        return out
+
+    def hit_offsets(self, r0: int, r1: int, c0: int, c1: int) -> tuple[np.ndarray, np.ndarray]:
+        """Mean sub-cell (x, y) offsets [cells, 0..1] of returns in a sub-array (0.5 outside)."""
+        ox = np.full((r1 - r0, c1 - c0), 0.5, np.float32)
+        oy = np.full((r1 - r0, c1 - c0), 0.5, np.float32)
+        h, w = self.value.shape
+        a0, a1, b0, b1 = max(r0, 0), min(r1, h), max(c0, 0), min(c1, w)
+        if a1 > a0 and b1 > b0:
+            ox[a0 - r0:a1 - r0, b0 - c0:b1 - c0] = self.hit_x[a0:a1, b0:b1]
+            oy[a0 - r0:a1 - r0, b0 - c0:b1 - c0] = self.hit_y[a0:a1, b0:b1]
+        return ox, oy
+
+    def probability(self, r0: int = 0, r1: int | None = None, c0: int = 0, c1: int | None = None) -> np.ndarray:
+        """Occupancy probability 0..1 (float32) of a sub-array (unknown cells read 0.5)."""
+        v = self.value[r0:r1, c0:c1]
+        if self.mode == "logodds":
+            return (1.0 / (1.0 + np.exp(-v))).astype(np.float32)
+        return v.copy()
+
+    def known_bbox(self) -> tuple[int, int, int, int] | None:
+        """[r0, r1, c0, c1) of every cell ever observed, or None before the first scan."""
+        return None if self._bbox is None else tuple(self._bbox)  # type: ignore[return-value]
+
+    def to_message(self, stamp: float, seq: int = 0, margin_cells: int = 5) -> OccupancyGrid:
+        """schemas.OccupancyGrid of the known bounding box plus a margin (-1 unknown, 0..100)."""
+        h, w = self.value.shape
+        b = self._bbox
+        if b is None:
+            r0 = r1 = c0 = c1 = 0
+        else:
+            r0, r1 = max(0, b[0] - margin_cells), min(h, b[1] + margin_cells)
+            c0, c1 = max(0, b[2] - margin_cells), min(w, b[3] + margin_cells)
+        p = self.probability(r0, r1, c0, c1)
+        data = np.rint(p * 100.0).astype(np.int8)
+        data[self.known[r0:r1, c0:c1] == 0] = -1
+        return OccupancyGrid(stamp=float(stamp), seq=int(seq), resolution=self.resolution, width=c1 - c0,
+                             height=r1 - r0, origin_x=self.origin_x + c0 * self.resolution,
+                             origin_y=self.origin_y + r0 * self.resolution, data=np.ascontiguousarray(data))

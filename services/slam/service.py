@@ -1,0 +1,303 @@
+"""``lasernav slam``: lidar-only SLAM over the bus (wiring only; the core is services/slam/slam.py).
+
+    lasernav slam                                    # fast matcher, start at (0, 0, 0)
+    lasernav slam --initial-pose 2,2,0 --matcher bruteforce --x-var-cells 2 --range-x-cells 20
+
+- subscribes ``{ns}/scan`` (Scan); scans are processed in a worker thread, newest wins:
+  a scan that arrives while the previous one is still waiting is dropped and counted;
+- optionally ``{ns}/cmd_vel`` (``--motion-prior cmd_vel``): the last Twist integrated over
+  the scan interval is the match's prior (else constant velocity);
+- publishes ``{ns}/pose`` (Pose) for every processed scan (score 0..1, update_ms);
+- latched ``{ns}/map`` (OccupancyGrid of the known bounding box, zlib when large) at most
+  ``--map-rate-hz`` (<= 2 Hz);
+- queryables ``{ns}/slam/save`` (payload ``{"path": "maps/mine"}`` -> writes mine.pgm +
+  mine.yaml, replies their paths as JSON), ``{ns}/slam/reset`` (optional payload
+  ``{"x", "y", "theta"}``: the new initial pose) and ``{ns}/slam/config`` (every
+  SlamOptions field; map-shape fields - resolution, size, update model - apply at reset);
+- a scan with too few valid returns is skipped with one (rate-limited) log line; pose and map
+  stay as they were.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import threading
+import time
+from dataclasses import fields, replace
+
+from services.slam.options import GRID_UPDATES, MATCHERS, REFINES, SlamOptions, SlamOptionsError
+
+log = logging.getLogger("lasernav.slam")
+EXIT_USAGE = 2
+MAX_MAP_RATE_HZ = 2.0
+_CHOICES = {"matcher": MATCHERS, "refine": REFINES, "grid_update": GRID_UPDATES}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    d = SlamOptions()
+    g = parser.add_argument_group("slam options")
+    g.add_argument("--initial-pose", default="0,0,0", metavar="X,Y[,THETA]",
+                   help="pose of the first scan in the map frame [m, m, rad] (default 0,0,0)")
+    g.add_argument("--resolution-m", type=float, default=d.resolution_m, help=f"cell size [m] (default {d.resolution_m})")
+    g.add_argument("--matcher", choices=MATCHERS, default=d.matcher,
+                   help="fast: multi-resolution correlative search + Levenberg-Marquardt; "
+                        "bruteforce: the thesis's exhaustive window (default fast)")
+    g.add_argument("--refine", choices=REFINES, default=d.refine,
+                   help="Levenberg-Marquardt refinement: auto (fast only), lm, none")
+    for name, unit in (("x_var_cells", "cells"), ("y_var_cells", "cells"), ("angle_var_deg", "deg"),
+                       ("range_x_cells", "cells"), ("range_y_cells", "cells"), ("range_angle_deg", "deg")):
+        default = getattr(d, name)
+        g.add_argument("--" + name.replace("_", "-"), type=type(default), default=default,
+                       help=f"bruteforce (thesis table 4.1) {name.split('_')[0]} "
+                            f"{'step' if '_var' in name else 'window width'} [{unit}] (default {default})")
+    g.add_argument("--search-linear-m", type=float, default=d.search_linear_m,
+                   help=f"fast: +- translation search window [m] (default {d.search_linear_m})")
+    g.add_argument("--search-angular-deg", type=float, default=math.degrees(d.search_angular_rad),
+                   help=f"fast: +- rotation search window [deg] (default {math.degrees(d.search_angular_rad):g})")
+    g.add_argument("--grid-update", choices=GRID_UPDATES, default=d.grid_update,
+                   help="occupancy update: logodds, or the thesis's weighted update with --w (default logodds)")
+    g.add_argument("--w", type=float, default=d.w,
+                   help=f"weighted update: weight of a cell's previous value, 0..1 (default {d.w})")
+    g.add_argument("--ignore-human", action="store_true",
+                   help="ignore an angular sector of the scan (the person carrying the lidar)")
+    g.add_argument("--ignore-human-center-deg", type=float, default=math.degrees(d.ignore_human_center_rad),
+                   help="centre of the ignored sector, robot frame CCW [deg] (default 180 = behind)")
+    g.add_argument("--ignore-human-width-deg", type=float, default=math.degrees(d.ignore_human_width_rad),
+                   help="full width of the ignored sector [deg] (default 60)")
+    g.add_argument("--no-return-free-m", type=float, default=d.no_return_free_m,
+                   help="mark free space this far along no-return beams [m] (default 0 = off)")
+    g.add_argument("--range-min-m", type=float, default=d.range_min_m, help=f"closer returns are invalid [m] (default {d.range_min_m})")
+    g.add_argument("--range-max-m", type=float, default=d.range_max_m,
+                   help=f"farther returns count as no return [m] (default {d.range_max_m})")
+    g.add_argument("--map-size-m", type=float, default=d.initial_size_m,
+                   help=f"side of the initial map allocation [m] (default {d.initial_size_m:g}); grows as needed")
+    g.add_argument("--fixed-size", action="store_true", help="never grow the map beyond --map-size-m")
+    g.add_argument("--map-rate-hz", type=float, default=MAX_MAP_RATE_HZ,
+                   help="map publishing rate, at most 2 [Hz] (default 2)")
+    g.add_argument("--motion-prior", choices=("none", "cmd_vel"), default="none",
+                   help="prior for the match: none (constant velocity) or the integrated cmd_vel")
+    g.add_argument("--lidar-yaw-rad", type=float, default=0.0, help="lidar front vs robot +x, CCW [rad]")
+
+
+def parse_pose(text: str) -> tuple[float, float, float]:
+    """'x,y[,theta]' -> floats; ValueError with a readable message."""
+    parts = [p.strip() for p in str(text).split(",")]
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) not in (2, 3) or not all(math.isfinite(v) for v in values):
+        raise ValueError(f"--initial-pose {text!r}: expected X,Y or X,Y,THETA (finite metres, radians), e.g. 2,1.5,0")
+    if len(values) == 2:
+        values.append(0.0)
+    return values[0], values[1], values[2]
+
+
+def options_from_args(args: argparse.Namespace) -> SlamOptions:
+    """SlamOptions from the flags (raises SlamOptionsError / ValueError)."""
+    x, y, theta = parse_pose(args.initial_pose)
+    if not (0 < args.map_rate_hz <= MAX_MAP_RATE_HZ):
+        raise ValueError(f"--map-rate-hz must be in (0, {MAX_MAP_RATE_HZ:g}], got {args.map_rate_hz}")
+    return SlamOptions(
+        resolution_m=args.resolution_m, initial_size_m=args.map_size_m, grow=not args.fixed_size,
+        grid_update=args.grid_update, w=args.w, no_return_free_m=args.no_return_free_m,
+        range_min_m=args.range_min_m, range_max_m=args.range_max_m, ignore_human=args.ignore_human,
+        ignore_human_center_rad=math.radians(args.ignore_human_center_deg),
+        ignore_human_width_rad=math.radians(args.ignore_human_width_deg), matcher=args.matcher,
+        refine=args.refine, x_var_cells=args.x_var_cells, y_var_cells=args.y_var_cells,
+        angle_var_deg=args.angle_var_deg, range_x_cells=args.range_x_cells, range_y_cells=args.range_y_cells,
+        range_angle_deg=args.range_angle_deg, search_linear_m=args.search_linear_m,
+        search_angular_rad=math.radians(args.search_angular_deg), initial_x_m=x, initial_y_m=y,
+        initial_theta_rad=theta)
+
+
+def build_config(options: SlamOptions):
+    """A ServiceConfig with one parameter per SlamOptions field (same names and units)."""
+    from services.config import Param, ServiceConfig
+
+    params = {}
+    for f in fields(SlamOptions):
+        value = getattr(options, f.name)
+        kind = bool if isinstance(value, bool) else int if isinstance(value, int) else float \
+            if isinstance(value, float) else str
+        params[f.name] = Param(value, kind, choices=_CHOICES.get(f.name), help=f"SlamOptions.{f.name}")
+    return ServiceConfig(params)
+
+
+class SlamService:
+    """Scan slot + worker thread around one Slam; every Slam access holds ``lock``."""
+
+    def __init__(self, slam, bus, stop: threading.Event, *, map_rate_hz: float, lidar_yaw_rad: float,
+                 motion_prior: str) -> None:
+        self.slam = slam
+        self.bus = bus
+        self.stop = stop
+        self.lock = threading.Lock()
+        self.map_period_s = 1.0 / map_rate_hz
+        self.lidar_yaw_rad = lidar_yaw_rad
+        self.use_cmd_vel = motion_prior == "cmd_vel"
+        self._slot = None
+        self._slot_cv = threading.Condition()
+        self.received = 0
+        self.dropped = 0
+        self.processed = 0
+        self.skipped = 0
+        self._twist = None          # (Twist, monotonic time received)
+        self._last_stamp = None
+        self._last_map_t = -1e9
+        self._map_dirty = False
+        self.map_latch = bus.latched("map")
+
+    # -- callbacks (zenoh threads) ------------------------------------------------------------
+    def on_scan(self, scan) -> None:
+        with self._slot_cv:
+            self.received += 1
+            if self._slot is not None:
+                self.dropped += 1
+            self._slot = scan
+            self._slot_cv.notify()
+
+    def on_cmd_vel(self, twist) -> None:
+        self._twist = (twist, time.monotonic())
+
+    def on_config_change(self, values: dict) -> None:
+        from services.config import ConfigError
+
+        try:
+            options = SlamOptions(**values)
+        except (SlamOptionsError, TypeError) as exc:
+            raise ConfigError(str(exc)) from exc
+        with self.lock:
+            self.slam.options = options
+
+    def on_save(self, payload: bytes | None) -> bytes:
+        from services.bus import decode_map
+        from services.sim.map_io import MapError, save_map
+
+        body = decode_map(payload) if payload else {}
+        path = body.get("path") if isinstance(body, dict) else None
+        if not isinstance(path, str) or not path.strip():
+            raise ValueError('slam/save: payload must be a map with a "path" string, e.g. {"path": "maps/mine"}')
+        with self.lock:
+            grid = self.slam.occupancy_grid(time.time())
+        try:
+            pgm, yaml_path = save_map(path, grid)
+        except (MapError, OSError) as exc:
+            raise ValueError(f"slam/save: could not write '{path}': {exc}") from exc
+        log.info("map saved: %s, %s (%d x %d cells)", pgm, yaml_path, grid.width, grid.height)
+        return json.dumps({"pgm": pgm, "yaml": yaml_path, "width": grid.width, "height": grid.height}).encode()
+
+    def on_reset(self, payload: bytes | None) -> bytes:
+        from services.bus import decode_map
+
+        body = decode_map(payload) if payload else {}
+        with self.lock:
+            options = self.slam.options
+            if isinstance(body, dict) and body:
+                try:
+                    options = replace(options, initial_x_m=float(body.get("x", options.initial_x_m)),
+                                      initial_y_m=float(body.get("y", options.initial_y_m)),
+                                      initial_theta_rad=float(body.get("theta", options.initial_theta_rad)))
+                except (TypeError, ValueError) as exc:
+                    raise ValueError(f"slam/reset: x, y, theta must be numbers ({exc})") from exc
+            self.slam.options = options
+            self.slam.reset()
+            self._last_stamp = None
+            self._map_dirty = True
+        log.info("reset to (%.2f, %.2f, %.2f)", options.initial_x_m, options.initial_y_m, options.initial_theta_rad)
+        return json.dumps({"ok": True, "x": options.initial_x_m, "y": options.initial_y_m,
+                           "theta": options.initial_theta_rad}).encode()
+
+    # -- worker -------------------------------------------------------------------------------
+    def _prior(self, stamp: float):
+        if not self.use_cmd_vel or self._twist is None or self._last_stamp is None:
+            return None
+        twist, received = self._twist
+        if time.monotonic() - received > 0.5:        # deadman: the base has stopped
+            return (0.0, 0.0, 0.0)
+        dt = stamp - self._last_stamp
+        if not (0 < dt < 2.0):
+            return None
+        return (twist.vx * dt, twist.vy * dt, twist.wz * dt)
+
+    def process(self, scan) -> None:
+        from schemas import device_deg_to_robot_rad, keys
+        from services.slam.slam import SlamInputError
+
+        angles = device_deg_to_robot_rad(scan.device_angles_deg(), self.lidar_yaw_rad)
+        ranges = scan.ranges_m()
+        with self.lock:
+            try:
+                pose = self.slam.update(angles, ranges, scan.stamp, self._prior(scan.stamp))
+            except SlamInputError as exc:
+                self.skipped += 1
+                self.bus.bad.warning("scan:unusable", f"scan seq {scan.seq} skipped: {exc}")
+                return
+            self._last_stamp = scan.stamp
+            self.processed += 1
+            self._map_dirty = True
+        self.bus.publish(keys.POSE, pose)
+
+    def publish_map_if_due(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if not self._map_dirty or (not force and now - self._last_map_t < self.map_period_s):
+            return
+        with self.lock:
+            grid = self.slam.occupancy_grid(time.time())
+            self._map_dirty = False
+        self._last_map_t = now
+        self.map_latch.put(grid)
+
+    def run(self) -> None:
+        while not self.stop.is_set():
+            with self._slot_cv:
+                if self._slot is None:
+                    self._slot_cv.wait(timeout=0.1)
+                scan, self._slot = self._slot, None
+            if scan is not None:
+                try:
+                    self.process(scan)
+                except Exception as exc:   # a bug must not kill the service: one line, keep going
+                    self.bus.bad.warning("scan:error", f"scan seq {getattr(scan, 'seq', '?')} failed: "
+                                                        f"{type(exc).__name__}: {exc}")
+            self.publish_map_if_due()
+
+
+def run(args: argparse.Namespace) -> int:
+    from schemas import Scan, Twist, keys
+    from services.bus import Bus
+    from services.config import ConfigError
+    from services.runtime import stop_event
+    from services.slam.slam import Slam
+
+    try:
+        options = options_from_args(args)
+        config = build_config(options)
+        overrides = getattr(args, "config_overrides", None) or {}
+        if overrides:
+            config.apply(overrides)
+            options = SlamOptions(**config.get())
+    except (ValueError, ConfigError, TypeError) as exc:
+        log.error("%s", exc)
+        return EXIT_USAGE
+
+    stop = stop_event()
+    with Bus.open(args, "slam", stop) as bus:
+        service = SlamService(Slam(options), bus, stop, map_rate_hz=args.map_rate_hz,
+                              lidar_yaw_rad=args.lidar_yaw_rad, motion_prior=args.motion_prior)
+        config.on_change = service.on_config_change
+        bus.serve_config(config)
+        bus.queryable("slam/save", service.on_save)
+        bus.queryable("slam/reset", service.on_reset)
+        bus.subscribe(keys.SCAN, Scan, service.on_scan)
+        if service.use_cmd_vel:
+            bus.subscribe(keys.CMD_VEL, Twist, service.on_cmd_vel)
+        log.info("slam started: matcher %s, resolution %.3f m, initial pose (%.2f, %.2f, %.2f)", options.matcher,
+                 options.resolution_m, options.initial_x_m, options.initial_y_m, options.initial_theta_rad)
+        service.run()
+    log.info("slam stopped: %d scans received, %d processed, %d dropped (stale), %d skipped (unusable)",
+             service.received, service.processed, service.dropped, service.skipped)
+    return 0

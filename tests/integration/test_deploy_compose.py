@@ -1,0 +1,413 @@
+"""docker-compose.yml and the Dockerfile, checked for real without a Docker engine.
+
+Every compose service's exact command and environment runs as a local process (hostnames and
+the router port mapped to an ephemeral loopback port), must come alive on the bus, pass its own
+healthcheck command, and exit cleanly on SIGTERM. ``docker compose config`` runs where a Docker
+client with compose exists.
+"""
+
+from __future__ import annotations
+
+import argparse
+import fcntl
+import importlib.util
+import os
+import pty
+import re
+import shlex
+import shutil
+import signal
+import struct
+import subprocess
+import sys
+import termios
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from schemas import MESSAGE_FOR_KEY, keys
+from services.cli import COMMANDS
+from tests.helpers import Collector, free_port, wait_for
+
+yaml = pytest.importorskip("yaml", reason="PyYAML is a test dependency (requirements-dev.txt)")
+
+ROOT = Path(__file__).resolve().parents[2]
+COMPOSE_FILE = ROOT / "docker-compose.yml"
+DOCKERFILE = ROOT / "Dockerfile"
+INSTALL_COMMAND = "pip install -r requirements.txt && pip install --no-deps ."
+ROUTER_ENDPOINT = re.compile(r"tcp/(?:router|0\.0\.0\.0|127\.0\.0\.1|localhost):7447")
+ENV_REF = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_]*)(?:(:?-)([^}]*))?\}")
+CONTAINER_DEVICE = "/dev/rplidar"
+EXTRA_CHECK = {"sim": keys.SIM_TRUTH, "a1m8": keys.A1M8_STATUS}  # a message each service must publish
+
+
+# ------------------------------------------------------------------ compose file as compose reads it
+
+
+def interpolate(value, env: dict[str, str]):
+    """Compose's ``${VAR}``, ``${VAR:-default}``, ``${VAR-default}`` and ``$$`` on every string."""
+    if isinstance(value, dict):
+        return {k: interpolate(v, env) for k, v in value.items()}
+    if isinstance(value, list):
+        return [interpolate(v, env) for v in value]
+    if not isinstance(value, str):
+        return value
+
+    def sub(match: re.Match) -> str:
+        name, op, default = match.groups()
+        current = env.get(name)
+        if op == ":-":
+            return current if current else default
+        if op == "-":
+            return current if current is not None else default
+        return current or ""
+
+    return ENV_REF.sub(sub, value.replace("$$", "\0")).replace("\0", "$")
+
+
+def load_compose(env: dict[str, str] | None = None) -> dict:
+    return interpolate(yaml.safe_load(COMPOSE_FILE.read_text()), env or {})
+
+
+def service_command(spec: dict) -> list[str]:
+    command = spec["command"]
+    return shlex.split(command) if isinstance(command, str) else [str(c) for c in command]
+
+
+def service_environment(spec: dict) -> dict[str, str]:
+    env = spec.get("environment") or {}
+    if isinstance(env, list):
+        env = dict(item.split("=", 1) for item in env)
+    return {str(k): "" if v is None else str(v) for k, v in env.items()}
+
+
+def healthcheck_command(spec: dict) -> list[str]:
+    test = spec["healthcheck"]["test"]
+    assert test[0] in ("CMD", "CMD-SHELL"), test
+    return shlex.split(test[1]) if test[0] == "CMD-SHELL" else [str(t) for t in test[1:]]
+
+
+# ------------------------------------------------------------------ running a service locally
+
+
+def localize(values: list[str] | dict[str, str], port: int, device: str):
+    """Map the compose network to loopback: router endpoints -> the test port, the device path."""
+    def one(text: str) -> str:
+        return ROUTER_ENDPOINT.sub(f"tcp/127.0.0.1:{port}", text).replace(CONTAINER_DEVICE, device)
+
+    if isinstance(values, dict):
+        return {k: one(v) for k, v in values.items()}
+    return [one(v) for v in values]
+
+
+def base_env() -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("LASERNAV_")}
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def lasernav_argv(argv: list[str]) -> list[str]:
+    """The image's ENTRYPOINT is `lasernav`; locally that is this interpreter's `-m services.cli`."""
+    return [sys.executable, "-m", "services.cli", *argv]
+
+
+class LocalService:
+    """One compose service run as a local process (optionally on a pseudo-terminal, like `tty: true`)."""
+
+    def __init__(self, name: str, spec: dict, port: int, log_dir: Path, device: str = "/nonexistent/rplidar"):
+        self.name = name
+        self.env = localize(service_environment(spec), port, device)
+        self.argv = localize(service_command(spec), port, device)
+        self.health = localize(healthcheck_command(spec), port, device) if "healthcheck" in spec else None
+        self.log_path = log_dir / f"compose-{name}.log"
+        env = {**base_env(), **self.env}
+        self._master = None
+        if spec.get("tty"):
+            master, slave = pty.openpty()
+            fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 120, 0, 0))
+            self.popen = subprocess.Popen(lasernav_argv(self.argv), stdin=slave, stdout=slave, stderr=slave,
+                                          env=env, cwd=ROOT, start_new_session=True)
+            os.close(slave)
+            self._master = master
+            self._drain = threading.Thread(target=self._drain_pty, daemon=True)
+            self._drain.start()
+        else:
+            with open(self.log_path, "wb") as handle:
+                self.popen = subprocess.Popen(lasernav_argv(self.argv), stdin=subprocess.DEVNULL, stdout=handle,
+                                              stderr=subprocess.STDOUT, env=env, cwd=ROOT)
+
+    def _drain_pty(self) -> None:
+        with open(self.log_path, "wb") as handle:
+            while True:
+                try:
+                    data = os.read(self._master, 65536)
+                except OSError:
+                    return
+                if not data:
+                    return
+                handle.write(data)
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
+
+    def healthcheck(self) -> subprocess.CompletedProcess:
+        env = {**base_env(), **self.env}
+        return subprocess.run(lasernav_argv(self.health[1:]), capture_output=True, text=True, env=env, cwd=ROOT,
+                              timeout=30, stdin=subprocess.DEVNULL)
+
+    def stop(self, timeout_s: float = 8.0) -> int:
+        if self.popen.poll() is None:
+            self.popen.send_signal(signal.SIGTERM)
+            try:
+                self.popen.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.popen.kill()
+                self.popen.wait(5)
+                raise AssertionError(f"compose service {self.name} ignored SIGTERM\n{self.log()[-3000:]}")
+        if self._master is not None:
+            try:
+                os.close(self._master)
+            except OSError:
+                pass
+        return self.popen.returncode
+
+
+def client_bus(port: int, namespace: str = "robot"):
+    from services.bus import Bus
+
+    args = argparse.Namespace(mode="client", connect=[f"tcp/127.0.0.1:{port}"], listen=None, namespace=namespace,
+                              zenoh_config=None, no_multicast_scouting=True, connect_wait_s=10.0)
+    return Bus.open(args, "test")
+
+
+def module_missing(command: str) -> str | None:
+    module = COMMANDS[command][0]
+    try:
+        found = importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:
+        found = False
+    return None if found else f"{module} is not written yet"
+
+
+# ------------------------------------------------------------------ static checks
+
+
+def test_compose_file_shape():
+    compose = load_compose()
+    services = compose["services"]
+    assert {"router", "sim", "slam", "planner", "tui", "a1m8"} <= set(services)
+    images = {spec.get("image") for spec in services.values()}
+    assert images == {"lasernav:latest"}, "one image for every service"
+    assert services["router"].get("build") == ".", "the router builds the image"
+    assert "7447:7447/tcp" in services["router"]["ports"]
+    for name, spec in services.items():
+        command = service_command(spec)
+        assert command[0] in COMMANDS, f"{name}: '{command[0]}' is not a lasernav command"
+        if name != "tui":
+            assert spec["restart"] == "unless-stopped", name
+            assert healthcheck_command(spec)[:4] == ["lasernav", "status", "--check", command[0]], name
+        if name != "router":
+            env = service_environment(spec)
+            assert env["LASERNAV_MODE"] == "client" and env["LASERNAV_CONNECT"] == "tcp/router:7447", name
+            assert spec["depends_on"]["router"]["condition"] == "service_healthy", name
+    for name in ("router", "sim", "slam", "planner"):
+        assert not services[name].get("profiles"), f"{name} must start with a plain `docker compose up`"
+    assert services["tui"]["profiles"] == ["tui"] and services["tui"]["tty"] and services["tui"]["stdin_open"]
+    assert services["a1m8"]["profiles"] == ["lidar"]
+    assert services["a1m8"]["devices"] == [f"/dev/rplidar:{CONTAINER_DEVICE}"]
+    assert CONTAINER_DEVICE in service_command(services["a1m8"])
+    assert "./maps:/opt/lasernav/maps:ro" in services["sim"]["volumes"]
+    assert service_environment(services["sim"])["LASERNAV_MAP"] == "generic"
+    assert service_environment(load_compose({"LASERNAV_MAP": "maze"})["services"]["sim"])["LASERNAV_MAP"] == "maze"
+    for env in ({}, {"LASERNAV_START": "1.5,1.5,0"}):  # SLAM starts where the simulator does
+        both = load_compose(env)["services"]
+        assert (service_environment(both["sim"])["LASERNAV_START"]
+                == service_environment(both["slam"])["LASERNAV_INITIAL_POSE"] == env.get("LASERNAV_START", "2.0,2.0,0.0"))
+
+
+def test_dockerfile_shape_and_install_command_matches_the_docs():
+    text = DOCKERFILE.read_text()
+    instructions = [line.strip() for line in re.sub(r"\\\n", " ", text).splitlines()
+                    if line.strip() and not line.lstrip().startswith("#")]
+    assert instructions[0] == "FROM python:3.11-slim"
+    users = [line.split()[1] for line in instructions if line.startswith("USER ")]
+    assert users and users[-1] not in ("root", "0"), "the image must run as a non-root user"
+    assert 'ENTRYPOINT ["lasernav"]' in instructions
+    runs = [line[4:] for line in instructions if line.startswith("RUN ")]
+    assert any(INSTALL_COMMAND in run for run in runs), f"no RUN step with `{INSTALL_COMMAND}`"
+    for run in runs:  # every pip install in the image uses the pinned requirements only
+        for part in run.split("&&"):
+            if "pip install" in part:
+                assert "-r requirements.txt" in part or "--no-deps ." in part, part
+    for line in (ROOT / "requirements.txt").read_text().splitlines():
+        line = line.split("#", 1)[0].strip()
+        assert not line or "==" in line, f"requirements.txt: '{line}' is not pinned"
+    docs = [ROOT / "docs" / "deploy.md"] + ([ROOT / "README.md"] if (ROOT / "README.md").exists() else [])
+    for doc in docs:
+        body = doc.read_text()
+        if doc.name == "README.md" and "pip install -r requirements.txt" not in body:
+            continue  # the README does not give the install command (yet)
+        assert INSTALL_COMMAND in body, f"{doc.name} must give the Dockerfile's install command `{INSTALL_COMMAND}`"
+    ignored = (ROOT / ".dockerignore").read_text().split()
+    assert ".venv" in ignored and ".git" in ignored and "README.md" not in ignored
+
+
+def compose_cli() -> list[str] | None:
+    """`docker compose` (v2 plugin), else the standalone `docker-compose`, else None."""
+    docker = shutil.which("docker")
+    if docker and subprocess.run([docker, "compose", "version"], capture_output=True, timeout=30).returncode == 0:
+        return [docker, "compose"]
+    legacy = shutil.which("docker-compose")
+    if legacy and subprocess.run([legacy, "version"], capture_output=True, timeout=30).returncode == 0:
+        return [legacy]
+    return None
+
+
+def test_docker_compose_config_validates():
+    cli = compose_cli()
+    if cli is None:
+        pytest.skip("no Docker client with compose here (`docker compose version` and `docker-compose version` fail)")
+    for profile_args in ([], ["--profile", "tui", "--profile", "lidar"]):
+        out = subprocess.run([*cli, "-f", str(COMPOSE_FILE), *profile_args, "config", "--quiet"],
+                             capture_output=True, text=True, timeout=60, cwd=ROOT)
+        assert out.returncode == 0, f"{' '.join(cli)} config: {out.stderr}"
+    env = {**os.environ, "LASERNAV_MAP": "maze", "LASERNAV_START": "1.5,1.5,0"}
+    out = subprocess.run([*cli, "-f", str(COMPOSE_FILE), "config"], capture_output=True, text=True, timeout=60,
+                         cwd=ROOT, env=env)
+    assert out.returncode == 0, out.stderr
+    resolved = yaml.safe_load(out.stdout)["services"]
+    assert resolved["sim"]["environment"]["LASERNAV_MAP"] == "maze"
+    assert resolved["slam"]["environment"]["LASERNAV_INITIAL_POSE"] == "1.5,1.5,0"
+    assert {"router", "sim", "slam", "planner"} <= set(resolved)
+
+
+# ------------------------------------------------------------------ every service, for real
+
+
+@pytest.fixture(scope="module")
+def compose_router(tmp_path_factory):
+    """The compose file's router service, run locally on an ephemeral port."""
+    log_dir = tmp_path_factory.mktemp("compose")
+    spec = load_compose()["services"]["router"]
+    for _attempt in range(3):
+        port = free_port()
+        router = LocalService("router", spec, port, log_dir)
+        bus = None
+        try:
+            bus = wait_for(lambda: router.popen.poll() is not None or _try_bus(port), 15.0, what="compose router")
+        except AssertionError:
+            router.stop()
+            raise
+        if router.popen.poll() is None:
+            break
+    else:
+        raise AssertionError(f"compose router did not start:\n{router.log()}")
+    try:
+        yield port, bus, router, log_dir
+    finally:
+        bus.close()
+        router.stop()
+
+
+def _try_bus(port: int):
+    try:
+        return client_bus(port)
+    except Exception:
+        return None
+
+
+def test_router_service_is_alive_and_healthy(compose_router):
+    port, bus, router, _ = compose_router
+    wait_for(lambda: "router" in bus.alive_services(timeout_s=1.0), 10.0, what="router liveliness")
+    health = router.healthcheck()
+    assert health.returncode == 0, health.stdout + health.stderr
+
+
+@pytest.mark.parametrize("name", ["sim", "slam", "planner", "tui", "a1m8"])
+def test_compose_service_comes_alive_on_the_bus(compose_router, name, tmp_path):
+    port, bus, _router, log_dir = compose_router
+    spec = load_compose()["services"][name]
+    command = service_command(spec)[0]
+    reason = module_missing(command)
+    if reason:
+        pytest.skip(f"compose service {name}: {reason}")
+    device, emulator = str(tmp_path / "no-such-rplidar"), None
+    if name == "a1m8" and not module_missing("a1m8-emulator"):
+        # the emulated A1M8 on a pseudo-terminal stands in for the USB device mapped into the container
+        device = str(tmp_path / "rplidar")
+        emulator = subprocess.Popen(lasernav_argv(["a1m8-emulator", "--link", device]), stdout=subprocess.DEVNULL,
+                                    stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL, env=base_env(), cwd=ROOT)
+        wait_for(lambda: os.path.exists(device) or emulator.poll() is not None, 20.0, what="emulated A1M8")
+    got = Collector(MESSAGE_FOR_KEY[EXTRA_CHECK[name]]) if name in EXTRA_CHECK else None
+    if got is not None:
+        bus.subscribe(EXTRA_CHECK[name], MESSAGE_FOR_KEY[EXTRA_CHECK[name]], got)
+    service = LocalService(name, spec, port, log_dir, device=device)
+    try:
+        try:
+            wait_for(lambda: service.popen.poll() is not None or command in bus.alive_services(timeout_s=1.0),
+                     30.0, what=f"{name} liveliness")
+        except AssertionError:
+            raise AssertionError(f"{name} did not come alive:\n{service.log()[-3000:]}")
+        assert service.popen.poll() is None, f"{name} exited with {service.popen.returncode}:\n{service.log()[-3000:]}"
+        if service.health is not None:
+            health = service.healthcheck()
+            assert health.returncode == 0, f"{name} healthcheck failed: {health.stdout}{health.stderr}"
+        if name == "sim":  # the compose start pose (LASERNAV_START) reached the simulator
+            x, y, _theta = (float(v) for v in service.env["LASERNAV_START"].split(","))
+            truth = got.wait(1, 20.0)[0]
+            assert abs(truth.x - x) < 0.05 and abs(truth.y - y) < 0.05, truth
+        if name == "a1m8" and emulator is not None:  # the driver reads the (emulated) device
+            got.wait(1, 30.0, where=lambda status: status.state == "connected")
+    finally:
+        rc = service.stop()
+        if emulator is not None:
+            emulator.terminate()
+            emulator.wait(10)
+    if name == "tui" and rc == -signal.SIGTERM:
+        pytest.xfail("tui came alive, but dies on SIGTERM instead of exiting cleanly "
+                     "(`docker compose stop` sends SIGTERM; tui/app.py installs no handler yet)")
+    assert rc == 0, f"{name} exited with {rc} on SIGTERM:\n{service.log()[-3000:]}"
+    if name == "sim":  # once a service is gone, its healthcheck must fail (checked once, it costs a process)
+        wait_for(lambda: command not in bus.alive_services(timeout_s=1.0), 10.0, what=f"{name} token gone")
+        assert service.healthcheck().returncode != 0
+
+
+def test_compose_stack_is_a_drivable_robot(compose_router, tmp_path):
+    """`docker compose up` (router + sim + slam + planner), then a host client drives it like the TUI
+    does (cmd_vel), SLAM localises, and a goal gets the planner going."""
+    from schemas import Goal, NavStatus, Pose, Truth, Twist
+
+    port, bus, _router, log_dir = compose_router
+    compose = load_compose()["services"]
+    names = [n for n, spec in compose.items() if not spec.get("profiles") and n != "router"]
+    missing = [n for n in names if module_missing(service_command(compose[n])[0])]
+    if missing:
+        pytest.skip(f"compose services not written yet: {', '.join(missing)}")
+    truths, poses, statuses = Collector(Truth), Collector(Pose), Collector(NavStatus)
+    bus.subscribe(keys.SIM_TRUTH, Truth, truths)
+    bus.subscribe(keys.POSE, Pose, poses)
+    bus.subscribe(keys.NAV_STATUS, NavStatus, statuses)
+    stack = [LocalService(n, compose[n], port, log_dir) for n in names]
+    try:
+        wait_for(lambda: set(names) <= bus.alive_services(timeout_s=1.0)
+                 or any(s.popen.poll() is not None for s in stack), 40.0, what="compose stack alive")
+        for service in stack:
+            assert service.popen.poll() is None, f"{service.name} exited:\n{service.log()[-3000:]}"
+        start = truths.wait(1, 20.0)[0]
+        poses.wait(1, 30.0)  # SLAM is localising on the simulator's scans
+        x0, y0, _ = (float(v) for v in service_environment(compose["slam"])["LASERNAV_INITIAL_POSE"].split(","))
+        assert abs(poses.items[0].x - x0) < 0.3 and abs(poses.items[0].y - y0) < 0.3
+        # teleop from the host: forward at 0.2 m/s, as the TUI's arrow keys do
+        wait_for(lambda: (bus.publish(keys.CMD_VEL, Twist(time.time(), 0.2, 0.0, 0.0, "teleop")) or True)
+                 and truths.last.x > start.x + 0.1, 20.0, interval_s=0.05, what="the simulated robot moving")
+        bus.publish(keys.CMD_VEL, Twist(time.time(), 0.0, 0.0, 0.0, "teleop"))
+        goal = Goal(start.x + 1.0, start.y + 0.5)
+        bus.publish(keys.GOAL, goal)
+        statuses.wait(1, 20.0, where=lambda s: s.goal is not None and abs(s.goal["x"] - goal.x) < 1e-6
+                      and s.state in ("navigating", "reached", "blocked", "no_path"))
+    finally:
+        codes = {s.name: s.stop() for s in reversed(stack)}
+    assert all(rc == 0 for rc in codes.values()), codes

@@ -1,0 +1,101 @@
+"""`lasernav up --headless`: the stack comes up, every liveliness token appears, SIGTERM leaves no child."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+
+import pytest
+
+from services.sim.up import available_services
+from tests.conftest import REPO, Router, _env, lasernav_cmd, open_client_bus
+from tests.helpers import free_port, wait_for
+
+pytestmark = pytest.mark.integration
+
+
+def descendants(pid: int) -> set[int]:
+    """All descendant pids of ``pid`` (from /proc)."""
+    children: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as handle:
+                fields = handle.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        children.setdefault(int(fields[1]), []).append(int(entry))
+    out, todo = set(), [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            out.add(child)
+            todo.append(child)
+    return out
+
+
+def running(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as handle:
+            state = handle.read().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def test_up_headless_starts_everything_and_stops_cleanly(tmp_path):
+    port = free_port()
+    log_path = tmp_path / "up.log"
+    with open(log_path, "wb") as handle:
+        up = subprocess.Popen(lasernav_cmd("up", "--headless", "--port", str(port), "--log-dir", str(tmp_path / "logs")),
+                              stdout=handle, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=REPO, env=_env())
+    bus = None
+    try:
+        expected = {"router", "sim", *available_services()}
+        wait_for(lambda: "all up" in log_path.read_text() or up.poll() is not None, 60.0, what="all up")
+        assert up.poll() is None, log_path.read_text()
+        bus = open_client_bus(Router(port, None))  # type: ignore[arg-type]
+        wait_for(lambda: expected <= bus.alive_services(0.5), 10.0, what=f"liveliness of {expected}")
+        kids = descendants(up.pid)
+        assert len(kids) >= len(expected)
+        bus.close()
+        bus = None
+        up.send_signal(signal.SIGTERM)
+        assert up.wait(15) == 0, log_path.read_text()
+        wait_for(lambda: not any(running(p) for p in kids), 5.0, what="children gone")
+        assert "Traceback" not in log_path.read_text()
+    finally:
+        if bus is not None:
+            bus.close()
+        if up.poll() is None:
+            up.kill()
+            up.wait()
+
+
+def test_up_reports_a_dead_child_and_exits_nonzero(tmp_path):
+    port = free_port()
+    log_path = tmp_path / "up.log"
+    with open(log_path, "wb") as handle:
+        up = subprocess.Popen(lasernav_cmd("up", "--headless", "--port", str(port), "--log-dir", str(tmp_path / "logs")),
+                              stdout=handle, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=REPO, env=_env())
+    try:
+        wait_for(lambda: "all up" in log_path.read_text() or up.poll() is not None, 60.0, what="all up")
+        kids = descendants(up.pid)
+        sim = [p for p in kids if "sim" in open(f"/proc/{p}/cmdline").read().split("\x00")[3:4]]
+        assert sim, "sim child not found"
+        os.kill(sim[0], signal.SIGKILL)
+        assert up.wait(15) == 1
+        assert "sim exited unexpectedly" in log_path.read_text()
+        wait_for(lambda: not any(running(p) for p in kids), 5.0, what="children gone")
+    finally:
+        if up.poll() is None:
+            up.kill()
+            up.wait()
+
+
+def test_up_bad_map_exits_2(tmp_path):
+    out = subprocess.run(lasernav_cmd("up", "--headless", "--map", str(tmp_path / "none.yaml"), "--port",
+                                      str(free_port())), capture_output=True, text=True, timeout=30, cwd=REPO,
+                         env=_env())
+    assert out.returncode == 2 and "file not found" in out.stderr

@@ -1,0 +1,28 @@
+"""The reduced closed-loop bench (CI): simulator + SLAM + planner cores reach the goal, 0 collisions."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from services.planner import bench
+
+
+def test_quick_closed_loop_reaches_goal_without_collision():
+    r = bench.quick_closed_loop()
+    assert r.state == "reached", r.message
+    assert r.collisions == 0
+    assert r.success and r.final_error_m <= 0.3
+    assert r.optimal_cells > 0 and math.isfinite(r.overhead_pct)
+    assert len(r.plan_ms) > 10
+
+
+def test_maze_grid_is_connected_and_deterministic():
+    a = bench.maze_grid(64, seed=3)
+    b = bench.maze_grid(64, seed=3)
+    assert a.shape == (64, 64) and np.array_equal(a, b)
+    qs = bench._queries(a, 4, seed=0, min_sep=10)
+    from services.planner.astar import astar
+
+    assert all(astar(a, s, g) is not None for s, g in qs)

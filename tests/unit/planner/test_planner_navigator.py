@@ -1,0 +1,182 @@
+"""Navigator state machine on a small map with the real simulator core (true map, no SLAM)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from services.planner.follower import FollowerOptions
+from services.planner.navigator import Navigator, NavigatorOptions
+from services.sim.map_io import MapImage
+from services.sim.world import SimOptions, World
+
+RES = 0.05
+
+
+def room(with_box: bool = False) -> MapImage:
+    """6 x 4 m room, outer walls, an inner wall at x = 3 m with a 1.2 m door at the top."""
+    occ = np.zeros((80, 120), dtype=bool)
+    occ[:4, :] = occ[-4:, :] = True
+    occ[:, :4] = occ[:, -4:] = True
+    occ[:50, 58:62] = True  # wall x 2.9..3.1, y 0..2.5; door y 2.5..3.8
+    if with_box:
+        occ[20:40, 90:110] = True  # a box at (4.5..5.5, 1.0..2.0)
+    return MapImage(occupied=occ, unknown=np.zeros_like(occ), resolution=RES, name="room")
+
+
+def run(nav: Navigator, world: World, t_max: float = 80.0, *, map_for_nav: MapImage | None = None,
+        scans: bool = True, move: bool = True):
+    m = (map_for_nav or world.map).to_occupancy_grid()
+    nav.set_map(m.data, m.resolution, m.origin_x, m.origin_y, 0.0)
+    t, dt = 0.0, 1 / 15
+    cmds = []
+    step = 0
+    while t < t_max:
+        step += 1
+        if scans and step % 2 == 1:  # ~7 Hz, like the lidar
+            a, r, _ = world.scan()
+            ok = r > 0
+            nav.set_scan(a[ok], r[ok], t)
+        nav.set_pose(*world.pose, t)
+        out = nav.update(t)
+        cmds.append(out.cmd)
+        if nav.state != "navigating" and out.cmd is None:
+            break
+        if out.cmd is not None and move:
+            world.command(*out.cmd, t)
+        world.step(dt)
+        t += dt
+    return t, cmds
+
+
+@pytest.mark.parametrize("kinematics", ["omni", "diff"])
+def test_reaches_goal_through_the_door_without_collision(kinematics):
+    world = World(room(), (1.0, 1.0, 0.0), SimOptions(kinematics=kinematics))
+    nav = Navigator(NavigatorOptions(follower=FollowerOptions(kinematics=kinematics)))
+    nav.set_goal(5.0, 1.0, 0.0)
+    run(nav, world)
+    assert nav.state == "reached", nav.message
+    assert world.collisions == 0
+    assert math.hypot(world.pose[0] - 5.0, world.pose[1] - 1.0) <= 0.1
+    assert nav.replans > 10  # replanned every step
+    assert nav.plan is not None and nav.plan.heuristic == "octile"
+
+
+def test_reached_latches_without_oscillation():
+    world = World(room(), (1.0, 1.0, 0.0))
+    nav = Navigator()
+    nav.set_goal(2.0, 1.0, 0.0)
+    _, cmds = run(nav, world, t_max=40.0)
+    assert nav.state == "reached"
+    # after reaching: a few zero commands, then nothing; no further motion
+    tail = [c for c in cmds if c is not None][-3:]
+    assert all(c == (0.0, 0.0, 0.0) for c in tail)
+    for k in range(20):
+        nav.set_pose(*world.pose, 100.0 + k)
+        assert nav.update(100.0 + k).cmd is None
+    assert nav.state == "reached"
+
+
+def test_goal_inside_obstacle_and_outside_the_map_give_no_path():
+    world = World(room(), (1.0, 1.0, 0.0))
+    nav = Navigator()
+    nav.set_goal(3.0, 1.0, 0.0)  # inside the inner wall
+    run(nav, world, t_max=2.0)
+    assert nav.state == "no_path" and "inside an obstacle" in nav.message
+    nav.set_goal(100.0, 50.0, 0.0)
+    run(nav, world, t_max=2.0)
+    assert nav.state == "no_path" and "outside the map" in nav.message
+
+
+def test_unreachable_goal_gives_no_path_and_stops():
+    occ = room().occupied.copy()
+    occ[:, 58:62] = True  # close the door: the right half is unreachable
+    world = World(MapImage(occ, np.zeros_like(occ), RES), (1.0, 1.0, 0.0))
+    nav = Navigator()
+    nav.set_goal(5.0, 1.0, 0.0)
+    _, cmds = run(nav, world, t_max=3.0)
+    assert nav.state == "no_path" and "path not found" in nav.message
+    assert [c for c in cmds if c is not None][-1] == (0.0, 0.0, 0.0)
+
+
+def test_teleop_override_cancels():
+    world = World(room(), (1.0, 1.0, 0.0))
+    nav = Navigator()
+    nav.set_goal(5.0, 1.0, 0.0)
+    run(nav, world, t_max=1.0)
+    assert nav.state == "navigating"
+    assert nav.teleop_override(1.0)
+    assert nav.state == "canceled" and nav.message == "manual override"
+    assert nav.update(1.1).cmd == (0.0, 0.0, 0.0)
+    assert not nav.teleop_override(1.2)  # nothing left to cancel
+
+
+def test_start_cell_blocked_plans_from_nearest_free_cell():
+    world = World(room(), (2.68, 1.0, 0.0))  # 0.22 m from the inner wall: its cell is not traversable
+    nav = Navigator()
+    nav.set_goal(1.0, 1.0, 0.0)
+    m = world.map.to_occupancy_grid()
+    nav.set_map(m.data, m.resolution, m.origin_x, m.origin_y, 0.0)
+    nav.set_pose(*world.pose, 0.0)
+    out = nav.update(0.0)
+    assert out.plan is not None and out.plan.start_moved
+    run(nav, world)
+    assert nav.state == "reached" and world.collisions == 0
+
+
+def test_obstacle_in_the_scan_stops_at_once_and_replans_around_it():
+    # the navigator's map has no box; the world (and so the scan) does
+    world = World(room(with_box=True), (3.6, 1.5, 0.0))
+    nav = Navigator()
+    nav.set_goal(5.3, 2.7, 0.0)
+    nav_map = room()
+    m = nav_map.to_occupancy_grid()
+    nav.set_map(m.data, m.resolution, m.origin_x, m.origin_y, 0.0)
+    a, r, _ = world.scan()
+    nav.set_scan(a[r > 0], r[r > 0], 0.0)
+    nav.set_pose(*world.pose, 0.0)
+    first = nav.update(0.0)
+    assert first.cmd is not None and first.cmd != (0.0, 0.0, 0.0)  # box 0.9 m away: not yet
+    world2 = World(room(with_box=True), (4.05, 1.5, 0.0))
+    a, r, _ = world2.scan()
+    nav.set_scan(a[r > 0], r[r > 0], 0.1)
+    nav.set_pose(*world2.pose, 0.1)
+    out = nav.update(0.1)
+    assert out.cmd == (0.0, 0.0, 0.0) and nav.obstacle_stops == 1
+    assert "obstacle" in nav.message
+    # and the closed loop gets around the box it never had in its map
+    nav.set_goal(5.3, 2.7, 0.2)
+    run(nav, world2, map_for_nav=nav_map)
+    assert nav.state == "reached", nav.message
+    assert world2.collisions == 0
+
+
+def test_stuck_robot_recovers_then_reports_blocked():
+    world = World(room(), (1.0, 1.0, 0.0))
+    opts = NavigatorOptions(blocked_timeout_s=1.0, max_recoveries=1, backoff_s=0.3, recovery_rotate_s=0.3)
+    nav = Navigator(opts)
+    nav.set_goal(5.0, 1.0, 0.0)
+    messages = []
+    m = world.map.to_occupancy_grid()
+    nav.set_map(m.data, m.resolution, m.origin_x, m.origin_y, 0.0)
+    t = 0.0
+    while t < 10 and nav.state == "navigating":
+        nav.set_pose(*world.pose, t)  # the robot never moves (wheels off the ground)
+        out = nav.update(t)
+        if out.status_changed:
+            messages.append(nav.message)
+        t += 0.1
+    assert nav.state == "blocked"
+    assert any(msg.startswith("recovering") for msg in messages)
+    assert nav.recoveries == 1
+
+
+def test_bad_goal_and_options():
+    nav = Navigator()
+    with pytest.raises(ValueError):
+        nav.set_goal(float("nan"), 0.0, 0.0)
+    with pytest.raises(ValueError):
+        NavigatorOptions(heuristic="dijkstra")
+    assert nav.update(0.0).cmd is None and nav.state == "idle"
