@@ -19,19 +19,14 @@ WORKDIR /opt/lasernav
 COPY requirements.txt ./
 RUN pip install -r requirements.txt
 
-# The code, then the same install command as the README (dependencies already satisfied).
+# The code and the bundled maps (installed to <prefix>/share/lasernav/maps, found by name:
+# `--map maze`), then the same install command as the README (dependencies already satisfied).
 COPY pyproject.toml README.md ./
 COPY schemas ./schemas
 COPY services ./services
 COPY tui ./tui
-# The symlink lets the installed package find the bundled maps by name (`--map maze`):
-# services/sim/map_io.py looks for maps/ two levels above itself.
-RUN pip install -r requirements.txt && pip install --no-deps . \
-    && rm -rf build ./*.egg-info \
-    && ln -s /opt/lasernav/maps "$(python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')/maps"
-
-# Bundled maps (compose also bind-mounts ./maps read-only over this folder).
 COPY maps ./maps
+RUN pip install -r requirements.txt && pip install --no-deps . && rm -rf build ./*.egg-info
 
 USER lasernav
 # Bus settings (LASERNAV_MODE, LASERNAV_CONNECT, ...) are set per service in docker-compose.yml.

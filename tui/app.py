@@ -486,6 +486,18 @@ def _log_to_file(path: str | None) -> str:
     return path
 
 
+def _exit_on_sigterm(app: "App") -> None:
+    """SIGTERM (``docker compose stop``, ``kill``) quits the app like ctrl+q: teleop stop sent, exit 0."""
+    import signal
+    import threading
+
+    def handler(_signum: int, _frame: object) -> None:
+        # The handler runs inside the event loop's thread; hand the exit to the loop from another thread.
+        threading.Thread(target=app.call_from_thread, args=(app.exit,), daemon=True).start()
+
+    signal.signal(signal.SIGTERM, handler)
+
+
 def run(args: argparse.Namespace) -> int:
     from services.bus import Bus, BusError
 
@@ -511,6 +523,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     with bus:
         app = make_app(bus, options)
+        _exit_on_sigterm(app)
         app.run()
     sys.stderr.write(f"lasernav tui: log in {log_path}\n")
     return 0

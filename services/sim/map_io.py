@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -39,7 +40,24 @@ PGM_FREE = 254
 PGM_UNKNOWN = 205
 
 BUNDLED_MAPS = ("generic", "maze", "complex")
-MAPS_DIR = os.path.normpath(os.path.join(os.path.dirname(__file__), "..", "..", "maps"))
+
+
+def _find_maps_dir() -> str:
+    """Where the bundled maps are: $LASERNAV_MAPS_DIR, the source tree's maps/, the installed
+    copy (``<prefix>/share/lasernav/maps``, from pyproject data-files), else ./maps."""
+    candidates = [
+        os.environ.get("LASERNAV_MAPS_DIR", ""),
+        os.path.join(os.path.dirname(__file__), "..", "..", "maps"),
+        os.path.join(sys.prefix, "share", "lasernav", "maps"),
+        os.path.join(os.getcwd(), "maps"),
+    ]
+    for candidate in candidates:
+        if candidate and os.path.isfile(os.path.join(candidate, "generic.yaml")):
+            return os.path.normpath(candidate)
+    return os.path.normpath(candidates[1])
+
+
+MAPS_DIR = _find_maps_dir()
 
 # Suggested start pose (x, y, theta) [m, m, rad] and a far-apart reachable goal (x, y) [m]
 # per bundled map, map frame. Both lie in free space with >= 0.5 m clearance; the tests check

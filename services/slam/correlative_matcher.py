@@ -51,9 +51,14 @@ def _score(level: np.ndarray, rows: np.ndarray, cols: np.ndarray, ai: np.ndarray
            sy: np.ndarray) -> np.ndarray:
     """Sum over points of level[rows[a] + sy, cols[a] + sx] for each candidate (a, sx, sy)."""
     h, w = level.shape
-    r = np.clip(rows[ai] + sy[:, None], 0, h - 1)
-    c = np.clip(cols[ai] + sx[:, None], 0, w - 1)
-    return level.ravel().take(r * w + c).sum(axis=1, dtype=np.float64)
+    r = rows[ai] + sy[:, None]
+    c = cols[ai] + sx[:, None]
+    if r.min() < 0 or r.max() >= h or c.min() < 0 or c.max() >= w:   # normally the patch covers all
+        np.clip(r, 0, h - 1, out=r)
+        np.clip(c, 0, w - 1, out=c)
+    r *= w
+    r += c
+    return level.ravel().take(r).sum(axis=1, dtype=np.float64)
 
 
 def match_correlative(patch: LikelihoodPatch, points: np.ndarray, x: float, y: float, theta: float, *,

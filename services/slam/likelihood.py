@@ -33,35 +33,32 @@ class LikelihoodPatch:
     origin_x: float         # grid origin (corner of cell (0, 0)) [m, map frame]
     origin_y: float
     sigma_m: float = 0.06   # std of the field [m]
-    # Per pixel: fractional patch (row, col) of the nearest wall point (mean return position of
-    # the nearest occupied cell), NaN where no wall is near. Refinement evaluates the field
-    # exactly at a point from it (smooth, unbiased; bilinear interpolation between cell
-    # centres would pin axis-aligned walls to cell centres).
-    wall_r: np.ndarray | None = None
-    wall_c: np.ndarray | None = None
-    # Per pixel: unit normal (row, col components) of the wall line at that wall point, fitted
-    # to the wall points of the 5x5 neighbourhood; NaN at corners/isolated cells (there the
-    # distance is point-to-point). Point-to-line distances make the field smooth along walls.
-    normal_r: np.ndarray | None = None
-    normal_c: np.ndarray | None = None
+    # Refinement evaluates the field exactly at each point from the nearest occupied cell's
+    # wall *line* (point-to-line: smooth along walls, not pinned to cell centres as bilinear
+    # interpolation of ``data`` would be). ``labels[k]``: index of the nearest occupied cell of
+    # pixel k (row-major), -1 when none is within 3 sigma; the lines are fitted lazily, only
+    # for the cells that points actually fall near (see ``wall_rows``).
+    labels: np.ndarray | None = None
+    _occ_ctx: tuple | None = field(default=None, repr=False)     # (occ, z, zr, zc, oy, ox)
+    _lines: np.ndarray | None = field(default=None, repr=False)  # (M + 1, 5); last row = far
+    _done: np.ndarray | None = field(default=None, repr=False)   # (M,) bool, line fitted
     cache: dict = field(default_factory=dict, repr=False)   # derived arrays (pyramid, uint8)
 
-    def geometry(self) -> np.ndarray:
-        """(h*w, 5) float32 rows [wall_r, wall_c, n_r, n_c, is_line] for one-gather lookups.
+    def wall_rows(self, k: np.ndarray) -> np.ndarray:
+        """(N, 5) float32 [wall_r, wall_c, normal_r, normal_c, is_line] for pixel indices k.
 
-        Pixels without a near wall get a wall point far away (the field reads 0 there);
-        point-like walls get a zero normal and is_line 0.
+        wall_r/c: a point on the nearest wall line (fractional patch row, col; the centroid of
+        the mean return positions of the 5x5 neighbourhood); normal: its unit normal; is_line
+        0 at corners/isolated cells (point-to-point there). No wall near: a far-away point.
         """
-        g = self.cache.get("geometry")
-        if g is None:
-            far = np.float32(1e4)
-            line = np.isfinite(self.normal_r)
-            g = np.column_stack([np.nan_to_num(self.wall_r.ravel(), nan=far),
-                                 np.nan_to_num(self.wall_c.ravel(), nan=far),
-                                 np.where(line, self.normal_r, 0).ravel(), np.where(line, self.normal_c, 0).ravel(),
-                                 line.ravel()]).astype(np.float32)
-            self.cache["geometry"] = g
-        return g
+        lab = self.labels.take(k)
+        missing = ~self._done.take(lab)               # lab -1 reads the last entry: always done
+        if missing.any():
+            need = np.unique(lab[missing])
+            occ, z, zr, zc, oy, ox = self._occ_ctx
+            self._lines[need] = _wall_lines(occ, z[need], zr[need], zc[need], oy, ox)
+            self._done[need] = True
+        return self._lines.take(lab, axis=0)      # lab -1 -> the last (far) row
 
     def to_patch(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Map-frame metres -> fractional (row, col) patch coordinates (floor = cell)."""
@@ -70,8 +67,7 @@ class LikelihoodPatch:
     def quantized(self) -> "LikelihoodPatch":
         """The same field as uint8 0..255 (the thesis scored on 8-bit map values)."""
         q = np.rint(self.data * 255.0).astype(np.uint8) if self.data.dtype != np.uint8 else self.data
-        return LikelihoodPatch(q, self.r0, self.c0, self.resolution, self.origin_x, self.origin_y, self.sigma_m,
-                               self.wall_r, self.wall_c, self.normal_r, self.normal_c)
+        return LikelihoodPatch(q, self.r0, self.c0, self.resolution, self.origin_x, self.origin_y, self.sigma_m)
 
     def pyramid(self, levels: int) -> list[np.ndarray]:
         """[L, max over 2x2 blocks, max over 4x4 blocks, ...] at full resolution.
@@ -107,34 +103,40 @@ def build_likelihood(grid: GridMap, x0: float, y0: float, x1: float, y1: float,
     occ = grid.occupied(r0, r1, c0, c1)
     h, w = occ.shape
     data = np.zeros((h, w), np.float32)
-    out = [np.full((h, w), np.nan, np.float32) for _ in range(4)]   # wall r, c; normal r, c
+    labels = np.full(h * w, -1, np.int64)
     z = np.flatnonzero(occ)
+    patch = LikelihoodPatch(data, r0, c0, res, grid.origin_x, grid.origin_y, sigma_m, labels)
     if len(z):
-        dist, labels = cv2.distanceTransformWithLabels(1 - occ, cv2.DIST_L2, cv2.DIST_MASK_5,
-                                                       labelType=cv2.DIST_LABEL_PIXEL)
+        dist, lab_img = cv2.distanceTransformWithLabels(1 - occ, cv2.DIST_L2, cv2.DIST_MASK_5,
+                                                        labelType=cv2.DIST_LABEL_PIXEL)
         near = np.flatnonzero(dist.ravel() <= 3.0 * sigma_m / res + 1.5)
         ox, oy = grid.hit_offsets(r0, r1, c0, c1)
         zr, zc = np.divmod(z, w)
-        wr = (zr + oy.ravel()[z]).astype(np.float32)   # sub-cell wall point of each occupied cell
-        wc = (zc + ox.ravel()[z]).astype(np.float32)
-        lr, lc, nr, nc = _wall_lines(occ, z, zr, zc, oy, ox)
-        lab = labels.ravel()[near] - 1                  # labels: occupied pixels in raster order
+        wr = zr + oy.ravel()[z]                        # sub-cell return position of each occupied cell
+        wc = zc + ox.ravel()[z]
+        lab = lab_img.ravel()[near] - 1                # labels: occupied pixels in raster order
         pr, pc = np.divmod(near, w)
         d2 = (pr + 0.5 - wr[lab]) ** 2 + (pc + 0.5 - wc[lab]) ** 2
-        data.ravel()[near] = np.exp(d2 * (-0.5 * (res / sigma_m) ** 2)).astype(np.float32)
-        for arr, src in zip(out, (lr, lc, nr, nc)):
-            arr.ravel()[near] = src[lab]
-    return LikelihoodPatch(data, r0, c0, res, grid.origin_x, grid.origin_y, sigma_m, *out)
+        data.ravel()[near] = np.exp(d2 * (-0.5 * (res / sigma_m) ** 2))
+        labels[near] = lab
+        patch._occ_ctx = (occ, z, zr, zc, oy, ox)
+    lines = np.zeros((len(z) + 1, 5), np.float32)
+    lines[-1, :2] = _FAR
+    patch._lines = lines
+    patch._done = np.zeros(len(z) + 1, bool)
+    patch._done[-1] = True
+    return patch
 
 
+_FAR = 1e4          # patch coordinate of "no wall near" [cells]
 _WIN = 2            # neighbourhood half-size for the wall-line fit [cells]
 _DR, _DC = (a.ravel() for a in np.mgrid[-_WIN:_WIN + 1, -_WIN:_WIN + 1])
 
 
 def _wall_lines(occ: np.ndarray, z: np.ndarray, zr: np.ndarray, zc: np.ndarray, oy: np.ndarray,
-                ox: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Per occupied cell: a point on its wall line (centroid of the neighbourhood's wall points)
-    and the line's unit normal (NaN when the neighbourhood is not line-like), patch cells."""
+                ox: np.ndarray) -> np.ndarray:
+    """Per occupied cell (M, 5): a point on its wall line (centroid of the neighbourhood's return
+    positions; the cell's own when not line-like), the line's unit normal, is_line."""
     h, w = occ.shape
     rr = zr[:, None] + _DR[None, :]
     cc = zc[:, None] + _DC[None, :]
@@ -155,12 +157,10 @@ def _wall_lines(occ: np.ndarray, z: np.ndarray, zr: np.ndarray, zc: np.ndarray, 
     tr = cxx + cyy
     lam_min = 0.5 * (tr - np.sqrt((cxx - cyy) ** 2 + 4 * cxy * cxy))
     line_like = (n >= 3) & (lam_min < 0.05 * tr)
-    nr = np.where(line_like, np.cos(phi), np.nan).astype(np.float32)    # normal = direction + 90 deg
-    nc = np.where(line_like, -np.sin(phi), np.nan).astype(np.float32)
-    lr = (zr + my).astype(np.float32)
-    lc = (zc + mx).astype(np.float32)
-    own_r = (zr + oy.ravel()[z]).astype(np.float32)
-    own_c = (zc + ox.ravel()[z]).astype(np.float32)
-    lr = np.where(line_like, lr, own_r)
-    lc = np.where(line_like, lc, own_c)
-    return lr, lc, nr, nc
+    out = np.empty((len(z), 5), np.float32)
+    out[:, 0] = np.where(line_like, zr + my, zr + oy.ravel()[z])
+    out[:, 1] = np.where(line_like, zc + mx, zc + ox.ravel()[z])
+    out[:, 2] = np.where(line_like, np.cos(phi), 0.0)     # normal = line direction + 90 deg
+    out[:, 3] = np.where(line_like, -np.sin(phi), 0.0)
+    out[:, 4] = line_like
+    return out

@@ -66,11 +66,12 @@ class SlamOptions:
     search_angle_step_rad: float = math.radians(1.0)  # angular step of the correlative search [rad]
     search_levels: int = 3                # pyramid levels (top block = 2**(levels-1) cells)
     search_keep: int = 8                  # candidates kept per pyramid level
-    search_voxel_m: float = 0.10          # points thinned to one per voxel for the search [m]
-    refine_voxel_m: float = 0.05          # points thinned to one per voxel for refinement [m]
+    search_voxel_m: float = 0.10          # points thinned to voxel centroids for the search [m]
+    refine_voxel_m: float = 0.03          # points thinned to voxel centroids for refinement [m]
     refine_iterations: int = 12           # Levenberg-Marquardt iterations (max)
     likelihood_sigma_m: float = 0.06      # std of the smoothed likelihood field [m]
     refine_final_sigma_m: float = 0.015   # second LM stage on a sharper field [m] (0 = single stage)
+    refine_coarse_on_search_points: bool = False  # first LM stage on the (sparser) search points
     range_noise_std_m: float = 0.0        # return noise model: std = this + frac * range [m]
     range_noise_frac: float = 0.0         # (widens the likelihood of far returns in refinement)
     likelihood_refresh_m: float = 0.25    # rebuild the cached field after moving this far [m]

@@ -38,13 +38,13 @@ def sample(patch: LikelihoodPatch, wx: np.ndarray, wy: np.ndarray,
     range noise of far returns widens their Gaussian); falls back to bilinear interpolation of ``patch.data``
     for a patch without wall points. Points outside the patch or far from walls read 0.
     """
-    if patch.wall_r is None or patch.normal_r is None:
+    if patch.labels is None:
         return _sample_bilinear(patch, wx, wy)
     h, w = patch.data.shape
     fr, fc = patch.to_patch(wx, wy)
     i = np.clip(fr.astype(np.int64), 0, h - 1)     # outside: a border pixel, whose wall is far
     j = np.clip(fc.astype(np.int64), 0, w - 1)
-    g = patch.geometry().take(i * w + j, axis=0)
+    g = patch.wall_rows(i * w + j)
     dr = fr - g[:, 0]
     dc = fc - g[:, 1]
     line = g[:, 4]
@@ -96,7 +96,7 @@ def score_at(patch: LikelihoodPatch, points: np.ndarray, x: float, y: float, the
 
 
 def refine_lm(patch: LikelihoodPatch, points: np.ndarray, x: float, y: float, theta: float, *,
-              iterations: int = 12, tol_m: float = 3e-4, tol_rad: float = 5e-5,
+              iterations: int = 12, tol_m: float = 1e-4, tol_rad: float = 1e-5,
               extra_var_m2: np.ndarray | float = 0.0) -> RefineResult:
     """Refine (x, y, theta) so the robot-frame ``points`` (N, 2) best fit the field.
 

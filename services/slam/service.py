@@ -155,10 +155,13 @@ class SlamService:
     def on_scan(self, scan) -> None:
         with self._slot_cv:
             self.received += 1
-            if self._slot is not None:
+            stale = self._slot is not None
+            if stale:
                 self.dropped += 1
             self._slot = scan
             self._slot_cv.notify()
+        if stale:
+            self.bus.bad.warning("scan:stale", "processing is behind the scan rate: dropped a stale scan (newest wins)")
 
     def on_cmd_vel(self, twist) -> None:
         self._twist = (twist, time.monotonic())

@@ -192,7 +192,7 @@ class Slam:
                 return (o.range_noise_std_m + o.range_noise_frac * np.sqrt((p * p).sum(axis=1))) ** 2
 
             var = noise_var(ref_pts)
-            if o.refine_final_sigma_m > 0:     # coarse stage on the thinned search points
+            if o.refine_final_sigma_m > 0 and o.refine_coarse_on_search_points:
                 r = refine_lm(lf, search_pts, *pose, iterations=o.refine_iterations,
                               extra_var_m2=noise_var(search_pts))
             else:

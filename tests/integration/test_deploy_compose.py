@@ -355,6 +355,9 @@ def test_compose_service_comes_alive_on_the_bus(compose_router, name, tmp_path):
         if service.health is not None:
             health = service.healthcheck()
             assert health.returncode == 0, f"{name} healthcheck failed: {health.stdout}{health.stderr}"
+        if spec.get("tty"):  # an interactive app: wait until it has drawn its screen before stopping it
+            wait_for(lambda: len(service.log()) > 2000 or service.popen.poll() is not None, 30.0,
+                     what=f"{name} drawing on its terminal")
         if name == "sim":  # the compose start pose (LASERNAV_START) reached the simulator
             x, y, _theta = (float(v) for v in service.env["LASERNAV_START"].split(","))
             truth = got.wait(1, 20.0)[0]
@@ -366,9 +369,6 @@ def test_compose_service_comes_alive_on_the_bus(compose_router, name, tmp_path):
         if emulator is not None:
             emulator.terminate()
             emulator.wait(10)
-    if name == "tui" and rc == -signal.SIGTERM:
-        pytest.xfail("tui came alive, but dies on SIGTERM instead of exiting cleanly "
-                     "(`docker compose stop` sends SIGTERM; tui/app.py installs no handler yet)")
     assert rc == 0, f"{name} exited with {rc} on SIGTERM:\n{service.log()[-3000:]}"
     if name == "sim":  # once a service is gone, its healthcheck must fail (checked once, it costs a process)
         wait_for(lambda: command not in bus.alive_services(timeout_s=1.0), 10.0, what=f"{name} token gone")
@@ -405,9 +405,17 @@ def test_compose_stack_is_a_drivable_robot(compose_router, tmp_path):
                  and truths.last.x > start.x + 0.1, 20.0, interval_s=0.05, what="the simulated robot moving")
         bus.publish(keys.CMD_VEL, Twist(time.time(), 0.0, 0.0, 0.0, "teleop"))
         goal = Goal(start.x + 1.0, start.y + 0.5)
-        bus.publish(keys.GOAL, goal)
-        statuses.wait(1, 20.0, where=lambda s: s.goal is not None and abs(s.goal["x"] - goal.x) < 1e-6
-                      and s.state in ("navigating", "reached", "blocked", "no_path"))
+
+        def planner_took_goal():
+            # a teleop Twist still in flight cancels navigation ("manual override"): send again then
+            bus.publish(keys.GOAL, goal)
+            try:
+                return statuses.wait(1, 2.0, where=lambda s: s.goal is not None and abs(s.goal["x"] - goal.x) < 1e-6
+                                     and s.state in ("navigating", "reached", "blocked", "no_path"))
+            except AssertionError:
+                return None
+
+        wait_for(planner_took_goal, 30.0, interval_s=0.0, what="the planner navigating to the goal")
     finally:
         codes = {s.name: s.stop() for s in reversed(stack)}
     assert all(rc == 0 for rc in codes.values()), codes

@@ -49,8 +49,8 @@ def test_maze_goal_reached_without_collision(services, client):
     final = wait_for(lambda: state_is(status, "reached", "no_path", "blocked", "canceled"), 45.0,
                      what="navigation to end")
     assert final.state == "reached", (final, planner.log()[-2000:])
-    time.sleep(0.3)
-    t = truth.last
+    t = wait_for(lambda: truth.last if math.hypot(truth.last.vx, truth.last.vy) < 1e-3 else None, 5.0,
+                 what="robot at rest after reached")
     assert math.hypot(t.x - goal[0], t.y - goal[1]) < 0.3, t
     assert t.collisions == 0
     assert final.replans > 5  # replanned as it went
@@ -85,10 +85,9 @@ def test_json_goal_no_path_teleop_cancel_and_garbage(services, client):
     client.bus.publish(keys.GOAL, json.dumps({"x": 80.0, "y": -60.0}).encode())
     st = wait_for(lambda: state_is(status, "no_path"), 10.0, what="no_path")
     assert "outside the map" in st.message
-    time.sleep(1.0)
-    assert math.hypot(truth.last.vx, truth.last.vy) < 1e-3
+    wait_for(lambda: math.hypot(truth.last.vx, truth.last.vy) < 1e-3, 5.0, what="robot stopped after no_path")
     n = len(cmds.items)
-    time.sleep(0.5)
+    time.sleep(0.5)  # an observation window, not synchronisation: no motion command may appear in it
     assert all(c.vx == 0 and c.vy == 0 and c.wz == 0 for c in cmds.items[n:] if c.source == "planner")
 
     # a teleop Twist cancels navigation

@@ -96,11 +96,15 @@ def test_garbage_and_empty_scans_are_logged_and_survived(services, client):
     poses = Collector(Pose)
     client.bus.subscribe(keys.POSE, Pose, poses)
     wait_for(lambda: "slam" in client.bus.alive_services(0.5) or not slam.alive(), 20.0, what="slam liveliness")
-    client.bus.publish(keys.SCAN, b"\x00garbage\xff")
     empty = Scan.from_polar(np.linspace(-3, 3, 400), np.zeros(400), stamp=time.time())
-    client.bus.publish(keys.SCAN, empty)
-    wait_for(lambda: "dropped bad payload" in slam.log() and "valid returns" in slam.log(), 15.0,
-             what="two warning lines")
+
+    def send_bad_and_check():
+        # liveliness comes before the subscription is declared: resend until both are logged
+        client.bus.publish(keys.SCAN, b"\x00garbage\xff")
+        client.bus.publish(keys.SCAN, empty)
+        return "dropped bad payload" in slam.log() and "valid returns" in slam.log()
+
+    wait_for(send_bad_and_check, 20.0, interval_s=0.2, what="two warning lines")
     assert slam.alive()
     # a good scan afterwards is processed
     angles = np.linspace(-math.pi, math.pi, 500, endpoint=False)
