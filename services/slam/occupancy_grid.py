@@ -26,6 +26,7 @@ from schemas import OccupancyGrid
 
 _SHIFT = 4            # fractional bits for cv2 drawing (sub-cell ray endpoints)
 _SCALE = 1 << _SHIFT
+_KNOWN_LUT = np.r_[np.zeros(1, np.uint8), np.ones(255, np.uint8)]   # code > 0 -> observed
 HIT_COUNT_CAP = 30    # running-mean memory of a cell's return position [returns]
 
 
@@ -65,6 +66,11 @@ class GridMap:
             self._mul = np.array([1.0, w, w, w], np.float32)
             self._add = np.array([0.0, 0.0, 1.0 - w, 1.0 - w], np.float32)
         self._clamp = float(clamp)
+        self._add_lut = np.zeros(256, np.float32)
+        self._add_lut[:4] = self._add
+        self._mul_lut = np.ones(256, np.float32)
+        if self._mul is not None:
+            self._mul_lut[:4] = self._mul
         self.updates = 0
 
     # --- geometry ------------------------------------------------------------------------
@@ -172,18 +178,17 @@ class GridMap:
             hr, hc = hr[ok], hc[ok]
             code[hr, hc] = 2
             self._accumulate_hits(r0 + hr, c0 + hc, hfc[ok] - (c0 + hc), hfr[ok] - (r0 + hr))
-        # update only the touched cells (flat indices into the allocation)
-        idx = np.flatnonzero(code)
-        kind = code.ravel()[idx]
-        pr, pc = np.divmod(idx, pw)
-        flat = (pr + r0) * w + (pc + c0)
-        vals = self.value.ravel()
-        v = vals[flat]
+        # per-cell update through 256-entry tables on the patch view (OpenCV, in place)
+        view = self.value[r0:r1, c0:c1]
         if self._mul is None:
-            vals[flat] = np.clip(v + self._add[kind], -self._clamp, self._clamp)
+            cv2.add(view, cv2.LUT(code, self._add_lut), dst=view)
+            cv2.min(view, self._clamp, dst=view)
+            cv2.max(view, -self._clamp, dst=view)
         else:
-            vals[flat] = v * self._mul[kind] + self._add[kind]
-        self.known.ravel()[flat] = 1
+            cv2.multiply(view, cv2.LUT(code, self._mul_lut), dst=view)
+            cv2.add(view, cv2.LUT(code, self._add_lut), dst=view)
+        kv = self.known[r0:r1, c0:c1]
+        cv2.max(kv, cv2.LUT(code, _KNOWN_LUT), dst=kv)
         if self._bbox is None:
             self._bbox = [r0, r1, c0, c1]
         else:

@@ -96,11 +96,13 @@ def score_at(patch: LikelihoodPatch, points: np.ndarray, x: float, y: float, the
 
 
 def refine_lm(patch: LikelihoodPatch, points: np.ndarray, x: float, y: float, theta: float, *,
-              iterations: int = 12, tol_m: float = 1e-4, tol_rad: float = 1e-5,
+              iterations: int = 12, tol_m: float = 5e-4, tol_rad: float = 5e-5,
               extra_var_m2: np.ndarray | float = 0.0) -> RefineResult:
     """Refine (x, y, theta) so the robot-frame ``points`` (N, 2) best fit the field.
 
     ``extra_var_m2``: per-point measurement variance [m^2] added to the field's (range noise).
+    Stops when a step moves less than ``tol_m`` / ``tol_rad`` (0.5 mm / 0.003 deg: far below the
+    5 cm cell and the 5 mm range noise, and it saves a third of the evaluations).
     """
     px = points[:, 0]
     py = points[:, 1]

@@ -206,7 +206,7 @@ class Slam:
             else:
                 score = score_at(lf, ref_pts, *pose)
         else:
-            score = score_at(lf, ref_pts, *pose)
+            score = m.score        # the matcher's own (cell-centre) score: no wall-line fits needed
         if score < o.min_score and self._rejects_in_row < o.max_rejects:
             self._rejects_in_row += 1
             self.rejected += 1
