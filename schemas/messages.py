@@ -235,7 +235,7 @@ def _parse_json_object(payload: bytes, key: str) -> dict[str, Any] | None:
         return None
     try:
         body = json.loads(text.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:  # RecursionError: nested too deep
         raise SchemaError(f"{where(key)}: not valid JSON ({exc})") from exc
     if not isinstance(body, dict):
         raise SchemaError(f"{where(key)}: JSON goal must be an object")
@@ -376,6 +376,7 @@ class DeviceStatus(Message):
 
 
 COMPRESS_ABOVE_BYTES = 16 * 1024
+MAX_GRID_CELLS = 64 * 1024 * 1024  # 400 m x 400 m at 0.05 m; larger grids are refused on decode
 
 
 def _encode_cells(data: np.ndarray, dtype: str, compression: str) -> tuple[bytes, str]:
@@ -394,9 +395,13 @@ def _decode_cells(b: dict[str, Any], key: str, dtype: str, width: int, height: i
     raw = req(b, "data", key)
     if not isinstance(raw, (bytes, bytearray)):
         raise SchemaError(f"{where(key, 'data')}: must be binary, got {type(raw).__name__}")
+    if width * height > MAX_GRID_CELLS:
+        raise SchemaError(f"{where(key, 'width')}: {width} x {height} cells is more than the {MAX_GRID_CELLS} allowed")
     if compression == "zlib":
+        expected = width * height * np.dtype(dtype).itemsize
         try:
-            raw = zlib.decompress(raw)
+            inflater = zlib.decompressobj()
+            raw = inflater.decompress(raw, expected + 1)  # never inflate past the declared size (zip bombs)
         except zlib.error as exc:
             raise SchemaError(f"{where(key, 'data')}: bad zlib data ({exc})") from exc
     data = get_array({"data": raw}, "data", key, dtype, width * height)
@@ -413,11 +418,25 @@ def _grid_header(b: dict[str, Any], key: str) -> dict[str, Any]:
 
 
 class _GridGeometry:
-    """Cell <-> map-frame conversions shared by OccupancyGrid and CellGrid (row 0 = lowest y)."""
+    """Cell <-> map-frame conversions and encoding shared by OccupancyGrid and CellGrid (row 0 = lowest y)."""
 
+    TYPE: ClassVar[str]
+    stamp: float
     resolution: float
+    width: int
+    height: int
     origin_x: float
     origin_y: float
+    data: np.ndarray
+
+    def _encode_grid(self, extra: dict[str, Any], dtype: str, compression: str) -> bytes:
+        if self.data.shape != (self.height, self.width):
+            raise SchemaError(f"{where('', 'data')}: shape {self.data.shape} != (height, width) ({self.height}, {self.width})")
+        raw, used = _encode_cells(self.data, dtype, compression)
+        body = {"stamp": float(self.stamp), **extra, "resolution": float(self.resolution), "width": int(self.width),
+                "height": int(self.height), "origin_x": float(self.origin_x), "origin_y": float(self.origin_y),
+                "data": raw, "compression": used}
+        return pack(self.TYPE, body)
 
     def world_to_cell(self, x: float | np.ndarray, y: float | np.ndarray) -> tuple[Any, Any]:
         """Map-frame metres -> fractional (row, col); floor() gives the cell index."""
@@ -450,12 +469,7 @@ class OccupancyGrid(Message, _GridGeometry):
     data: np.ndarray = field(repr=False)
 
     def encode(self, compression: str = "auto") -> bytes:
-        if self.data.shape != (self.height, self.width):
-            raise SchemaError(f"{where('', 'data')}: shape {self.data.shape} != (height, width) ({self.height}, {self.width})")
-        raw, used = _encode_cells(self.data, "i1", compression)
-        return pack(self.TYPE, {"stamp": float(self.stamp), "seq": int(self.seq), "resolution": float(self.resolution),
-                                "width": int(self.width), "height": int(self.height), "origin_x": float(self.origin_x),
-                                "origin_y": float(self.origin_y), "data": raw, "compression": used})
+        return self._encode_grid({"seq": int(self.seq)}, "i1", compression)
 
     @classmethod
     def decode(cls, payload: bytes, key: str = "") -> "OccupancyGrid":
@@ -487,12 +501,7 @@ class CellGrid(Message, _GridGeometry):
     data: np.ndarray = field(repr=False)
 
     def encode(self, compression: str = "auto") -> bytes:
-        if self.data.shape != (self.height, self.width):
-            raise SchemaError(f"{where('', 'data')}: shape {self.data.shape} != (height, width) ({self.height}, {self.width})")
-        raw, used = _encode_cells(self.data, "u1", compression)
-        return pack(self.TYPE, {"stamp": float(self.stamp), "resolution": float(self.resolution),
-                                "width": int(self.width), "height": int(self.height), "origin_x": float(self.origin_x),
-                                "origin_y": float(self.origin_y), "data": raw, "compression": used})
+        return self._encode_grid({}, "u1", compression)
 
     @classmethod
     def decode(cls, payload: bytes, key: str = "") -> "CellGrid":

@@ -364,7 +364,7 @@ def decode_map(payload: bytes) -> dict[str, Any]:
     if text.startswith(b"{"):
         try:
             body = json.loads(text.decode("utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:  # RecursionError: nested too deep
             raise ConfigError(f"request is not valid JSON ({exc})") from exc
     else:
         try:

@@ -37,11 +37,11 @@ class Param:
         if self.type in (int, float):
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise ConfigError(f"config '{name}': must be a number, got {value!r}")
+            if isinstance(value, float) and not math.isfinite(value):  # before int(): int(inf) overflows
+                raise ConfigError(f"config '{name}': must be finite, got {value!r}")
             if self.type is int and float(value) != int(value):
                 raise ConfigError(f"config '{name}': must be a whole number, got {value!r}")
             value = self.type(value)
-            if isinstance(value, float) and not math.isfinite(value):
-                raise ConfigError(f"config '{name}': must be finite, got {value!r}")
             if self.min is not None and value < self.min:
                 raise ConfigError(f"config '{name}': must be >= {self.min}, got {value}")
             if self.max is not None and value > self.max:

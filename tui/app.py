@@ -228,6 +228,10 @@ class LasernavApp(App[int]):
     # --- goals ------------------------------------------------------------------------
     def send_goal(self, goal: Goal) -> None:
         goal = Goal(x=goal.x, y=goal.y, theta=goal.theta, stamp=time.time())
+        if self.teleop.active(time.monotonic()) or (self._last_pub_v is not None and not self._last_pub_v.is_zero):
+            # Driving by hand: stop now, before the goal, so the key-release stop that would follow
+            # it cannot reach the planner as a "manual override" and cancel the goal just sent.
+            self._publish_twist(self.teleop.stop(), force=True)
         try:
             self.bus.publish(keys.GOAL, goal)
         except Exception as exc:  # noqa: BLE001

@@ -18,6 +18,7 @@ revolutions with a stamp (time of the first sample) and measured duration.
 
 from __future__ import annotations
 
+from bisect import bisect_left
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,6 +74,56 @@ def _start_plausible(raw: np.ndarray, q6: np.ndarray, prev_q6: np.ndarray | None
     if prev_q6 is None:
         return ~s | (q6 < START_WINDOW_Q6) | (q6 > nd.ANGLE_360_Q6 - START_WINDOW_Q6)
     return ~s | (prev_q6 - q6 > nd.ANGLE_360_Q6 // 2)
+
+
+def _step_ok_int(a: int, b: int, max_jump_q6: int) -> bool:
+    """``_step_ok`` for one pair of angles (q6)."""
+    d = (b - a) % nd.ANGLE_360_Q6
+    return d <= max_jump_q6 or d >= nd.ANGLE_360_Q6 - BACK_TOLERANCE_Q6
+
+
+class _OffsetTable:
+    """Standard-node fields at every byte offset of a buffer, for resynchronisation.
+
+    ``v`` / ``q6`` / ``s``: the node starting at offset o is valid / its angle / its start flag;
+    ``link[o]``: the node at o+5 validly continues the one at o; ``start[o]``: a node that may begin
+    a chain (valid, start flag only near 0 deg); ``chain[o]``: ``start[o]`` and the ``resync_nodes``
+    nodes from o linked. ``_breaks[r]``: sorted j with ``link[r + 5j]`` false (per residue mod 5).
+    """
+
+    def __init__(self, a: np.ndarray, max_jump_q6: int, resync_nodes: int) -> None:
+        L = STANDARD_NODE_LEN
+        self.size = a.shape[0]
+        total = max(self.size - (L - 1), 0)
+        b = a.astype(np.int64)
+        b0, b1, b2 = b[:total], b[1:total + 1], b[2:total + 2]
+        self.q6 = q6 = (b1 >> 1) | (b2 << 7)
+        self.s = s = (b0 & 1) == 1
+        self.v = v = (s != (((b0 >> 1) & 1) == 1)) & ((b1 & 1) == 1) & (q6 < nd.ANGLE_360_Q6)
+        here, nxt = q6[:max(total - L, 0)], q6[L:]
+        self.link = v[L:] & _step_ok(here, nxt, max_jump_q6) & (~s[L:] | (here - nxt > nd.ANGLE_360_Q6 // 2))
+        near_zero = (q6 < START_WINDOW_Q6) | (q6 > nd.ANGLE_360_Q6 - START_WINDOW_Q6)
+        self.start = v & (~s | near_zero)
+        m = max(total - L * (resync_nodes - 1), 0)
+        self.chain = self.start[:m].copy()
+        for j in range(resync_nodes - 1):
+            self.chain &= self.link[L * j:L * j + m]
+        broken = ~self.link
+        self._breaks = [np.flatnonzero(broken[r::L]).tolist() for r in range(L)]
+
+    def chain_good(self, pos: int, n: int, last_q6: int | None, max_jump_q6: int) -> int:
+        """Leading nodes of the ``n`` at ``pos``, ``pos + 5``, ... that are valid and continuous."""
+        q6 = int(self.q6[pos])
+        if last_q6 is None:
+            if not self.start[pos]:
+                return 0
+        elif not (self.v[pos] and _step_ok_int(last_q6, q6, max_jump_q6)
+                  and (not self.s[pos] or last_q6 - q6 > nd.ANGLE_360_Q6 // 2)):
+            return 0
+        r, j0 = pos % STANDARD_NODE_LEN, pos // STANDARD_NODE_LEN
+        breaks = self._breaks[r]
+        i = bisect_left(breaks, j0)
+        return n if i == len(breaks) else min(n, breaks[i] - j0 + 1)
 
 
 class ScanStreamDecoder:
@@ -157,127 +208,150 @@ class ScanStreamDecoder:
     def _standard(self, out: list[Nodes], final: bool = False) -> None:
         """Standard nodes. The last accepted node is held back until the node after it validates:
         if that fails and valid nodes start inside the held one, it was garbage (e.g. the head of
-        a truncated node) and is dropped; otherwise it is emitted."""
+        a truncated node) and is dropped; otherwise it is emitted.
+
+        The buffer is copied once per call and consumed through a cursor. A clean buffer takes one
+        node-aligned validity pass; after the first failure every byte offset is validated at once
+        (``_OffsetTable``), so each later chain check and resync search is a lookup or a slice.
+        """
         L = STANDARD_NODE_LEN
         max_jump_q6 = int(self.options.max_jump_deg * 64)
+        a = np.frombuffer(bytes(self._buf), np.uint8)
+        pos = 0  # bytes before the cursor are accepted or discarded
+        spans: list[tuple[int, int]] = []  # (offset, node count) of accepted nodes
+        tab: _OffsetTable | None = None
         while True:
-            arr = np.frombuffer(bytes(self._buf if self._synced else self._buf[:COPY_LIMIT]), np.uint8)
-            n = arr.shape[0] // L
             if self._synced:
+                n = (a.shape[0] - pos) // L
                 if n == 0:
-                    return
-                raw = arr[:n * L].reshape(n, L)
-                q6 = _angle_q6(raw)
-                ok = nd.standard_valid(raw)
-                prev = np.concatenate([[q6[0] if self._last_q6 is None else self._last_q6], q6[:-1]])
-                ok &= _step_ok(prev, q6, max_jump_q6) & _start_plausible(raw, q6, prev)
-                if self._last_q6 is None:  # the first node has no predecessor to wrap from
-                    ok[0] = bool(nd.standard_valid(raw[:1])[0] and _start_plausible(raw[:1], q6[:1], None)[0])
-                good = n if ok.all() else int(np.argmin(ok))
-                if good == n:
-                    emit = n if final else n - 1  # hold the last one back
+                    break
+                if tab is None:
+                    good, q6 = self._aligned_good(a[pos:pos + n * L].reshape(n, L), max_jump_q6)
+                    if good < n:
+                        tab = _OffsetTable(a, max_jump_q6, self.options.resync_nodes)
                 else:
-                    emit = max(good - 1, 0)  # node good-1 is suspect
+                    good, q6 = tab.chain_good(pos, n, self._last_q6, max_jump_q6), tab.q6[pos::L]
+                emit = (n if final else n - 1) if good == n else max(good - 1, 0)  # hold the last one back
                 if emit:
-                    self._emit_standard(out, raw[:emit], int(q6[emit - 1]))
+                    spans.append((pos, emit))
+                    self._last_q6 = int(q6[emit - 1])
+                    self.packets += emit
+                    pos += emit * L
                 if good == n:
-                    return
+                    break
                 self._synced = False
-                self._suspect = good >= 1
+                self._suspect = good >= 1  # node good-1 is suspect
                 self._skip0 = True  # offset 0 is the failed (or the held) node
                 self.resyncs += 1
                 continue
-            hit, wait = self._standard_resync(arr, max_jump_q6, final)
+            if tab is None:
+                tab = _OffsetTable(a, max_jump_q6, self.options.resync_nodes)
+            hit, wait, drop = self._standard_resync(tab, pos, max_jump_q6, final)
+            self.bad_bytes += drop
+            pos += drop
+            rest = min(a.shape[0] - pos, COPY_LIMIT)  # bytes a search may look at
             if self._suspect:
                 if hit is not None and 0 < hit <= L:
                     # valid nodes start inside the held node, or right after it without continuing
                     # it: the held node was garbage (e.g. the head of a truncated node)
-                    self._discard(hit)
+                    self.bad_bytes += hit
+                    pos += hit
                     self._synced = True
-                elif hit is not None or final or arr.shape[0] >= L + L * self.options.resync_nodes + HOLD_SLACK:
-                    held = arr[:L].reshape(1, L)
-                    held_q6 = _angle_q6(held)
+                elif hit is not None or final or rest >= L + L * self.options.resync_nodes + HOLD_SLACK:
+                    held_q6 = int(tab.q6[pos])
                     if hit is not None:
-                        nxt = _angle_q6(arr[hit:hit + L].reshape(1, L))
-                        if (not _step_ok(held_q6, nxt, max_jump_q6)[0] and (
-                                self._last_q6 is None or _step_ok(np.array([self._last_q6]), nxt, max_jump_q6)[0])):
-                            self._discard(L)  # what follows continues the past, not the held node
+                        nxt = int(tab.q6[pos + hit])
+                        if not _step_ok_int(held_q6, nxt, max_jump_q6) and (
+                                self._last_q6 is None or _step_ok_int(self._last_q6, nxt, max_jump_q6)):
+                            self.bad_bytes += L  # what follows continues the past, not the held node
+                            pos += L
                             self._suspect = False
                             continue
-                    self._emit_standard(out, held, int(held_q6[0]))  # the held node was real
+                    spans.append((pos, 1))  # the held node was real
+                    self._last_q6 = held_q6
+                    self.packets += 1
+                    pos += L
                 else:
-                    return  # wait for enough bytes to decide
+                    break  # wait for enough bytes to decide
                 self._suspect = False
                 continue
             if hit is None:
                 if wait:
-                    return
+                    break
                 continue
-            self._discard(hit)
+            self.bad_bytes += hit
+            pos += hit
             self._synced = True
+        if spans:  # one decode for every node accepted by this call
+            parts = [a[p:p + c * L] for p, c in spans]
+            raw = parts[0] if len(parts) == 1 else np.concatenate(parts)
+            out.append(nd.decode_standard(raw.reshape(-1, L)))
+        del self._buf[:pos]
 
-    def _emit_standard(self, out: list[Nodes], raw: np.ndarray, last_q6: int) -> None:
-        out.append(nd.decode_standard(raw))
-        self._last_q6 = last_q6
-        self.packets += raw.shape[0]
-        del self._buf[:raw.shape[0] * STANDARD_NODE_LEN]
+    def _aligned_good(self, raw: np.ndarray, max_jump_q6: int) -> tuple[int, np.ndarray]:
+        """Nodes ``raw`` u1[n, 5] in sequence: (count of leading valid, continuous nodes, angles q6)."""
+        n = raw.shape[0]
+        q6 = _angle_q6(raw)
+        ok = nd.standard_valid(raw)
+        prev = np.concatenate([[q6[0] if self._last_q6 is None else self._last_q6], q6[:-1]])
+        ok &= _step_ok(prev, q6, max_jump_q6) & _start_plausible(raw, q6, prev)
+        if self._last_q6 is None:  # the first node has no predecessor to wrap from
+            ok[0] = bool(nd.standard_valid(raw[:1])[0] and _start_plausible(raw[:1], q6[:1], None)[0])
+        return (n if ok.all() else int(np.argmin(ok))), q6
 
-    def _standard_resync(self, arr: np.ndarray, max_jump_q6: int, final: bool) -> tuple[int | None, bool]:
-        """First offset >= 1 where plausible nodes start again: (offset or None, wait for more data).
+    def _standard_resync(self, tab: "_OffsetTable", pos: int, max_jump_q6: int,
+                         final: bool) -> tuple[int | None, bool, int]:
+        """First offset >= 1 after ``pos`` where plausible nodes start again.
 
-        With no hit, the offsets that can no longer start a chain are discarded (unless the held
-        node is still undecided). A node closely continuing the last accepted one needs no chain
-        (short runs between bursts of garbage); a chain continuing it is preferred over others.
+        Returns (offset or None, wait for more data, bytes to discard). With no hit, the offsets
+        that can no longer start a chain are discarded (unless the held node is still undecided).
+        A node closely continuing the last accepted one needs no chain (short runs between bursts
+        of garbage); a chain continuing it is preferred over others.
         """
         L = STANDARD_NODE_LEN
         k = self.options.resync_nodes
-        tight_q6 = int(self.options.near_jump_deg * 64)
         span = L * k
-        if arr.shape[0] < L + 1 or (arr.shape[0] < span + 1 and not final):
-            return None, not final or arr.shape[0] < L + 1
-        b = arr[:SEARCH_WINDOW + span + L].astype(np.int64)
-        total = b.shape[0] - (L - 1)  # offsets holding a whole node
-        b0, b1, b2 = b[:total], b[1:total + 1], b[2:total + 2]
-        q6 = (b1 >> 1) | (b2 << 7)
-        s0 = (b0 & 1) == 1
-        v = (s0 != (((b0 >> 1) & 1) == 1)) & ((b1 & 1) == 1) & (q6 < nd.ANGLE_360_Q6)
-        m = total - L * (k - 1) if not final else total  # offsets whose whole chain is visible
-        m = max(m, 0)
-        # link[q]: the node at q+5 validly continues the node at q
-        nxt_q6, nxt_s, nxt_v = q6[L:], s0[L:], v[L:]
-        link = nxt_v & _step_ok(q6[:-L], nxt_q6, max_jump_q6) & (~nxt_s | (q6[:-L] - nxt_q6 > nd.ANGLE_360_Q6 // 2))
-        link = np.concatenate([link, np.ones(L * k, bool)])  # beyond the data (final only): no evidence against
-        near_zero = (q6 < START_WINDOW_Q6) | (q6 > nd.ANGLE_360_Q6 - START_WINDOW_Q6)
-        chain = (v & (~s0 | near_zero))[:m]
-        for j in range(k - 1):
-            chain &= link[L * j:L * j + m]
+        left = tab.size - pos
+        rest = min(left, COPY_LIMIT)  # bytes a search may look at
+        if rest < L + 1 or (rest < span + 1 and not final):
+            return None, not final or rest < L + 1, 0
+        window = min(rest, SEARCH_WINDOW + span + L)
+        total = window - (L - 1)  # offsets holding a whole node
+        m = total if final else max(total - L * (k - 1), 0)  # offsets whose whole chain is visible
+        if final:  # beyond the window: no evidence against a chain
+            link = np.concatenate([tab.link[pos:pos + max(total - L, 0)], np.ones(span, bool)])
+            chain = tab.start[pos:pos + m].copy()
+            for j in range(k - 1):
+                chain &= link[L * j:L * j + m]
+        else:
+            chain = tab.chain[pos:pos + m].copy()
         if m and self._skip0:
             chain[0] = False
-        cand = np.flatnonzero(chain)
         if self._last_q6 is not None:
-            last = np.full(m, self._last_q6)
-            starts_ok = ~s0[:m] | (last - q6[:m] > nd.ANGLE_360_Q6 // 2)
-            near = _step_ok(last, q6[:m], tight_q6) & v[:m] & starts_ok
-            if m and self._skip0:
-                near[0] = False
-            if self._suspect:  # only a whole chain continuing the past may overrule the held node
-                near[:] = False
-            cont = np.flatnonzero(near | (chain & _step_ok(last, q6[:m], max_jump_q6) & starts_ok))
-            if cont.size:
-                return int(cont[0]), False
+            last = self._last_q6
+            q6 = tab.q6[pos:pos + m]
+            starts_ok = ~tab.s[pos:pos + m] | (last - q6 > nd.ANGLE_360_Q6 // 2)
+            d = np.mod(q6 - last, nd.ANGLE_360_Q6)
+            back = d >= nd.ANGLE_360_Q6 - BACK_TOLERANCE_Q6
+            cont = chain & starts_ok & ((d <= max_jump_q6) | back)
+            if not self._suspect:  # only a whole chain continuing the past may overrule the held node
+                near = tab.v[pos:pos + m] & starts_ok & ((d <= int(self.options.near_jump_deg * 64)) | back)
+                if m and self._skip0:
+                    near[0] = False
+                cont |= near
+            if cont.any():
+                return int(np.argmax(cont)), False, 0
             if self._suspect:
                 chain[:L + 1] = False
-                cand = np.flatnonzero(chain)
-        if cand.size:
+        if chain.any():
             if not self._suspect:
                 self._last_q6 = None  # a chain that does not continue the past: judge it on its own
-            return int(cand[0]), False
+            return int(np.argmax(chain)), False, 0
         if self._suspect:
-            return None, True
-        drop = max(m, 1) if not final else b.shape[0]
-        self._discard(drop)
+            return None, True, 0
+        drop = window if final else max(m, 1)
         self._skip0 = False  # the new front has not been tried yet
-        return None, not final and len(self._buf) < span + 1
+        return None, not final and left - drop < span + 1, drop
 
     # ------------------------------------------------------------ express capsules
     def _capsules(self, out: list[Nodes], final: bool = False) -> None:

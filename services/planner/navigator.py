@@ -1,6 +1,7 @@
 """The navigation state machine (pure: no bus, no clock; the caller passes ``now``).
 
-Inputs: ``set_goal`` / ``cancel`` / ``teleop_override``, ``set_pose`` (map frame),
+Inputs: ``set_goal`` / ``cancel`` / ``teleop_override``, ``set_pose`` (map frame; none for
+``pose_timeout_s`` stops the robot until one arrives),
 ``set_map`` (occupancy grid), ``set_scan`` (robot-frame polar). ``update(now)`` returns
 the velocity command to publish (or None), and any new path or decomposition.
 
@@ -68,6 +69,9 @@ class NavigatorOptions:
     goal_search_m: float = 0.5  # a goal too close to a wall moves to a free cell this near [m]
     no_path_patience: int = 3  # consecutive failed replans before no_path
     scan_timeout_s: float = 1.0  # older scans are not used for the obstacle stop [s]
+    pose_timeout_s: float = 1.5  # no pose for this long (SLAM gone): stop and wait, never drive blind [s]
+    max_grid_px: int = 25_000_000  # planning area (map + robot + goal + margins) larger than this many
+    #                                map pixels is refused (a pose or map far off would exhaust memory)
 
     def __post_init__(self) -> None:
         astar_mod.heuristic_code(self.heuristic)
@@ -122,6 +126,7 @@ class Navigator:
         self.decomposition: Decomposition | None = None
         self.plan_times_ms: list[float] = []
         self._pose: tuple[float, float, float] | None = None
+        self._pose_time = -math.inf
         self._pose_seq = 0
         self._planned_pose_seq = -1
         self._map = None  # (data, resolution, origin_x, origin_y)
@@ -150,6 +155,7 @@ class Navigator:
     def set_pose(self, x: float, y: float, theta: float, now: float) -> None:
         """Latest robot pose (map frame) [m, m, rad]."""
         self._pose = (float(x), float(y), float(theta))
+        self._pose_time = float(now)
         self._pose_seq += 1
 
     def set_map(self, data: np.ndarray, resolution: float, origin_x: float, origin_y: float, now: float) -> None:
@@ -190,8 +196,15 @@ class Navigator:
         return True
 
     def teleop_override(self, now: float) -> bool:
-        """A teleop Twist arrived: manual override cancels navigation."""
-        return self.cancel(now, "manual override")
+        """A teleop Twist arrived: manual override cancels navigation.
+
+        No stop Twists follow (unlike cancel / no_path / blocked): teleop is driving now, and
+        zero Twists from the planner would fight its commands.
+        """
+        canceled = self.cancel(now, "manual override")
+        if canceled:
+            self._stop_repeat = 0
+        return canceled
 
     # ----------------------------------------------------------------------------- status
     def status(self) -> dict:
@@ -233,6 +246,10 @@ class Navigator:
         if self._pose is None or self._map is None:
             self._set_state("navigating", "waiting for " + ("pose" if self._pose is None else "map"))
             return self._stop()
+        if now - self._pose_time > o.pose_timeout_s:
+            self._set_state("navigating", f"waiting for pose (none for over {o.pose_timeout_s:g} s): stopped")
+            self._progress_time = now  # the wait is not "no progress"
+            return self._stop()
         x, y, theta = self._pose
 
         # 1. reached (before any replanning: no oscillation at the goal)
@@ -257,8 +274,8 @@ class Navigator:
         new_plan = new_decomp = None
         self._expire_memory(now)
         if self._force_replan or self._pose_seq != self._planned_pose_seq or self.plan is None:
-            new_decomp = self._decompose()
             try:
+                new_decomp = self._decompose()
                 new_plan = self._plan(self.decomposition)
             except _NoPath as exc:
                 self._fails += 1
@@ -431,6 +448,11 @@ class Navigator:
         ys = [p[1] for p in pts]
         cover = (min(ox - mm, min(xs) - gm), min(oy - mm, min(ys) - gm),
                  max(ox + w * res + mm, max(xs) + gm), max(oy + h * res + mm, max(ys) + gm))
+        area_px = (cover[2] - cover[0]) / res * ((cover[3] - cover[1]) / res)
+        if not area_px <= o.max_grid_px:  # also catches inf / nan
+            raise _NoPath(f"no path: planning area {cover[2] - cover[0]:.0f} m x {cover[3] - cover[1]:.0f} m at "
+                          f"{res:g} m/px is too large (robot at ({x:.1f}, {y:.1f}), "
+                          f"{self._outside_distance(x, y):.1f} m outside the map)", terminal=False)
         self.decomposition = decompose(data, res, ox, oy, o.decomposition, cover=cover)
         self._decomp_key = key
         return self.decomposition

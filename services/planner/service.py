@@ -10,8 +10,8 @@
   ``{ns}/goal/cancel`` (any payload) and ``{ns}/cmd_vel`` (a Twist whose source is
   ``teleop`` cancels navigation: "manual override");
 - publishes ``{ns}/cmd_vel`` (Twist, source ``planner``) at ``--rate-hz`` while navigating
-  (and a few zero Twists when navigation ends), latched ``{ns}/path`` (per replan; empty
-  when there is none), latched ``{ns}/nav/status`` (on change and at 1 Hz), latched
+  (and a few zero Twists when navigation ends, except on a teleop override), latched
+  ``{ns}/path`` (per replan; empty when there is none), latched ``{ns}/nav/status`` (on change and at 1 Hz), latched
   ``{ns}/planner/cells`` (the CellGrid, per map update);
 - queryable ``{ns}/planner/config``: safety_distance_m, perc_occupancy, heuristic,
   connectivity, robot_radius_m, speeds, tolerances, ... settable at run time.
@@ -124,7 +124,10 @@ class PlannerService:
         self.status_pub = bus.latched(keys.NAV_STATUS)
         self.cells_pub = bus.latched(keys.PLANNER_CELLS)
         self._last_status = -math.inf
+        self._sent_version = None   # nav.status_version of the last NavStatus published
+        self._sent_state = "idle"   # its state
         self._map_seen = False
+        self._moving = False        # the last Twist published was not zero
         self.commands = 0
 
     # -- bus callbacks (zenoh threads) -------------------------------------------------------
@@ -186,11 +189,16 @@ class PlannerService:
             self.nav.set_options(options)
 
     # -- main loop -----------------------------------------------------------------------------
-    def publish_status(self) -> None:
+    def publish_status(self, status: dict | None = None, version: int | None = None) -> None:
         from schemas import NavStatus
 
-        self.status_pub.put(NavStatus(stamp=time.time(), **self.nav.status()))
+        if status is None:
+            with self.lock:
+                status, version = self.nav.status(), self.nav.status_version
+        self.status_pub.put(NavStatus(stamp=time.time(), **status))
         self._last_status = time.monotonic()
+        self._sent_version = version
+        self._sent_state = status["state"]
 
     def fetch_map(self) -> None:
         """Latched map for a late joiner (SLAM or sim published it before we started)."""
@@ -204,37 +212,56 @@ class PlannerService:
         from schemas import Path, Twist, keys
 
         with self.lock:
-            state_before = self.nav.state
             out = self.nav.update(time.monotonic())
             status = self.nav.status()
+            version = self.nav.status_version
+        # changed since the last NavStatus sent: in this update, or by a goal / cancel / teleop
+        # callback between two updates (those change the state outside update())
+        changed = version != self._sent_version
+        state_before = self._sent_state
         stamp = time.time()
         if out.cmd is not None:
             vx, vy, wz = out.cmd
             self.bus.publish(keys.CMD_VEL, Twist(stamp=stamp, vx=vx, vy=vy, wz=wz, source="planner"))
             self.commands += 1
+            self._moving = (vx, vy, wz) != (0.0, 0.0, 0.0)
         if out.decomposition is not None:
             self.cells_pub.put(out.decomposition.to_cell_grid(stamp))
         if out.plan is not None:
             p = out.plan
             self.path_pub.put(Path(stamp=stamp, points=p.points, length_m=p.length_m, cells=len(p.cells),
                                    plan_ms=p.plan_ms, heuristic=p.heuristic))
-        if out.status_changed:
+        if changed:
             if status["state"] != state_before or status["state"] != "navigating":
                 log.info("nav: %s - %s", status["state"], status["message"])
             if status["state"] in ("no_path", "canceled", "blocked") and state_before == "navigating":
                 self.path_pub.put(Path(stamp=stamp, points=np.zeros((0, 2), np.float32)))  # no path any more
-        if out.status_changed or time.monotonic() - self._last_status >= STATUS_PERIOD_S:
-            self.publish_status()
+        if changed or time.monotonic() - self._last_status >= STATUS_PERIOD_S:
+            self.publish_status(status, version)
+
+    def stop_robot(self) -> None:
+        from schemas import Twist, keys
+
+        try:
+            self.bus.publish(keys.CMD_VEL, Twist(stamp=time.time(), vx=0.0, vy=0.0, wz=0.0, source="planner"))
+            self._moving = False
+        except Exception as exc:  # session closing
+            self.bus.bad.warning("cmd_vel:error", f"stop Twist not sent: {type(exc).__name__}: {exc}")
 
     def run(self) -> None:
         next_map_try = time.monotonic()
         self.publish_status()
         next_t = time.monotonic()
         while not self.stop.is_set():
-            if not self._map_seen and time.monotonic() >= next_map_try:
-                self.fetch_map()
-                next_map_try = time.monotonic() + MAP_RETRY_S
-            self.step()
+            try:
+                if not self._map_seen and time.monotonic() >= next_map_try:
+                    next_map_try = time.monotonic() + MAP_RETRY_S
+                    self.fetch_map()
+                self.step()
+            except Exception as exc:  # a bug must not kill the control loop: one line, stop the robot, go on
+                self.bus.bad.warning("step:error", f"control step failed: {type(exc).__name__}: {exc}")
+                if self._moving:  # once: repeated zeros would fight teleop if the failure persists
+                    self.stop_robot()
             next_t += self.period_s
             delay = next_t - time.monotonic()
             if delay < -1.0:  # fell far behind (a slow replan): do not try to catch up
@@ -265,10 +292,10 @@ def run(args: argparse.Namespace) -> int:
         log.error("%s", exc)
         return EXIT_USAGE
 
+    stop = stop_event()  # before the warm-up: a SIGTERM during it still ends in a clean exit 0
     t0 = time.perf_counter()
     astar.warm_up()  # compile / load the A* kernel before announcing ourselves
     log.info("A* kernel '%s' ready in %.2f s", astar.default_kernel(), time.perf_counter() - t0)
-    stop = stop_event()
     with Bus.open(args, "planner", stop) as bus:
         service = PlannerService(nav, bus, args, stop)
         config.on_change = service.on_config_change

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import sys
 import time
 
 import numpy as np
@@ -101,8 +102,12 @@ def bench_map(name: str, poses_n: int, reps: int, samples: int, range_m: float, 
 def run(args: argparse.Namespace) -> int:
     from services.sim.map_io import BUNDLED_MAPS
 
-    rows = [bench_map(n, max(1, args.poses), max(1, args.reps), args.samples, args.range_m, args.seed)
-            for n in BUNDLED_MAPS]
+    try:
+        rows = [bench_map(n, max(1, args.poses), max(1, args.reps), args.samples, args.range_m, args.seed)
+                for n in BUNDLED_MAPS]
+    except ValueError as exc:  # bad --samples / --range-m / --seed: one line, exit 2
+        print(f"lasernav bench sim: {exc}", file=sys.stderr)
+        return 2
     print(f"lasernav bench sim: {args.samples} samples/revolution, {args.range_m:g} m range, "
           f"{platform.processor() or platform.machine()}, python {platform.python_version()}")
     print(f"{'map':<9} {'pixels':>9} {'scans/s':>9} {'ms/scan':>8} {'dda ms':>7} {'march ms':>9} {'hits':>6} "

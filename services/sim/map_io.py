@@ -259,7 +259,12 @@ def _read_image_gray(path: str, where: str) -> np.ndarray:
         raise MapError(f"{where}: cannot read image '{path}': {exc.strerror or exc}") from exc
     if not raw:
         raise MapError(f"{where}: image '{path}' is empty; give a PNG or PGM map image")
-    img = cv2.imdecode(np.frombuffer(raw, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    try:
+        img = cv2.imdecode(np.frombuffer(raw, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error as exc:  # e.g. a header claiming more pixels than OpenCV accepts
+        reason = str(exc).strip().splitlines()[-1]
+        raise MapError(f"{where}: '{os.path.basename(path)}' is not a readable image ({reason}); "
+                       "give a PNG or PGM map image") from exc
     if img is None or img.size == 0:
         raise MapError(f"{where}: '{os.path.basename(path)}' is not a readable image; give a PNG or PGM map image")
     if img.dtype == np.uint16:

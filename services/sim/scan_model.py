@@ -25,7 +25,7 @@ chunks of 32 px of ray length, starting at the free radius around the lidar (fro
 distance transform of the map): each chunk's column and row boundary crossings are
 generated arithmetically, the pixel entered at each crossing looked up, and the earliest
 crossing into an occupied pixel is the range - exact for square pixels. The alternative
-``"march"`` (fixed 0.5 px steps + 5 bisection steps, ~1.2-1.5x faster) clips pixel corners
+``"march"`` (fixed 0.5 px steps + 5 bisection steps, ~1.3-1.8x faster) clips pixel corners
 on about 0.3 % of rays and is kept for comparison (``lasernav bench sim`` measures both); a
 distance-transform sphere tracer was 3-6x slower than marching on these maps, because rays
 running along walls take many tiny steps. Rays that leave the image
@@ -73,6 +73,8 @@ class ScanModelOptions:
             raise ValueError("scan model: noise std must be >= 0")
         if not (self.rate_hz > 0 and math.isfinite(self.rate_hz)):
             raise ValueError(f"scan model: rate_hz must be > 0, got {self.rate_hz}")
+        if not math.isfinite(self.lidar_yaw_rad):
+            raise ValueError(f"scan model: lidar_yaw_rad must be finite, got {self.lidar_yaw_rad}")
         if not (0.0 <= self.angle_jitter_frac <= 0.25):
             raise ValueError("scan model: angle_jitter_frac must be in [0, 0.25] (keeps angles increasing)")
         if not (0.0 <= self.dropout_prob <= 1.0):

@@ -279,6 +279,8 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--speed must be > 0, got {args.speed}")
         if not (math.isfinite(args.truth_hz) and args.truth_hz >= 20.0):
             raise ValueError(f"--truth-hz must be >= 20, got {args.truth_hz}")
+        if args.seed < 0:  # numpy's own message would not name the flag
+            raise ValueError(f"--seed must be >= 0, got {args.seed}")
         world = World(map_image, start, sim_options, scan_options, seed=args.seed)
         config = build_config(args, sim_options, scan_options)
         overrides = getattr(args, "config_overrides", None) or {}

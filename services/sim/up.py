@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import logging
+import math
 import os
 import signal
 import socket
@@ -88,13 +89,23 @@ def _port_open(port: int) -> bool:
         return sock.connect_ex(("127.0.0.1", port)) == 0
 
 
-def _set_parent_death_signal() -> None:  # runs in the child between fork and exec
+def _load_prctl():
+    """libc's prctl, looked up in the parent: dlopen() in a forked child of a process that already
+    runs threads (Zenoh's) can deadlock on the loader lock."""
     try:
         import ctypes
 
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except Exception:
-        pass
+        return ctypes.CDLL("libc.so.6", use_errno=True).prctl
+    except Exception:  # not glibc / not Linux: children just lack the parent-death signal
+        return None
+
+
+_PRCTL = _load_prctl() if sys.platform.startswith("linux") else None
+
+
+def _set_parent_death_signal() -> None:  # runs in the child between fork and exec
+    if _PRCTL is not None:
+        _PRCTL(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
 @dataclass
@@ -124,7 +135,7 @@ class Stack:
 
     def start(self, name: str, argv: list[str], foreground: bool = False) -> Child:
         cmd = [sys.executable, "-m", "services.cli", *argv]
-        preexec = _set_parent_death_signal if sys.platform.startswith("linux") else None
+        preexec = _set_parent_death_signal if _PRCTL is not None else None
         if foreground:
             popen = subprocess.Popen(cmd, env=self.env, preexec_fn=preexec)
             child = Child(name, popen, None)
@@ -216,6 +227,16 @@ def run(args: argparse.Namespace) -> int:
         start = parse_pose(args.start) if args.start else default_start(map_image, map_path)
     except (MapError, ValueError) as exc:
         log.error("%s", exc)
+        return EXIT_USAGE
+    if not (math.isfinite(args.speed) and 0.01 <= args.speed <= 1000.0):  # the sim's own bounds
+        log.error("--speed %g: must be in 0.01..1000 (sim time / wall time)", args.speed)
+        return EXIT_USAGE
+    try:
+        from services.bus import BusError, validate_namespace
+
+        validate_namespace(args.namespace)
+    except BusError as exc:
+        log.error("--namespace: %s", exc)
         return EXIT_USAGE
     if not (0 < args.port < 65536):
         log.error("--port %d: must be 1..65535", args.port)

@@ -88,7 +88,7 @@ class World:
         self._vel = (0.0, 0.0, 0.0)
         self._blocked = False
         x, y, theta = (float(v) for v in start)
-        self._check_pose(x, y, "start pose")
+        self._check_pose(x, y, "start pose", theta)
         self._pose = (x, y, kin.wrap_angle(theta))
 
     # -- state ---------------------------------------------------------------------------------
@@ -124,9 +124,9 @@ class World:
         """True when a robot disc centred at (x, y) would overlap an obstacle or leave the map."""
         return self.clearance_m(x, y) < self.options.robot_radius_m
 
-    def _check_pose(self, x: float, y: float, what: str) -> None:
-        if not (math.isfinite(x) and math.isfinite(y)):
-            raise StartPoseError(f"{what} ({x}, {y}) is not finite")
+    def _check_pose(self, x: float, y: float, what: str, theta: float = 0.0) -> None:
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(theta)):
+            raise StartPoseError(f"{what} ({x}, {y}, {theta}) is not finite")
         row, col = self.map.world_to_pixel(x, y)
         if not (0 <= row < self.map.height and 0 <= col < self.map.width):
             raise StartPoseError(
@@ -154,7 +154,7 @@ class World:
 
     def set_pose(self, x: float, y: float, theta: float) -> None:
         """Teleport the robot; raises StartPoseError if the pose is not free."""
-        self._check_pose(float(x), float(y), "pose")
+        self._check_pose(float(x), float(y), "pose", float(theta))
         self._pose = (float(x), float(y), kin.wrap_angle(float(theta)))
 
     def command(self, vx: float, vy: float, wz: float, now_s: float | None = None) -> bool:

@@ -266,7 +266,10 @@ class SlamService:
                 except Exception as exc:   # a bug must not kill the service: one line, keep going
                     self.bus.bad.warning("scan:error", f"scan seq {getattr(scan, 'seq', '?')} failed: "
                                                         f"{type(exc).__name__}: {exc}")
-            self.publish_map_if_due()
+            try:
+                self.publish_map_if_due()
+            except Exception as exc:   # same: one line, retry at the next due time
+                self.bus.bad.warning("map:error", f"map not published: {type(exc).__name__}: {exc}")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -98,11 +98,19 @@ def payload_to_jsonable(key: str, payload: bytes) -> tuple[dict[str, Any] | Any,
             return cls.decode(data, key=str(key)).to_jsonable(), cls.TYPE
         except SchemaError:
             pass  # shown generically below
+    # RecursionError: deeply nested input (b"[" * 100000) must not crash echo / status
     if is_msgpack:
-        return _plain(body), "msgpack"
+        try:
+            value = _plain(body)
+            json.dumps(value)
+            return value, "msgpack"
+        except (RecursionError, TypeError, ValueError):
+            return raw_jsonable(data), "raw"
     try:
-        return json.loads(data.decode("utf-8")), "json"
-    except (UnicodeDecodeError, ValueError):
+        value = json.loads(data.decode("utf-8"))
+        json.dumps(value)
+        return value, "json"
+    except (UnicodeDecodeError, ValueError, RecursionError):
         return raw_jsonable(data), "raw"
 
 

@@ -73,6 +73,24 @@ def test_config_queryable_get_patch_and_error(router, client):
         other.close()
 
 
+def test_int_param_rejects_non_finite_numbers_with_a_config_error():
+    from services.config import ConfigError
+
+    param = Param(2, int, min=0, max=20)
+    for bad in (float("inf"), float("-inf"), float("nan"), 2.5):  # int(inf) alone raises OverflowError
+        with pytest.raises(ConfigError, match="'n'"):
+            param.validate("n", bad)
+    assert param.validate("n", 3.0) == 3
+
+
+def test_request_map_nested_too_deep_is_a_config_error():
+    from services.bus import decode_map
+    from services.config import ConfigError
+
+    with pytest.raises(ConfigError, match="not valid JSON"):
+        decode_map(b'{"speed": ' + b"[" * 100000)  # json raises RecursionError, not JSONDecodeError
+
+
 def test_liveliness_tokens_appear_and_vanish(router, client):
     seen: dict[str, bool] = {}
     client.bus.watch_alive(lambda name, alive: seen.__setitem__(name, alive))

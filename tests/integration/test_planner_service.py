@@ -96,6 +96,11 @@ def test_json_goal_no_path_teleop_cancel_and_garbage(services, client):
     client.bus.publish(keys.CMD_VEL, Twist(stamp=time.time(), vx=0.0, source="teleop"))
     st = wait_for(lambda: state_is(status, "canceled"), 5.0, what="canceled")
     assert st.message == "manual override"
+    n = len(cmds.items)
+    time.sleep(0.5)  # an observation window: the planner yields to teleop, no Twist of its own may appear
+    assert not [c for c in cmds.items[n:] if c.source == "planner"]
+    path = client.bus.get_latest(keys.PATH, Path)
+    assert path is not None and len(path.points) == 0  # the latched path is cleared
 
     # garbage did not kill it, and it logged one line per bad payload
     assert planner.alive()

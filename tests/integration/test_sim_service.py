@@ -89,7 +89,8 @@ def test_garbage_on_every_key_keeps_it_running_and_logging(services, client):
     start = truths.last
     nan_twist = pack("Twist", {"stamp": 0.0, "vx": float("nan"), "vy": 0.0, "wz": float("inf"), "source": "x"})
     garbage = [b"", b"\x00\xff\xfe garbage", b"\x93\x01\x02\x03", b'{"vx": "fast"}',
-               Twist(stamp=0.0, vx=1.0).encode()[:-3], nan_twist]
+               Twist(stamp=0.0, vx=1.0).encode()[:-3], nan_twist,
+               b'{"x": 3.0, "y": 3.0, "theta": NaN}']  # a teleport to a NaN heading must be refused
     names = [keys.SCAN, keys.CMD_VEL, keys.POSE, keys.MAP, keys.GOAL, keys.GOAL_CANCEL, keys.PATH,
              keys.NAV_STATUS, keys.PLANNER_CELLS, keys.SIM_TRUTH, keys.A1M8_STATUS, "sim/map", "alive/sim"]
     for name in names:
@@ -137,6 +138,8 @@ def run_sim(*args):
     ("no_image", "not found next to it"),
     ("inside_obstacle", "obstacle"),
     ("bad_start", "--start"),
+    ("bad_seed", "--seed"),
+    ("bad_lidar_yaw", "lidar_yaw_rad"),
 ])
 def test_bad_map_or_start_exits_2_with_one_line(tmp_path, case, expect):
     args = []
@@ -154,6 +157,10 @@ def test_bad_map_or_start_exits_2_with_one_line(tmp_path, case, expect):
         args = ["--map", str(tmp_path / "n.yaml")]
     elif case == "inside_obstacle":
         args = ["--map", "generic", "--start", "0.05,0.05,0"]
+    elif case == "bad_seed":
+        args = ["--seed", "-1"]
+    elif case == "bad_lidar_yaw":
+        args = ["--lidar-yaw-rad", "nan"]  # used to pass validation and crash on the first scan
     else:
         args = ["--start", "1,two"]
     out = run_sim(*args)

@@ -83,9 +83,14 @@ def test_pose_follows_truth_map_is_latched_and_saved(services, client, tmp_path)
     cfg = client.bus.query("slam/config", json.dumps({"w": 2.0}).encode(), timeout_s=5.0)
     assert cfg and not cfg[0].ok
 
-    # reset: back to the given pose, fresh map
-    reply = client.bus.query("slam/reset", json.dumps({"x": 2.0, "y": 2.0, "theta": 0.0}).encode(), timeout_s=5.0)
+    # reset: back to the given pose, fresh map (the robot has moved: the first pose after it is the new origin)
+    n = len(poses.items)
+    reply = client.bus.query("slam/reset", json.dumps({"x": 1.0, "y": 3.0, "theta": 0.5}).encode(), timeout_s=5.0)
     assert reply and reply[0].ok
+    after = wait_for(lambda: [p for p in poses.items[n:] if p.seq == 1], 10.0, what="first pose after the reset")
+    assert (after[0].x, after[0].y, after[0].theta) == pytest.approx((1.0, 3.0, 0.5))
+    bad = client.bus.query("slam/reset", json.dumps({"x": "far"}).encode(), timeout_s=5.0)
+    assert bad and not bad[0].ok and b"numbers" in bad[0].payload
     assert sim.alive() and slam.alive()
     assert slam.stop() == 0
     assert "processed" in slam.log()

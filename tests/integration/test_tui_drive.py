@@ -63,7 +63,7 @@ def test_up_drives_forward_space_stops_and_release_stops(router, services, clien
                 return len(new) >= 2 and new[0].vx > 0 and new[-1].vx == 0
             await until(pilot, stopped_after_drive, 5.0, "stop after release")
             final = len(twists.items)
-            await pilot.pause(0.4)
+            await pilot.pause(0.4)  # an observation window: nothing more may be sent after the stop
             assert len(twists.items) == final
             assert [t.vx == 0 for t in twists.items[n_drive:]].count(True) == 1
 
@@ -140,9 +140,11 @@ def test_late_joiner_gets_map_pose_true_map_and_kinematics(router, services, cli
             got = twists.wait(1, 5.0, where=lambda t: t.wz != 0)[0]
             assert got.wz > 0 and got.vy == 0 and got.vx == 0
             await until(pilot, lambda: "sim" in app.ui.alive, 5.0, "sim alive")
-            await pilot.pause(0.3)
-            text = str(app.query_one("#panel-state").render())
-            assert "1.25" in text and "sim" in text
+
+            def panel_shows_pose_and_sim():  # the panel refreshes at 4 Hz: wait for it, do not sleep
+                text = str(app.query_one("#panel-state").render())
+                return "1.25" in text and "sim" in text
+            await until(pilot, panel_shows_pose_and_sim, 5.0, "pose and sim in the side panel")
 
     try:
         run(scenario())
@@ -164,14 +166,51 @@ def test_service_going_away_shows_and_comes_back(router, services, client):
             assert sim.stop() == 0
             await until(pilot, lambda: "sim" in app.ui.gone and "sim" not in app.ui.alive, 10.0, "sim gone")
             assert any("sim went away" in n[1] for n in app.notification_log)
-            await pilot.pause(0.3)
-            assert "✗sim" in str(app.query_one("#panel-state").render())
+            await until(pilot, lambda: "✗sim" in str(app.query_one("#panel-state").render()), 5.0,
+                        "sim shown as gone in the side panel")
             truths.clear()
             services.start("sim", "--map", "generic")
             await until(pilot, lambda: "sim" in app.ui.alive, 30.0, "sim back")
             assert any("sim is back" in n[1] for n in app.notification_log)
             await until(pilot, lambda: app.bridge.stats[keys.SIM_TRUTH].age_s(time.monotonic()) < 1.0,
                         10.0, "fresh truth after the restart")
+
+    try:
+        run(scenario())
+    finally:
+        tui_bus.close()
+
+
+def test_goal_sent_while_driving_is_not_cancelled_by_the_release_stop(router, services, client):
+    """Press up, then click a goal at once: the TUI stops teleop BEFORE the goal, so no teleop
+    Twist follows the goal (the planner would take one as a manual override and cancel it)."""
+    _start_sim(services, client)
+    events: list[tuple[str, object]] = []
+    client.bus.subscribe(keys.GOAL, Goal, lambda g: events.append(("goal", g)))
+    client.bus.subscribe(keys.CMD_VEL, Twist, lambda t: events.append(("twist", t)))
+    tui_bus = open_client_bus(router, name="tui")
+
+    # a long first-press window, so the click surely lands while the robot is still driving
+    # (the pilot waits for idle after each key, which can take a second with the sim streaming)
+    options = TuiOptions(teleop=TeleopOptions(first_hold_s=3.0))
+
+    async def scenario():
+        app = make_app(tui_bus, options)
+        async with app.run_test(size=(120, 40)) as pilot:
+            mv = app.map_view
+            await until(pilot, lambda: mv.size.width > 0, 5.0, "map view laid out")
+            await pilot.press("up")
+            await until(pilot, lambda: any(k == "twist" and t.vx > 0 for k, t in events), 5.0, "teleop Twist")
+            await pilot.click("#map", offset=(20, 10))
+            await until(pilot, lambda: any(k == "goal" for k, _ in events), 5.0, "goal on the bus")
+            assert app.teleop.active(time.monotonic()) is False  # the goal ended the hand drive
+            # observation window (not synchronisation): no teleop Twist may follow the goal
+            await pilot.pause(0.8)
+        kinds = [k for k, t in events if k == "goal" or getattr(t, "source", "") == "teleop"]
+        after_goal = kinds[kinds.index("goal") + 1:]
+        assert after_goal == [], events
+        before_goal = [t for k, t in events[:[k for k, _ in events].index("goal")] if k == "twist"]
+        assert before_goal[-1].vx == 0.0 and before_goal[-1].source == "teleop"  # the stop came first
 
     try:
         run(scenario())

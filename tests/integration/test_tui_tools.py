@@ -201,13 +201,19 @@ def test_garbage_on_every_key_never_crashes_the_ui(router, client):
                 client.bus.publish(name, msg)
             await until(pilot, lambda: tui_bus.bad.counts.get(tui_bus.key(keys.SCAN), 0) >= 20, 10.0,
                         "garbage to arrive")
+
+            def weird_ones_consumed():  # the weird-but-valid messages reached the UI, not just the bus
+                ui = app.ui
+                return (ui.device is not None and ui.device.health == 7 and ui.nav is not None
+                        and ui.nav.state == "no_path" and ui.truth is not None and ui.truth.x == -1e15
+                        and ui.pose is not None and ui.pose.x == 1e12)
+            await until(pilot, weird_ones_consumed, 10.0, "the weird but valid messages in the UI")
             frames = app.map_view.frames
             for key in ("plus", "minus", "0", "f", "t", "o", "s", "m", "H", "J", "K", "L"):
                 await pilot.press(key)
             await pilot.click("#map", offset=(5, 5))  # measure mode: a point
             await pilot.press("m")
-            await pilot.pause(0.3)
-            assert app.map_view.frames > frames  # still rendering
+            await until(pilot, lambda: app.map_view.frames > frames, 5.0, "still rendering")
             n = len(twists.items)
             await hold_key(app, "up", 0.2)
             await until(pilot, lambda: len(twists.items) > n and twists.items[-1].vx == 0, 5.0, "teleop still works")
@@ -312,20 +318,19 @@ def test_mouse_drag_pans_without_a_goal_and_wheel_zooms_at_the_cursor(router, cl
             for cls, col, row in ((events.MouseDown, 20, 10), (events.MouseMove, 25, 12), (events.MouseMove, 30, 13),
                                   (events.MouseUp, 30, 13)):
                 app.post_message(ev(cls, mv, col, row))
-            await pilot.pause(0.2)
-            assert abs(mv.view.center_x_m - (-1.0)) < 1e-9 and abs(mv.view.center_y_m - 0.6) < 1e-9
-            assert not goals.items  # the click that ends a drag is not a goal
+            await until(pilot, lambda: abs(mv.view.center_x_m - (-1.0)) < 1e-9 and abs(mv.view.center_y_m - 0.6) < 1e-9,
+                        5.0, "the map to follow the drag")
+            await pilot.pause(0.2)  # observation window: the Click Textual makes of the pair is processed too
+            assert not goals.items and mv.goal_xy is None  # the click that ends a drag is not a goal
             assert not mv._dragged  # ... because Textual did send that Click, and it was dropped
             # wheel up at (10, 5): zoom in, the map point under the cursor stays put
             x0, y0 = mv.char_to_world(10, 5)
             app.post_message(ev(events.MouseScrollUp, mv, 10, 5, button=0))
-            await pilot.pause(0.2)
-            assert mv.view.m_per_px < 0.1
+            await until(pilot, lambda: mv.view.m_per_px < 0.1, 5.0, "wheel zoom in")
             x1, y1 = mv.char_to_world(10, 5)
             assert abs(x1 - x0) < 1e-9 and abs(y1 - y0) < 1e-9
             app.post_message(ev(events.MouseScrollDown, mv, 10, 5, button=0))
-            await pilot.pause(0.2)
-            assert abs(mv.view.m_per_px - 0.1) < 1e-9
+            await until(pilot, lambda: abs(mv.view.m_per_px - 0.1) < 1e-9, 5.0, "wheel zoom back out")
             # an ordinary click still sends a goal
             await pilot.click("#map", offset=(3, 3))
             goals.wait(1, 5.0)

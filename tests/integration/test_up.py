@@ -94,6 +94,16 @@ def test_up_reports_a_dead_child_and_exits_nonzero(tmp_path):
             up.wait()
 
 
+@pytest.mark.parametrize("argv, expect", [(["--speed", "0"], "--speed"), (["--speed", "nan"], "--speed"),
+                                          (["--namespace", "a*b"], "--namespace")])
+def test_up_bad_flags_exit_2_before_starting_anything(argv, expect):
+    out = subprocess.run(lasernav_cmd("up", "--headless", "--port", str(free_port()), *argv), capture_output=True,
+                         text=True, timeout=30, cwd=REPO, env=_env())
+    assert out.returncode == 2, out.stderr
+    errors = [line for line in out.stderr.splitlines() if "ERROR" in line]
+    assert len(errors) == 1 and expect in errors[0] and "starting router" not in out.stderr, out.stderr
+
+
 def test_up_bad_map_exits_2(tmp_path):
     out = subprocess.run(lasernav_cmd("up", "--headless", "--map", str(tmp_path / "none.yaml"), "--port",
                                       str(free_port())), capture_output=True, text=True, timeout=30, cwd=REPO,

@@ -102,39 +102,49 @@ class ParamsScreen(ModalScreen[None]):
         if not specs:
             status.update("no live service answers on its config queryable")
             return
-        status.update(f"{len(self.specs)} service(s); edit and press Apply")
         for service, spec in specs.items():
-            children = [Static(Text(service, style="bold"), classes="param-service")]
-            if "__error__" in spec:
-                children.append(Label(spec["__error__"], classes="error", markup=False))
-                form.mount(Vertical(*children, classes="param-section"))
+            try:
+                section = self._section(service, spec)
+            except Exception as exc:  # noqa: BLE001 - a malformed describe reply: say so, build the others
+                self.specs.pop(service, None)
+                section = Vertical(Static(Text(service, style="bold"), classes="param-service"),
+                                   Label(f"unusable config description: {type(exc).__name__}: {exc}",
+                                         classes="error", markup=False), classes="param-section")
+            form.mount(section)
+        status.update(f"{len(self.specs)} service(s); edit and press Apply")
+
+    def _section(self, service: str, spec: dict) -> Vertical:
+        """One service's form section (raises on a malformed description)."""
+        children = [Static(Text(service, style="bold"), classes="param-service")]
+        if "__error__" in spec:
+            children.append(Label(spec["__error__"], classes="error", markup=False))
+            return Vertical(*children, classes="param-section")
+        for name, p in spec.items():
+            if not isinstance(p, dict):
                 continue
-            for name, p in spec.items():
-                if not isinstance(p, dict):
-                    continue
-                wid = widget_id(service, name)
-                value = p.get("value")
-                kind = p.get("type", type(value).__name__)
-                if kind == "bool":
-                    editor = Switch(value=bool(value), id=wid)
-                elif p.get("choices"):
-                    editor = Select([(Text(str(c)), c) for c in p["choices"]], value=value, allow_blank=False, id=wid)
-                else:
-                    editor = Input(value=str(value), id=wid)
-                bounds = ""
-                if p.get("min") is not None or p.get("max") is not None:
-                    lo = "" if p.get("min") is None else p["min"]
-                    hi = "" if p.get("max") is None else p["max"]
-                    bounds = f" [{lo}..{hi}]"
-                children.append(Horizontal(
-                    Label(name, classes="param-name", markup=False), editor,
-                    Label(f"{p.get('help', '')}{bounds}", classes="param-help", markup=False),
-                    classes="param-row"))
-                children.append(Label("", id=wid + "-err", classes="error param-err", markup=False))
-            children.append(Horizontal(Button("Apply", id=apply_id(service), variant="primary"),
-                                       Label("", id=result_id(service), markup=False),
-                                       classes="buttons"))
-            form.mount(Vertical(*children, classes="param-section", id=f"sec-{_safe(service)}"))
+            wid = widget_id(service, name)
+            value = p.get("value")
+            kind = p.get("type", type(value).__name__)
+            if kind == "bool":
+                editor = Switch(value=bool(value), id=wid)
+            elif p.get("choices"):
+                editor = Select([(Text(str(c)), c) for c in p["choices"]], value=value, allow_blank=False, id=wid)
+            else:
+                editor = Input(value=str(value), id=wid)
+            bounds = ""
+            if p.get("min") is not None or p.get("max") is not None:
+                lo = "" if p.get("min") is None else p["min"]
+                hi = "" if p.get("max") is None else p["max"]
+                bounds = f" [{lo}..{hi}]"
+            children.append(Horizontal(
+                Label(name, classes="param-name", markup=False), editor,
+                Label(f"{p.get('help', '')}{bounds}", classes="param-help", markup=False),
+                classes="param-row"))
+            children.append(Label("", id=wid + "-err", classes="error param-err", markup=False))
+        children.append(Horizontal(Button("Apply", id=apply_id(service), variant="primary"),
+                                   Label("", id=result_id(service), markup=False),
+                                   classes="buttons"))
+        return Vertical(*children, classes="param-section", id=f"sec-{_safe(service)}")
 
     def _service_of_button(self, button_id: str) -> str | None:
         for service in self.specs:
@@ -215,7 +225,7 @@ class ParamsScreen(ModalScreen[None]):
                 _set_error(self.query_one(f"#{widget_id(service, m.group(1))}-err", Label), error)
             return
         for name, value in values.items():
-            if name in self.specs[service]:
+            if isinstance(self.specs.get(service, {}).get(name), dict):
                 self.specs[service][name]["value"] = value
         result.update("applied ✓")
         result.set_class(False, "error")

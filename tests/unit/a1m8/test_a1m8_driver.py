@@ -49,6 +49,12 @@ class Rig:
     def __exit__(self, *exc) -> None:
         self.stop.set()
         self.thread.join(5.0)
+        # the driver's last bytes (STOP) may still be in the pty: let the emulator read them first
+        try:
+            wait_for(lambda: self.device.requests and self.device.requests[-1] == Cmd.STOP, 2.0,
+                     what="emulator to read the driver's final STOP")
+        except AssertionError:
+            pass  # the test's own assertion reports it
         self.emu_stop.set()
         self.emu_thread.join(5.0)
         self.link.close()

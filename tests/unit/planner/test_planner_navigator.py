@@ -109,8 +109,29 @@ def test_teleop_override_cancels():
     assert nav.state == "navigating"
     assert nav.teleop_override(1.0)
     assert nav.state == "canceled" and nav.message == "manual override"
-    assert nav.update(1.1).cmd == (0.0, 0.0, 0.0)
+    assert nav.update(1.1).cmd is None  # yields to teleop: no planner stop Twist fights its commands
     assert not nav.teleop_override(1.2)  # nothing left to cancel
+
+
+def test_cancel_by_request_sends_stop_twists():
+    world = World(room(), (1.0, 1.0, 0.0))
+    nav = Navigator()
+    nav.set_goal(5.0, 1.0, 0.0)
+    run(nav, world, t_max=1.0)
+    assert nav.cancel(1.0)
+    assert nav.state == "canceled"
+    assert nav.update(1.1).cmd == (0.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("pose, res", [((1e5, 1e5, 0.0), RES), ((1.0, 1.0, 0.0), 1e-7)])
+def test_pose_far_outside_or_absurd_resolution_gives_no_path_not_memory_error(pose, res):
+    nav = Navigator()
+    nav.set_map(np.zeros((80, 120), np.int8), res, 0.0, 0.0, 0.0)
+    nav.set_pose(*pose, 0.0)
+    nav.set_goal(2.0, 2.0, 0.0)
+    cmds = [nav.update(0.1 * i).cmd for i in range(1, 6)]
+    assert nav.state == "no_path" and "too large" in nav.message, nav.message
+    assert all(c == (0.0, 0.0, 0.0) for c in cmds)
 
 
 def test_start_cell_blocked_plans_from_nearest_free_cell():
@@ -180,3 +201,22 @@ def test_bad_goal_and_options():
     with pytest.raises(ValueError):
         NavigatorOptions(heuristic="dijkstra")
     assert nav.update(0.0).cmd is None and nav.state == "idle"
+
+
+def test_stale_pose_stops_the_robot_until_a_new_one_arrives():
+    world = World(room(), (1.0, 1.0, 0.0))
+    nav = Navigator()
+    nav.set_goal(5.0, 1.0, 0.0)
+    t, _ = run(nav, world, t_max=1.0)
+    assert nav.state == "navigating"
+    moving = nav.update(t)
+    assert moving.cmd is not None and moving.cmd != (0.0, 0.0, 0.0)
+    # SLAM went away: no pose for longer than pose_timeout_s
+    later = t + nav.options.pose_timeout_s + 0.1
+    assert nav.update(later).cmd == (0.0, 0.0, 0.0)
+    assert nav.state == "navigating" and "waiting for pose" in nav.message
+    assert nav.update(later + 5.0).cmd == (0.0, 0.0, 0.0)  # still stopped, not "blocked"
+    assert nav.state == "navigating"
+    nav.set_pose(*world.pose, later + 5.1)  # it is back
+    out = nav.update(later + 5.1)
+    assert out.cmd is not None and out.cmd != (0.0, 0.0, 0.0) and "waiting" not in nav.message

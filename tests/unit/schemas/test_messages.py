@@ -113,7 +113,8 @@ def test_goal_from_json_and_bare_msgpack():
     assert Goal.decode(b'{"x": 2.0, "y": 1.5}') == Goal(2.0, 1.5)
     assert Goal.decode(b'  {"x": 1, "y": -3, "theta": 0.5}') == Goal(1.0, -3.0, 0.5)
     assert Goal.decode(msgpack.packb({"x": 1.0, "y": 2.0})) == Goal(1.0, 2.0)  # zenoh-cli style, no "v"
-    for bad in (b'{"x": 1}', b'{"x": "a", "y": 1}', b'{"x": 1, "y": NaN}', b'{not json', b'{"x": 1e999, "y": 0}'):
+    for bad in (b'{"x": 1}', b'{"x": "a", "y": 1}', b'{"x": 1, "y": NaN}', b'{not json', b'{"x": 1e999, "y": 0}',
+                b'{"x": ' + b"[" * 100000):  # nested too deep for json: RecursionError -> SchemaError
         with pytest.raises(SchemaError):
             Goal.decode(bad, "robot/goal")
 
@@ -166,3 +167,16 @@ def test_scan_polar_round_trip_within_quantisation(samples):
 def test_twist_round_trip_property(vx, vy, wz, source):
     twist = Twist(1.0, vx, vy, wz, source)
     assert Twist.decode(twist.encode()) == twist
+
+
+def test_grid_decode_refuses_zip_bombs_and_huge_sizes():
+    import zlib
+
+    bomb = zlib.compress(bytes(50_000_000), 9)  # 50 MB of zeros in ~50 KB
+    body = {"v": 1, "t": "OccupancyGrid", "stamp": 0.0, "seq": 0, "resolution": 0.05, "width": 100, "height": 100,
+            "origin_x": 0.0, "origin_y": 0.0, "data": bomb, "compression": "zlib"}
+    with pytest.raises(SchemaError, match="expected 10000"):
+        OccupancyGrid.decode(msgpack.packb(body), "robot/map")
+    body.update(width=100_000, height=100_000)
+    with pytest.raises(SchemaError, match="more than"):
+        OccupancyGrid.decode(msgpack.packb(body), "robot/map")

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import struct
+import zlib
 
 import cv2
 import numpy as np
@@ -89,6 +91,7 @@ def test_colour_image_is_averaged(tmp_path):
 @pytest.mark.parametrize("case, expect", [
     ("missing_file", "file not found"),
     ("garbage_image", "not a readable image"),
+    ("oversized_image", "not a readable image"),
     ("empty_image", "is empty"),
     ("missing_image", "not found next to it (looked in"),
     ("missing_key", "missing key(s) resolution"),
@@ -109,6 +112,13 @@ def test_bad_maps_raise_one_line_map_error(tmp_path, case, expect):
     elif case == "garbage_image":
         (tmp_path / "junk.png").write_bytes(b"\x89PNG this is not an image" * 10)
         path = str(tmp_path / "junk.png")
+    elif case == "oversized_image":  # a PNG header claiming 100000 x 100000 px: OpenCV raises cv2.error
+        def chunk(kind, data):
+            return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+        header = struct.pack(">IIBBBBB", 100000, 100000, 8, 0, 0, 0, 0)
+        (tmp_path / "big.png").write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header)
+                                           + chunk(b"IDAT", zlib.compress(b"\x00" * 10)) + chunk(b"IEND", b""))
+        path = str(tmp_path / "big.png")
     elif case == "empty_image":
         (tmp_path / "m.png").write_bytes(b"")
         path = write_yaml(tmp_path)

@@ -171,6 +171,8 @@ def test_bad_options_rejected():
         ScanModelOptions(range_min_m=9.0)
     with pytest.raises(ValueError):
         ScanModelOptions(rate_hz=0.0)
+    with pytest.raises(ValueError, match="lidar_yaw_rad"):
+        ScanModelOptions(lidar_yaw_rad=math.nan)  # `--lidar-yaw-rad nan` would crash the first scan
 
 
 def test_dda_is_exact_and_agrees_with_marching():

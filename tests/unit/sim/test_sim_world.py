@@ -138,6 +138,16 @@ def test_start_inside_obstacle_or_outside_is_rejected():
         World(m, (-1.0, 5.0, 0.0))
 
 
+def test_non_finite_heading_is_rejected_and_keeps_the_pose():
+    w = World(open_map(), (5.0, 5.0, 0.0))
+    for bad in (math.nan, math.inf):
+        with pytest.raises(StartPoseError, match="not finite"):
+            w.set_pose(4.0, 4.0, bad)
+        with pytest.raises(StartPoseError, match="not finite"):
+            World(open_map(), (5.0, 5.0, bad))
+    assert w.pose == (5.0, 5.0, 0.0)
+
+
 def test_bad_options_rejected():
     with pytest.raises(ValueError):
         SimOptions(kinematics="tank")

@@ -122,6 +122,19 @@ def test_decoder_falls_back_for_foreign_payloads():
     assert json.loads(decode_msgpack("robot/pose", b"\xc1")) == {"len": 1, "hex": "c1"}
 
 
+def test_deeply_nested_foreign_payloads_print_raw_instead_of_raising():
+    from services.tools.echo import format_line
+
+    nested: list = []
+    for _ in range(900):
+        nested = [nested]
+    for payload in (b"[" * 100000, msgpack.packb(nested)):
+        value, kind = payload_to_jsonable("robot/x", payload)
+        assert kind == "raw" and value["len"] == len(payload)
+        assert json.loads(format_line("robot/x", payload))["len"] == len(payload)
+        assert json.loads(decode_msgpack("robot/x", payload))["len"] == len(payload)
+
+
 def test_entry_points_are_registered_for_zenoh_cli():
     for group, func in (("zenoh_cli.codecs.encoders", encode_msgpack), ("zenoh_cli.codecs.decoders", decode_msgpack)):
         found = {ep.name: ep for ep in md.entry_points(group=group)}

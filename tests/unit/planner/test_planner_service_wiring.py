@@ -1,0 +1,99 @@
+"""PlannerService control loop without Zenoh: a failing step is one log line and a stop, not a crash."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import threading
+
+from schemas import Twist, keys
+from services.planner.service import PlannerService
+from services.runtime import RateLimitedLog
+
+
+class FakeLatched:
+    def put(self, msg) -> None:
+        pass
+
+
+class FakeBus:
+    def __init__(self) -> None:
+        self.bad = RateLimitedLog(logging.getLogger("test.planner"))
+        self.published = []
+
+    def latched(self, name: str) -> FakeLatched:
+        return FakeLatched()
+
+    def publish(self, name: str, msg) -> None:
+        self.published.append((name, msg))
+
+    def get_latest(self, *args, **kwargs):
+        return None
+
+
+class BrokenNav:
+    state = "navigating"
+    status_version = 0
+
+    def __init__(self, stop: threading.Event) -> None:
+        self.stop = stop
+        self.calls = 0
+
+    def status(self) -> dict:
+        return {"state": "navigating", "goal": None, "remaining_m": 0.0, "replans": 0, "message": ""}
+
+    def update(self, now: float):
+        self.calls += 1
+        if self.calls >= 3:
+            self.stop.set()
+        raise MemoryError("Unable to allocate 7.28 TiB")
+
+
+def test_failing_step_logs_stops_the_robot_and_keeps_running():
+    stop = threading.Event()
+    bus = FakeBus()
+    nav = BrokenNav(stop)
+    service = PlannerService(nav, bus, argparse.Namespace(rate_hz=100.0, map_key="map", lidar_yaw_rad=0.0), stop)
+    service._moving = True  # it was driving when the steps started failing
+    service.run()  # returns when the stop event is set: the loop survived every failure
+    assert nav.calls == 3
+    assert bus.bad.counts.get("step:error") == 3
+    stops = [m for k, m in bus.published if k == keys.CMD_VEL]
+    # one stop, not one per failed step (repeated zeros would fight teleop)
+    assert len(stops) == 1 and isinstance(stops[0], Twist) and stops[0].vx == stops[0].vy == stops[0].wz == 0
+
+
+class RecordingBus(FakeBus):
+    def __init__(self) -> None:
+        super().__init__()
+        self.latches: dict[str, list] = {}
+
+    def latched(self, name: str):
+        items = self.latches.setdefault(name, [])
+
+        class Latch:
+            def put(self, msg) -> None:
+                items.append(msg)
+        return Latch()
+
+
+def test_cancel_between_steps_publishes_canceled_at_once_and_clears_the_path():
+    import numpy as np
+
+    from services.planner.navigator import Navigator
+
+    bus = RecordingBus()
+    service = PlannerService(Navigator(), bus, argparse.Namespace(rate_hz=15.0, map_key="map", lidar_yaw_rad=0.0),
+                             threading.Event())
+    service.on_map(type("G", (), {"width": 100, "height": 80, "data": np.zeros((80, 100), np.int8),
+                                  "resolution": 0.05, "origin_x": 0.0, "origin_y": 0.0})())
+    service.on_pose(type("P", (), {"x": 1.0, "y": 1.0, "theta": 0.0})())
+    service.on_goal(type("Goal", (), {"x": 4.0, "y": 3.0})())
+    service.step()
+    statuses, paths = bus.latches[keys.NAV_STATUS], bus.latches[keys.PATH]
+    assert statuses[-1].state == "navigating" and len(paths[-1].points) > 0
+    n_status = len(statuses)
+    service.on_cancel(b"")  # on a Zenoh thread, between two control steps
+    service.step()
+    assert len(statuses) == n_status + 1 and statuses[-1].state == "canceled"  # on change, not at the next 1 Hz
+    assert len(paths[-1].points) == 0  # the latched path is cleared
