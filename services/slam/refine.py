@@ -6,6 +6,12 @@ Kohlbrecher et al., "A Flexible and Scalable SLAM System with Full 3D Motion Est
 (Hector SLAM), with LM damping instead of plain Gauss-Newton). Sub-cell, sub-step accurate;
 converges from within about two sigma of the likelihood field, which the correlative
 search guarantees. The thesis's "levmarq" option, done on a smooth map.
+
+Kernels: one evaluation (field value and gradient at every point, then cost, J^T J and
+J^T r) runs in a numba-compiled loop when numba is importable (no N-sized temporaries;
+~same result as the numpy path, which stays as the fallback and the tests' reference).
+Wall lines are still fitted lazily, by the kernel itself for the cells its points reach
+(bit-identical to ``likelihood._wall_lines``).
 """
 
 from __future__ import annotations
@@ -95,15 +101,245 @@ def score_at(patch: LikelihoodPatch, points: np.ndarray, x: float, y: float, the
     return float(sample(patch, wx, wy, extra_var_m2)[0].mean()) if len(points) else 0.0
 
 
+def _sum25(a):
+    """Sum of a[0:25] in numpy's order for a row reduction (first element + 8-way pairwise of the
+    rest), so the compiled wall-line fit matches ``likelihood._wall_lines`` bit for bit."""
+    r0 = a[1]; r1 = a[2]; r2 = a[3]; r3 = a[4]; r4 = a[5]; r5 = a[6]; r6 = a[7]; r7 = a[8]
+    for i in range(9, 25, 8):
+        r0 += a[i]; r1 += a[i + 1]; r2 += a[i + 2]; r3 += a[i + 3]
+        r4 += a[i + 4]; r5 += a[i + 5]; r6 += a[i + 6]; r7 += a[i + 7]
+    return a[0] + (((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7)))
+
+
+def _fit_line(lab, occ, h, w, z, zr, zc, oy, ox, lines, tmp):
+    """``likelihood._wall_lines`` for one occupied cell ``lab`` (5x5 window), written to lines[lab].
+
+    occ, oy, ox: the patch's flattened occupancy / sub-cell offsets; tmp: (5, 25) float64 scratch.
+    """
+    py = tmp[0]; px = tmp[1]; dy = tmp[2]; dx = tmp[3]; m = tmp[4]
+    zr_ = zr[lab]; zc_ = zc[lab]
+    n = 0; t = 0
+    for a in range(-2, 3):
+        for b in range(-2, 3):
+            rr = zr_ + a; cc = zc_ + b
+            if rr >= 0 and rr < h and cc >= 0 and cc < w and occ[rr * w + cc] > 0:
+                kk = rr * w + cc
+                m[t] = 1.0; py[t] = a + np.float64(oy[kk]); px[t] = b + np.float64(ox[kk]); n += 1
+            else:
+                m[t] = 0.0; py[t] = 0.0; px[t] = 0.0
+            t += 1
+    my = _sum25_nb(py) / n
+    mx = _sum25_nb(px) / n
+    for t in range(25):
+        dy[t] = py[t] - my if m[t] > 0.0 else 0.0
+        dx[t] = px[t] - mx if m[t] > 0.0 else 0.0
+    for t in range(25):
+        py[t] = dy[t] * dy[t]; px[t] = dx[t] * dx[t]; m[t] = dx[t] * dy[t]
+    cyy = _sum25_nb(py); cxx = _sum25_nb(px); cxy = _sum25_nb(m)
+    phi = 0.5 * math.atan2(2 * cxy, cxx - cyy)
+    tr = cxx + cyy
+    lam_min = 0.5 * (tr - math.sqrt((cxx - cyy) ** 2 + 4 * cxy * cxy))
+    if n >= 3 and lam_min < 0.05 * tr:
+        lines[lab, 0] = zr_ + my; lines[lab, 1] = zc_ + mx
+        lines[lab, 2] = math.cos(phi); lines[lab, 3] = -math.sin(phi); lines[lab, 4] = 1.0
+    else:
+        zk = z[lab]
+        lines[lab, 0] = zr_ + np.float64(oy[zk]); lines[lab, 1] = zc_ + np.float64(ox[zk])
+        lines[lab, 2] = 0.0; lines[lab, 3] = 0.0; lines[lab, 4] = 0.0
+
+
+_sum25_nb = _sum25          # rebound to the compiled versions by _get_numba_kernel
+_fit_line_nb = _fit_line
+
+
+def _eval_kernel(px, py, var, x, y, theta, labels, lines, done, h, w, r0, c0, origin_x, origin_y,
+                 res, sigma2, out, occ, z, zr, zc, oy, ox, tmp):
+    """One LM evaluation at pose (x, y, theta) (numba-compiled; same maths as ``sample``).
+
+    Writes out[0] = cost (sum r^2), out[1] = sum r, out[2:11] = J^T J (row-major 3x3),
+    out[11:14] = -(J^T r) with J rows (gx, gy, jt) and r = 1 - L. Wall lines not fitted yet
+    are fitted on the way (``_fit_line``, bit-identical to ``likelihood._wall_lines``; occ ..
+    ox: the patch's ``_occ_ctx``, flattened). Returns the number of lines fitted.
+    """
+    c = math.cos(theta)
+    s = math.sin(theta)
+    n = px.shape[0]
+    nfit = 0
+    cost = 0.0; sr = 0.0
+    h00 = 0.0; h01 = 0.0; h02 = 0.0; h11 = 0.0; h12 = 0.0; h22 = 0.0
+    g0 = 0.0; g1 = 0.0; g2 = 0.0
+    res2 = res * res
+    for k in range(n):
+        wx = c * px[k] - s * py[k] + x
+        wy = s * px[k] + c * py[k] + y
+        fr = (wy - origin_y) / res - r0
+        fc = (wx - origin_x) / res - c0
+        i = h - 1 if fr >= h else (int(fr) if fr > 0.0 else 0)   # outside: a border pixel
+        j = w - 1 if fc >= w else (int(fc) if fc > 0.0 else 0)
+        lab = labels[i * w + j]
+        if lab < 0:
+            lab = lines.shape[0] - 1
+        if not done[lab]:
+            _fit_line_nb(lab, occ, h, w, z, zr, zc, oy, ox, lines, tmp)
+            done[lab] = True
+            nfit += 1
+        gr = np.float64(lines[lab, 0]); gc = np.float64(lines[lab, 1])
+        nr = np.float64(lines[lab, 2]); nc = np.float64(lines[lab, 3]); line = np.float64(lines[lab, 4])
+        dr = fr - gr
+        dc = fc - gc
+        d_line = dr * nr + dc * nc
+        d2 = line * (d_line * d_line) + (1.0 - line) * (dr * dr + dc * dc)
+        g_r = line * (d_line * nr) + (1.0 - line) * dr
+        g_c = line * (d_line * nc) + (1.0 - line) * dc
+        s2 = (sigma2 + var[k]) / res2
+        e = -0.5 * d2 / s2
+        val = math.exp(e if e > -50.0 else -50.0)
+        f = -val / (s2 * res)
+        gx = f * g_c
+        gy = f * g_r
+        r = 1.0 - val
+        jt = gx * (y - wy) + gy * (wx - x)
+        cost += r * r
+        sr += r
+        h00 += gx * gx; h01 += gx * gy; h02 += gx * jt
+        h11 += gy * gy; h12 += gy * jt; h22 += jt * jt
+        g0 -= gx * r; g1 -= gy * r; g2 -= jt * r
+    out[0] = cost; out[1] = sr
+    out[2] = h00; out[3] = h01; out[4] = h02
+    out[5] = h01; out[6] = h11; out[7] = h12
+    out[8] = h02; out[9] = h12; out[10] = h22
+    out[11] = g0; out[12] = g1; out[13] = g2
+    return nfit
+
+
+_numba_kernel = None
+_numba_error: str | None = None
+
+
+def _get_numba_kernel():
+    """Compile (or load from numba's on-disk cache) the evaluation kernel; None without numba."""
+    global _numba_kernel, _numba_error
+    if _numba_kernel is None and _numba_error is None:
+        try:
+            import numba  # noqa: PLC0415 - optional, heavy import kept lazy
+        except ImportError as exc:  # pragma: no cover - depends on the install
+            _numba_error = f"numba not importable ({exc})"
+            return None
+        global _sum25_nb, _fit_line_nb
+        try:  # cache the machine code next to the module (or numba's user cache dir)
+            _sum25_nb = numba.njit(cache=True, nogil=True)(_sum25)
+            _fit_line_nb = numba.njit(cache=True, nogil=True)(_fit_line)
+            _numba_kernel = numba.njit(cache=True, nogil=True)(_eval_kernel)
+        except RuntimeError:  # no writable cache location: compile per process
+            _sum25_nb = numba.njit(cache=False, nogil=True)(_sum25)
+            _fit_line_nb = numba.njit(cache=False, nogil=True)(_fit_line)
+            _numba_kernel = numba.njit(cache=False, nogil=True)(_eval_kernel)
+    return _numba_kernel
+
+
+def warm_up() -> float:
+    """Compile/load the numba evaluation kernel now; returns the seconds it took (0 without numba)."""
+    import time  # noqa: PLC0415
+
+    t0 = time.perf_counter()
+    fn = _get_numba_kernel()
+    if fn is None:
+        return 0.0
+    # a 3x3 patch with one occupied cell (label 0) whose line gets fitted: every code path
+    occ = np.zeros(9, np.uint8)
+    occ[4] = 1
+    i1 = np.ones(1, np.int64)
+    off = np.full(9, 0.5, np.float32)
+    lines = np.zeros((2, 5), np.float32)
+    done = np.array([False, True])
+    fn(np.zeros(1), np.zeros(1), np.zeros(1), 0.075, 0.075, 0.0, np.zeros(9, np.int64), lines, done,
+       3, 3, 0, 0, 0.0, 0.0, 0.05, 0.0036, np.zeros(14), occ, 4 * i1, i1, i1, off, off, np.zeros((5, 25)))
+    return time.perf_counter() - t0
+
+
+class _CompiledEval:
+    """``evaluate`` for refine_lm through the numba kernel: (cost, sum r, H, -J^T r)."""
+
+    def __init__(self, fn, patch: LikelihoodPatch, points: np.ndarray, extra_var_m2) -> None:
+        self.fn = fn
+        self.patch = patch
+        self.px = np.ascontiguousarray(points[:, 0], np.float64)
+        self.py = np.ascontiguousarray(points[:, 1], np.float64)
+        n = len(self.px)
+        self.var = np.ascontiguousarray(np.broadcast_to(np.asarray(extra_var_m2, np.float64), (n,)))
+        self.out = np.zeros(14)
+        h, w = patch.data.shape
+        if patch._occ_ctx is not None:
+            occ, z, zr, zc, oy, ox = patch._occ_ctx
+            ctx = (occ.reshape(-1), z, zr, zc, oy.reshape(-1), ox.reshape(-1))
+        else:   # no occupied cell: every label is -1, nothing to fit
+            e = np.zeros(1, np.int64)
+            ctx = (np.zeros(1, np.uint8), e, e, e, np.zeros(1, np.float32), np.zeros(1, np.float32))
+        self.args = (patch.labels, patch._lines, patch._done, h, w, patch.r0, patch.c0,
+                     float(patch.origin_x), float(patch.origin_y), float(patch.resolution), float(patch.sigma_m) ** 2,
+                     self.out, *ctx, np.zeros((5, 25)))
+
+    def __call__(self, p: np.ndarray):
+        self.fn(self.px, self.py, self.var, float(p[0]), float(p[1]), float(p[2]), *self.args)
+        o = self.out
+        return float(o[0]), float(o[1]), o[2:11].reshape(3, 3).copy(), o[11:14].copy()
+
+
 def refine_lm(patch: LikelihoodPatch, points: np.ndarray, x: float, y: float, theta: float, *,
               iterations: int = 12, tol_m: float = 5e-4, tol_rad: float = 5e-5,
-              extra_var_m2: np.ndarray | float = 0.0) -> RefineResult:
+              extra_var_m2: np.ndarray | float = 0.0, kernel: str = "auto") -> RefineResult:
     """Refine (x, y, theta) so the robot-frame ``points`` (N, 2) best fit the field.
 
     ``extra_var_m2``: per-point measurement variance [m^2] added to the field's (range noise).
     Stops when a step moves less than ``tol_m`` / ``tol_rad`` (0.5 mm / 0.003 deg: far below the
     5 cm cell and the 5 mm range noise, and it saves a third of the evaluations).
+    ``kernel``: "auto" (numba when importable and the patch has wall lines), "numba" or "numpy".
     """
+    if kernel not in ("auto", "numba", "numpy"):
+        raise ValueError(f"kernel {kernel!r} unknown; use auto, numba or numpy")
+    fn = _get_numba_kernel() if kernel != "numpy" and patch.labels is not None and len(points) else None
+    if kernel == "numba" and fn is None:
+        raise ValueError(f"kernel 'numba' unavailable: {_numba_error or 'patch without wall labels / no points'}")
+    if fn is not None:
+        return _refine_compiled(_CompiledEval(fn, patch, points, extra_var_m2), len(points), x, y, theta,
+                                iterations, tol_m, tol_rad)
+    return _refine_numpy(patch, points, x, y, theta, iterations, tol_m, tol_rad, extra_var_m2)
+
+
+def _refine_compiled(evaluate: _CompiledEval, n: int, x: float, y: float, theta: float, iterations: int,
+                     tol_m: float, tol_rad: float) -> RefineResult:
+    """refine_lm's loop on the compiled evaluation (same steps as ``_refine_numpy``)."""
+    pose = np.array([x, y, theta], np.float64)
+    lam = 1e-3
+    cost, sr, H, g = evaluate(pose)
+    done = 0
+    for done in range(1, iterations + 1):
+        step_ok = False
+        for _ in range(6):
+            A = H + lam * np.diag(np.diag(H) + 1e-9)
+            try:
+                delta = -np.linalg.solve(A, g)
+            except np.linalg.LinAlgError:
+                lam *= 10.0
+                continue
+            cand = pose + delta
+            cost2, sr2, H2, g2 = evaluate(cand)
+            if cost2 < cost:
+                pose, cost, sr, H, g = cand, cost2, sr2, H2, g2
+                lam = max(lam * 0.3, 1e-7)
+                step_ok = True
+                break
+            lam *= 10.0
+        if not step_ok or (math.hypot(delta[0], delta[1]) < tol_m and abs(delta[2]) < tol_rad):
+            break
+    score = float(1.0 - sr / n) if n else 0.0
+    return RefineResult(float(pose[0]), float(pose[1]), float(pose[2]), score, done)
+
+
+def _refine_numpy(patch: LikelihoodPatch, points: np.ndarray, x: float, y: float, theta: float,
+                  iterations: int, tol_m: float, tol_rad: float,
+                  extra_var_m2: np.ndarray | float) -> RefineResult:
+    """refine_lm with numpy evaluations (the fallback and the tests' reference)."""
     px = points[:, 0]
     py = points[:, 1]
     pose = np.array([x, y, theta], np.float64)

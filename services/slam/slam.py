@@ -30,7 +30,7 @@ from .correlative_matcher import match_correlative
 from .likelihood import build_likelihood
 from .occupancy_grid import GridMap
 from .options import SlamOptions
-from .refine import refine_lm, score_at
+from .refine import refine_lm, score_at, warm_up
 
 
 class SlamInputError(ValueError):
@@ -74,6 +74,9 @@ class Slam:
 
     def __init__(self, options: SlamOptions | None = None) -> None:
         self.options = options or SlamOptions()
+        # compile (first run, ~2 s) or load from numba's cache (~0.4 s) the LM kernel now, not on
+        # the first matched scan; once per process
+        self.kernel_warm_up_s = warm_up() if self.options.uses_refinement else 0.0
         self.reset()
 
     # --- state ---------------------------------------------------------------------------

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -12,7 +13,8 @@ from services.slam.bruteforce_matcher import match_bruteforce, window_offsets
 from services.slam.correlative_matcher import match_correlative
 from services.slam.likelihood import build_likelihood
 from services.slam.occupancy_grid import GridMap
-from services.slam.refine import refine_lm
+from services.slam import refine
+from services.slam.refine import refine_lm, sample
 from services.slam.slam import voxel_filter
 
 ROOM = syn.room(10.0, 8.0, seed=3)
@@ -125,3 +127,73 @@ def test_refinement_converges_from_small_offsets():
         assert math.hypot(r.x - pose[0], r.y - pose[1]) < 0.01
         assert abs(r.theta - pose[2]) < math.radians(0.3)
         assert r.score > 0.7
+
+
+def _numpy_normal_equations(lf, pts, pose, var):
+    """Reference evaluation with the numpy ``sample``: (cost, sum r, J^T J, -(J^T r))."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    wx = c * pts[:, 0] - s * pts[:, 1] + pose[0]
+    wy = s * pts[:, 0] + c * pts[:, 1] + pose[1]
+    val, gx, gy = sample(lf, wx, wy, var)
+    r = 1.0 - val
+    jt = gx * (pose[1] - wy) + gy * (wx - pose[0])
+    J = np.stack([gx, gy, jt])
+    return float(r @ r), float(r.sum()), J @ J.T, -(J @ r)
+
+
+@pytest.mark.skipif(refine._get_numba_kernel() is None, reason="numba not installed")
+def test_compiled_evaluation_matches_numpy_on_random_poses():
+    rng = np.random.default_rng(11)
+    pose = clear_pose(rng)
+    _, lf = mapped(pose, rng)
+    sharp = replace(lf, sigma_m=0.015)           # shares labels and the lazily fitted lines
+    pts = voxel_filter(points(pose, rng), 0.03)
+    var = (0.005 + 0.001 * np.hypot(pts[:, 0], pts[:, 1])) ** 2
+    for trial in range(60):
+        patch = sharp if trial % 2 else lf
+        v = var if trial % 3 else 0.0
+        p = np.array([pose[0] + rng.uniform(-0.3, 0.3), pose[1] + rng.uniform(-0.3, 0.3),
+                      pose[2] + rng.uniform(-0.3, 0.3)])
+        if trial % 10 == 9:                       # partly outside the patch
+            p[:2] += 4.0
+        ev = refine._CompiledEval(refine._get_numba_kernel(), patch, pts, v)
+        cost, sr, H, g = ev(p)                    # fits missing lines first, like ``sample``
+        ref = _numpy_normal_equations(patch, pts, p, v)
+        assert cost == pytest.approx(ref[0], rel=1e-9, abs=1e-9)
+        assert sr == pytest.approx(ref[1], rel=1e-9, abs=1e-9)
+        np.testing.assert_allclose(H, ref[2], rtol=1e-9, atol=1e-9 * max(1.0, np.abs(ref[2]).max()))
+        np.testing.assert_allclose(g, ref[3], rtol=1e-9, atol=1e-9 * max(1.0, np.abs(ref[3]).max()))
+
+
+@pytest.mark.skipif(refine._get_numba_kernel() is None, reason="numba not installed")
+def test_compiled_refinement_matches_numpy():
+    rng = np.random.default_rng(8)
+    pose = clear_pose(rng)
+    _, lf_a = mapped(pose, np.random.default_rng(1))
+    _, lf_b = mapped(pose, np.random.default_rng(1))   # same field, fitted independently
+    pts = voxel_filter(points(pose, rng), 0.03)
+    for _ in range(10):
+        guess = (pose[0] + rng.uniform(-0.05, 0.05), pose[1] + rng.uniform(-0.05, 0.05),
+                 pose[2] + rng.uniform(-0.03, 0.03))
+        a = refine_lm(lf_a, pts, *guess, kernel="numba")
+        b = refine_lm(lf_b, pts, *guess, kernel="numpy")
+        assert a.iterations == b.iterations
+        assert abs(a.x - b.x) < 1e-9 and abs(a.y - b.y) < 1e-9 and abs(a.theta - b.theta) < 1e-9
+        assert abs(a.score - b.score) < 1e-9
+
+
+@pytest.mark.skipif(refine._get_numba_kernel() is None, reason="numba not installed")
+def test_compiled_wall_line_fit_matches_numpy():
+    from services.slam.likelihood import _wall_lines
+
+    rng = np.random.default_rng(4)
+    pose = clear_pose(rng)
+    _, lf = mapped(pose, rng)
+    pts = points(pose, rng)
+    ev = refine._CompiledEval(refine._get_numba_kernel(), lf, pts, 0.0)
+    for dx in np.linspace(-0.3, 0.3, 7):         # touch many cells: the kernel fits their lines
+        ev(np.array([pose[0] + dx, pose[1] - dx, pose[2] + dx]))
+    fitted = np.flatnonzero(lf._done[:-1])
+    assert len(fitted) > 50
+    occ, z, zr, zc, oy, ox = lf._occ_ctx
+    np.testing.assert_array_equal(lf._lines[fitted], _wall_lines(occ, z[fitted], zr[fitted], zc[fitted], oy, ox))
