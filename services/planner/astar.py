@@ -46,6 +46,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from services.jit import compile_kernel, numba_error
+
 HEURISTICS = ("manhattan", "euclidean", "octile")
 CONNECTIVITIES = (4, 8)
 SQRT2 = math.sqrt(2.0)
@@ -253,22 +255,13 @@ def _astar_array_kernel(free_pad, wp, s, t, tr, tc, connectivity, hcode, offsets
 
 
 _numba_kernel = None
-_numba_error: str | None = None
 
 
 def _get_numba_kernel():
     """Compile (or load from numba's on-disk cache) the array kernel; None if numba is missing."""
-    global _numba_kernel, _numba_error
-    if _numba_kernel is None and _numba_error is None:
-        try:
-            import numba  # noqa: PLC0415 - optional, heavy import kept lazy
-        except ImportError as exc:  # pragma: no cover - depends on the install
-            _numba_error = f"numba not importable ({exc})"
-            return None
-        try:  # cache the machine code next to the module (or numba's user cache dir)
-            _numba_kernel = numba.njit(cache=True, nogil=True)(_astar_array_kernel)
-        except RuntimeError:  # no writable cache location: compile per process (~2 s)
-            _numba_kernel = numba.njit(cache=False, nogil=True)(_astar_array_kernel)
+    global _numba_kernel
+    if _numba_kernel is None and numba_error() is None:
+        _numba_kernel = compile_kernel(_astar_array_kernel)
     return _numba_kernel
 
 
@@ -339,7 +332,7 @@ def astar(
     if kernel == "numba":
         fn = _get_numba_kernel()
         if fn is None:
-            raise ValueError(f"kernel 'numba' unavailable: {_numba_error}")
+            raise ValueError(f"kernel 'numba' unavailable: {numba_error()}")
         wp = w_ + 2
         pad = np.zeros((h_ + 2, wp), dtype=np.bool_)
         pad[1:-1, 1:-1] = free

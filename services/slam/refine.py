@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from services.jit import compile_kernel, numba_error
+
 from .likelihood import LikelihoodPatch
 
 
@@ -213,27 +215,19 @@ def _eval_kernel(px, py, var, x, y, theta, labels, lines, done, h, w, r0, c0, or
 
 
 _numba_kernel = None
-_numba_error: str | None = None
 
 
 def _get_numba_kernel():
     """Compile (or load from numba's on-disk cache) the evaluation kernel; None without numba."""
-    global _numba_kernel, _numba_error
-    if _numba_kernel is None and _numba_error is None:
-        try:
-            import numba  # noqa: PLC0415 - optional, heavy import kept lazy
-        except ImportError as exc:  # pragma: no cover - depends on the install
-            _numba_error = f"numba not importable ({exc})"
+    global _numba_kernel, _sum25_nb, _fit_line_nb
+    if _numba_kernel is None and numba_error() is None:
+        sum25 = compile_kernel(_sum25)
+        if sum25 is None:
             return None
-        global _sum25_nb, _fit_line_nb
-        try:  # cache the machine code next to the module (or numba's user cache dir)
-            _sum25_nb = numba.njit(cache=True, nogil=True)(_sum25)
-            _fit_line_nb = numba.njit(cache=True, nogil=True)(_fit_line)
-            _numba_kernel = numba.njit(cache=True, nogil=True)(_eval_kernel)
-        except RuntimeError:  # no writable cache location: compile per process
-            _sum25_nb = numba.njit(cache=False, nogil=True)(_sum25)
-            _fit_line_nb = numba.njit(cache=False, nogil=True)(_fit_line)
-            _numba_kernel = numba.njit(cache=False, nogil=True)(_eval_kernel)
+        # the kernel calls these module globals: bind the compiled versions before it compiles
+        _sum25_nb = sum25
+        _fit_line_nb = compile_kernel(_fit_line)
+        _numba_kernel = compile_kernel(_eval_kernel)
     return _numba_kernel
 
 
@@ -299,7 +293,7 @@ def refine_lm(patch: LikelihoodPatch, points: np.ndarray, x: float, y: float, th
         raise ValueError(f"kernel {kernel!r} unknown; use auto, numba or numpy")
     fn = _get_numba_kernel() if kernel != "numpy" and patch.labels is not None and len(points) else None
     if kernel == "numba" and fn is None:
-        raise ValueError(f"kernel 'numba' unavailable: {_numba_error or 'patch without wall labels / no points'}")
+        raise ValueError(f"kernel 'numba' unavailable: {numba_error() or 'patch without wall labels / no points'}")
     if fn is not None:
         return _refine_compiled(_CompiledEval(fn, patch, points, extra_var_m2), len(points), x, y, theta,
                                 iterations, tol_m, tol_rad)
