@@ -227,11 +227,12 @@ class LasernavApp(App[int]):
 
     # --- goals ------------------------------------------------------------------------
     def send_goal(self, goal: Goal) -> None:
-        goal = Goal(x=goal.x, y=goal.y, theta=goal.theta, stamp=time.time())
         if self.teleop.active(time.monotonic()) or (self._last_pub_v is not None and not self._last_pub_v.is_zero):
-            # Driving by hand: stop now, before the goal, so the key-release stop that would follow
-            # it cannot reach the planner as a "manual override" and cancel the goal just sent.
+            # Driving by hand: stop now, stamped before the goal, so no key-release stop follows the
+            # goal (the planner ignores teleop Twists stamped just before its goal: a "manual
+            # override" would otherwise cancel the goal just sent).
             self._publish_twist(self.teleop.stop(), force=True)
+        goal = Goal(x=goal.x, y=goal.y, theta=goal.theta, stamp=time.time())
         try:
             self.bus.publish(keys.GOAL, goal)
         except Exception as exc:  # noqa: BLE001

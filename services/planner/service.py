@@ -28,6 +28,8 @@ import time
 import numpy as np
 
 log = logging.getLogger("lasernav.planner")
+STALE_TELEOP_WINDOW_S = 1.0
+"""A teleop Twist stamped up to this long before the current goal's stamp does not cancel it [s]."""
 EXIT_USAGE = 2
 STATUS_PERIOD_S = 1.0
 MAP_RETRY_S = 2.0
@@ -118,6 +120,7 @@ class PlannerService:
         self.bus = bus
         self.args = args
         self.stop = stop
+        self._goal_stamp: float | None = None  # the current goal's stamp (sender's clock) [s]
         self.lock = threading.Lock()
         self.period_s = 1.0 / args.rate_hz
         self.path_pub = bus.latched(keys.PATH)
@@ -162,6 +165,7 @@ class PlannerService:
             except ValueError as exc:
                 self.bus.bad.warning("goal:bad", f"ignored goal: {exc}")
                 return
+            self._goal_stamp = getattr(goal, "stamp", None)  # sender's clock [s], or None
         log.info("goal (%.2f, %.2f) received", goal.x, goal.y)
 
     def on_cancel(self, _payload: bytes) -> None:
@@ -174,6 +178,10 @@ class PlannerService:
         if twist.source != "teleop":
             return
         with self.lock:
+            if self._goal_stamp is not None and 0.0 < self._goal_stamp - twist.stamp < STALE_TELEOP_WINDOW_S:
+                # sent just BEFORE the goal (e.g. the TUI's stop when a goal is clicked while
+                # driving): different keys are not ordered on the bus, so it may arrive after it
+                return
             canceled = self.nav.teleop_override(time.monotonic())
         if canceled:
             log.info("manual override: teleop Twist received, navigation canceled")

@@ -206,11 +206,11 @@ def test_goal_sent_while_driving_is_not_cancelled_by_the_release_stop(router, se
             assert app.teleop.active(time.monotonic()) is False  # the goal ended the hand drive
             # observation window (not synchronisation): no teleop Twist may follow the goal
             await pilot.pause(0.8)
-        kinds = [k for k, t in events if k == "goal" or getattr(t, "source", "") == "teleop"]
-        after_goal = kinds[kinds.index("goal") + 1:]
-        assert after_goal == [], events
-        before_goal = [t for k, t in events[:[k for k, _ in events].index("goal")] if k == "twist"]
-        assert before_goal[-1].vx == 0.0 and before_goal[-1].source == "teleop"  # the stop came first
+        # order by the senders' stamps: callbacks of different keys may run on different threads
+        goal = next(g for k, g in events if k == "goal")
+        teleop = sorted((t for k, t in events if k == "twist" and t.source == "teleop"), key=lambda t: t.stamp)
+        assert [t for t in teleop if t.stamp >= goal.stamp] == [], (goal, teleop[-3:])
+        assert teleop[-1].vx == 0.0  # the stop came first, stamped before the goal
 
     try:
         run(scenario())

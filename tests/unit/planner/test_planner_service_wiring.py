@@ -97,3 +97,33 @@ def test_cancel_between_steps_publishes_canceled_at_once_and_clears_the_path():
     service.step()
     assert len(statuses) == n_status + 1 and statuses[-1].state == "canceled"  # on change, not at the next 1 Hz
     assert len(paths[-1].points) == 0  # the latched path is cleared
+
+
+class RecordingNav:
+    def __init__(self) -> None:
+        self.overrides = 0
+        self.goals = []
+
+    def set_goal(self, x: float, y: float, now: float) -> None:
+        self.goals.append((x, y))
+
+    def teleop_override(self, now: float) -> bool:
+        self.overrides += 1
+        return True
+
+
+def test_teleop_twist_stamped_just_before_the_goal_does_not_cancel_it():
+    from schemas import Goal
+
+    nav = RecordingNav()
+    service = PlannerService(nav, FakeBus(), argparse.Namespace(rate_hz=10.0, map_key="map", lidar_yaw_rad=0.0),
+                             threading.Event())
+    service.on_goal(Goal(2.0, 1.0, stamp=100.0))
+    service.on_cmd_vel(Twist(99.9, 0.0, source="teleop"))   # the TUI's stop, delivered after the goal
+    assert nav.overrides == 0
+    service.on_cmd_vel(Twist(100.2, 0.3, source="teleop"))  # driving by hand after the goal
+    assert nav.overrides == 1
+    service.on_cmd_vel(Twist(90.0, 0.3, source="teleop"))   # a skewed clock, far older: still an override
+    assert nav.overrides == 2
+    service.on_cmd_vel(Twist(100.5, 0.3, source="planner"))  # not teleop: never an override
+    assert nav.overrides == 2
