@@ -294,15 +294,13 @@ def refine_lm(patch: LikelihoodPatch, points: np.ndarray, x: float, y: float, th
     fn = _get_numba_kernel() if kernel != "numpy" and patch.labels is not None and len(points) else None
     if kernel == "numba" and fn is None:
         raise ValueError(f"kernel 'numba' unavailable: {numba_error() or 'patch without wall labels / no points'}")
-    if fn is not None:
-        return _refine_compiled(_CompiledEval(fn, patch, points, extra_var_m2), len(points), x, y, theta,
-                                iterations, tol_m, tol_rad)
-    return _refine_numpy(patch, points, x, y, theta, iterations, tol_m, tol_rad, extra_var_m2)
+    evaluate = _CompiledEval(fn, patch, points, extra_var_m2) if fn is not None else _numpy_eval(patch, points, extra_var_m2)
+    return _lm(evaluate, len(points), x, y, theta, iterations, tol_m, tol_rad)
 
 
-def _refine_compiled(evaluate: _CompiledEval, n: int, x: float, y: float, theta: float, iterations: int,
-                     tol_m: float, tol_rad: float) -> RefineResult:
-    """refine_lm's loop on the compiled evaluation (same steps as ``_refine_numpy``)."""
+def _lm(evaluate, n: int, x: float, y: float, theta: float, iterations: int, tol_m: float,
+        tol_rad: float) -> RefineResult:
+    """The Levenberg-Marquardt loop; ``evaluate(pose) -> (cost, sum r, J^T J, -J^T r)``."""
     pose = np.array([x, y, theta], np.float64)
     lam = 1e-3
     cost, sr, H, g = evaluate(pose)
@@ -330,14 +328,10 @@ def _refine_compiled(evaluate: _CompiledEval, n: int, x: float, y: float, theta:
     return RefineResult(float(pose[0]), float(pose[1]), float(pose[2]), score, done)
 
 
-def _refine_numpy(patch: LikelihoodPatch, points: np.ndarray, x: float, y: float, theta: float,
-                  iterations: int, tol_m: float, tol_rad: float,
-                  extra_var_m2: np.ndarray | float) -> RefineResult:
-    """refine_lm with numpy evaluations (the fallback and the tests' reference)."""
+def _numpy_eval(patch: LikelihoodPatch, points: np.ndarray, extra_var_m2: np.ndarray | float):
+    """The evaluation of ``_lm`` with numpy (the fallback and the tests' reference)."""
     px = points[:, 0]
     py = points[:, 1]
-    pose = np.array([x, y, theta], np.float64)
-    lam = 1e-3
 
     def evaluate(p: np.ndarray):
         c, s = math.cos(p[2]), math.sin(p[2])
@@ -347,32 +341,7 @@ def _refine_numpy(patch: LikelihoodPatch, points: np.ndarray, x: float, y: float
         r = 1.0 - val
         # d(world point)/d theta = (-(s px + c py), c px - s py) = (-(wy - y), wx - x)
         jt = gx * (p[1] - wy) + gy * (wx - p[0])
-        return r, gx, gy, jt, float(r @ r)
+        J = np.stack([gx, gy, jt])  # the Jacobian of the residuals is -J
+        return float(r @ r), float(r.sum()), J @ J.T, -(J @ r)
 
-    r, gx, gy, jt, cost = evaluate(pose)
-    done = 0
-    for done in range(1, iterations + 1):
-        # J = -[gx, gy, jt]; H = J^T J; g = J^T r
-        J = np.stack([gx, gy, jt])
-        H = J @ J.T
-        g = -(J @ r)
-        step_ok = False
-        for _ in range(6):
-            A = H + lam * np.diag(np.diag(H) + 1e-9)
-            try:
-                delta = -np.linalg.solve(A, g)
-            except np.linalg.LinAlgError:
-                lam *= 10.0
-                continue
-            cand = pose + delta
-            r2, gx2, gy2, jt2, cost2 = evaluate(cand)
-            if cost2 < cost:
-                pose, r, gx, gy, jt, cost = cand, r2, gx2, gy2, jt2, cost2
-                lam = max(lam * 0.3, 1e-7)
-                step_ok = True
-                break
-            lam *= 10.0
-        if not step_ok or (math.hypot(delta[0], delta[1]) < tol_m and abs(delta[2]) < tol_rad):
-            break
-    score = float(1.0 - r.mean()) if len(r) else 0.0
-    return RefineResult(float(pose[0]), float(pose[1]), float(pose[2]), score, done)
+    return evaluate
