@@ -18,7 +18,7 @@ Deterministic: fixed seeds, OpenCV/numpy drawing only. All maps are 0.05 m/px, o
   >= 1.0 m clearance from each other and from the walls, so every gap is passable for a
   0.2 m-radius robot whose planner keeps a 0.3 m safety distance.
 
-Start and goal of each map are in ``services.sim.map_io.bundled_map_info``; this script
+Start and goal of each map are in ``services.maps.map_io.bundled_map_info``; this script
 checks that both are free with >= 0.5 m clearance and connected for a 0.4 m-radius disc
 (every gap on the way >= 0.8 m).
 """
@@ -34,7 +34,7 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
-from services.sim.map_io import bundled_map_info, write_map_yaml  # noqa: E402
+from services.maps.map_io import bundled_map_info, write_map_yaml  # noqa: E402
 
 RES_M = 0.05
 WALL_PX = 4  # 0.2 m walls

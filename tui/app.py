@@ -174,7 +174,7 @@ class LasernavApp(App[int]):
     @work(thread=True, group="true-map", exit_on_error=False)
     def _load_true_map(self, path: str) -> None:
         try:
-            from services.sim.map_io import load_map
+            from services.maps.map_io import load_map
 
             m = load_map(path)
             layer = render.GridLayer.from_occupied(m.occupied, m.unknown, m.resolution, m.origin_x, m.origin_y)

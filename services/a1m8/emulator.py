@@ -246,7 +246,7 @@ def scan_model_source(map_path: str, pose: tuple[float, float, float], rate_hz: 
                       lidar_yaw_rad: float = 0.0) -> RevolutionSource:
     """Revolutions cast by the simulator's scan model at a fixed pose (device degrees, mm, quality)."""
     from schemas import robot_rad_to_device_deg
-    from services.sim.map_io import load_map
+    from services.maps.map_io import load_map
     from services.sim.scan_model import ScanModel, ScanModelOptions
 
     model = ScanModel(load_map(map_path), ScanModelOptions(rate_hz=rate_hz, lidar_yaw_rad=lidar_yaw_rad), seed=seed)
@@ -418,7 +418,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _resolve_map(name: str) -> tuple[str, tuple[float, float, float] | None]:
-    from services.sim.map_io import BUNDLED_MAPS, bundled_map_info, bundled_map_path
+    from services.maps.map_io import BUNDLED_MAPS, bundled_map_info, bundled_map_path
 
     if name in BUNDLED_MAPS:
         start = bundled_map_info(name)["start"]
@@ -428,7 +428,7 @@ def _resolve_map(name: str) -> tuple[str, tuple[float, float, float] | None]:
 
 def run(args: argparse.Namespace) -> int:
     from services.runtime import setup_logging, stop_event
-    from services.sim.map_io import MapError
+    from services.maps.map_io import MapError
 
     setup_logging(getattr(args, "log_level", "INFO"))
     stop = stop_event()

@@ -114,7 +114,7 @@ def closed_loop(map_name: str, heuristic: str = "octile", *, goal=None, start=No
                 kinematics: str = "omni", max_time_s: float = 300.0, seed: int = 0, map_image=None,
                 scan_hz: float = SCAN_HZ, connectivity: int = 8) -> RunResult:
     """Simulator core + (SLAM core) + navigator, in sim time; deterministic for a seed."""
-    from services.sim.map_io import bundled_map_info, bundled_map_path, load_map
+    from services.maps.map_io import bundled_map_info, bundled_map_path, load_map
     from services.sim.world import SimOptions, World
 
     if map_image is None:
@@ -420,7 +420,7 @@ def random_goals(map_image, start, n: int, seed: int, min_dist_m: float = 2.0):
 
 
 def random_suite(maps, n_goals: int, seed: int, use_slam: bool, kinematics: str) -> dict:
-    from services.sim.map_io import bundled_map_info, bundled_map_path, load_map
+    from services.maps.map_io import bundled_map_info, bundled_map_path, load_map
 
     print(f"\n== Random suite: {n_goals} reachable goals per map, closed loop "
           f"({'SLAM core' if use_slam else 'true map + true pose'}) ==")
@@ -459,7 +459,7 @@ def machine() -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.sim.map_io import bundled_map_path, load_map
+    from services.maps.map_io import bundled_map_path, load_map
 
     maps = [m.strip() for m in args.maps.split(",") if m.strip()]
     skip = {s.strip() for s in args.skip.split(",") if s.strip()}

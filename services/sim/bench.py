@@ -57,7 +57,7 @@ def mean_best_s(calls, reps: int) -> float:
 
 
 def bench_map(name: str, poses_n: int, reps: int, samples: int, range_m: float, seed: int) -> dict:
-    from services.sim.map_io import bundled_map_info, bundled_map_path, load_map
+    from services.maps.map_io import bundled_map_info, bundled_map_path, load_map
     from services.sim.scan_model import RayCaster, ScanModelOptions
     from services.sim.world import World
 
@@ -100,7 +100,7 @@ def bench_map(name: str, poses_n: int, reps: int, samples: int, range_m: float, 
 
 
 def run(args: argparse.Namespace) -> int:
-    from services.sim.map_io import BUNDLED_MAPS
+    from services.maps.map_io import BUNDLED_MAPS
 
     try:
         rows = [bench_map(n, max(1, args.poses), max(1, args.reps), args.samples, args.range_m, args.seed)

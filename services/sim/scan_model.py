@@ -40,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.sim.map_io import MapImage
+from services.maps.map_io import MapImage
 
 QUALITY_HIT = 47 << 2  # 188: A1M8 quality byte of a solid return
 RAYCAST_METHODS = ("dda", "march")

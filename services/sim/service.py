@@ -88,7 +88,7 @@ def default_start(map_image, map_path: str) -> tuple[float, float, float]:
     import cv2
     import numpy as np
 
-    from services.sim.map_io import BUNDLED_MAPS, bundled_map_info, bundled_map_path
+    from services.maps.map_io import BUNDLED_MAPS, bundled_map_info, bundled_map_path
 
     for name in BUNDLED_MAPS:
         if os.path.abspath(map_path) == os.path.abspath(bundled_map_path(name)):
@@ -257,7 +257,7 @@ def run(args: argparse.Namespace) -> int:
     from services.bus import Bus
     from services.config import ConfigError
     from services.runtime import stop_event
-    from services.sim.map_io import MapError, load_map, resolve_map_argument
+    from services.maps.map_io import MapError, load_map, resolve_map_argument
     from services.sim.scan_model import ScanModelOptions
     from services.sim.world import SimOptions, StartPoseError, World
 

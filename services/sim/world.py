@@ -25,7 +25,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from services.sim import kinematics as kin
-from services.sim.map_io import MapImage
+from services.maps.map_io import MapImage
 from services.sim.scan_model import ScanModel, ScanModelOptions
 
 

@@ -109,7 +109,7 @@ def drive_tour(name: str, tour_m: float, seed: int = 0, **scan_options):
 
     scans: list of (angles_rad, ranges_m, stamp); truths: (N, 3) poses at the scan times.
     """
-    from services.sim.map_io import bundled_map_info, bundled_map_path, load_map
+    from services.maps.map_io import bundled_map_info, bundled_map_path, load_map
     from services.sim.scan_model import ScanModelOptions
     from services.sim.world import SimOptions, World
 
@@ -277,7 +277,7 @@ def _memory_subprocess() -> dict:
 
 # --- main ------------------------------------------------------------------------------------
 def run(args: argparse.Namespace) -> int:
-    from services.sim.map_io import BUNDLED_MAPS, bundled_map_info
+    from services.maps.map_io import BUNDLED_MAPS, bundled_map_info
     from services.slam.options import SlamOptionsError, thesis_parameters
 
     import cv2

@@ -178,7 +178,7 @@ class SlamService:
 
     def on_save(self, payload: bytes | None) -> bytes:
         from services.bus import decode_map
-        from services.sim.map_io import MapError, save_map
+        from services.maps.map_io import MapError, save_map
 
         body = decode_map(payload) if payload else {}
         path = body.get("path") if isinstance(body, dict) else None

@@ -67,7 +67,7 @@ def test_pose_follows_truth_map_is_latched_and_saved(services, client, tmp_path)
     assert (grid.data > 50).sum() > 100 and ((grid.data >= 0) & (grid.data < 25)).sum() > 1000
 
     # save writes a ROS map_server pair that loads back
-    from services.sim.map_io import load_map
+    from services.maps.map_io import load_map
 
     reply = client.bus.query("slam/save", json.dumps({"path": str(tmp_path / "saved")}).encode(), timeout_s=5.0)
     assert reply and reply[0].ok, reply

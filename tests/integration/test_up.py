@@ -8,7 +8,7 @@ import subprocess
 
 import pytest
 
-from services.sim.up import available_services
+from services.launch.up import available_services
 from tests.conftest import REPO, Router, _env, lasernav_cmd, open_client_bus
 from tests.helpers import free_port, wait_for
 

@@ -9,7 +9,7 @@ import pytest
 
 from services.planner.follower import FollowerOptions
 from services.planner.navigator import Navigator, NavigatorOptions
-from services.sim.map_io import MapImage
+from services.maps.map_io import MapImage
 from services.sim.world import SimOptions, World
 
 RES = 0.05

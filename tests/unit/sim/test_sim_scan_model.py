@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from schemas import Scan
-from services.sim.map_io import MapImage, bundled_map_info, bundled_map_path, load_map
+from services.maps.map_io import MapImage, bundled_map_info, bundled_map_path, load_map
 from services.sim.scan_model import QUALITY_HIT, ScanModel, ScanModelOptions
 
 RES = 0.05

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.sim.map_io import MapImage, bundled_map_info, bundled_map_path, load_map
+from services.maps.map_io import MapImage, bundled_map_info, bundled_map_path, load_map
 from services.sim.service import default_start, parse_pose
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from services.sim.kinematics import integrate, wrap_angle
-from services.sim.map_io import MapImage
+from services.maps.map_io import MapImage
 from services.sim.world import SimOptions, StartPoseError, World
 
 RES = 0.05

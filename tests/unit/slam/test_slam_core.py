@@ -139,7 +139,7 @@ def test_options_are_validated_and_thesis_notation_parses():
 
 
 def test_saved_map_loads_back_identically(tmp_path):
-    from services.sim.map_io import load_map, save_map
+    from services.maps.map_io import load_map, save_map
 
     rng = np.random.default_rng(6)
     angles = syn.a1m8_angles(600)

@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
-from services.sim.map_io import (
+from services.maps.map_io import (
     BUNDLED_MAPS,
     MapError,
     MapImage,

@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
-from services.sim.map_io import BUNDLED_MAPS, MAPS_DIR, bundled_map_info, bundled_map_path, load_map
+from services.maps.map_io import BUNDLED_MAPS, MAPS_DIR, bundled_map_info, bundled_map_path, load_map
 from services.sim.world import World
 
 ROBOT_RADIUS_M = 0.2

@@ -217,7 +217,7 @@ class StatusLine:
 
 def run(args: argparse.Namespace) -> int:
     from services.runtime import stop_event
-    from services.sim.map_io import MapError, load_map, resolve_map_argument
+    from services.maps.map_io import MapError, load_map, resolve_map_argument
     from services.sim.service import default_start, parse_pose
 
     # Validate everything we can before starting a single process.

@@ -1,0 +1,1 @@
+"""The stack launcher: `lasernav up` starts router + services as supervised processes."""
