@@ -22,6 +22,23 @@ SLAM_SAVE = "slam/save"
 SLAM_RESET = "slam/reset"
 ALIVE = "alive"  # liveliness tokens: {ns}/alive/{service}
 
+# second round (shared/DESIGN.md "Additions planned"); message classes land with their issues
+ODOM = "odom"                      # Odometry from a base with encoders -> slam (optional)
+INITIALPOSE = "initialpose"        # Pose (map frame) -> slam: set the pose by hand
+SLAM_STATUS = "slam/status"        # SlamStatus, latched
+SAFETY_STATUS = "safety/status"    # SafetyStatus, latched
+SAFETY_LOCK = "safety/lock"        # any payload: the safety layer stops everything (see docs/safety.md)
+EXPLORE_STATUS = "explore/status"  # ExploreStatus, latched
+EXPLORE_START = "explore/start"    # queryable
+EXPLORE_STOP = "explore/stop"      # queryable
+CMD_VEL_SOURCES = ("teleop", "planner", "explore")  # known sources, highest priority first
+
+
+def cmd_vel_source_key(source: str) -> str:
+    """Key a command source publishes its Twist on (``cmd_vel/{source}``); only the safety
+    layer publishes ``cmd_vel`` itself, the command the base obeys."""
+    return f"{CMD_VEL}/{source}"
+
 MESSAGE_FOR_KEY: dict[str, type[Message]] = {
     SCAN: Scan, CMD_VEL: Twist, POSE: Pose, MAP: OccupancyGrid, GOAL: Goal, PATH: Path,
     NAV_STATUS: NavStatus, PLANNER_CELLS: CellGrid, SIM_TRUTH: Truth, A1M8_STATUS: DeviceStatus,
