@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from .messages import (CellGrid, DeviceStatus, Goal, Message, NavStatus, OccupancyGrid, Path, Pose, Scan,
-                       Truth, Twist)
+from .messages import (CellGrid, DeviceStatus, ExploreStatus, Goal, Message, NavStatus, OccupancyGrid, Odometry,
+                       Path, Pose, SafetyStatus, Scan, SlamStatus, Truth, Twist)
 
 DEFAULT_NAMESPACE = "robot"
 
@@ -42,9 +42,12 @@ def cmd_vel_source_key(source: str) -> str:
 MESSAGE_FOR_KEY: dict[str, type[Message]] = {
     SCAN: Scan, CMD_VEL: Twist, POSE: Pose, MAP: OccupancyGrid, GOAL: Goal, PATH: Path,
     NAV_STATUS: NavStatus, PLANNER_CELLS: CellGrid, SIM_TRUTH: Truth, A1M8_STATUS: DeviceStatus,
+    ODOM: Odometry, INITIALPOSE: Pose, SLAM_STATUS: SlamStatus, SAFETY_STATUS: SafetyStatus,
+    EXPLORE_STATUS: ExploreStatus,
+    **{f"{CMD_VEL}/{source}": Twist for source in CMD_VEL_SOURCES},
 }
 
-LATCHED_KEYS = (MAP, PATH, NAV_STATUS, PLANNER_CELLS, A1M8_STATUS)
+LATCHED_KEYS = (MAP, PATH, NAV_STATUS, PLANNER_CELLS, A1M8_STATUS, SLAM_STATUS, SAFETY_STATUS, EXPLORE_STATUS)
 
 
 def config_key(service: str) -> str:

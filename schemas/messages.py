@@ -202,9 +202,14 @@ class Twist(Message):
                    wz=get_float(b, "wz", key, 0.0), source=get_str(b, "source", key, "other"))
 
 
+POSE_STATUSES = ("matched", "predicted", "rejected", "lost")
+
+
 @dataclass
 class Pose(Message):
-    """Robot pose in the map frame: x, y [m], theta [rad CCW from +x]; score 0..1; update_ms [ms]."""
+    """Robot pose in the map frame: x, y [m], theta [rad CCW from +x]; score 0..1; update_ms [ms];
+    status (one of POSE_STATUSES): matched = scan matched; predicted = motion prior only (scan
+    skipped); rejected = a match was found but refused; lost = localization has no fix."""
 
     TYPE: ClassVar[str] = "Pose"
     stamp: float
@@ -214,18 +219,142 @@ class Pose(Message):
     theta: float
     score: float = 1.0
     update_ms: float = 0.0
+    status: str = "matched"
 
     def encode(self) -> bytes:
         return pack(self.TYPE, {"stamp": float(self.stamp), "seq": int(self.seq), "x": float(self.x),
                                 "y": float(self.y), "theta": float(self.theta), "score": float(self.score),
-                                "update_ms": float(self.update_ms)})
+                                "update_ms": float(self.update_ms), "status": self.status})
 
     @classmethod
     def decode(cls, payload: bytes, key: str = "") -> "Pose":
         b = unpack(payload, key, cls.TYPE)
         return cls(stamp=get_float(b, "stamp", key), seq=get_int(b, "seq", key), x=get_float(b, "x", key),
                    y=get_float(b, "y", key), theta=get_float(b, "theta", key), score=get_float(b, "score", key, 1.0),
-                   update_ms=get_float(b, "update_ms", key, 0.0))
+                   update_ms=get_float(b, "update_ms", key, 0.0),
+                   status=get_str(b, "status", key, "matched", choices=POSE_STATUSES))
+
+
+@dataclass
+class Odometry(Message):
+    """Wheel odometry of a base with encoders: pose x, y [m], theta [rad] in the odom frame (drifts;
+    only differences are used), velocities vx, vy [m/s], wz [rad/s] in the robot frame, and cov, the
+    3x3 row-major covariance of (x, y, theta) [m^2, m^2, rad^2] (f8[9])."""
+
+    TYPE: ClassVar[str] = "Odometry"
+    stamp: float
+    x: float
+    y: float
+    theta: float
+    vx: float = 0.0
+    vy: float = 0.0
+    wz: float = 0.0
+    cov: np.ndarray = field(default_factory=lambda: np.zeros(9))
+
+    def encode(self) -> bytes:
+        cov = np.asarray(self.cov, dtype=np.float64).reshape(-1)
+        return pack(self.TYPE, {"stamp": float(self.stamp), "x": float(self.x), "y": float(self.y),
+                                "theta": float(self.theta), "vx": float(self.vx), "vy": float(self.vy),
+                                "wz": float(self.wz), "cov": array_to_bin(cov, "<f8")})
+
+    @classmethod
+    def decode(cls, payload: bytes, key: str = "") -> "Odometry":
+        b = unpack(payload, key, cls.TYPE)
+        cov = get_array(b, "cov", key, "<f8", 9) if "cov" in b else np.zeros(9)
+        check_finite_array(cov, "cov", key)
+        return cls(stamp=get_float(b, "stamp", key), x=get_float(b, "x", key), y=get_float(b, "y", key),
+                   theta=get_float(b, "theta", key), vx=get_float(b, "vx", key, 0.0), vy=get_float(b, "vy", key, 0.0),
+                   wz=get_float(b, "wz", key, 0.0), cov=cov.astype(np.float64))
+
+
+SLAM_MODES = ("mapping", "localizing")
+SLAM_STATES = ("tracking", "lost", "relocalizing")
+
+
+@dataclass
+class SlamStatus(Message):
+    """SLAM's state: mode (mapping | localizing), state (tracking | lost | relocalizing), pose-graph
+    nodes, loop closures accepted, stamp of the last one [s] (0 = none yet), a human-readable message."""
+
+    TYPE: ClassVar[str] = "SlamStatus"
+    stamp: float
+    mode: str
+    state: str
+    nodes: int = 0
+    loop_closures: int = 0
+    last_closure_stamp: float = 0.0
+    message: str = ""
+
+    def encode(self) -> bytes:
+        return pack(self.TYPE, {"stamp": float(self.stamp), "mode": self.mode, "state": self.state,
+                                "nodes": int(self.nodes), "loop_closures": int(self.loop_closures),
+                                "last_closure_stamp": float(self.last_closure_stamp), "message": self.message})
+
+    @classmethod
+    def decode(cls, payload: bytes, key: str = "") -> "SlamStatus":
+        b = unpack(payload, key, cls.TYPE)
+        return cls(stamp=get_float(b, "stamp", key), mode=get_str(b, "mode", key, choices=SLAM_MODES),
+                   state=get_str(b, "state", key, choices=SLAM_STATES), nodes=get_int(b, "nodes", key, 0, minimum=0),
+                   loop_closures=get_int(b, "loop_closures", key, 0, minimum=0),
+                   last_closure_stamp=get_float(b, "last_closure_stamp", key, 0.0),
+                   message=get_str(b, "message", key, ""))
+
+
+SAFETY_STATES = ("ok", "slowed", "stopped", "stale")
+
+
+@dataclass
+class SafetyStatus(Message):
+    """Safety layer state: state (ok | slowed | stopped | stale), nearest obstacle from the footprint
+    [m] (inf encoded as -1: no return), the command source driving now ("" = none), a message."""
+
+    TYPE: ClassVar[str] = "SafetyStatus"
+    stamp: float
+    state: str
+    nearest_m: float = -1.0
+    source: str = ""
+    message: str = ""
+
+    def encode(self) -> bytes:
+        return pack(self.TYPE, {"stamp": float(self.stamp), "state": self.state, "nearest_m": float(self.nearest_m),
+                                "source": self.source, "message": self.message})
+
+    @classmethod
+    def decode(cls, payload: bytes, key: str = "") -> "SafetyStatus":
+        b = unpack(payload, key, cls.TYPE)
+        return cls(stamp=get_float(b, "stamp", key), state=get_str(b, "state", key, choices=SAFETY_STATES),
+                   nearest_m=get_float(b, "nearest_m", key, -1.0), source=get_str(b, "source", key, ""),
+                   message=get_str(b, "message", key, ""))
+
+
+EXPLORE_STATES = ("idle", "exploring", "returning", "done", "stopped", "failed")
+
+
+@dataclass
+class ExploreStatus(Message):
+    """Frontier exploration: state (one of EXPLORE_STATES), frontiers left, explored (known free)
+    area [m^2], distance driven since start [m], a message."""
+
+    TYPE: ClassVar[str] = "ExploreStatus"
+    stamp: float
+    state: str
+    frontiers: int = 0
+    explored_m2: float = 0.0
+    distance_m: float = 0.0
+    message: str = ""
+
+    def encode(self) -> bytes:
+        return pack(self.TYPE, {"stamp": float(self.stamp), "state": self.state, "frontiers": int(self.frontiers),
+                                "explored_m2": float(self.explored_m2), "distance_m": float(self.distance_m),
+                                "message": self.message})
+
+    @classmethod
+    def decode(cls, payload: bytes, key: str = "") -> "ExploreStatus":
+        b = unpack(payload, key, cls.TYPE)
+        return cls(stamp=get_float(b, "stamp", key), state=get_str(b, "state", key, choices=EXPLORE_STATES),
+                   frontiers=get_int(b, "frontiers", key, 0, minimum=0),
+                   explored_m2=get_float(b, "explored_m2", key, 0.0), distance_m=get_float(b, "distance_m", key, 0.0),
+                   message=get_str(b, "message", key, ""))
 
 
 def _parse_json_object(payload: bytes, key: str) -> dict[str, Any] | None:
@@ -545,7 +674,8 @@ class Path(Message):
 
 
 ALL_MESSAGES: tuple[type[Message], ...] = (Scan, Twist, Pose, Goal, NavStatus, Truth, DeviceStatus,
-                                           OccupancyGrid, CellGrid, Path)
+                                           OccupancyGrid, CellGrid, Path, Odometry, SlamStatus, SafetyStatus,
+                                           ExploreStatus)
 
 
 def to_jsonable(msg: Message) -> dict[str, Any]:

@@ -11,8 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from schemas import (ALL_MESSAGES, CellGrid, DeviceStatus, Goal, NavStatus, OccupancyGrid, Path, Pose, Scan,
-                     SchemaError, Truth, Twist, device_deg_to_robot_rad, robot_rad_to_device_deg, to_jsonable)
+from schemas import (ALL_MESSAGES, CellGrid, DeviceStatus, ExploreStatus, Goal, NavStatus, OccupancyGrid, Odometry,
+                     Path, Pose, SafetyStatus, Scan, SchemaError, SlamStatus, Truth, Twist, device_deg_to_robot_rad, robot_rad_to_device_deg, to_jsonable)
 
 finite = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
 
@@ -34,6 +34,11 @@ def sample_messages():
         Truth(4.0, 1.0, 2.0, 0.1, 0.2, 0.0, 0.3, 4),
         DeviceStatus(5.0, "connected", "/dev/ttyUSB0", "A1M8 (0x18)", "1.29", "7", "ABCDEF", 0, 0, "express", 10, 3, ""),
         Path(6.0, rng.normal(size=(17, 2)).astype(np.float32), 4.2, 17, 0.4, "octile"),
+        Pose(2.0, 6, 1.0, -2.0, 3.1, 0.2, 1.0, "rejected"),
+        Odometry(7.0, 1.0, 2.0, 0.3, 0.2, 0.0, 0.1, np.diag([0.01, 0.01, 0.002]).ravel()),
+        SlamStatus(8.0, "localizing", "relocalizing", 12, 3, 7.5, "searching the whole map"),
+        SafetyStatus(9.0, "slowed", 0.42, "planner", "obstacle ahead"),
+        ExploreStatus(10.0, "exploring", 4, 55.5, 12.25, "3 blacklisted"),
     ]
 
 
