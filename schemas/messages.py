@@ -483,9 +483,10 @@ class DeviceStatus(Message):
     scans: int = 0
     bad_bytes: int = 0
     message: str = ""
+    dropped_samples: int = 0  # decoded samples not published: untrusted (lost neighbours, garbage)
 
     _STR = ("port", "model", "firmware", "hardware", "serial", "scan_mode", "message")
-    _INT = ("health", "error_code", "scans", "bad_bytes")
+    _INT = ("health", "error_code", "scans", "bad_bytes", "dropped_samples")
 
     def encode(self) -> bytes:
         body: dict[str, Any] = {"stamp": float(self.stamp), "state": self.state}

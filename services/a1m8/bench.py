@@ -7,6 +7,8 @@
 2. Memory: a real `lasernav a1m8` process reads `lasernav a1m8-emulator` over a pseudo-terminal
    (peer mode, no router) for a few seconds; its peak resident set (VmHWM) is reported
    (target <= 120 MB).
+3. Clean data: every published sample of faulty emulated streams (garbage, lost and truncated
+   packets at 2 % and 5 %) compared with the emulated truth at its angle (target: 0 more than 0.3 m off).
 The last line printed is one JSON object with every figure.
 """
 
@@ -67,6 +69,45 @@ def decode_throughput(data: bytes, mode: str, repeats: int = 3) -> dict:
     rate = samples / dt if dt > 0 else float("inf")
     return {"samples": samples, "revolutions": revs, "bad_bytes": bad, "seconds": dt, "samples_per_s": rate,
             "x_device": rate / DEVICE_RATE_HZ}
+
+
+FAULT_RATES = (0.02, 0.05)
+OFF_LIMIT_MM = 300.0  # a published sample farther than this from the truth at its angle is corrupt
+
+
+def fault_accuracy(mode: str, garbage_rate: float, drop_rate: float, seconds: float = 20.0, seed: int = 1) -> dict:
+    """Decode an emulated stream with faults as the driver does (decoder, revolutions, the driver's
+    clean_revolution) and compare every published sample with the emulated one at its angle.
+
+    The scene is the worst case: independent random distances at every angle (580 per turn), so
+    a sample placed at the wrong angle or with a corrupt distance shows. Returns counts of samples
+    published, more than 0.3 m off, worst error [mm], scans out of angle order, dropped samples."""
+    from .driver import DriverOptions, clean_revolution
+    dev = EmulatedDevice(_source, EmulatorOptions(garbage_rate=garbage_rate, drop_rate=drop_rate, seed=seed))
+    cmd = express_scan_request() if mode == "express" else build_request(Cmd.SCAN)
+    data = dev.receive(cmd, 0.0) + dev.poll(seconds)
+    truth_deg, truth_mm, _ = _source()
+    if mode == "standard":
+        truth_deg, truth_mm = truth_deg[::dev.options.standard_decimation], truth_mm[::dev.options.standard_decimation]
+    dec, asm, options = ScanStreamDecoder(mode), RevolutionAssembler(), DriverOptions(scan_mode=mode)
+    out = {"samples": 0, "off": 0, "off_scans": 0, "worst_mm": 0.0, "disordered_scans": 0, "scans": 0,
+           "dropped": 0}
+    for i in range(0, len(data), READ_BYTES):
+        for rev in asm.push(dec.feed(data[i:i + READ_BYTES]), float(i)):
+            nodes, dropped = clean_revolution(rev.nodes, mode, options)
+            out["dropped"] += dropped
+            deg, mm = nodes.angles_deg(), nodes.dist_mm()
+            gap = np.abs((deg[:, None] - truth_deg[None, :] + 180.0) % 360.0 - 180.0)
+            err = np.abs(mm - truth_mm[np.argmin(gap, axis=1)])[mm > 0]
+            off = int((err > OFF_LIMIT_MM).sum())
+            out["scans"] += 1
+            out["samples"] += int(err.size)
+            out["off"] += off
+            out["off_scans"] += int(off > 0)
+            out["worst_mm"] = max(out["worst_mm"], float(err.max()) if err.size else 0.0)
+            out["disordered_scans"] += int(bool((np.diff(deg) < 0).any()))
+    out["dropped"] += dec.dropped_samples
+    return out
 
 
 def _rss_kb(pid: int) -> tuple[int, int]:
@@ -158,6 +199,19 @@ def run(args: argparse.Namespace) -> int:
     for name, nbytes, samples, rate, x, bad in rows:
         flag = "" if x >= TARGET_X or "faults" in name else "  (below 100x target)"
         print(f"{name:<24}{nbytes:>10}{samples:>10}{rate:>14.0f}{x:>10.0f}{bad:>11}{flag}")
+    print(f"\npublished samples more than {OFF_LIMIT_MM / 1000:.1f} m off under emulated faults "
+          f"({args.stream_seconds:.0f} s each; random distance at every angle):")
+    print(f"{'stream':<30}{'scans':>7}{'samples':>9}{'off':>6}{'worst mm':>10}{'disordered':>12}{'dropped':>9}")
+    for mode in ("express", "standard"):
+        for kind in ("garbage", "drop", "both"):
+            for rate in FAULT_RATES:
+                g = rate if kind in ("garbage", "both") else 0.0
+                d = rate if kind in ("drop", "both") else 0.0
+                r = fault_accuracy(mode, g, d, args.stream_seconds)
+                name = f"{mode}+{kind}{rate:g}"
+                results[f"accuracy_{name}"] = r
+                print(f"{name:<30}{r['scans']:>7}{r['samples']:>9}{r['off']:>6}{r['worst_mm']:>10.0f}"
+                      f"{r['disordered_scans']:>12}{r['dropped']:>9}")
     if not args.no_rss:
         mem = driver_memory(args.rss_seconds, "express")
         results["driver_memory"] = mem
@@ -170,6 +224,7 @@ def run(args: argparse.Namespace) -> int:
     clean = min(results["decode_express"]["x_device"], results["decode_standard"]["x_device"])
     results["min_clean_x_device"] = clean
     results["meets_decode_target"] = clean >= TARGET_X
+    results["off_samples_total"] = sum(v["off"] for k, v in results.items() if k.startswith("accuracy_"))
     if "driver_memory" in results and "peak_rss_mb" in results["driver_memory"]:
         results["meets_memory_target"] = results["driver_memory"]["peak_rss_mb"] <= TARGET_RSS_MB
     print(json.dumps(results, sort_keys=True))

@@ -34,13 +34,15 @@ from .nodes import Nodes
 from .protocol import (HEALTH_DESCRIPTOR, INFO_DESCRIPTOR, SAMPLERATE_DESCRIPTOR, Cmd, Descriptor, DeviceHealth,
                        DeviceInfo, Health, ProtocolError, SampleRate, build_request, express_scan_request,
                        motor_pwm_request)
-from .stream import SCAN_MODES, Revolution, RevolutionAssembler, ResponseReader, ScanStreamDecoder
+from .stream import SCAN_MODES, Revolution, RevolutionAssembler, ResponseReader, ScanStreamDecoder, drop_intruders
 
 log = logging.getLogger("lasernav.a1m8")
 
 BAUDRATE = 115200
 STREAM_READ_S = 0.02  # while scanning, a read returns after this long [s] ...
 STREAM_READ_BYTES = 4096  # ... or once this many bytes arrived (115200 baud: ~11.5 kB/s)
+A1M8_RANGE_MIN_M = 0.15  # the A1M8's specified measuring range (datasheet): 0.15-12 m
+A1M8_RANGE_MAX_M = 12.0
 HELP_UDEV = "see docs/a1m8.md for the udev rule deploy/99-rplidar.rules"
 
 
@@ -53,8 +55,8 @@ class DriverOptions:
     scan_mode: str = "express"  # express | standard
     motor_pwm: int = 0  # SET_MOTOR_PWM duty 1..1023 for A2/A3 (0 = do not send; the A1 spins on DTR)
     min_quality: int = 0  # samples with a lower quality byte become "no return"
-    range_min_m: float = 0.0  # closer samples become "no return"
-    range_max_m: float = math.inf  # farther samples become "no return"
+    range_min_m: float = A1M8_RANGE_MIN_M  # closer samples become "no return"
+    range_max_m: float = A1M8_RANGE_MAX_M  # farther samples become "no return"
     reply_timeout_s: float = 1.0  # wait for a reply / the scan descriptor
     data_timeout_s: float = 2.0  # no valid scan data for this long -> restart the scan
     backoff_min_s: float = 0.5  # first reconnection delay
@@ -72,6 +74,29 @@ class DriverOptions:
             raise ValueError(f"minimum quality must be in 0..255, got {self.min_quality}")
         if not 0.0 <= self.range_min_m < self.range_max_m:
             raise ValueError(f"need 0 <= range min < range max, got {self.range_min_m}, {self.range_max_m}")
+
+
+def clean_revolution(nodes: Nodes, mode: str, o: DriverOptions) -> tuple[Nodes, int]:
+    """What the driver publishes of one decoded revolution: standard-mode samples that do not fit
+    the revolution's spacing removed (3 check bits per node let garbage through), then samples
+    below ``min_quality`` or outside ``range_min_m``..``range_max_m`` turned into no return.
+    Returns (nodes, count removed)."""
+    dropped = 0
+    if mode == "standard":
+        nodes, dropped = drop_intruders(nodes)
+    dist, quality = nodes.dist_mm_q2, nodes.quality
+    drop = np.zeros(len(nodes), bool)
+    if o.min_quality > 0:
+        drop |= quality < o.min_quality
+    if o.range_min_m > 0:
+        drop |= dist < int(o.range_min_m * 4000)
+    if math.isfinite(o.range_max_m):
+        drop |= dist > int(o.range_max_m * 4000)
+    if drop.any():
+        dist = np.where(drop, 0, dist).astype(np.uint32)
+        quality = np.where(drop, 0, quality).astype(np.uint8)
+        nodes = Nodes(nodes.angle_z_q14, dist, quality, nodes.flag)
+    return nodes, dropped
 
 
 class PortError(Exception):
@@ -122,6 +147,7 @@ class Driver:
         self._published: DeviceStatus | None = None
         self.scans = 0
         self.bad_bytes = 0
+        self.dropped_samples = 0  # decoded samples not published: untrusted (see stream.drop_intruders)
         self.scan_restarts = 0
         self.resets = 0
         self.connections = 0
@@ -139,7 +165,8 @@ class Driver:
 
     def _publish_status(self, force: bool) -> None:
         now = time.time()
-        st = replace(self.status, stamp=now, scans=self.scans, bad_bytes=self.bad_bytes)
+        st = replace(self.status, stamp=now, scans=self.scans, bad_bytes=self.bad_bytes,
+                     dropped_samples=self.dropped_samples)
         prev = self._published
         changed = prev is None or any(getattr(prev, f) != getattr(st, f) for f in
                                       ("state", "port", "model", "firmware", "hardware", "serial", "health",
@@ -374,7 +401,7 @@ class Driver:
         self._set(state="connected", message=f"scanning ({self._mode})")
         self._last_problem = ""
         last_data = time.monotonic()
-        counted = 0
+        counted = counted_dropped = 0
         restarts_in_a_row = 0
         asm.push(first_nodes, time.time())
         try:  # batch reads: at most STREAM_READ_S of latency, far fewer decoder calls per second
@@ -388,6 +415,9 @@ class Driver:
             if dec.bad_bytes != counted:
                 self.bad_bytes += dec.bad_bytes - counted
                 counted = dec.bad_bytes
+            if dec.dropped_samples != counted_dropped:
+                self.dropped_samples += dec.dropped_samples - counted_dropped
+                counted_dropped = dec.dropped_samples
             if len(nodes):
                 last_data = time.monotonic()
                 restarts_in_a_row = 0
@@ -405,28 +435,16 @@ class Driver:
                 dec, first_nodes = self._start_scan()
                 asm.reset()
                 asm.push(first_nodes, time.time())
-                counted = 0
+                counted = counted_dropped = 0
                 last_data = time.monotonic()
                 self._set(state="connected", message=f"scanning ({self._mode})")
             self._tick()
 
     def _emit(self, rev: Revolution) -> None:
-        o = self.options
-        n = rev.nodes
-        dist = n.dist_mm_q2
-        quality = n.quality
-        drop = np.zeros(len(n), bool)
-        if o.min_quality > 0:
-            drop |= quality < o.min_quality
-        if o.range_min_m > 0:
-            drop |= dist < int(o.range_min_m * 4000)
-        if math.isfinite(o.range_max_m):
-            drop |= dist > int(o.range_max_m * 4000)
-        if drop.any():
-            dist = np.where(drop, 0, dist).astype(np.uint32)
-            quality = np.where(drop, 0, quality).astype(np.uint8)
+        n, dropped = clean_revolution(rev.nodes, self._mode, self.options)
+        self.dropped_samples += dropped
         scan = Scan(stamp=rev.stamp, seq=self._seq, source="a1m8", scan_time=rev.scan_time,
-                    angle_z_q14=n.angle_z_q14, dist_mm_q2=dist, quality=quality, flag=n.flag)
+                    angle_z_q14=n.angle_z_q14, dist_mm_q2=n.dist_mm_q2, quality=n.quality, flag=n.flag)
         self._seq += 1
         self.scans += 1
         self.on_scan(scan)

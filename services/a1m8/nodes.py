@@ -37,6 +37,9 @@ ANGLE_360_Q16 = 360 << 16
 EXPRESS_QUALITY = 0x2F << 2
 """Quality the SDK assigns to an express sample with a return."""
 SAMPLES_PER_CAPSULE = 32
+GAP_TOLERANCE = 0.15
+"""Express: a capsule's angle step may differ from the previous one by this share (motor jitter);
+more means its successor was lost and its samples are dropped."""
 MAX_DIST_MM = 16383
 """Largest distance a node can carry [mm] (14-bit express field)."""
 
@@ -154,6 +157,7 @@ class ExpressDecoder:
         self._last_diff_q8: int | None = None
         self._rev = None  # revolution index (floor of unwrapped angle / 360) of the last sample
         self._base_q16 = 0  # unwrapped start angle of the pending capsule [q16]
+        self.dropped_samples = 0  # samples of capsules whose successor was missing (not published)
 
     def reset(self) -> None:
         self.__init__()
@@ -170,15 +174,16 @@ class ExpressDecoder:
         start_q8 = capsule_start_q6(caps) << 2
         diff = np.diff(start_q8)
         diff = np.where(diff < 0, diff + ANGLE_360_Q8, diff)
-        # A jump far larger than the usual step means capsules were lost: use the usual step.
+        # A step unlike the usual one means the capsule after this one was lost or truncated (or
+        # the start angle is corrupt): its samples cannot be placed, so they are dropped.
         ref = self._last_diff_q8 if self._last_diff_q8 is not None else int(np.median(diff))
-        bad = diff > 2 * max(ref, 1) + 64
-        if bad.any():
-            good = diff[~bad]
-            fill = ref if self._last_diff_q8 is not None or not good.size else int(np.median(good))
-            diff = np.where(bad, fill, diff)
-        nodes = self._decode(caps[:-1], start_q8[:-1], diff)
-        self._last_diff_q8 = int(diff[-1])
+        tol = max(int(ref * GAP_TOLERANCE), 64)
+        bad = np.abs(diff - ref) > tol
+        keep = np.repeat(~bad, SAMPLES_PER_CAPSULE)
+        nodes = self._decode(caps[:-1], start_q8[:-1], diff, keep)  # true steps keep the unwrapping right
+        self.dropped_samples += int(bad.sum()) * SAMPLES_PER_CAPSULE
+        good = diff[~bad]
+        self._last_diff_q8 = int(good[-1]) if good.size else ref
         return nodes
 
     def flush(self) -> Nodes:
@@ -192,7 +197,10 @@ class ExpressDecoder:
         start_q8 = capsule_start_q6(caps) << 2
         return self._decode(caps, start_q8, np.array([self._last_diff_q8], np.int64))
 
-    def _decode(self, caps: np.ndarray, start_q8: np.ndarray, diff_q8: np.ndarray) -> Nodes:
+    def _decode(self, caps: np.ndarray, start_q8: np.ndarray, diff_q8: np.ndarray,
+                keep: np.ndarray | None = None) -> Nodes:
+        """Samples of ``caps`` (start angles q8, steps to their successors q8); ``keep`` bool[32 m]
+        selects the samples returned (the revolution flags are computed over all of them)."""
         m = caps.shape[0]
         cab = caps[:, 4:].reshape(m, 16, 5).astype(np.int64)
         d1 = cab[:, :, 0] | (cab[:, :, 1] << 8)
@@ -217,16 +225,19 @@ class ExpressDecoder:
         rev = np.floor_divide(unwrapped.reshape(-1), ANGLE_360_Q16)
         prev = int(rev[0]) if self._rev is None else self._rev
         run = np.maximum.accumulate(np.maximum(rev, prev))
+        self._rev = int(run[-1])
+        d = dist_q2.reshape(-1).astype(np.uint32)
+        angle_q6 = angle_q6.reshape(-1)
+        if keep is not None and not keep.all():  # a revolution start inside dropped samples moves
+            run, d, angle_q6 = run[keep], d[keep], angle_q6[keep]  # to the next kept sample
         before = np.concatenate([[prev], run[:-1]])
         flag = (run > before).astype(np.uint8)
-        self._rev = int(run[-1])
         self._base_q16 = int(caps_base[-1] + diff_q8[-1] * 256)
         if self._rev > 1000:  # keep the unwrapped numbers small: rebase by whole revolutions
             self._base_q16 -= self._rev * ANGLE_360_Q16
             self._rev = 0
-        d = dist_q2.reshape(-1).astype(np.uint32)
         quality = np.where(d > 0, EXPRESS_QUALITY, 0).astype(np.uint8)
-        return Nodes(_q6_to_q14(angle_q6.reshape(-1)), d, quality, flag)
+        return Nodes(_q6_to_q14(angle_q6), d, quality, flag)
 
 
 def encode_capsules(angle_deg: np.ndarray, dist_mm: np.ndarray, next_start_deg: float | None = None,

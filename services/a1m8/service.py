@@ -19,7 +19,7 @@ from dataclasses import replace
 
 from schemas import keys
 
-from .driver import BAUDRATE, Driver, DriverOptions, PortError, describe_open_error
+from .driver import A1M8_RANGE_MAX_M, A1M8_RANGE_MIN_M, BAUDRATE, Driver, DriverOptions, PortError, describe_open_error
 from .stream import SCAN_MODES
 
 log = logging.getLogger("lasernav.a1m8")
@@ -37,10 +37,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also send SET_MOTOR_PWM DUTY (1..1023) for an A2/A3; 0 = not sent (the A1 spins on DTR)")
     parser.add_argument("--min-quality", type=int, default=0,
                         help="samples with a lower quality byte (0..255) are published as no return")
-    parser.add_argument("--range-min", type=float, default=0.0, metavar="M",
-                        help="samples closer than this are published as no return [m]")
-    parser.add_argument("--range-max", type=float, default=math.inf, metavar="M",
-                        help="samples farther than this are published as no return [m] (inf = no limit)")
+    parser.add_argument("--range-min", type=float, default=A1M8_RANGE_MIN_M, metavar="M",
+                        help=f"samples closer than this are published as no return [m] (A1M8: {A1M8_RANGE_MIN_M})")
+    parser.add_argument("--range-max", type=float, default=A1M8_RANGE_MAX_M, metavar="M",
+                        help=f"samples farther than this are published as no return [m] (A1M8: {A1M8_RANGE_MAX_M:g}; "
+                             "inf = no limit)")
     parser.add_argument("--data-timeout", type=float, default=2.0, metavar="S",
                         help="no valid scan data for S seconds restarts the scan [s]")
     parser.add_argument("--wait-for-port", action="store_true",

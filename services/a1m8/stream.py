@@ -38,7 +38,7 @@ COPY_LIMIT = SEARCH_WINDOW + 4 * EXPRESS_CAPSULE_LEN
 class StreamOptions:
     """Resynchronisation tuning."""
 
-    max_jump_deg: float = 20.0  # standard: largest angle step between consecutive nodes [deg]
+    max_jump_deg: float = 4.0  # standard: largest angle step between consecutive nodes [deg]
     resync_nodes: int = 3  # standard: consecutive plausible nodes needed to regain sync
     near_jump_deg: float = 3.0  # standard: a single node this close after the last one resyncs
     max_buffer_bytes: int = 1 << 16  # bytes kept while waiting for a decision
@@ -147,11 +147,18 @@ class ScanStreamDecoder:
         self.bad_bytes = 0  # bytes discarded while resynchronising
         self.resyncs = 0  # times sync was lost
         self.packets = 0  # valid packets decoded
+        self.untrusted_nodes = 0  # standard: valid-looking nodes right before a loss of sync, not published
 
     @property
     def started(self) -> bool:
         """The response descriptor has been seen (or was not expected)."""
         return not self._need_descriptor
+
+    @property
+    def dropped_samples(self) -> int:
+        """Samples decoded but not published: express capsules whose successor was lost (their
+        angles are unknown); standard nodes right before a loss of sync (their tail may be garbage)."""
+        return self._express.dropped_samples + self.untrusted_nodes
 
     @property
     def packet_len(self) -> int:
@@ -257,6 +264,11 @@ class ScanStreamDecoder:
                     self.bad_bytes += hit
                     pos += hit
                     self._synced = True
+                elif (inner := self._inner_continuation(tab, pos, max_jump_q6)) is not None:
+                    # a valid node continuing the past starts inside the held one: the held node is
+                    # the head of a truncated node joined to the next node's first bytes
+                    self.bad_bytes += inner
+                    pos += inner
                 elif hit is not None or final or rest >= L + L * self.options.resync_nodes + HOLD_SLACK:
                     held_q6 = int(tab.q6[pos])
                     if hit is not None:
@@ -267,9 +279,12 @@ class ScanStreamDecoder:
                             pos += L
                             self._suspect = False
                             continue
-                    spans.append((pos, 1))  # the held node was real
+                    # The held node may be real, or the head of a truncated node whose last bytes are
+                    # the garbage that follows: its angle is kept as the reference, its sample is not
+                    # published (3 check bits cannot tell the two apart).
                     self._last_q6 = held_q6
-                    self.packets += 1
+                    self.untrusted_nodes += 1
+                    self.bad_bytes += L
                     pos += L
                 else:
                     break  # wait for enough bytes to decide
@@ -298,6 +313,19 @@ class ScanStreamDecoder:
         if self._last_q6 is None:  # the first node has no predecessor to wrap from
             ok[0] = bool(nd.standard_valid(raw[:1])[0] and _start_plausible(raw[:1], q6[:1], None)[0])
         return (n if ok.all() else int(np.argmin(ok))), q6
+
+    def _inner_continuation(self, tab: "_OffsetTable", pos: int, max_jump_q6: int) -> int | None:
+        """Offset 1..4 inside the node at ``pos`` where a valid node continuing the last accepted
+        node starts and is itself continued by the node after it, or None."""
+        if self._last_q6 is None:
+            return None
+        for k in range(1, STANDARD_NODE_LEN):
+            j = pos + k
+            if j < tab.link.shape[0] and tab.v[j] and tab.link[j] \
+                    and _step_ok_int(self._last_q6, int(tab.q6[j]), max_jump_q6) \
+                    and (not tab.s[j] or self._last_q6 - int(tab.q6[j]) > nd.ANGLE_360_Q6 // 2):
+                return k
+        return None
 
     def _standard_resync(self, tab: "_OffsetTable", pos: int, max_jump_q6: int,
                          final: bool) -> tuple[int | None, bool, int]:
@@ -443,6 +471,100 @@ class ResponseReader:
         return bytes(self._buf)
 
 
+INTRUDER_SPAN = 1.5
+"""Standard mode: a sample whose two neighbours are less than this many median angle steps apart
+sits where no sample fits (a garbage node with a plausible angle, or one out of order)."""
+
+
+INTRUDER_PASSES = 6  # a garbage burst (up to 32 bytes) holds at most 6 nodes
+HEADER_ANGLE_SLACK_Q6 = 3
+EDGE_GRID_DEVIATION = 0.25  # steps off the grid that mark the first or last sample as garbage
+GRID_WINDOW = 9  # samples over which the local phase of the angle grid is averaged
+
+
+def _steps(a: np.ndarray) -> np.ndarray:
+    """Angle steps [q14] between consecutive samples, a wrap through 0 deg counted forward."""
+    step = np.diff(a)
+    return np.where(step < -(1 << 15), step + (1 << 16), step)
+
+
+def _grid_deviation(a: np.ndarray, step: float) -> np.ndarray:
+    """Offset of each angle ``a`` [q14] from the revolution's sample grid (spacing ``step``), in
+    steps (-0.5..0.5), against the grid's local phase (circular mean over GRID_WINDOW samples,
+    which follows slow changes of the motor speed)."""
+    phase = 2.0 * np.pi * ((a - a[0]) % (1 << 16)) / step
+    c, s = np.cos(phase), np.sin(phase)
+    k = np.ones(GRID_WINDOW) / GRID_WINDOW
+    ref = np.arctan2(np.convolve(s, k, "same"), np.convolve(c, k, "same"))
+    return np.angle(np.exp(1j * (phase - ref))) / (2.0 * np.pi)
+"""Standard mode: q6 units (1/64 deg) within which a distance's high byte matches the next angle."""
+
+
+def drop_intruders(nodes: Nodes) -> tuple[Nodes, int]:
+    """Remove samples of one standard-mode revolution that do not fit its even angular spacing.
+
+    Standard nodes carry only 3 check bits, so garbage can decode as a node whose angle falls
+    inside the expected window. The device samples at a constant rate, so consecutive real
+    samples are one step apart: a sample inserted between two real ones leaves its neighbours
+    about one step apart instead of two. Returns (kept nodes, count dropped)."""
+    n = len(nodes)
+    if n < 8:
+        return nodes, 0
+    a = nodes.angle_z_q14.astype(np.int64)
+    step = _steps(a)
+    med = float(np.median(step))
+    if med <= 0:
+        return nodes, 0
+    dev = np.abs(_grid_deviation(a, med))
+    bad = np.zeros(n, bool)
+    bad[[0, -1]] = dev[[0, -1]] > EDGE_GRID_DEVIATION  # the ends have one neighbour: the grid decides
+    for _ in range(INTRUDER_PASSES):
+        # An inserted sample leaves its neighbours one step apart (span < 1.5 steps) and a sample
+        # out of order steps back; either flags a real neighbour too, so of each flagged sample and
+        # its two neighbours the one farthest from the revolution's angle grid goes (a burst takes
+        # several passes).
+        idx = np.flatnonzero(~bad)
+        step = _steps(a[idx])
+        span = np.zeros(idx.size)
+        span[1:-1] = step[1:] + step[:-1]  # a[i+1] - a[i-1]
+        cand = np.zeros(idx.size, bool)
+        cand[1:-1] = span[1:-1] < INTRUDER_SPAN * med
+        back = step < 0
+        cand[:-1] |= back
+        cand[1:] |= back
+        if not cand.any():
+            break
+        d = np.concatenate([[-1.0], dev[idx], [-1.0]])  # padded: d[j + 1] is sample j
+        at = np.flatnonzero(cand)
+        trio = np.stack([d[at], d[at + 1], d[at + 2]])  # samples at - 1, at, at + 1
+        bad[idx[at + np.argmax(trio, axis=0) - 1]] = True
+    idx = np.flatnonzero(~bad)
+    step = np.diff(a[idx])
+    step = np.where(step < -(1 << 15), step + (1 << 16), step)
+    m = idx.size
+    # Before a lost node (a step of about two), a truncated node's head joined to the first two bytes
+    # of the next packet decodes with the right angle and a distance made of a node header
+    # (S/!S bits, check bit, the low bits of the following angle): drop it.
+    gap = np.zeros(m, bool)
+    gap[:-1] = step > INTRUDER_SPAN * med
+    if gap.any():
+        d = nodes.dist_mm_q2[idx].astype(np.int64)
+        lo, hi = d & 0xFF, (d >> 8) & 0xFF
+        q6 = (a[idx] * 90 + 255) >> 8  # the node's own angle (q14 was derived from it)
+        expect = (q6 + int(round(med * 90 / 256))) & 0x7F
+        near = np.abs(((hi >> 1) - expect + 64) % 128 - 64) <= HEADER_ANGLE_SLACK_Q6
+        header = gap & (d < 1 << 16) & ((lo & 1) != ((lo >> 1) & 1)) & ((hi & 1) == 1) & near
+        bad[idx[header]] = True
+    if not bad.any():
+        return nodes, 0
+    keep = ~bad
+    flag = nodes.flag[keep].copy()
+    if nodes.flag[0] & 1 and not keep[0]:
+        flag[0] |= 1
+    kept = Nodes(nodes.angle_z_q14[keep], nodes.dist_mm_q2[keep], nodes.quality[keep], flag)
+    return kept, int(bad.sum())
+
+
 @dataclass(frozen=True)
 class Revolution:
     """One full turn of HQ nodes; ``stamp`` [s] = time of the first sample, ``scan_time`` [s]."""
@@ -450,6 +572,10 @@ class Revolution:
     nodes: Nodes
     stamp: float
     scan_time: float
+
+
+Q14_180 = 1 << 15  # 180 deg in q14 units
+WRAP_FLAG_SLACK = 16  # samples between an angle wrap and a start flag that still belong together
 
 
 class RevolutionAssembler:
@@ -470,11 +596,14 @@ class RevolutionAssembler:
         self._count = 0
         self._stamp: float | None = None  # time of the current revolution's first sample
         self.dropped = 0  # revolutions dropped (too short / too long)
+        self.restored_flags = 0  # revolution starts found from an angle wrap whose flag was lost
+        self._last_q14: int | None = None  # angle of the last sample pushed
 
     def reset(self) -> None:
         self._parts = []
         self._count = 0
         self._stamp = None
+        self._last_q14 = None
 
     def push(self, batch: Nodes, t_last_s: float) -> list[Revolution]:
         """Add a batch whose last node arrived at ``t_last_s``; return completed revolutions."""
@@ -482,7 +611,7 @@ class RevolutionAssembler:
         if n == 0:
             return []
         out: list[Revolution] = []
-        starts = np.flatnonzero(batch.flag & 1)
+        starts = self._starts(batch)
         prev = 0
         for s in starts.tolist():
             t_s = t_last_s - (n - 1 - s) * self.sample_period_s
@@ -501,6 +630,27 @@ class RevolutionAssembler:
                 self.dropped += 1
                 self.reset()
         return out
+
+    def _starts(self, batch: Nodes) -> np.ndarray:
+        """Indices of revolution starts in ``batch``: the start flags, plus any wrap through 0 deg
+        (the angle falls by more than 180 deg) whose flag was lost with a dropped packet, unless a
+        flag is within ``WRAP_FLAG_SLACK`` samples of it (angle jitter at 0 deg)."""
+        q14 = batch.angle_z_q14.astype(np.int64)
+        prev = np.concatenate([[q14[0] if self._last_q14 is None else self._last_q14], q14[:-1]])
+        wraps = np.flatnonzero(prev - q14 > Q14_180)
+        self._last_q14 = int(q14[-1])
+        flags = np.flatnonzero(batch.flag & 1)
+        if wraps.size:
+            if flags.size:
+                j = np.clip(np.searchsorted(flags, wraps), 1, flags.size) - 1
+                near = np.abs(flags[j] - wraps) <= WRAP_FLAG_SLACK
+                j2 = np.clip(j + 1, 0, flags.size - 1)
+                near |= np.abs(flags[j2] - wraps) <= WRAP_FLAG_SLACK
+                wraps = wraps[~near]
+            if wraps.size:
+                self.restored_flags += int(wraps.size)
+                return np.union1d(flags, wraps)
+        return flags
 
     def _append(self, part: Nodes) -> None:
         self._parts.append(part)

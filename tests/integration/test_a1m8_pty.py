@@ -42,7 +42,7 @@ def test_driver_publishes_device_scans_and_latched_status_then_exits_cleanly(ser
     assert status.port == port and status.scan_mode == "express" and status.health == 0
     # run-time config: a range limit applies to the next revolutions
     values = json.loads(client.bus.get("a1m8/config")[0])
-    assert values["min_quality"] == 0 and values["range_min_m"] == 0.0
+    assert values["min_quality"] == 0 and values["range_min_m"] == 0.15  # the A1M8's range: 0.15-12 m
     patched = json.loads(client.bus.get("a1m8/config", json.dumps({"range_max_m": 1.5}).encode())[0])
     assert patched["range_max_m"] == 1.5
     n = len(scans.items)

@@ -139,15 +139,17 @@ def test_express_encode_decode_roundtrip_over_several_revolutions():
     assert np.abs(decoded_wraps - true_wraps).max() <= 1
 
 
-def test_express_lost_capsules_use_the_previous_step():
+def test_express_capsule_before_lost_ones_is_dropped_not_guessed():
     step = 360.0 / 580
     angle = np.arange(32 * 10) * step
     data, _ = nd.encode_capsules(angle, np.full(angle.size, 1000.0))
     caps = np.frombuffer(data, np.uint8).reshape(-1, 84)
-    kept = np.concatenate([caps[:4], caps[7:]])  # three capsules lost
-    dec = ExpressDecoder()
-    out = Nodes.concat([dec.push(kept), dec.flush()])
-    assert len(out) == 32 * 7
-    # capsule 3 was interpolated with the step before the gap, not with the jump to capsule 7
-    deg = out.angles_deg()[96:128]
-    assert np.abs(deg - angle[96:128]).max() < 0.2
+    for lost in ([4, 5, 6], [4]):  # three capsules lost, then one (a step of 2: the usual case)
+        kept = np.delete(caps, lost, axis=0)
+        dec = ExpressDecoder()
+        out = Nodes.concat([dec.push(kept), dec.flush()])
+        # capsule 3's samples would be spread over the gap: it is dropped and counted, the rest exact
+        assert len(out) == 32 * (10 - len(lost) - 1)
+        assert dec.dropped_samples == 32
+        expect = np.delete(angle.reshape(10, 32), [3] + lost, axis=0).reshape(-1)
+        assert np.abs(out.angles_deg() - expect).max() < 0.2

@@ -84,12 +84,17 @@ def test_standard_garbage_never_raises_and_every_packet_after_it_is_recovered(ev
     packets = standard_packets(total, seed=total)
     stream = bytearray(SCAN_DESCRIPTOR.encode())
     pos = 0
+    before_garbage = set()  # a node right before garbage may be a truncated head: not trusted
     for garbage, n in events:
+        if pos:
+            before_garbage.add(pos - 1)
         stream += garbage + b"".join(packets[pos:pos + n])
         pos += n
-    out, _dec = decode_all("standard", bytes(stream), chunk)
-    clean = nd.decode_standard(np.frombuffer(b"".join(packets), np.uint8).reshape(-1, 5))
+    out, dec = decode_all("standard", bytes(stream), chunk)
+    kept = [p for i, p in enumerate(packets) if i not in before_garbage]
+    clean = nd.decode_standard(np.frombuffer(b"".join(kept), np.uint8).reshape(-1, 5))
     assert is_subsequence(rows(clean), rows(out))
+    assert dec.untrusted_nodes <= len(before_garbage)
 
 
 @settings(max_examples=60, deadline=None, derandomize=True)
