@@ -37,6 +37,7 @@ BENCHES: dict[str, str] = {
     "planner": "services.planner.bench",
     "a1m8": "services.a1m8.bench",
     "tui": "tui.bench",
+    "bus": "services.tools.bus_bench",
 }
 
 EXIT_USAGE = 2
