@@ -29,6 +29,13 @@ COMMANDS: dict[str, tuple[str, str, bool]] = {
     "hz": ("services.tools.hz", "measure the publishing rate of a key", True),
     "goal": ("services.tools.goal", "send a navigation goal (x y in the map frame, metres)", True),
     "cancel": ("services.tools.cancel", "cancel the current navigation goal", True),
+    "record": ("services.logs.record", "record bus keys into an MCAP log (ros2 bag record)", True),
+    "play": ("services.logs.play", "republish an MCAP log on the bus (ros2 bag play)", True),
+    "info": ("services.logs.info", "duration, keys, counts and rates of an MCAP log (ros2 bag info)", False),
+    "import": ("services.logs.importer", "convert a CARMEN log or a ROS 1/2 bag into an MCAP log", False),
+    "export": ("services.logs.export", "convert an MCAP log for other tools: export foxglove", False),
+    "foxglove": ("services.logs.foxglove_live", "serve the live bus to Foxglove over its WebSocket protocol", True),
+    "map": ("services.maps.tools", "map tools: map save NAME (live), map show FILE -o map.png, map info FILE", True),
 }
 
 BENCHES: dict[str, str] = {
@@ -37,6 +44,7 @@ BENCHES: dict[str, str] = {
     "planner": "services.planner.bench",
     "a1m8": "services.a1m8.bench",
     "tui": "tui.bench",
+    "logs": "services.logs.bench",
 }
 
 EXIT_USAGE = 2

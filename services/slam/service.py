@@ -80,6 +80,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--motion-prior", choices=("none", "cmd_vel"), default="none",
                    help="prior for the match: none (constant velocity) or the integrated cmd_vel")
     g.add_argument("--lidar-yaw-rad", type=float, default=0.0, help="lidar front vs robot +x, CCW [rad]")
+    from services.logs.replay import add_replay_arguments  # `slam --replay FILE`: offline, no bus
+
+    add_replay_arguments(parser)
 
 
 def parse_pose(text: str) -> tuple[float, float, float]:
@@ -289,6 +292,10 @@ def run(args: argparse.Namespace) -> int:
     except (ValueError, ConfigError, TypeError) as exc:
         log.error("%s", exc)
         return EXIT_USAGE
+    if getattr(args, "replay", None):
+        from services.logs.replay import run_replay
+
+        return run_replay(args, options)
 
     stop = stop_event()
     with Bus.open(args, "slam", stop) as bus:
