@@ -31,6 +31,7 @@ SAFETY_LOCK = "safety/lock"        # any payload: the safety layer stops everyth
 EXPLORE_STATUS = "explore/status"  # ExploreStatus, latched
 EXPLORE_START = "explore/start"    # queryable
 EXPLORE_STOP = "explore/stop"      # queryable
+REFERENCE_POSE = "reference/pose"  # Pose: a log's reference (ground-truth / corrected) poses (imports, logs)
 CMD_VEL_SOURCES = ("teleop", "planner", "explore")  # known sources, highest priority first
 
 
@@ -43,7 +44,7 @@ MESSAGE_FOR_KEY: dict[str, type[Message]] = {
     SCAN: Scan, CMD_VEL: Twist, POSE: Pose, MAP: OccupancyGrid, GOAL: Goal, PATH: Path,
     NAV_STATUS: NavStatus, PLANNER_CELLS: CellGrid, SIM_TRUTH: Truth, A1M8_STATUS: DeviceStatus,
     ODOM: Odometry, INITIALPOSE: Pose, SLAM_STATUS: SlamStatus, SAFETY_STATUS: SafetyStatus,
-    EXPLORE_STATUS: ExploreStatus,
+    EXPLORE_STATUS: ExploreStatus, REFERENCE_POSE: Pose,
     **{f"{CMD_VEL}/{source}": Twist for source in CMD_VEL_SOURCES},
 }
 

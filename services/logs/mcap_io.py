@@ -191,6 +191,7 @@ class LogWriter:
             type_name = kind if type_name is None else type_name
             if publish_time_ns is None:
                 publish_time_ns = int(round(stamp * 1e9)) if stamp is not None else log_time_ns
+        log_time_ns, publish_time_ns = max(int(log_time_ns), 0), max(int(publish_time_ns), 0)  # MCAP times are u64
         cid = self._channel_id(key, type_name)
         seq = self._seq[cid] = self._seq[cid] + 1
         self._guard(lambda: self._writer.add_message(cid, log_time_ns, payload, publish_time_ns, seq))
