@@ -169,7 +169,7 @@ def run(args: argparse.Namespace) -> int:
         return 1
     print(_status_line(writer, t0).replace("recording", "recorded", 1), flush=True)
     if args.foxglove:
-        from services.logs.foxglove_export import export_foxglove
+        from services.logs.foxglove_convert import export_foxglove
 
         counts = export_foxglove(args.output, args.foxglove)
         print(f"foxglove view: {args.foxglove} ({sum(counts.values())} messages)")
