@@ -129,6 +129,7 @@ class ReplayResult:
     wall_s: float               # wall time of the whole replay loop [s]
     prior: str                  # prior actually used
     slam: object                # the Slam, for its map
+    cpu_s: float = 0.0          # CPU time of the replay loop's thread [s] (wall_s minus waiting on a loaded machine)
 
 
 def _prior_fn(inp: ReplayInput, prior: str):
@@ -187,6 +188,7 @@ def replay_slam(inp: ReplayInput, options, *, lidar_yaw_rad: float = 0.0, prior:
     prior_of = _prior_fn(inp, prior)
     slam = Slam(options)      # compiles / loads the numba kernel: not part of the timed loop
     t0 = time.perf_counter()
+    c0 = time.thread_time()
     stamps, poses, scores, ms = [], [], [], []
     skipped = 0
     last_stamp = None
@@ -208,10 +210,11 @@ def replay_slam(inp: ReplayInput, options, *, lidar_yaw_rad: float = 0.0, prior:
             el = time.perf_counter() - t0
             progress.update(i + 1, n, f"{i + 1}/{n} scans, {p.update_ms:5.1f} ms/scan, {el:5.1f} s")
     wall = time.perf_counter() - t0
+    cpu = time.thread_time() - c0
     if progress is not None:
         progress.close(n, n, f"{n}/{n} scans in {wall:.1f} s")
     return ReplayResult(np.array(stamps), np.array(poses).reshape(-1, 3), np.array(scores), np.array(ms),
-                        skipped, wall, prior, slam)
+                        skipped, wall, prior, slam, cpu)
 
 
 def accuracy(result: ReplayResult, reference: np.ndarray) -> dict:
@@ -237,7 +240,9 @@ def timing(result: ReplayResult, span_s: float) -> dict:
     return {"scans": int(len(result.update_ms)), "skipped": result.skipped,
             "median_ms": round(float(np.median(t)), 3), "p99_ms": round(float(np.percentile(t, 99)), 3),
             "max_ms": round(float(t.max()), 3), "wall_s": round(result.wall_s, 3), "log_span_s": round(span_s, 3),
-            "x_real_time": round(span_s / result.wall_s, 1) if result.wall_s > 0 else None}
+            "x_real_time": round(span_s / result.wall_s, 1) if result.wall_s > 0 else None,
+            "cpu_s": round(result.cpu_s, 3),
+            "x_real_time_cpu": round(span_s / result.cpu_s, 1) if result.cpu_s > 0 else None}
 
 
 def write_trajectory(path: str, result: ReplayResult) -> str:
@@ -293,7 +298,8 @@ def run_replay(args: argparse.Namespace, options) -> int:
     tm = figures["timing"]
     if n:
         print(f"per scan: median {tm['median_ms']:.2f} ms, p99 {tm['p99_ms']:.2f} ms, max {tm['max_ms']:.2f} ms; "
-              f"{n} scans ({result.skipped} skipped) in {result.wall_s:.2f} s = {tm['x_real_time']}x real time")
+              f"{n} scans ({result.skipped} skipped) in {result.wall_s:.2f} s = {tm['x_real_time']}x real time "
+              f"(CPU {tm['cpu_s']:.2f} s = {tm['x_real_time_cpu']}x)")
     if inp.reference is not None and n:
         acc = accuracy(result, inp.reference)
         figures["accuracy"] = {"reference": inp.reference_key, **acc}
