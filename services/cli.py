@@ -35,7 +35,7 @@ COMMANDS: dict[str, tuple[str, str, bool]] = {
     "import": ("services.logs.importer", "convert a CARMEN log or a ROS 1/2 bag into an MCAP log", False),
     "export": ("services.logs.export", "convert an MCAP log for other tools: export foxglove", False),
     "foxglove": ("services.logs.foxglove_live", "serve the live bus to Foxglove over its WebSocket protocol", True),
-    "map": ("services.maps.tools", "map tools: map save NAME (live), map show FILE -o map.png, map info FILE", True),
+    "map": ("services.maps.tools", "map tools: map save NAME (live), map show FILE -o map.png, map info FILE", False),
 }
 
 BENCHES: dict[str, str] = {

@@ -35,6 +35,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     s.add_argument("name", metavar="NAME", help="output path without extension, e.g. maps/office")
     s.add_argument("--key", default="map", help="the latched OccupancyGrid key")
     s.add_argument("--timeout-s", type=float, default=5.0, help="how long to wait for the map [s]")
+    from services.bus import add_bus_arguments
+
+    add_bus_arguments(s)                     # only `save` talks to the bus
     sh = sub.add_parser("show", help="render a map (and overlays) to PNG")
     sh.add_argument("file", metavar="FILE", help="map YAML/PGM/PNG or an MCAP log")
     sh.add_argument("-o", "--output", required=True, metavar="MAP.png")
@@ -45,7 +48,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     i = sub.add_parser("info", help="size, resolution, origin, known / occupied area of a map")
     i.add_argument("file", metavar="FILE", help="map YAML/PGM/PNG or an MCAP log")
     i.add_argument("--json", action="store_true", help="one JSON object")
-    # bus flags (added by cli.py) are only used by `save`
 
 
 def _is_mcap(path: str) -> bool:
