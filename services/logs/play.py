@@ -9,7 +9,7 @@ Payloads are published unchanged on ``{ns}/{key}`` (``--namespace`` of this comm
 one recorded), spaced by their receive times divided by ``--rate``. Latched keys (map, path,
 nav/status, ...) are also served to late joiners' ``get``. ``--rate 0``: lockstep: after each
 scan, wait until a consumer publishes a pose with that scan's stamp (``--ack-key``, SLAM's
-``pose``) or ``--ack-timeout-s`` passes; if nothing ever answers, play as fast as possible.
+``pose``) or ``--ack-timeout-s`` passes; when nobody subscribes to the scans, play as fast as possible.
 A progress bar on stderr shows the playback position.
 """
 
@@ -110,8 +110,18 @@ def run(args: argparse.Namespace) -> int:
     progress = Progress(f"play {args.file}", enabled=not args.no_progress)
     with open_tool_bus(args, "play", stop) as bus:
         latched = {name: bus.latched(name) for name in {m.key for m in messages} if name in keys.LATCHED_KEYS}
+        probe = None
         if lockstep:
             bus.subscribe(args.ack_key, Pose, acks.on_ack)
+            # is anyone listening to the scans? (Zenoh matching status of a scan publisher)
+            probe = bus.session.declare_publisher(bus.key(keys.SCAN))
+            deadline = time.monotonic() + args.ack_timeout_s
+            while not probe.matching_status.matching and time.monotonic() < deadline and not stop.is_set():
+                stop.wait(0.05)
+            if not probe.matching_status.matching:
+                log.warning("nobody subscribes to '%s': --rate 0 has no consumer to wait for; playing as fast as "
+                            "possible", bus.key(keys.SCAN))
+                waiting = False
         stop.wait(args.wait_subscribers_s)
         log.info("playing %d messages (%.1f s) from %s at %s", len(messages), span_s, args.file,
                  "lockstep (--rate 0)" if lockstep else f"rate {args.rate:g}")
@@ -132,10 +142,14 @@ def run(args: argparse.Namespace) -> int:
                 sent += 1
                 if waiting and m.key == keys.SCAN:
                     stamp = peek(m.payload)[1]
-                    if stamp is not None and not acks.wait(stamp, args.ack_timeout_s, stop) and not acks.any:
-                        log.warning("nothing answered on '%s' within %.1f s: playing on without waiting",
-                                    bus.key(args.ack_key), args.ack_timeout_s)
-                        waiting = False
+                    if stamp is not None and not acks.wait(stamp, args.ack_timeout_s, stop):
+                        if not acks.any and not probe.matching_status.matching:
+                            log.warning("nothing answered on '%s' within %.1f s and nobody subscribes to the "
+                                        "scans: playing on without waiting", bus.key(args.ack_key), args.ack_timeout_s)
+                            waiting = False
+                        else:   # a skipped (unusable) scan, or the first ack raced our subscription
+                            bus.bad.warning("ack", f"scan stamped {stamp:.3f} not acknowledged on "
+                                                   f"'{bus.key(args.ack_key)}' within {args.ack_timeout_s:g} s")
                 pos = (m.log_time_ns - t_first) * 1e-9
                 progress.update(pos, span_s, f"{pos:7.1f}/{span_s:.1f} s  {sent} msgs")
             if not args.loop:

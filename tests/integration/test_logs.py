@@ -66,7 +66,8 @@ def test_record_a_real_run_play_it_into_slam_and_match_slam_replay(services, cli
     scans = Collector(Scan)
     client.bus.subscribe(keys.SCAN, Scan, scans)
     out = tmp_path / "run.mcap"
-    rec = services.start("record", "-o", str(out), "--quiet")
+    view = tmp_path / "view.mcap"
+    rec = services.start("record", "-o", str(out), "--quiet", "--foxglove", str(view))
     wait_recording(rec)
     with Driver(client.bus):
         scans.clear()
@@ -75,7 +76,12 @@ def test_record_a_real_run_play_it_into_slam_and_match_slam_replay(services, cli
     # Ctrl-C closes the file cleanly
     rec.popen.send_signal(signal.SIGINT)
     assert rec.popen.wait(20) == 0, rec.log()
-    assert "recorded" in rec.log()
+    assert "recorded" in rec.log() and "foxglove view" in rec.log()
+    from mcap.reader import make_reader
+
+    with open(view, "rb") as f:
+        fox = make_reader(f).get_summary()
+    assert {"foxglove.LaserScan", "foxglove.Grid", "foxglove.PoseInFrame"} <= {s.name for s in fox.schemas.values()}
     msgs, report = read_all(out)
     assert report.complete and report.namespace == "robot"
     by_key: dict[str, list] = {}
@@ -169,6 +175,41 @@ def test_kill_loses_at_most_about_a_second_and_disk_errors_are_clear(services, c
     assert len(err) == 1 and "disk full" in err[0], full.stderr
     bad = services.run("record", "-o", str(tmp_path / "no" / "dir" / "x.mcap"), timeout_s=60)
     assert bad.returncode == 1 and "cannot create" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_play_selects_keys_and_span_and_serves_latched(services, router, tmp_path):
+    from schemas import OccupancyGrid, Truth
+    from services.logs.mcap_io import LogWriter
+
+    src = tmp_path / "small.mcap"
+    t0 = 1.8e9
+    with LogWriter(src) as w:
+        w.write_message("map", OccupancyGrid(stamp=t0, seq=1, resolution=0.1, width=4, height=3, origin_x=0,
+                                             origin_y=0, data=np.zeros((3, 4), np.int8)))
+        for i in range(40):
+            w.write_message("pose", Pose(stamp=t0 + 0.05 * i, seq=i, x=float(i), y=0.0, theta=0.0))
+            w.write_message("sim/truth", Truth(stamp=t0 + 0.05 * i + 0.001, x=float(i), y=0.0, theta=0.0))
+    bus = open_client_bus(router, "p2", "test-play")
+    try:
+        poses, truths = Collector(Pose), Collector(Truth)
+        bus.subscribe(keys.POSE, Pose, poses)
+        bus.subscribe(keys.SIM_TRUTH, Truth, truths)
+        time.sleep(0.3)   # subscriber routes reach the router first (not a data sync)
+        proc = services.run("play", str(src), "--keys", "pose", "map", "--start", "0.5", "--end", "1.5",
+                            "--rate", "4", "--namespace", "p2", "--no-progress", timeout_s=120)
+        assert proc.returncode == 0, proc.stderr
+        got = poses.wait(21, timeout_s=30.0)
+        assert [p.seq for p in got] == list(range(10, 31))            # 0.5 .. 1.5 s of the log, in order
+        assert truths.items == []                                     # --keys: not played
+        # the latched map is served to a late get while play runs (loop keeps it alive)
+        looping = services.start("play", str(src), "--keys", "map", "--loop", "--rate", "1", "--no-progress",
+                                 namespace="p2")
+        grid = wait_for(lambda: bus.get_latest(keys.MAP, OccupancyGrid, timeout_s=1.0) or not looping.alive(), 30.0,
+                        what="latched map from play")
+        assert looping.alive(), looping.log()
+        assert grid.width == 4 and grid.height == 3
+    finally:
+        bus.close()
 
 
 async def _foxglove_client(port: int, seconds: float) -> tuple[str, dict, dict]:

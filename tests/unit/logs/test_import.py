@@ -124,7 +124,7 @@ def test_ros2_bag_imports_to_the_same_scans(tmp_path):
         got_r = scan.ranges_m()
         # same beams in the same order: angles within the q14 quantum, ranges within 0.25 mm
         d = (got_a - angles_in + math.pi) % (2 * math.pi) - math.pi
-        assert np.abs(d).max() < math.radians(90 / 16384) 
+        assert np.abs(d).max() < math.radians(90 / 16384)
         valid = np.isfinite(ranges) & (ranges >= 0.1) & (ranges <= 20.0)
         np.testing.assert_array_equal(got_r > 0, valid)
         np.testing.assert_allclose(got_r[valid], ranges[valid], atol=1.3e-4)
@@ -148,3 +148,32 @@ def test_rosbag_errors_are_clear(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "services.cli", "import", "rosbag", str(tmp_path / "nope"),
                            "-o", str(tmp_path / "x.mcap")], capture_output=True, text=True, timeout=60, cwd=REPO)
     assert proc.returncode == 1 and proc.stderr.count("\n") == 1 and "no such bag" in proc.stderr
+
+
+def test_ros1_bag_imports_too(tmp_path):
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    T = ts.types
+    LaserScan = T["sensor_msgs/msg/LaserScan"]
+    Header, Time = T["std_msgs/msg/Header"], T["builtin_interfaces/msg/Time"]
+    bag = tmp_path / "run.bag"
+    ranges = np.linspace(0.5, 5.0, 181).astype(np.float32)
+    with Writer(bag) as w:
+        conn = w.add_connection("/base_scan", LaserScan.__msgtype__, typestore=ts)
+        for i in range(5):
+            msg = LaserScan(header=Header(seq=i, stamp=Time(sec=50 + i, nanosec=0), frame_id="laser"),
+                            angle_min=-math.pi / 2, angle_max=math.pi / 2, angle_increment=math.pi / 180,
+                            time_increment=0.0, scan_time=0.1, range_min=0.1, range_max=30.0,
+                            ranges=ranges, intensities=np.zeros(0, np.float32))
+            w.write(conn, (50 + i) * 1_000_000_000, ts.serialize_ros1(msg, LaserScan.__msgtype__))
+    counts, topics = import_rosbag(str(bag), str(tmp_path / "run.mcap"))
+    assert topics.scan == "/base_scan" and topics.odom is None and counts == {"scan": 5}
+    msgs, _ = read_all(tmp_path / "run.mcap")
+    scan = msgs[-1].decode()
+    a, r = scan.to_polar()
+    assert scan.stamp == 54.0 and len(a) == 181
+    order = np.argsort(a)
+    np.testing.assert_allclose(a[order], np.linspace(-math.pi / 2, math.pi / 2, 181), atol=1e-4)
+    np.testing.assert_allclose(r[order], ranges, atol=1.3e-4)
