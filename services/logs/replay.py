@@ -289,7 +289,9 @@ def run_replay(args: argparse.Namespace, options) -> int:
     print(f"slam --replay {args.replay}: {len(inp.scans)} scans over {inp.span_s:.1f} s, matcher {options.matcher}, "
           f"prior {prior}, start ({options.initial_x_m:.3f}, {options.initial_y_m:.3f}, "
           f"{options.initial_theta_rad:.3f}) from {start_note}", flush=True)
-    result = replay_slam(inp, options, lidar_yaw_rad=args.lidar_yaw_rad, prior=prior,
+    # when SlamOptions carries the lidar mount, the core applies it (as the live service then does)
+    yaw = 0.0 if hasattr(options, "lidar_yaw_rad") else float(getattr(args, "lidar_yaw_rad", 0.0))
+    result = replay_slam(inp, options, lidar_yaw_rad=yaw, prior=prior,
                          max_scans=args.replay_max_scans,
                          progress=Progress("slam --replay", enabled=not args.no_progress))
     n = len(result.stamps)
