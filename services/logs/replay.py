@@ -280,7 +280,8 @@ def run_replay(args: argparse.Namespace, options) -> int:
         sys.stderr.write(f"lasernav slam --replay: {exc}\n")
         return 2
     start_note = "--initial-pose"
-    if inp.reference is not None and str(args.initial_pose).replace(" ", "") in ("0,0,0", "0,0"):
+    given = getattr(args, "initial_pose", None)
+    if inp.reference is not None and (given is None or str(given).replace(" ", "") in ("0,0,0", "0,0")):
         ref0 = interpolate_poses(inp.reference, np.array([inp.scans[0].stamp]))[0]
         if np.all(np.isfinite(ref0)):
             options = replace(options, initial_x_m=float(ref0[0]), initial_y_m=float(ref0[1]),
