@@ -187,8 +187,9 @@ def export_foxglove(source: str, output: str, warn=None) -> dict[str, int]:
     import foxglove
 
     from schemas import SchemaError
-    from services.logs.mcap_io import LogError, iter_log
+    from services.logs.mcap_io import LogError, _open_checked, iter_log
 
+    _open_checked(source).close()           # a missing / non-MCAP source: error before creating the output
     ctx = foxglove.Context()
     try:
         writer = foxglove.open_mcap(output, allow_overwrite=True, context=ctx)

@@ -269,6 +269,7 @@ class ReadReport:
 
 
 def _open_checked(path: str | Path):
+    """The file opened for reading; LogError when it is missing or not MCAP."""
     p = Path(path)
     if not p.is_file():
         raise LogError(f"'{p}': no such file (give an MCAP log written by `lasernav record`)")

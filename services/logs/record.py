@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import threading
 import time
@@ -38,6 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--foxglove", metavar="VIEW.mcap", default=None,
                         help="also write a Foxglove view of the recording there when it ends "
                              "(same as `lasernav export foxglove`)")
+    parser.add_argument("--overwrite", action="store_true", help="replace FILE.mcap if it exists")
     parser.add_argument("--quiet", action="store_true", help="no live status line")
 
 
@@ -120,6 +122,9 @@ def run(args: argparse.Namespace) -> int:
             return EXIT_USAGE
     if args.flush_s <= 0 or args.duration_s < 0:
         sys.stderr.write("lasernav record: --flush-s must be > 0 and --duration-s >= 0\n")
+        return EXIT_USAGE
+    if os.path.isfile(args.output) and not args.overwrite:
+        sys.stderr.write(f"lasernav record: '{args.output}' exists; add --overwrite or choose another name\n")
         return EXIT_USAGE
     try:
         writer = LogWriter(args.output, args.namespace, source="record", flush_interval_s=args.flush_s,
