@@ -153,7 +153,7 @@ def _show(args: argparse.Namespace) -> int:
         if src:
             pts = load_points(src, role)
             if len(pts):
-                overlays.append(Overlay(pts, colours[role], 2, True, role))
+                overlays.append(Overlay(pts, colours[role], 4 if role == "reference" else 2, True, role))
                 notes.append(f"{role} {len(pts)} points")
     scale = args.scale if args.scale > 0 else auto_scale(data.shape[1], data.shape[0])
     img = render_map(data, res, ox, oy, overlays, scale)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -72,6 +73,39 @@ def test_slam_replay_cli_writes_map_trajectory_and_json(tour, tmp_path):
     assert cli("slam", "--replay", str(tmp_path / "none.mcap")).returncode == 1
 
 
+def _protobuf_fields(buf: bytes) -> dict[int, list]:
+    """Top-level fields of a protobuf message (wire types 0, 1, 2, 5): enough to check a LaserScan."""
+    out: dict[int, list] = {}
+    i = 0
+
+    def varint(i):
+        v = shift = 0
+        while True:
+            b = buf[i]
+            v |= (b & 0x7F) << shift
+            i += 1
+            shift += 7
+            if not b & 0x80:
+                return v, i
+
+    while i < len(buf):
+        key, i = varint(i)
+        num, wire = key >> 3, key & 7
+        if wire == 0:
+            val, i = varint(i)
+        elif wire == 1:
+            val, i = buf[i:i + 8], i + 8
+        elif wire == 2:
+            n, i = varint(i)
+            val, i = buf[i:i + n], i + n
+        elif wire == 5:
+            val, i = buf[i:i + 4], i + 4
+        else:
+            raise AssertionError(f"unexpected wire type {wire}")
+        out.setdefault(num, []).append(val)
+    return out
+
+
 def _view_source(path):
     grid = OccupancyGrid(stamp=1.0, seq=1, resolution=0.1, width=30, height=20, origin_x=-1.0, origin_y=-1.0,
                          data=np.full((20, 30), -1, np.int8))
@@ -110,10 +144,21 @@ def test_foxglove_export_has_the_well_known_schemas_and_counts(tour, tmp_path):
             counts = summary.statistics.channel_message_counts
             got = {c.topic: (summary.schemas[c.schema_id].name, counts.get(c.id, 0)) for c in summary.channels.values()}
             encodings = {c.message_encoding for c in summary.channels.values()}
-            if "/scan" in got:                                # decode one LaserScan with its own schema
-                schema_ok = any(s.encoding == "protobuf" and s.name == "foxglove.LaserScan"
-                                for s in summary.schemas.values())
-                assert schema_ok
+            if "/scan" in got:           # decode the LaserScans: foxglove.LaserScan field numbers
+                scan_ch = next(c.id for c in summary.channels.values() if c.topic == "/scan")
+                tour_scans = [m.decode() for m in read_all(path)[0] if m.key == "scan"]
+                checked = 0
+                for (_sch, ch, msg), scan in zip(reader.iter_messages(topics=["/scan"]), tour_scans):
+                    assert ch.id == scan_ch
+                    f = _protobuf_fields(msg.data)
+                    assert f[2] == [b"base_link"]                              # frame_id
+                    ranges = np.frombuffer(f[6][0], "<f8")                     # packed doubles
+                    start, end = (struct.unpack("<d", f[k][0])[0] for k in (4, 5))
+                    assert len(ranges) == len(scan) and -np.pi <= start < end <= np.pi
+                    a, r = scan.to_polar()
+                    np.testing.assert_allclose(np.sort(ranges[np.isfinite(ranges)]), np.sort(r))
+                    checked += 1
+                assert checked == info["scans"]
         for topic, (schema, n) in expect.items():
             assert got[topic] == (schema, n), (topic, got)
         assert encodings == {"protobuf"}
