@@ -37,6 +37,9 @@ _CHOICES = {"matcher": MATCHERS, "refine": REFINES, "grid_update": GRID_UPDATES}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from services.logs.replay import add_replay_arguments  # `slam --replay FILE`: offline, no bus
+
+    add_replay_arguments(parser)
     d = SlamOptions()
     g = parser.add_argument_group("slam options")
     g.add_argument("--initial-pose", default="0,0,0", metavar="X,Y[,THETA]",
@@ -80,9 +83,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--motion-prior", choices=("none", "cmd_vel"), default="none",
                    help="prior for the match: none (constant velocity) or the integrated cmd_vel")
     g.add_argument("--lidar-yaw-rad", type=float, default=0.0, help="lidar front vs robot +x, CCW [rad]")
-    from services.logs.replay import add_replay_arguments  # `slam --replay FILE`: offline, no bus
-
-    add_replay_arguments(parser)
 
 
 def parse_pose(text: str) -> tuple[float, float, float]:
