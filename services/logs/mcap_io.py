@@ -429,6 +429,9 @@ def format_summary(s: LogSummary) -> str:
              f"Start:             {start.isoformat(timespec='milliseconds') if start else '-'}",
              f"Messages:          {s.messages}",
              f"Closed cleanly:    {'yes' if r.complete else 'NO - ' + (r.damage or 'no footer')}"]
+    extra = {k: v for k, v in (r.metadata or {}).items() if k not in ("namespace", "source")}
+    if extra:
+        lines.append("Metadata:          " + ", ".join(f"{k}={v}" for k, v in sorted(extra.items())))
     width = max([len(k) for k in s.keys] + [3])
     lines.append(f"{'key':<{width}}  {'type':<14} {'count':>7} {'rate Hz':>8} {'bytes':>10}")
     for k in sorted(s.keys):

@@ -177,3 +177,20 @@ def test_ros1_bag_imports_too(tmp_path):
     order = np.argsort(a)
     np.testing.assert_allclose(a[order], np.linspace(-math.pi / 2, math.pi / 2, 181), atol=1e-4)
     np.testing.assert_allclose(r[order], ranges, atol=1.3e-4)
+
+
+@pytest.mark.skipif(not CARMEN_DIR.is_dir(), reason="shared CARMEN logs not on this machine")
+def test_imported_carmen_log_replays_close_to_its_reference(tmp_path):
+    """Import conventions (beam order, laser offset, frames) checked end to end by SLAM accuracy."""
+    import json
+
+    out = tmp_path / "freiburg.mcap"
+    import_carmen(str(CARMEN_DIR / "freiburg-101-corrected.log.gz"), str(out))
+    proc = subprocess.run([sys.executable, "-m", "services.cli", "slam", "--replay", str(out), "--range-max-m", "30",
+                           "--replay-max-scans", "60", "--no-progress"],
+                          capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr
+    figures = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert figures["prior"] == "odom" and figures["accuracy"]["reference"] == "reference/pose"
+    assert figures["accuracy"]["evaluated_scans"] == 60 and figures["accuracy"]["length_m"] > 30
+    assert figures["accuracy"]["ate_rmse_m"] < 0.3 and figures["accuracy"]["mean_heading_err_deg"] < 2.0
