@@ -37,6 +37,9 @@ _CHOICES = {"matcher": MATCHERS, "refine": REFINES, "grid_update": GRID_UPDATES}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from services.logs.replay import add_replay_arguments  # `slam --replay FILE`: offline, no bus
+
+    add_replay_arguments(parser)
     d = SlamOptions()
     g = parser.add_argument_group("slam options")
     g.add_argument("--initial-pose", default="0,0,0", metavar="X,Y[,THETA]",
@@ -289,6 +292,10 @@ def run(args: argparse.Namespace) -> int:
     except (ValueError, ConfigError, TypeError) as exc:
         log.error("%s", exc)
         return EXIT_USAGE
+    if getattr(args, "replay", None):
+        from services.logs.replay import run_replay
+
+        return run_replay(args, options)
 
     stop = stop_event()
     with Bus.open(args, "slam", stop) as bus:
