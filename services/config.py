@@ -27,6 +27,7 @@ class Param:
     min: float | None = None
     max: float | None = None
     help: str = ""
+    read_only: bool = False  # set at start (flag, --config file); refused in patches over the bus
 
     def validate(self, name: str, value: Any) -> Any:
         """Return ``value`` coerced to the parameter type, or raise ConfigError naming ``name``."""
@@ -61,6 +62,7 @@ class ServiceConfig:
     params: dict[str, Param]
     on_change: Callable[[dict[str, Any]], None] | None = None
     values: dict[str, Any] = field(default_factory=dict)
+    read_only_hint: str = ""  # how to change read-only parameters, for the error reply
 
     def __post_init__(self) -> None:
         self._lock = threading.Lock()
@@ -82,16 +84,22 @@ class ServiceConfig:
         with self._lock:
             for name, p in self.params.items():
                 out[name] = {"value": self.values[name], "type": p.type.__name__, "help": p.help,
-                             "min": p.min, "max": p.max, "choices": list(p.choices) if p.choices else None}
+                             "min": p.min, "max": p.max, "choices": list(p.choices) if p.choices else None,
+                             "read_only": p.read_only}
         return out
 
-    def apply(self, patch: dict[str, Any]) -> dict[str, Any]:
-        """Validate every field of ``patch``, then apply all of them; returns the new values."""
+    def apply(self, patch: dict[str, Any], *, allow_read_only: bool = False) -> dict[str, Any]:
+        """Validate every field of ``patch``, then apply all of them; returns the new values.
+        Read-only parameters are refused unless ``allow_read_only`` (the service's own start-up)."""
         if not isinstance(patch, dict):
             raise ConfigError("config patch must be a map of parameter names to values")
         unknown = sorted(set(patch) - set(self.params))
         if unknown:
             raise ConfigError(f"config: unknown parameter(s) {', '.join(unknown)} (known: {', '.join(sorted(self.params))})")
+        locked = sorted(name for name in patch if self.params[name].read_only)
+        if locked and not allow_read_only:
+            raise ConfigError(f"config: {', '.join(locked)} read-only over the bus "
+                              f"({self.read_only_hint or 'set at start-up'})")
         checked = {name: self.params[name].validate(name, value) for name, value in patch.items()}
         with self._lock:
             new_values = dict(self.values)
