@@ -1,6 +1,6 @@
 # lasernav: a simulated robot in one command (see docs/deploy.md).
 #
-#   docker compose up -d                  router + sim + slam + planner
+#   docker compose up -d                  router + sim + safety + slam + planner
 #   lasernav tui --mode client --connect tcp/localhost:7447     drive it from the host
 #   docker compose run --rm tui           ... or the TUI in a container
 #   LASERNAV_MAP=maze LASERNAV_START=1.5,1.5,0 docker compose up -d     another bundled map
@@ -66,6 +66,16 @@ services:
     healthcheck:
       <<: *health
       test: ["CMD", "lasernav", "status", "--check", "sim", "--connect-wait-s", "3"]
+
+  # the only publisher of cmd_vel: command sources publish cmd_vel/{teleop,planner,explore}
+  safety:
+    <<: *service
+    command: ["safety"]
+    environment:
+      <<: *bus
+    healthcheck:
+      <<: *health
+      test: ["CMD", "lasernav", "status", "--check", "safety", "--connect-wait-s", "3"]
 
   slam:
     <<: *service

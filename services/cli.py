@@ -16,7 +16,7 @@ from typing import Any
 
 # command -> (module, one-line help, takes the shared bus flags)
 COMMANDS: dict[str, tuple[str, str, bool]] = {
-    "up": ("services.launch.up", "start router + sim + slam + planner on loopback, with the TUI in front", False),
+    "up": ("services.launch.up", "start router + sim + safety + slam + planner on loopback, TUI in front", False),
     "router": ("services.router.service", "run a Zenoh router", True),
     "sim": ("services.sim.service", "simulate an omnidirectional/differential robot with an A1M8 on a map", True),
     "slam": ("services.slam.service", "lidar-only SLAM: scans in, pose and occupancy map out", True),

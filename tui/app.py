@@ -190,7 +190,8 @@ class LasernavApp(App[int]):
         if not force and v == self._last_pub_v and now - self._last_pub_s < min_gap:
             return  # key-repeat faster than the publish rate: the tick will send it
         try:
-            self.bus.publish(keys.CMD_VEL, Twist(stamp=time.time(), vx=v.vx, vy=v.vy, wz=v.wz, source="teleop"))
+            self.bus.publish(keys.cmd_vel_source_key("teleop"),  # the safety layer drives the base
+                             Twist(stamp=time.time(), vx=v.vx, vy=v.vy, wz=v.wz, source="teleop"))
         except Exception as exc:  # noqa: BLE001 - session closing: nothing to drive any more
             log.warning("cmd_vel publish failed: %s", exc)
             return
@@ -349,6 +350,11 @@ class LasernavApp(App[int]):
         msg = event.msg
         if event.key == keys.NAV_STATUS:
             self._nav_status(msg)
+        elif event.key == keys.SAFETY_STATUS:
+            old = self.ui.safety
+            self.ui.safety = msg
+            if msg.state in ("stopped", "stale") and (old is None or old.state != msg.state):
+                self.notify(f"safety {msg.state}: {msg.message}", severity="warning", timeout=5)
         elif event.key == keys.A1M8_STATUS:
             old = self.ui.device
             self.ui.device = msg

@@ -130,7 +130,7 @@ def bench_latency(presses: int) -> dict:
                     received.append(time.perf_counter())
                     cond.notify_all()
 
-            probe.subscribe(keys.CMD_VEL, Twist, on_twist)
+            probe.subscribe(keys.cmd_vel_source_key("teleop"), Twist, on_twist)
             probe.latched(keys.MAP).put(synthetic_grid(1000))
             latencies: list[float] = []
 

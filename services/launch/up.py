@@ -1,11 +1,11 @@
 """``lasernav up``: the whole stack on loopback, one process per service.
 
-    lasernav up                       # router :7447 + sim + slam + planner, TUI in front
+    lasernav up                       # router :7447 + sim + safety + slam + planner, TUI in front
     lasernav up --map maze --headless # no TUI: a live one-line status instead
     lasernav up --port 7450 --speed 2
 
 Starts ``lasernav router`` on ``tcp/127.0.0.1:PORT``, then ``lasernav sim`` and every other
-service module present in this installation (``slam``, ``planner``) as client processes
+service module present in this installation (``safety``, ``slam``, ``planner``) as client processes
 of that router. SLAM gets the simulator's start pose as ``--initial-pose``, so SLAM's map,
 the true map and goals share one frame. Once every liveliness token is up it runs the TUI
 in the foreground (``lasernav tui --connect tcp/127.0.0.1:PORT``) or, with ``--headless``
@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 log = logging.getLogger("lasernav.up")
 EXIT_USAGE = 2
-OPTIONAL_SERVICES = ("slam", "planner")
+OPTIONAL_SERVICES = ("safety", "slam", "planner")  # safety: the only publisher of cmd_vel (the base's)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

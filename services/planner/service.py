@@ -7,9 +7,10 @@
 - subscribes ``{ns}/pose`` (Pose; or ``--pose-key sim/truth``: the simulator's Truth),
   ``{ns}/map`` (OccupancyGrid, latched: fetched with a get at start), ``{ns}/scan`` (for the
   obstacle stop), ``{ns}/goal`` (Goal as msgpack or a JSON object ``{"x": 2, "y": 1.5}``),
-  ``{ns}/goal/cancel`` (any payload) and ``{ns}/cmd_vel`` (a Twist whose source is
+  ``{ns}/goal/cancel`` (any payload) and ``{ns}/cmd_vel/teleop`` (a Twist whose source is
   ``teleop`` cancels navigation: "manual override");
-- publishes ``{ns}/cmd_vel`` (Twist, source ``planner``) at ``--rate-hz`` while navigating
+- publishes ``{ns}/cmd_vel/planner`` (``--cmd-vel-key``; Twist, source ``planner``; the safety
+  layer passes it on to ``{ns}/cmd_vel``) at ``--rate-hz`` while navigating
   (and a few zero Twists when navigation ends, except on a teleop override), latched
   ``{ns}/path`` (per replan; empty when there is none), latched ``{ns}/nav/status`` (on change and at 1 Hz), latched
   ``{ns}/planner/cells`` (the CellGrid, per map update);
@@ -65,6 +66,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--pose-key", default="pose",
                    help="key of the robot pose: pose (SLAM's Pose) or sim/truth (the simulator's Truth)")
     g.add_argument("--lidar-yaw-rad", type=float, default=0.0, help="lidar front vs robot +x, CCW [rad]")
+    g.add_argument("--cmd-vel-key", default="cmd_vel/planner",
+                   help="key of the planner's Twists: cmd_vel/planner, which `lasernav safety` passes on "
+                        "to cmd_vel (the base); cmd_vel drives a base directly, without the safety layer")
 
 
 def build_config(args):
@@ -230,7 +234,7 @@ class PlannerService:
         stamp = time.time()
         if out.cmd is not None:
             vx, vy, wz = out.cmd
-            self.bus.publish(keys.CMD_VEL, Twist(stamp=stamp, vx=vx, vy=vy, wz=wz, source="planner"))
+            self.bus.publish(self.args.cmd_vel_key, Twist(stamp=stamp, vx=vx, vy=vy, wz=wz, source="planner"))
             self.commands += 1
             self._moving = (vx, vy, wz) != (0.0, 0.0, 0.0)
         if out.decomposition is not None:
@@ -251,7 +255,7 @@ class PlannerService:
         from schemas import Twist, keys
 
         try:
-            self.bus.publish(keys.CMD_VEL, Twist(stamp=time.time(), vx=0.0, vy=0.0, wz=0.0, source="planner"))
+            self.bus.publish(self.args.cmd_vel_key, Twist(stamp=time.time(), vx=0.0, vy=0.0, wz=0.0, source="planner"))
             self._moving = False
         except Exception as exc:  # session closing
             self.bus.bad.warning("cmd_vel:error", f"stop Twist not sent: {type(exc).__name__}: {exc}")
@@ -313,7 +317,7 @@ def run(args: argparse.Namespace) -> int:
         bus.subscribe(keys.SCAN, Scan, service.on_scan)
         bus.subscribe(keys.GOAL, Goal, service.on_goal)
         bus.subscribe_raw(keys.GOAL_CANCEL, service.on_cancel)
-        bus.subscribe(keys.CMD_VEL, Twist, service.on_cmd_vel)
+        bus.subscribe(keys.cmd_vel_source_key("teleop"), Twist, service.on_cmd_vel)
         bus.serve_config(config)
         o = nav.options
         log.info("planner up: %s base, %s A* (%d-connected), cells %.2f m, robot radius %.2f m, map '%s', pose '%s'",

@@ -5,7 +5,9 @@
     lasernav safety --allow-limit-changes             # limits settable over the bus (trusted bus only)
 
 - subscribes ``{ns}/cmd_vel/*`` (Twist from each source: teleop, planner, explore, ...; the
-  source is the key's last chunk), ``{ns}/scan`` (Scan, the collision monitor's only input),
+  source is the key's last chunk; each known source through its own small ring buffer drained
+  by its own thread at most ``--source-max-hz``, so a flood on one key is dropped in Zenoh and
+  never delays another source or the scan), ``{ns}/scan`` (Scan, the collision monitor's only input),
   ``{ns}/pose`` (only its arrival and ``status``: a stale pose holds the planner and explore),
   ``{ns}/safety/lock`` (any payload locks; ``{"locked": false}`` unlocks; see docs/safety.md);
 - publishes ``{ns}/cmd_vel`` (Twist, ``source`` = the source driving, ``safety`` when it
@@ -73,6 +75,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--rate-hz", type=float, default=20.0, help="cmd_vel rate while anything moves [Hz]")
     g.add_argument("--max-rate-hz", type=float, default=100.0,
                    help="cap of the immediate (event-driven) cmd_vel outputs, e.g. under a command flood [Hz]")
+    g.add_argument("--source-max-hz", type=float, default=200.0,
+                   help="commands of one source handled at most this often; a flood beyond it is dropped [Hz]")
     g.add_argument("--pose-key", default="pose", help="key whose arrivals show that localisation is alive")
     g.add_argument("--lidar-yaw-rad", type=float, default=0.0, help="lidar front vs robot +x, CCW [rad]")
     g.add_argument("--range-min-m", type=float, default=0.05, help="scan returns closer than this are dropped [m]")
@@ -168,6 +172,51 @@ class SafetyService:
                 self._notify()
         if not ok:
             self.bus.bad.warning(f"{key}:nonfinite", f"ignored a Twist with non-finite values on '{key}'")
+
+    def subscribe_sources(self, priorities: tuple[str, ...]) -> None:
+        """One ring-buffered subscriber + reader thread per known source, one for all the others."""
+        import zenoh
+
+        from schemas import keys
+
+        known = set(priorities)
+        self._subscribers = []
+        for source in priorities:
+            sub = self.bus.session.declare_subscriber(self.bus.key(keys.cmd_vel_source_key(source)),
+                                                      zenoh.handlers.RingChannel(4))
+            self._start_reader(sub, newest_only=True, skip=frozenset(), name=source)
+        sub = self.bus.session.declare_subscriber(self.bus.key(keys.cmd_vel_source_key("*")),
+                                                  zenoh.handlers.RingChannel(32))
+        self._start_reader(sub, newest_only=False, skip=frozenset(self.prefix + s for s in known), name="others")
+
+    def _start_reader(self, sub, *, newest_only: bool, skip: frozenset, name: str) -> None:
+        self._subscribers.append(sub)
+        thread = threading.Thread(target=self._read_ring, args=(sub, newest_only, skip), daemon=True,
+                                  name=f"safety-{name}")
+        thread.start()
+
+    def _read_ring(self, sub, newest_only: bool, skip: frozenset) -> None:
+        """Drain one ring: the newest command(s), then pause 1 / source_max_hz (what piles up
+        meanwhile is dropped by Zenoh, not by us). Ends when the session closes."""
+        gap = 1.0 / self.args.source_max_hz
+        while True:
+            try:
+                batch = [sub.recv()]
+                while (more := sub.try_recv()) is not None:
+                    batch.append(more)
+            except Exception:  # zenoh: channel closed (session closing)
+                return
+            if newest_only:
+                batch = batch[-1:]
+            for sample in batch:
+                key = str(sample.key_expr)
+                if key in skip:
+                    continue
+                try:
+                    self.on_command(key, sample.payload.to_bytes())
+                except Exception as exc:  # a bug must not end the reader
+                    self.bus.bad.warning(f"handler:{key}", f"handler for '{key}' failed: {type(exc).__name__}: {exc}")
+            time.sleep(gap)
 
     def on_scan(self, scan) -> None:
         try:
@@ -294,6 +343,7 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         for name, value, lo, hi in (("--rate-hz", args.rate_hz, 1.0, 200.0),
+                                    ("--source-max-hz", args.source_max_hz, 1.0, 10000.0),
                                     ("--max-rate-hz", args.max_rate_hz, 1.0, 1000.0)):
             if not (math.isfinite(value) and lo <= value <= hi):
                 raise ValueError(f"{name} must be within {lo:g}..{hi:g}, got {value}")
@@ -312,7 +362,7 @@ def run(args: argparse.Namespace) -> int:
     with Bus.open(args, "safety", stop) as bus:
         service = SafetyService(core, bus, args, stop)
         config.on_change = service.on_config_change
-        bus.subscribe_samples(keys.cmd_vel_source_key("*"), service.on_command)
+        service.subscribe_sources(core.options.mux.priorities)
         bus.subscribe(keys.SCAN, Scan, service.on_scan)
         bus.subscribe_raw(args.pose_key, service.on_pose)
         bus.subscribe_raw(keys.SAFETY_LOCK, service.on_lock)

@@ -1,8 +1,9 @@
-"""Side panel: pose, drive, navigation, SLAM, device, services and per-key rates/ages."""
+"""Side panel: pose, drive, safety, navigation, SLAM, device, services and per-key rates/ages."""
 
 from __future__ import annotations
 
 import math
+import textwrap
 
 from rich.table import Table
 from rich.text import Text
@@ -17,7 +18,8 @@ KEY_LABELS = {
     keys.SCAN: "scan", keys.POSE: "pose", keys.MAP: "map", keys.SIM_TRUTH: "truth", keys.CMD_VEL: "cmd_vel",
     keys.PATH: "path", keys.NAV_STATUS: "nav", keys.PLANNER_CELLS: "cells", keys.A1M8_STATUS: "a1m8",
 }
-EXPECTED_SERVICES = ("sim", "slam", "planner")
+EXPECTED_SERVICES = ("sim", "slam", "planner", "safety")
+SAFETY_STYLE = {"ok": "green", "slowed": "bold yellow", "stopped": "bold red", "stale": "bold red"}
 NAV_STYLE = {"idle": "dim", "navigating": "bold cyan", "reached": "bold green", "no_path": "bold red",
              "blocked": "bold yellow", "canceled": "yellow"}
 
@@ -65,6 +67,16 @@ def format_state(state, stats: dict[str, KeyStats], now_s: float) -> Text:
     if state.cmd is not None and state.cmd.source != "teleop":
         c = state.cmd
         t.append(f" {c.source[:3]} vx{c.vx:+.2f} vy{c.vy:+.2f} wz{c.wz:+.2f}\n")
+
+    safety = getattr(state, "safety", None)
+    if safety is not None:
+        t.append("SAFE ", style=hs)
+        t.append(safety.state, style=SAFETY_STYLE.get(safety.state, ""))
+        t.append(f" {safety.source[:8] or '-'}")
+        t.append(f" {safety.nearest_m:.2f}m\n" if 0 <= safety.nearest_m < 100 else "\n")
+        if safety.state != "ok" and safety.message:
+            for line in textwrap.wrap(safety.message, 27)[:3]:
+                t.append(f" {line}\n", style="italic")
 
     t.append("NAV ", style=hs)
     if state.nav is None:

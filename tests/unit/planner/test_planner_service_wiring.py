@@ -53,12 +53,13 @@ def test_failing_step_logs_stops_the_robot_and_keeps_running():
     stop = threading.Event()
     bus = FakeBus()
     nav = BrokenNav(stop)
-    service = PlannerService(nav, bus, argparse.Namespace(rate_hz=100.0, map_key="map", lidar_yaw_rad=0.0), stop)
+    service = PlannerService(nav, bus, argparse.Namespace(rate_hz=100.0, map_key="map", lidar_yaw_rad=0.0,
+                                                           cmd_vel_key=keys.cmd_vel_source_key("planner")), stop)
     service._moving = True  # it was driving when the steps started failing
     service.run()  # returns when the stop event is set: the loop survived every failure
     assert nav.calls == 3
     assert bus.bad.counts.get("step:error") == 3
-    stops = [m for k, m in bus.published if k == keys.CMD_VEL]
+    stops = [m for k, m in bus.published if k == keys.cmd_vel_source_key("planner")]  # to the safety layer
     # one stop, not one per failed step (repeated zeros would fight teleop)
     assert len(stops) == 1 and isinstance(stops[0], Twist) and stops[0].vx == stops[0].vy == stops[0].wz == 0
 
@@ -83,7 +84,8 @@ def test_cancel_between_steps_publishes_canceled_at_once_and_clears_the_path():
     from services.planner.navigator import Navigator
 
     bus = RecordingBus()
-    service = PlannerService(Navigator(), bus, argparse.Namespace(rate_hz=15.0, map_key="map", lidar_yaw_rad=0.0),
+    service = PlannerService(Navigator(), bus, argparse.Namespace(rate_hz=15.0, map_key="map", lidar_yaw_rad=0.0,
+                                                           cmd_vel_key=keys.cmd_vel_source_key("planner")),
                              threading.Event())
     service.on_map(type("G", (), {"width": 100, "height": 80, "data": np.zeros((80, 100), np.int8),
                                   "resolution": 0.05, "origin_x": 0.0, "origin_y": 0.0})())
@@ -116,7 +118,8 @@ def test_teleop_twist_stamped_just_before_the_goal_does_not_cancel_it():
     from schemas import Goal
 
     nav = RecordingNav()
-    service = PlannerService(nav, FakeBus(), argparse.Namespace(rate_hz=10.0, map_key="map", lidar_yaw_rad=0.0),
+    service = PlannerService(nav, FakeBus(), argparse.Namespace(rate_hz=10.0, map_key="map", lidar_yaw_rad=0.0,
+                                                           cmd_vel_key=keys.cmd_vel_source_key("planner")),
                              threading.Event())
     service.on_goal(Goal(2.0, 1.0, stamp=100.0))
     service.on_cmd_vel(Twist(99.9, 0.0, source="teleop"))   # the TUI's stop, delivered after the goal

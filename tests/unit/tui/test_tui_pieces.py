@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from schemas import DeviceStatus, NavStatus, Path, Pose, Truth, Twist, keys
+from schemas import DeviceStatus, NavStatus, Path, Pose, SafetyStatus, Truth, Twist, keys
 from tui.app import add_arguments, options_from_args
 from tui.bridge import KeyStats, error_text
 from tui.screens.goal_input import parse_goal
@@ -60,12 +60,15 @@ def test_side_panel_text_shows_everything():
         device=DeviceStatus(stamp=1.0, state="connected", port="/dev/ttyUSB0", model="A1M8", health=0, scans=10),
         path=Path(stamp=1.0, points=[[0, 0], [1, 1]], length_m=1.41, cells=3, plan_ms=2.0, heuristic="octile"),
         cmd=Twist(stamp=1.0, vx=0.2, source="planner"),
+        safety=SafetyStatus(stamp=1.0, state="stopped", nearest_m=0.234, source="planner",
+                            message="obstacle 0.23 m from the footprint in the stop zone"),
         alive={"sim", "planner"}, gone={"slam"}, measure_m=2.345, m_per_px=0.05,
     )
     text = format_state(ui, {}, 0.0).plain
     for needle in ("1.50", "-2.25", "90°", "score 0.80", "12.5 ms", "collisions 3", "err 0.10 m",
                    "navigating", "3.20 m left", "replans 2", "goal (4.00, 5.00)", "[not markup]",
-                   "/dev/ttyUSB0", "path 1.41 m", "pla vx+0.20", "●sim", "✗slam", "distance 2.35 m", "5.0cm/px"):
+                   "/dev/ttyUSB0", "path 1.41 m", "pla vx+0.20",
+                   "SAFE stopped planner 0.23m", "obstacle 0.23 m from the", "●sim", "✗slam", "distance 2.35 m", "5.0cm/px"):
         assert needle in text, needle
     for line in text.splitlines():
         assert len(line) <= 29 or line.startswith("ALIVE") or line.startswith(" [") or line.startswith("!"), line
