@@ -40,7 +40,7 @@ INSTALL_COMMAND = "pip install -r requirements.txt && pip install --no-deps ."
 ROUTER_ENDPOINT = re.compile(r"tcp/(?:router|0\.0\.0\.0|127\.0\.0\.1|localhost):7447")
 ENV_REF = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_]*)(?:(:?-)([^}]*))?\}")
 CONTAINER_DEVICE = "/dev/rplidar"
-EXTRA_CHECK = {"sim": keys.SIM_TRUTH, "a1m8": keys.A1M8_STATUS}  # a message each service must publish
+EXTRA_CHECK = {"sim": keys.SIM_TRUTH, "a1m8": keys.A1M8_STATUS, "safety": keys.SAFETY_STATUS}  # a message each service must publish
 
 
 # ------------------------------------------------------------------ compose file as compose reads it
@@ -198,7 +198,7 @@ def module_missing(command: str) -> str | None:
 def test_compose_file_shape():
     compose = load_compose()
     services = compose["services"]
-    assert {"router", "sim", "slam", "planner", "tui", "a1m8"} <= set(services)
+    assert {"router", "sim", "safety", "slam", "planner", "tui", "a1m8"} <= set(services)
     images = {spec.get("image") for spec in services.values()}
     assert images == {"lasernav:latest"}, "one image for every service"
     assert services["router"].get("build") == ".", "the router builds the image"
@@ -213,7 +213,7 @@ def test_compose_file_shape():
             env = service_environment(spec)
             assert env["LASERNAV_MODE"] == "client" and env["LASERNAV_CONNECT"] == "tcp/router:7447", name
             assert spec["depends_on"]["router"]["condition"] == "service_healthy", name
-    for name in ("router", "sim", "slam", "planner"):
+    for name in ("router", "sim", "safety", "slam", "planner"):
         assert not services[name].get("profiles"), f"{name} must start with a plain `docker compose up`"
     assert services["tui"]["profiles"] == ["tui"] and services["tui"]["tty"] and services["tui"]["stdin_open"]
     assert services["a1m8"]["profiles"] == ["lidar"]
@@ -326,7 +326,7 @@ def test_router_service_is_alive_and_healthy(compose_router):
     assert health.returncode == 0, health.stdout + health.stderr
 
 
-@pytest.mark.parametrize("name", ["sim", "slam", "planner", "tui", "a1m8"])
+@pytest.mark.parametrize("name", ["sim", "safety", "slam", "planner", "tui", "a1m8"])
 def test_compose_service_comes_alive_on_the_bus(compose_router, name, tmp_path):
     port, bus, _router, log_dir = compose_router
     spec = load_compose()["services"][name]
@@ -377,7 +377,7 @@ def test_compose_service_comes_alive_on_the_bus(compose_router, name, tmp_path):
 
 def test_compose_stack_is_a_drivable_robot(compose_router, tmp_path):
     """`docker compose up` (router + sim + slam + planner), then a host client drives it like the TUI
-    does (cmd_vel), SLAM localises, and a goal gets the planner going."""
+    does (cmd_vel/teleop, through the safety layer), SLAM localises, and a goal gets the planner going."""
     from schemas import Goal, NavStatus, Pose, Truth, Twist
 
     port, bus, _router, log_dir = compose_router
@@ -401,9 +401,10 @@ def test_compose_stack_is_a_drivable_robot(compose_router, tmp_path):
         x0, y0, _ = (float(v) for v in service_environment(compose["slam"])["LASERNAV_INITIAL_POSE"].split(","))
         assert abs(poses.items[0].x - x0) < 0.3 and abs(poses.items[0].y - y0) < 0.3
         # teleop from the host: forward at 0.2 m/s, as the TUI's arrow keys do
-        wait_for(lambda: (bus.publish(keys.CMD_VEL, Twist(time.time(), 0.2, 0.0, 0.0, "teleop")) or True)
+        teleop = keys.cmd_vel_source_key("teleop")
+        wait_for(lambda: (bus.publish(teleop, Twist(time.time(), 0.2, 0.0, 0.0, "teleop")) or True)
                  and truths.last.x > start.x + 0.1, 20.0, interval_s=0.05, what="the simulated robot moving")
-        bus.publish(keys.CMD_VEL, Twist(time.time(), 0.0, 0.0, 0.0, "teleop"))
+        bus.publish(teleop, Twist(time.time(), 0.0, 0.0, 0.0, "teleop"))
         goal = Goal(start.x + 1.0, start.y + 0.5)
 
         def planner_took_goal():

@@ -22,13 +22,14 @@ START = "1.5,1.5,0"
 def start_stack(services, client, *planner_args: str):
     services.start("sim", "--map", "maze", "--start", START)
     services.start("slam", "--initial-pose", START)
+    services.start("safety")  # the planner drives the sim through it (cmd_vel/planner -> cmd_vel)
     planner = services.start("planner", *planner_args)
-    wait_for(lambda: {"sim", "slam", "planner"} <= client.bus.alive_services(timeout_s=0.5), 30.0,
-             what="sim, slam and planner liveliness")
+    wait_for(lambda: {"sim", "slam", "safety", "planner"} <= client.bus.alive_services(timeout_s=0.5), 30.0,
+             what="sim, slam, safety and planner liveliness")
     status, truth, cmds = Collector(NavStatus), Collector(Truth), Collector(Twist)
     client.bus.subscribe(keys.NAV_STATUS, NavStatus, status)
     client.bus.subscribe(keys.SIM_TRUTH, Truth, truth)
-    client.bus.subscribe(keys.CMD_VEL, Twist, cmds)
+    client.bus.subscribe(keys.cmd_vel_source_key("planner"), Twist, cmds)  # the planner's own commands
     truth.wait(1, 10.0)
     wait_for(lambda: client.bus.get_latest(keys.MAP, OccupancyGrid, timeout_s=0.5), 15.0, what="a SLAM map")
     return planner, status, truth, cmds
@@ -93,7 +94,7 @@ def test_json_goal_no_path_teleop_cancel_and_garbage(services, client):
     # a teleop Twist cancels navigation
     client.bus.publish(keys.GOAL, Goal(x=4.5, y=1.5))
     wait_for(lambda: state_is(status, "navigating") and status.last.replans > 0, 10.0, what="navigating again")
-    client.bus.publish(keys.CMD_VEL, Twist(stamp=time.time(), vx=0.0, source="teleop"))
+    client.bus.publish(keys.cmd_vel_source_key("teleop"), Twist(stamp=time.time(), vx=0.0, source="teleop"))
     st = wait_for(lambda: state_is(status, "canceled"), 5.0, what="canceled")
     assert st.message == "manual override"
     n = len(cmds.items)

@@ -42,7 +42,7 @@ def test_tui_process_drives_and_quits_on_ctrl_q(router, services, client, tmp_pa
     truths = Collector(Truth)
     client.bus.subscribe(keys.SIM_TRUTH, Truth, truths)
     twists = Collector(Twist)
-    client.bus.subscribe(keys.CMD_VEL, Twist, twists)
+    client.bus.subscribe(keys.cmd_vel_source_key("teleop"), Twist, twists)  # the TUI's own commands
     services.start("sim", "--map", "generic")
     wait_for(lambda: truths.items, 30.0, what="sim truth")
     proc, master, screen = _pty_process(["tui", "--mode", "client", "--connect", router.endpoint,

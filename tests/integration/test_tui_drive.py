@@ -20,14 +20,16 @@ def _start_sim(services, client, *extra):
     truths = Collector(Truth)
     client.bus.subscribe(keys.SIM_TRUTH, Truth, truths)
     services.start("sim", "--map", "generic", *extra)
+    services.start("safety")  # the TUI drives through it (cmd_vel/teleop -> cmd_vel)
     wait_for(lambda: truths.items, 30.0, what="first sim/truth")
+    wait_for(lambda: "safety" in client.bus.alive_services(timeout_s=0.5), 30.0, what="safety alive")
     return truths
 
 
 def test_up_drives_forward_space_stops_and_release_stops(router, services, client):
     truths = _start_sim(services, client)
     twists = Collector(Twist)
-    client.bus.subscribe(keys.CMD_VEL, Twist, twists)
+    client.bus.subscribe(keys.cmd_vel_source_key("teleop"), Twist, twists)  # the TUI's own commands
     tui_bus = open_client_bus(router, name="tui")
 
     async def scenario():
@@ -116,7 +118,7 @@ def test_click_publishes_goal_at_map_coordinates(router, services, client):
 def test_late_joiner_gets_map_pose_true_map_and_kinematics(router, services, client):
     _start_sim(services, client, "--kinematics", "diff")
     twists = Collector(Twist)
-    client.bus.subscribe(keys.CMD_VEL, Twist, twists)
+    client.bus.subscribe(keys.cmd_vel_source_key("teleop"), Twist, twists)  # the TUI's own commands
     # a SLAM-like publisher that published once, before the TUI existed (latched get only)
     data = np.full((80, 120), -1, dtype=np.int8)
     data[10:70, 10:110] = 0
@@ -187,7 +189,7 @@ def test_goal_sent_while_driving_is_not_cancelled_by_the_release_stop(router, se
     _start_sim(services, client)
     events: list[tuple[str, object]] = []
     client.bus.subscribe(keys.GOAL, Goal, lambda g: events.append(("goal", g)))
-    client.bus.subscribe(keys.CMD_VEL, Twist, lambda t: events.append(("twist", t)))
+    client.bus.subscribe(keys.cmd_vel_source_key("teleop"), Twist, lambda t: events.append(("twist", t)))
     tui_bus = open_client_bus(router, name="tui")
 
     # a long first-press window, so the click surely lands while the robot is still driving

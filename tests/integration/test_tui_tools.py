@@ -9,8 +9,8 @@ import os
 import msgpack
 import numpy as np
 
-from schemas import (CellGrid, DeviceStatus, Goal, NavStatus, OccupancyGrid, Path, Pose, Scan, Truth, Twist,
-                     keys)
+from schemas import (CellGrid, DeviceStatus, Goal, NavStatus, OccupancyGrid, Path, Pose, SafetyStatus, Scan, Truth,
+                     Twist, keys)
 from tests.conftest import open_client_bus
 from tests.helpers import Collector, wait_for
 from tests.integration.tui_support import hold_key, need_service, run, until
@@ -180,13 +180,15 @@ def _weird_but_valid() -> list[tuple[str, object]]:
         (keys.A1M8_STATUS, DeviceStatus(stamp=0.0, state="error", message="[/]" * 50, health=7)),
         (keys.GOAL, Goal(x=1e300, y=-1e300)),
         (keys.CMD_VEL, Twist(stamp=0.0, vx=1e9, source="x" * 1000)),
+        (keys.SAFETY_STATUS, SafetyStatus(stamp=0.0, state="stopped", nearest_m=1e300, source="[b]" * 300,
+                                          message="[/]" * 300)),
     ]
 
 
 def test_garbage_on_every_key_never_crashes_the_ui(router, client):
     rng = np.random.default_rng(42)
     twists = Collector(Twist)
-    client.bus.subscribe(keys.CMD_VEL, Twist, twists)
+    client.bus.subscribe(keys.cmd_vel_source_key("teleop"), Twist, twists)  # the TUI's own commands
     tui_bus = open_client_bus(router, name="tui")
     names = sorted(set(keys.MESSAGE_FOR_KEY) | {keys.GOAL_CANCEL, "sim/map", "planner/config", "tui/config"})
 
