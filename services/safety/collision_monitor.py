@@ -8,8 +8,9 @@ clearance of a point is its signed distance to the footprint [m] (< 0 inside).
 
 Zones follow the motion. For a command (vx, vy, wz) the footprint is swept along the path the
 command traces (the SE(2) exponential of the body twist) for a LENGTH
-``distance_m + speed * time_s``: the zone grows in the direction of motion in proportion to
-speed. A point is *in* a zone when its clearance to some swept footprint is <= ``margin_m``,
+``distance_m - margin_m + speed * time_s``: the zone grows in the direction of motion in
+proportion to speed. A point is *in* a zone when its clearance to some swept footprint is
+<= ``margin_m`` (so the zone reaches ``distance_m + speed * time_s`` ahead of the footprint),
 and it *counts* only if the motion approaches it (its smallest clearance along the sweep is
 below its clearance now): obstacles behind or beside a robot that moves away from them never
 stop it, so it can always back out.
@@ -183,7 +184,9 @@ class CollisionMonitor:
                   time_s: float, margin_m: float) -> np.ndarray:
         """Boolean mask (N,) of points inside the zone of command ``v`` that the motion approaches."""
         speed = math.hypot(v[0], v[1])
-        length = distance_m + speed * time_s
+        # the margin surrounds the sweep, ahead too: sweep margin_m less, so the zone reaches
+        # exactly distance_m + speed * time_s ahead of the footprint
+        length = max(0.0, distance_m - margin_m) + speed * time_s
         poses = sweep_poses(v, length, time_s)
         hits = np.zeros(len(points), dtype=bool)
         if len(poses) < 2 or len(points) == 0:

@@ -118,11 +118,14 @@ def test_stale_pose_holds_planner_but_not_teleop():
 
 def test_wall_ahead_stops_and_the_robot_may_back_away():
     c = core()
-    c.on_scan(*wall_ahead(0.6), 0.0)  # 0.4 m from the disc's front: in the zone at 0.6 m/s (0.25 + 0.15)
+    c.on_scan(*wall_ahead(0.56), 0.0)  # 0.36 m from the disc's front: in the zone at 0.5 m/s (0.25 + 0.125)
     c.on_command("planner", 0.5, 0.0, 0.0, 0.0)
     r = c.step(0.0)
     assert r.status.state == "stopped" and r.cmd == (0.0, 0.0, 0.0) and r.status.reason == "obstacle"
-    assert r.status.nearest_m == pytest.approx(0.4, abs=1e-6)
+    assert r.status.nearest_m == pytest.approx(0.36, abs=1e-6)
+    c.on_scan(*wall_ahead(0.59), 0.005)  # 0.39 m: outside the stop zone at full speed, slowed only
+    c.on_command("planner", 0.5, 0.0, 0.0, 0.005)
+    assert c.step(0.005).status.state == "slowed"
     c.on_command("teleop", -0.2, 0.0, 0.0, 0.01)
     r = c.step(0.01)
     assert r.cmd[0] == pytest.approx(-0.2) and r.status.state == "ok"
