@@ -8,8 +8,9 @@
    obstacle stop off (a planner bug) and the true pose + SafetyCore on the simulated scans
    (``Scan.from_polar`` -> ``to_polar``, as on the bus), the base obeying the safety output.
    Random start, heading, speed limit and kinematics per run (seeded). Figures: collisions
-   (the simulator's count of blocked moves), the rest gap between footprint and wall at the
-   first stop vs the configured stop distance.
+   (the simulator's count of blocked moves); at the first stop, the travel left along the last
+   motion before the footprint touches the wall (what the stop zone measures) vs the
+   configured stop distance, and the perpendicular footprint-wall gap.
 2. Real processes on a real router (``lasernav router``, ``sim``, ``safety``):
    - stale scan: the simulator's scan rate patched to 0.1 Hz while driving: time from the last
      scan's arrival to a truth velocity of zero;
@@ -96,7 +97,8 @@ def false_map_run(seed: int, true_map, false_map, safety_options, wall_face_y: f
     t = 0.0
     dt = 1.0 / 60.0
     next_scan = next_nav = next_safety = 0.0
-    rest_gap = None
+    rest_gap = rest_travel = None
+    heading = None  # map-frame direction of the last translation the base was commanded [rad]
     still_since = None
     min_gap = math.inf
     stops = 0
@@ -121,6 +123,8 @@ def false_map_run(seed: int, true_map, false_map, safety_options, wall_face_y: f
             result = core.step(t)
             if result.cmd is not None:
                 world.command(*result.cmd, now_s=t)
+                if result.cmd[0] or result.cmd[1]:
+                    heading = th + math.atan2(result.cmd[1], result.cmd[0])
             if t >= next_safety:
                 next_safety += 1.0 / 20.0
             stops += result.status.state == "stopped"
@@ -134,11 +138,15 @@ def false_map_run(seed: int, true_map, false_map, safety_options, wall_face_y: f
             still_since = t if still_since is None else still_since
             if rest_gap is None and t - still_since >= 0.5 and core.stops > 0:
                 rest_gap = wall_face_y - y - radius
+                # travel left along the last motion before the disc touches the wall (the stop
+                # zone is measured along the motion: an oblique approach ends nearer in y)
+                s = math.sin(heading) if heading is not None else 0.0
+                rest_travel = rest_gap / s if s > 0.05 else math.inf
                 max_s = min(max_s, t + 4.0)  # then 4 s of the planner pushing: still no collision?
         else:
             still_since = None
     return {"seed": seed, "kinematics": kinematics, "speed_mps": speed, "collisions": world.collisions,
-            "rest_gap_m": rest_gap, "min_gap_m": min_gap, "nav_state": nav.state}
+            "rest_gap_m": rest_gap, "rest_travel_m": rest_travel, "min_gap_m": min_gap, "nav_state": nav.state}
 
 
 def bench_false_map(runs: int, seed: int) -> dict:
@@ -149,11 +157,15 @@ def bench_false_map(runs: int, seed: int) -> dict:
     wall_face_y = 3.9
     results = [false_map_run(seed * 1000 + i, true_map, false_map, options, wall_face_y) for i in range(runs)]
     gaps = [r["rest_gap_m"] for r in results if r["rest_gap_m"] is not None]
-    errs = [abs(g - options.monitor.stop_distance_m) for g in gaps]
+    travels = [r["rest_travel_m"] for r in results if r["rest_travel_m"] is not None]
+    errs = [abs(g - options.monitor.stop_distance_m) for g in travels]
     return {"runs": runs, "collisions": sum(r["collisions"] for r in results),
             "stopped_runs": len(gaps), "stop_distance_m": options.monitor.stop_distance_m,
             "rest_gap_median_m": statistics.median(gaps) if gaps else None,
             "rest_gap_min_m": min(gaps) if gaps else None, "rest_gap_max_m": max(gaps) if gaps else None,
+            "rest_travel_median_m": statistics.median(travels) if travels else None,
+            "rest_travel_min_m": min(travels) if travels else None,
+            "rest_travel_max_m": max(travels) if travels else None,
             "stop_error_max_m": max(errs) if errs else None,
             "min_gap_m": min(r["min_gap_m"] for r in results)}
 
@@ -487,9 +499,11 @@ def run(args: argparse.Namespace) -> int:
     print(f"false map through a wall, closed loop (sim + planner cores + SafetyCore), {runs} runs "
           f"in {time.perf_counter() - t0:.1f} s")
     print(f"  collisions {fm['collisions']} (target 0); stopped in front of the wall: {fm['stopped_runs']}/{runs}")
-    print(f"  rest gap footprint-wall: median {_fmt(fm['rest_gap_median_m'], ' m')}, min {_fmt(fm['rest_gap_min_m'], ' m')}"
-          f", max {_fmt(fm['rest_gap_max_m'], ' m')}; stop distance {fm['stop_distance_m']:.2f} m, "
-          f"max error {_fmt(fm['stop_error_max_m'], ' m')} (target <= {TARGET_STOP_TOL_M} m)")
+    print(f"  at rest, travel left along the motion before contact: median {_fmt(fm['rest_travel_median_m'], ' m')}, "
+          f"min {_fmt(fm['rest_travel_min_m'], ' m')}, max {_fmt(fm['rest_travel_max_m'], ' m')}; stop distance "
+          f"{fm['stop_distance_m']:.2f} m, max error {_fmt(fm['stop_error_max_m'], ' m')} (target <= {TARGET_STOP_TOL_M} m)")
+    print(f"  perpendicular gap footprint-wall: median {_fmt(fm['rest_gap_median_m'], ' m')}, "
+          f"min {_fmt(fm['rest_gap_min_m'], ' m')}, max {_fmt(fm['rest_gap_max_m'], ' m')} (oblique approaches end nearer)")
     figures = {"false_map": fm}
     if not args.no_processes:
         figures["stale_scan"] = s = bench_stale_scan(repeats)
