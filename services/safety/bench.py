@@ -51,6 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runs", type=int, default=50, help="false-map closed-loop runs")
     parser.add_argument("--repeats", type=int, default=5, help="repeats of each real-process timing")
     parser.add_argument("--no-processes", action="store_true", help="only the offline false-map runs")
+    parser.add_argument("--no-false-map", action="store_true", help="only the real-process timings")
     parser.add_argument("--seed", type=int, default=1, help="random seed of the runs")
     parser.add_argument("--log-level", default="WARNING", help="log level")
 
@@ -274,6 +275,7 @@ class Driver:
         self.bus, self.source, self.vx = bus, source, vx
         self.on = threading.Event()
         self.done = threading.Event()
+        self.last_sent = 0.0  # monotonic time of the last put [s]
         threading.Thread(target=self._run, daemon=True).start()
 
     def _run(self) -> None:
@@ -284,6 +286,7 @@ class Driver:
                 try:
                     self.bus.publish(keys.cmd_vel_source_key(self.source), Twist(time.time(), self.vx, 0.0, 0.0,
                                                                                  self.source))
+                    self.last_sent = time.monotonic()
                 except Exception:  # the router was killed under us
                     pass
             self.done.wait(0.05)
@@ -382,7 +385,7 @@ def bench_stale_pose(repeats: int) -> dict:
 def bench_router_killed(repeats: int) -> dict:
     from services.safety.smoother import SmootherOptions
 
-    times = []
+    times, since_cmd = [], []
     deadman_s = 0.5 + SmootherOptions().stop_time_s((0.25, 0.0, 0.0))
     for _ in range(repeats):
         procs = Procs()
@@ -402,10 +405,12 @@ def bench_router_killed(repeats: int) -> dict:
             time.sleep(0.5)
             t_kill = time.monotonic()
             lap.send_signal(signal.SIGKILL)
+            t_last_cmd = drive.last_sent  # the last command that could have crossed the link
             t_still = truths.first_still_after(t_kill)
             drive.done.set()
             if t_still is not None:
                 times.append(t_still - t_kill)
+                since_cmd.append(t_still - t_last_cmd)
             try:
                 on_laptop.close()
             except Exception:
@@ -414,7 +419,9 @@ def bench_router_killed(repeats: int) -> dict:
         finally:
             procs.stop_all()
     return {"repeats": repeats, "deadman_s": deadman_s, "median_s": statistics.median(times) if times else None,
-            "max_s": max(times) if times else None}
+            "max_s": max(times) if times else None,
+            "since_last_cmd_median_s": statistics.median(since_cmd) if since_cmd else None,
+            "since_last_cmd_max_s": max(since_cmd) if since_cmd else None}
 
 
 def bench_latency(commands: int) -> dict:
@@ -494,17 +501,21 @@ def run(args: argparse.Namespace) -> int:
     repeats = 2 if args.quick else args.repeats
     cpu = platform.processor() or platform.machine()
     print(f"lasernav bench safety  ({os.cpu_count()} cpus, {cpu}, python {platform.python_version()})")
+    figures = {}
     t0 = time.perf_counter()
-    fm = bench_false_map(runs, args.seed)
-    print(f"false map through a wall, closed loop (sim + planner cores + SafetyCore), {runs} runs "
-          f"in {time.perf_counter() - t0:.1f} s")
-    print(f"  collisions {fm['collisions']} (target 0); stopped in front of the wall: {fm['stopped_runs']}/{runs}")
-    print(f"  at rest, travel left along the motion before contact: median {_fmt(fm['rest_travel_median_m'], ' m')}, "
-          f"min {_fmt(fm['rest_travel_min_m'], ' m')}, max {_fmt(fm['rest_travel_max_m'], ' m')}; stop distance "
-          f"{fm['stop_distance_m']:.2f} m, max error {_fmt(fm['stop_error_max_m'], ' m')} (target <= {TARGET_STOP_TOL_M} m)")
-    print(f"  perpendicular gap footprint-wall: median {_fmt(fm['rest_gap_median_m'], ' m')}, "
-          f"min {_fmt(fm['rest_gap_min_m'], ' m')}, max {_fmt(fm['rest_gap_max_m'], ' m')} (oblique approaches end nearer)")
-    figures = {"false_map": fm}
+    fm = None if args.no_false_map else bench_false_map(runs, args.seed)
+    if fm is not None:
+        figures["false_map"] = fm
+        print(f"false map through a wall, closed loop (sim + planner cores + SafetyCore), {runs} runs "
+              f"in {time.perf_counter() - t0:.1f} s")
+        print(f"  collisions {fm['collisions']} (target 0); stopped in front of the wall: {fm['stopped_runs']}/{runs}")
+        print(f"  at rest, travel left along the motion before contact: median {_fmt(fm['rest_travel_median_m'], ' m')}, "
+              f"min {_fmt(fm['rest_travel_min_m'], ' m')}, max {_fmt(fm['rest_travel_max_m'], ' m')}; stop distance "
+              f"{fm['stop_distance_m']:.2f} m, max error {_fmt(fm['stop_error_max_m'], ' m')} "
+              f"(target <= {TARGET_STOP_TOL_M} m)")
+        print(f"  perpendicular gap footprint-wall: median {_fmt(fm['rest_gap_median_m'], ' m')}, "
+              f"min {_fmt(fm['rest_gap_min_m'], ' m')}, max {_fmt(fm['rest_gap_max_m'], ' m')} "
+              f"(oblique approaches end nearer)")
     if not args.no_processes:
         figures["stale_scan"] = s = bench_stale_scan(repeats)
         print(f"stale scan (real processes): stop {_fmt(s['median_s'], ' s')} median, {_fmt(s['max_s'], ' s')} max "
@@ -514,7 +525,9 @@ def run(args: argparse.Namespace) -> int:
               f"after the last pose (target <= {TARGET_STALE_S} s), {p['repeats']} repeats")
         figures["router_killed"] = r = bench_router_killed(repeats)
         print(f"laptop router killed: stop {_fmt(r['median_s'], ' s')} median, {_fmt(r['max_s'], ' s')} max after the "
-              f"kill (deadman time {r['deadman_s']:.2f} s = source timeout + braking), {r['repeats']} repeats")
+              f"kill; {_fmt(r['since_last_cmd_median_s'], ' s')} median, {_fmt(r['since_last_cmd_max_s'], ' s')} max "
+              f"after the last command sent (deadman time {r['deadman_s']:.3f} s = source timeout + braking; truth "
+              f"arrives at 30 Hz: +33 ms resolution), {r['repeats']} repeats")
         figures["latency"] = lat = bench_latency(100 if args.quick else 400)
         print(f"command -> base latency (real router): via safety {_fmt(lat['via_median_ms'], ' ms', 2)} median "
               f"({lat['via_n']}), direct {_fmt(lat['direct_median_ms'], ' ms', 2)} ({lat['direct_n']}); added "

@@ -134,6 +134,17 @@ class SafetyCore:
             return False  # no pose watch, or no localisation running at all (teleop-only robot)
         return self._pose_lost or now_s - self._pose_s > o.pose_timeout_s
 
+    def next_deadline(self, now_s: float) -> float:
+        """The next time after ``now_s`` at which a timeout expires (a source's, the scan's, the
+        pose's) [s], or inf: the service steps then too, so a stop is not late by a tick."""
+        o = self.options
+        times = [c.arrived_s + o.mux.timeout_of(c.source) for c in self.mux.fresh(now_s)]
+        if self._scan_s is not None:
+            times.append(self._scan_s + o.scan_timeout_s)
+        if o.pose_timeout_s > 0.0 and self._pose_s is not None:
+            times.append(self._pose_s + o.pose_timeout_s)
+        return min((t for t in times if t > now_s), default=math.inf)
+
     @property
     def nearest_m(self) -> float:
         return self._nearest

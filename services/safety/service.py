@@ -32,6 +32,7 @@ import time
 log = logging.getLogger("lasernav.safety")
 EXIT_USAGE = 2
 STATUS_PERIOD_S = 1.0
+DEADLINE_SLACK_S = 0.001  # step this long after a timeout expires (ages are compared with >) [s]
 
 # config name -> (flag default, min, max, help); all of them are limits (read-only over the bus)
 LIMITS: dict[str, tuple[float, float, float, str]] = {
@@ -301,16 +302,18 @@ class SafetyService:
         last_step = -math.inf
         while not self.stop.is_set():
             with self.lock:
+                # the periodic tick, or a timeout expiring first (deadman, stale scan / pose)
+                wake_at = min(next_tick, self.core.next_deadline(time.monotonic()) + DEADLINE_SLACK_S)
                 while not self._woken and not self.stop.is_set():
-                    left = next_tick - time.monotonic()
+                    left = wake_at - time.monotonic()
                     if left <= 0:
                         break
                     self.wake.wait(min(left, 0.1))
                 self._woken = False
             now = time.monotonic()
             gap = self.min_gap_s - (now - last_step)
-            if gap > 0 and now < next_tick:  # an event too soon after the last step: bounded rate
-                self.stop.wait(min(gap, next_tick - now))
+            if gap > 0 and now < wake_at:  # an event too soon after the last step: bounded rate
+                self.stop.wait(min(gap, wake_at - now))
             try:
                 self.step()
             except Exception as exc:  # a bug must not kill the loop: one line, zero the base, go on

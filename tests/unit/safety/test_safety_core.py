@@ -164,3 +164,14 @@ def test_set_options_keeps_state():
         c.on_command("teleop", 1.0, 0.0, 0.0, i * 0.05)
         out = c.step(i * 0.05).cmd
     assert out[0] == pytest.approx(0.2)
+
+
+def test_next_deadline_is_the_earliest_timeout():
+    c = core(scan_timeout_s=0.25, pose_timeout_s=0.3, mux=MuxOptions(default_timeout_s=0.5))
+    assert math.isinf(c.next_deadline(0.0))
+    c.on_scan(*open_scan(), 1.0)
+    c.on_command("teleop", 0.2, 0.0, 0.0, 0.9)
+    c.on_pose("matched", 0.95)
+    assert c.next_deadline(1.0) == pytest.approx(1.25)
+    assert c.next_deadline(1.25) == pytest.approx(1.4)  # teleop's
+    assert math.isinf(c.next_deadline(1.5))  # everything expired already
