@@ -56,3 +56,21 @@ def test_bad_footprint_is_refused():
     args = parse("--footprint", "1,2;3")
     with pytest.raises(ValueError, match="footprint"):
         options_from_values(build_config(args).get(), args)
+
+
+def test_systemd_unit_runs_a_valid_safety_command():
+    import configparser
+    import shlex
+    from pathlib import Path
+
+    from services.cli import build_parser
+
+    unit = configparser.ConfigParser(strict=False, interpolation=None)
+    unit.optionxform = str
+    unit.read(Path(__file__).resolve().parents[3] / "deploy" / "lasernav-safety.service")
+    argv = shlex.split(unit["Service"]["ExecStart"])
+    assert argv[0].endswith("/lasernav") and argv[1] == "safety"
+    parser, _module = build_parser("safety")
+    args = parser.parse_args(argv[2:])
+    assert args.connect_wait_s == 0
+    assert unit["Service"]["Restart"] == "always"
