@@ -206,3 +206,43 @@ def test_false_map_through_a_wall_stops_short_of_it(services, client):
     assert abs(gap - 0.25) <= 0.08, (gap, st)
     assert nav.last.state == "navigating"  # the planner itself never noticed
     assert planner.alive() and safety.alive()
+
+
+def test_slam_paused_stops_the_planner_driven_robot_and_it_resumes(services, client):
+    """The issue's case: SLAM paused (SIGSTOP) while the planner drives on its pose. The safety
+    layer holds the planner once poses stop (stale pose) and the robot comes to rest well within
+    the planner's 0.35 m stop distance; when SLAM continues, navigation goes on."""
+    import os
+    import signal
+
+    from schemas import Pose
+
+    safety, truths, outs, statuses = start(services, client, sim_args=("--map", "maze", "--start", MAZE_START))
+    slam = services.start("slam", "--initial-pose", MAZE_START)
+    planner = services.start("planner")
+    poses, nav = Collector(Pose), Collector(NavStatus)
+    client.bus.subscribe(keys.POSE, Pose, poses)
+    client.bus.subscribe(keys.NAV_STATUS, NavStatus, nav)
+    wait_for(lambda: {"slam", "planner"} <= client.bus.alive_services(timeout_s=0.5), 60.0, what="slam + planner")
+    wait_for(lambda: client.bus.get_latest(keys.MAP, OccupancyGrid, timeout_s=0.5), 30.0, what="a SLAM map")
+    client.bus.publish(keys.GOAL, Goal(x=4.5, y=1.5))  # along the first corridor
+    wait_for(lambda: speed(truths.last) > 0.1, 30.0, what="the planner driving")
+    os.kill(slam.popen.pid, signal.SIGSTOP)
+    try:
+        t_stop = time.monotonic()
+        last_pose_t = poses.times[-1]
+        st = statuses.wait(1, 10.0, where=lambda s: s.state == "stale" and s.source == "planner")[-1]
+        assert "no pose" in st.message
+        # where the robot was when the last pose was taken vs where it comes to rest
+        at_last_pose = next(t for t, tt in zip(reversed(truths.items), reversed(truths.times)) if tt <= last_pose_t)
+        rest = wait_for(lambda: truths.last if speed(truths.last) < 1e-6 else None, 10.0, what="robot at rest")
+        driven = math.hypot(rest.x - at_last_pose.x, rest.y - at_last_pose.y)
+        assert driven < 0.35, driven
+        time.sleep(0.5)  # observation window: the planner still commands, the base gets zeros
+        assert speed(truths.last) < 1e-6 and planner.alive()
+        assert time.monotonic() - t_stop < 30.0
+    finally:
+        os.kill(slam.popen.pid, signal.SIGCONT)
+    wait_for(lambda: speed(truths.last) > 0.05 or (nav.last is not None and nav.last.state == "reached"), 30.0,
+             what="navigation going on once SLAM continues")
+    assert truths.last.collisions == 0
