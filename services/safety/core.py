@@ -92,6 +92,7 @@ class SafetyCore:
         self._zeros_left = 0
         self.stops = 0  # steps the monitor cut translation
         self.steps = 0
+        self.braking = False  # the last step ramped down with no source driving (the deadman)
 
     def set_options(self, options: SafetyOptions) -> None:
         """New limits at run time; sources, the lock, the scan and the current velocity are kept."""
@@ -181,6 +182,7 @@ class SafetyCore:
                 self.stops += 1
             status = Status(verdict.state, source, nearest, verdict.message, reason)
         self.smoother.set_current(out)
+        self.braking = chosen is None and out != ZERO
         # anything moves: the output, or a fresh source asking for motion (held, locked or cut to
         # zero: the base then gets zeros at the full rate, not silence)
         moving = out != ZERO or any(not c.is_zero for c in self.mux.fresh(now_s))

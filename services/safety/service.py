@@ -150,6 +150,7 @@ class SafetyService:
         self._sent_signature = None
         self._last_status_s = -math.inf
         self._last_out = (0.0, 0.0, 0.0)
+        self._logged: dict = {}  # status signature -> when it was last logged (monotonic) [s]
         self.published = 0
         self.prefix = bus.key(keys.CMD_VEL) + "/"
 
@@ -281,7 +282,10 @@ class SafetyService:
         nearest = status.nearest_m if math.isfinite(status.nearest_m) else -1.0
         self.status_pub.put(SafetyStatus(stamp=time.time(), state=status.state, nearest_m=max(-1.0, nearest),
                                          source=status.source, message=status.message))
-        if status.signature != self._sent_signature:
+        now = time.monotonic()
+        if status.signature != self._sent_signature and now - self._logged.get(status.signature, -math.inf) >= 1.0:
+            # one line per kind of change per second at most (ok <-> slowed can flip at the step rate)
+            self._logged[status.signature] = now
             level = logging.INFO if status.state in ("ok", "slowed") else logging.WARNING
             log.log(level, "safety: %s%s%s", status.state, f" ({status.source})" if status.source else "",
                     f" - {status.message}" if status.message else "")
@@ -320,6 +324,8 @@ class SafetyService:
                 self.bus.bad.warning("step:error", f"safety step failed: {type(exc).__name__}: {exc}")
                 self._zero()
             last_step = time.monotonic()
+            if self.core.braking:  # the deadman ramp: finer steps, so it ends on time
+                next_tick = min(next_tick, last_step + self.min_gap_s)
             if last_step >= next_tick:
                 next_tick += self.period_s
                 if next_tick < last_step:  # fell behind: do not burst to catch up

@@ -63,12 +63,15 @@ def test_deadman_ramps_down_then_final_zeros_then_silence():
     c = core(smoother=SmootherOptions(decel_vx_mps2=2.0), mux=MuxOptions(default_timeout_s=0.5))
     c.smoother.set_current((0.4, 0.0, 0.0))
     c.on_command("teleop", 0.4, 0.0, 0.0, 0.0)
-    outs = []
+    outs, braking = [], []
     for i in range(40):
         t = i * 0.05
         c.on_scan(*open_scan(), t)
         outs.append(c.step(t).cmd)
+        braking.append(c.braking)
+    assert braking[:10] == [False] * 10 and braking[11] is True  # teleop fresh until 0.5 s, then the ramp
     first_zero = next(i for i, o in enumerate(outs) if o == (0.0, 0.0, 0.0))
+    assert not c.braking
     assert 0.5 < first_zero * 0.05 <= 0.5 + 0.2 + 0.05 + 1e-9  # timeout, then 0.4 m/s at 2 m/s^2
     assert outs[first_zero:first_zero + 3] == [(0.0, 0.0, 0.0)] * 3  # final zeros
     assert all(o is None for o in outs[first_zero + 3:])  # then silence
