@@ -385,7 +385,9 @@ def bench_stale_pose(repeats: int) -> dict:
 def bench_router_killed(repeats: int) -> dict:
     from services.safety.smoother import SmootherOptions
 
-    times, since_cmd = [], []
+    from schemas import Twist, keys
+
+    times, since_cmd, zero_out = [], [], []
     deadman_s = 0.5 + SmootherOptions().stop_time_s((0.25, 0.0, 0.0))
     for _ in range(repeats):
         procs = Procs()
@@ -398,6 +400,9 @@ def bench_router_killed(repeats: int) -> dict:
             lap = procs.router(laptop, "--connect", f"tcp/127.0.0.1:{pi}")
             on_pi, on_laptop = _bus(pi, "bench"), _bus(laptop, "laptop")
             truths = Truths(on_pi)
+            zeros: list[float] = []  # arrival of the safety layer's zero outputs (what the base gets)
+            on_pi.subscribe(keys.CMD_VEL, Twist,
+                            lambda t: zeros.append(time.monotonic()) if t.vx == t.vy == t.wz == 0.0 else None)
             _wait(lambda: {"sim", "safety"} <= on_laptop.alive_services(0.5), 30.0, "services seen from the laptop")
             drive = Driver(on_laptop, "teleop", 0.25)
             drive.on.set()
@@ -411,6 +416,9 @@ def bench_router_killed(repeats: int) -> dict:
             if t_still is not None:
                 times.append(t_still - t_kill)
                 since_cmd.append(t_still - t_last_cmd)
+            first_zero = next((z for z in list(zeros) if z >= t_kill), None)
+            if first_zero is not None:
+                zero_out.append(first_zero - t_last_cmd)
             try:
                 on_laptop.close()
             except Exception:
@@ -421,7 +429,9 @@ def bench_router_killed(repeats: int) -> dict:
     return {"repeats": repeats, "deadman_s": deadman_s, "median_s": statistics.median(times) if times else None,
             "max_s": max(times) if times else None,
             "since_last_cmd_median_s": statistics.median(since_cmd) if since_cmd else None,
-            "since_last_cmd_max_s": max(since_cmd) if since_cmd else None}
+            "since_last_cmd_max_s": max(since_cmd) if since_cmd else None,
+            "zero_out_median_s": statistics.median(zero_out) if zero_out else None,
+            "zero_out_max_s": max(zero_out) if zero_out else None}
 
 
 def bench_latency(commands: int) -> dict:
@@ -527,7 +537,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"laptop router killed: stop {_fmt(r['median_s'], ' s')} median, {_fmt(r['max_s'], ' s')} max after the "
               f"kill; {_fmt(r['since_last_cmd_median_s'], ' s')} median, {_fmt(r['since_last_cmd_max_s'], ' s')} max "
               f"after the last command sent (deadman time {r['deadman_s']:.3f} s = source timeout + braking; truth "
-              f"arrives at 30 Hz: +33 ms resolution), {r['repeats']} repeats")
+              f"arrives at 30 Hz: +33 ms resolution), {r['repeats']} repeats; the safety layer's zero command "
+              f"reaches the base {_fmt(r['zero_out_median_s'], ' s')} median, {_fmt(r['zero_out_max_s'], ' s')} max "
+              f"after the last command")
         figures["latency"] = lat = bench_latency(100 if args.quick else 400)
         print(f"command -> base latency (real router): via safety {_fmt(lat['via_median_ms'], ' ms', 2)} median "
               f"({lat['via_n']}), direct {_fmt(lat['direct_median_ms'], ' ms', 2)} ({lat['direct_n']}); added "
