@@ -198,10 +198,12 @@ def test_false_map_through_a_wall_stops_short_of_it(services, client):
     st = statuses.wait(1, 30.0, where=lambda s: s.state == "stopped" and s.source == "planner")[-1]
     rest = wait_for(lambda: truths.last if speed(truths.last) < 1e-6 and truths.last.y > 2.0 else None, 10.0,
                     what="robot at rest in front of the wall")
-    time.sleep(1.0)  # observation window: the planner keeps pushing, the robot stays put
+    time.sleep(1.0)  # observation window: the planner keeps pushing
     last = truths.last
     assert last.collisions == 0
-    assert abs(last.y - rest.y) < 0.02
+    # it may inch forward (each restart is slower, so its stop zone shorter) up to the stop distance
+    assert -0.01 < last.y - rest.y < 0.06
+    assert max(t.y for t in truths.items) <= last.y + 0.01
     gap = 2.9 - last.y - 0.2  # wall face at y = 2.9, robot radius 0.2
     assert abs(gap - 0.25) <= 0.08, (gap, st)
     assert nav.last.state == "navigating"  # the planner itself never noticed
