@@ -16,6 +16,8 @@
      scan's arrival to a truth velocity of zero;
    - stale pose: a pose relay (sim/truth -> pose at 7 Hz, a stand-in for SLAM) stops while
      a planner source drives: time from the last pose to zero velocity;
+   - SLAM paused: the issue's case with real ``slam`` + ``planner`` processes: SLAM SIGSTOPped
+     while navigating; time from its last pose to zero velocity and the distance driven;
    - cut link: sim + safety on a "Pi" router, the command source on a "laptop" router
      connected to it; the laptop router is SIGKILLed: time from the kill to zero velocity vs
      the deadman time (source timeout + braking at the decel limit);
@@ -382,6 +384,55 @@ def bench_stale_pose(repeats: int) -> dict:
             "max_s": max(times) if times else None}
 
 
+def bench_slam_paused(repeats: int) -> dict:
+    """The issue's own case: real SLAM paused (SIGSTOP) while the real planner drives on its pose."""
+    from schemas import Goal, Pose, Truth, keys
+
+    procs = Procs()
+    port = _free_port()
+    times, driven = [], []
+    try:
+        procs.router(port)
+        common = ["--mode", "client", "--connect", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting"]
+        procs.start("sim", "--map", "generic", "--start", "2,2,0", *common)
+        procs.start("safety", *common)
+        slam = procs.start("slam", "--initial-pose", "2,2,0", *common)
+        procs.start("planner", *common)
+        bus = _bus(port, "bench")
+        truths = Truths(bus)
+        poses: list[tuple[float, float, float]] = []  # (arrival, x, y) of SLAM poses
+        last_truth: list = [None]
+        bus.subscribe(keys.POSE, Pose, lambda p: poses.append((time.monotonic(), p.x, p.y)))
+        bus.subscribe(keys.SIM_TRUTH, Truth, lambda t: last_truth.__setitem__(0, (time.monotonic(), t)))
+        _wait(lambda: {"sim", "safety", "slam", "planner"} <= bus.alive_services(0.5), 90.0, "the stack")
+        _wait(lambda: len(poses) > 5, 60.0, "SLAM poses")
+        goals = [(16.0, 2.0), (2.0, 2.0)]  # back and forth along the generic map's bottom corridor
+        for k in range(repeats):
+            bus.publish(keys.GOAL, Goal(*goals[k % 2]))
+            _wait(lambda: truths.speed() > 0.2, 30.0, "the planner driving")
+            time.sleep(0.5)
+            os.kill(slam.pid, signal.SIGSTOP)
+            try:
+                time.sleep(1.0)
+                t_pose, px, py = poses[-1]
+                t_still = truths.first_still_after(t_pose)
+                rest = last_truth[0][1]
+            finally:
+                os.kill(slam.pid, signal.SIGCONT)
+            if t_still is not None:
+                times.append(t_still - t_pose)
+                # SLAM's last pose is where the robot was; how far it went on without one
+                driven.append(math.hypot(rest.x - px, rest.y - py))
+            time.sleep(1.0)
+        bus.close()
+    finally:
+        procs.stop_all()
+    return {"repeats": repeats, "median_s": statistics.median(times) if times else None,
+            "max_s": max(times) if times else None,
+            "driven_median_m": statistics.median(driven) if driven else None,
+            "driven_max_m": max(driven) if driven else None}
+
+
 def bench_router_killed(repeats: int) -> dict:
     from services.safety.smoother import SmootherOptions
 
@@ -533,6 +584,10 @@ def run(args: argparse.Namespace) -> int:
         figures["stale_pose"] = p = bench_stale_pose(repeats)
         print(f"stale pose (real processes): stop {_fmt(p['median_s'], ' s')} median, {_fmt(p['max_s'], ' s')} max "
               f"after the last pose (target <= {TARGET_STALE_S} s), {p['repeats']} repeats")
+        figures["slam_paused"] = q = bench_slam_paused(repeats)
+        print(f"SLAM paused (SIGSTOP) under the real planner: stop {_fmt(q['median_s'], ' s')} median, "
+              f"{_fmt(q['max_s'], ' s')} max after the last pose; driven past it {_fmt(q['driven_median_m'], ' m')} "
+              f"median, {_fmt(q['driven_max_m'], ' m')} max (issue: 0.62 m without the safety layer)")
         figures["router_killed"] = r = bench_router_killed(repeats)
         print(f"laptop router killed: stop {_fmt(r['median_s'], ' s')} median, {_fmt(r['max_s'], ' s')} max after the "
               f"kill; {_fmt(r['since_last_cmd_median_s'], ' s')} median, {_fmt(r['since_last_cmd_max_s'], ' s')} max "
