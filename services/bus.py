@@ -67,6 +67,10 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--connect-wait-s", type=float, default=float(os.environ.get("LASERNAV_CONNECT_WAIT_S", "10")),
                        help="in client mode, how long to keep retrying to reach a router before giving up, "
                             "0 = forever [s, env LASERNAV_CONNECT_WAIT_S, default: %(default)s]")
+    group.add_argument("--allow-limit-changes", action="store_true",
+                       default=_env_flag("LASERNAV_ALLOW_LIMIT_CHANGES"),
+                       help="let bus config patches change safety limits (speeds, deadman, robot radius, stop "
+                            "distance); without it they are read-only over the bus [env LASERNAV_ALLOW_LIMIT_CHANGES=1]")
     group.add_argument("--log-level", default=os.environ.get("LASERNAV_LOG_LEVEL", "INFO"),
                        choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="log verbosity [default: %(default)s]")
 
@@ -192,6 +196,7 @@ class Bus:
         self._lock = threading.Lock()
         self._token = session.liveliness().declare_token(self.key(keys.alive_key(service)))
         self._closed = False
+        self.allow_limit_changes = False  # set from --allow-limit-changes by Bus.open
 
     # -- construction -----------------------------------------------------------
 
@@ -199,7 +204,9 @@ class Bus:
     def open(cls, args: argparse.Namespace, service: str, stop: threading.Event | None = None) -> "Bus":
         namespace = validate_namespace(getattr(args, "namespace", keys.DEFAULT_NAMESPACE))
         session = open_session(args, stop)
-        return cls(session, namespace, service)
+        bus = cls(session, namespace, service)
+        bus.allow_limit_changes = bool(getattr(args, "allow_limit_changes", False))
+        return bus
 
     def __enter__(self) -> "Bus":
         return self
@@ -325,12 +332,15 @@ class Bus:
     def serve_config(self, config: ServiceConfig) -> None:
         """``{ns}/{service}/config``: get -> JSON values; get with a JSON/msgpack map -> apply, reply new values.
 
-        ``{ns}/{service}/config/describe`` replies each parameter's value, type, bounds, choices and help.
+        ``{ns}/{service}/config/describe`` replies each parameter's value, type, bounds, unit, choices,
+        help and read_only (and ignores any payload, so reading it needs no right to patch).
+        Safety limits (``Param.read_only``) are refused unless the process has ``--allow-limit-changes``.
         """
+        config.allow_limit_changes = config.allow_limit_changes or self.allow_limit_changes
 
         def on_config(payload: bytes | None) -> bytes:
             if payload:
-                config.apply(decode_map(payload))
+                config.apply(decode_map(payload), remote=True)
                 log.info("%s config changed: %s", self.service, config.get())
             return json.dumps(config.get()).encode()
 

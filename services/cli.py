@@ -146,7 +146,16 @@ def build_parser(command: str) -> tuple[argparse.ArgumentParser, Any]:
         from services.bus import add_bus_arguments
 
         add_bus_arguments(parser)
+    _annotate_ranges(parser, getattr(module, "OPTIONS", None))
     return parser, module
+
+
+def _annotate_ranges(parser: argparse.ArgumentParser, options: Any) -> None:
+    """Append each declared option's range and unit (services/config.py Param) to its --help line."""
+    for action in parser._actions:
+        spec = (options or {}).get(action.dest)
+        if spec is not None and action.help and spec.choices is None and (spec.min is not None or spec.max is not None):
+            action.help += f" {{range {spec.range_text().replace('%', '%%')}{', read-only over the bus' if spec.read_only else ''}}}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -176,9 +185,15 @@ def main(argv: list[str] | None = None) -> int:
     parser, module = build_parser(command)
     args = parser.parse_args(rest)
     _apply_env_and_config(parser, args, rest, command)
+    from services.config import ConfigError, check_options
     from services.runtime import setup_logging
 
     setup_logging(getattr(args, "log_level", "INFO"))
+    try:  # the declared ranges (services/<name>/params.py), for flags, config file and environment alike
+        check_options(getattr(module, "OPTIONS", None), args)
+    except ConfigError as exc:
+        logging.getLogger(f"lasernav.{command}").error("%s", exc)
+        return EXIT_USAGE
     args.command = command
     try:
         return int(module.run(args) or 0)

@@ -2,6 +2,13 @@
 
 A service declares its parameters as ``Param`` specs; ``ServiceConfig.apply(patch)``
 validates a whole patch first (all or nothing), then stores it and calls ``on_change``.
+
+Ranges and units live in the ``Param`` (in the spirit of ROS 2 parameter descriptors): the
+same spec validates a command-line flag, a ``--config`` file entry, a ``LASERNAV_*``
+environment variable (:func:`check_options`, called by the CLI for every service module
+that declares ``OPTIONS``) and a bus patch (:meth:`ServiceConfig.apply`). A ``read_only``
+parameter is a safety limit (speed limits, deadman, robot radius, stop distance): a bus
+patch may not change it unless the service was started with ``--allow-limit-changes``.
 """
 
 from __future__ import annotations
@@ -9,7 +16,7 @@ from __future__ import annotations
 import json
 import math
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable
 
 
@@ -19,7 +26,8 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class Param:
-    """One parameter: default value, type, optional choices or numeric bounds, help text with units."""
+    """One parameter: default value, type, optional choices or numeric bounds (inclusive), unit,
+    help text, and whether it is a safety limit (``read_only`` over the bus)."""
 
     default: Any
     type: type = float
@@ -27,6 +35,25 @@ class Param:
     min: float | None = None
     max: float | None = None
     help: str = ""
+    unit: str = ""
+    read_only: bool = False
+
+    def with_default(self, default: Any) -> "Param":
+        """The same spec with another default (e.g. the value the service started with)."""
+        return replace(self, default=default)
+
+    def range_text(self) -> str:
+        """``'0 .. 5 m/s'``, ``'one of omni, diff'`` or ``''`` (for help texts and UIs)."""
+        if self.choices is not None:
+            return "one of " + ", ".join(map(str, self.choices))
+        if self.min is None and self.max is None:
+            return self.unit
+        def num(v: float) -> str:
+            return str(v) if isinstance(v, int) else f"{v:g}"
+
+        lo = "-inf" if self.min is None else num(self.min)
+        hi = "inf" if self.max is None else num(self.max)
+        return f"{lo} .. {hi}" + (f" {self.unit}" if self.unit else "")
 
     def validate(self, name: str, value: Any) -> Any:
         """Return ``value`` coerced to the parameter type, or raise ConfigError naming ``name``."""
@@ -42,10 +69,8 @@ class Param:
             if self.type is int and float(value) != int(value):
                 raise ConfigError(f"config '{name}': must be a whole number, got {value!r}")
             value = self.type(value)
-            if self.min is not None and value < self.min:
-                raise ConfigError(f"config '{name}': must be >= {self.min}, got {value}")
-            if self.max is not None and value > self.max:
-                raise ConfigError(f"config '{name}': must be <= {self.max}, got {value}")
+            if (self.min is not None and value < self.min) or (self.max is not None and value > self.max):
+                raise ConfigError(f"config '{name}': {value if isinstance(value, int) else format(value, 'g')} is out of range, must be in {self.range_text()}")
         elif self.type is str:
             if not isinstance(value, str):
                 raise ConfigError(f"config '{name}': must be a string, got {value!r}")
@@ -61,6 +86,7 @@ class ServiceConfig:
     params: dict[str, Param]
     on_change: Callable[[dict[str, Any]], None] | None = None
     values: dict[str, Any] = field(default_factory=dict)
+    allow_limit_changes: bool = False  # --allow-limit-changes: read_only params may be patched over the bus
 
     def __post_init__(self) -> None:
         self._lock = threading.Lock()
@@ -77,22 +103,36 @@ class ServiceConfig:
             return self.values[name]
 
     def describe(self) -> dict[str, Any]:
-        """Values plus each parameter's type, bounds, choices and help (for UIs)."""
+        """Values plus each parameter's type, bounds, unit, choices, help and read_only (for UIs).
+
+        ``read_only`` is the effective flag: a safety limit of a service started without
+        ``--allow-limit-changes``."""
         out = {}
         with self._lock:
             for name, p in self.params.items():
                 out[name] = {"value": self.values[name], "type": p.type.__name__, "help": p.help,
-                             "min": p.min, "max": p.max, "choices": list(p.choices) if p.choices else None}
+                             "min": p.min, "max": p.max, "unit": p.unit,
+                             "read_only": p.read_only and not self.allow_limit_changes,
+                             "choices": list(p.choices) if p.choices else None}
         return out
 
-    def apply(self, patch: dict[str, Any]) -> dict[str, Any]:
-        """Validate every field of ``patch``, then apply all of them; returns the new values."""
+    def apply(self, patch: dict[str, Any], remote: bool = False) -> dict[str, Any]:
+        """Validate every field of ``patch``, then apply all of them; returns the new values.
+
+        ``remote``: the patch came over the bus, so changing a ``read_only`` parameter is
+        refused unless ``allow_limit_changes``."""
         if not isinstance(patch, dict):
             raise ConfigError("config patch must be a map of parameter names to values")
-        unknown = sorted(set(patch) - set(self.params))
+        unknown = sorted(set(map(str, patch)) - set(self.params))
         if unknown:
             raise ConfigError(f"config: unknown parameter(s) {', '.join(unknown)} (known: {', '.join(sorted(self.params))})")
         checked = {name: self.params[name].validate(name, value) for name, value in patch.items()}
+        if remote and not self.allow_limit_changes:
+            with self._lock:
+                locked = sorted(n for n, v in checked.items() if self.params[n].read_only and v != self.values[n])
+            if locked:
+                raise ConfigError(f"config: {', '.join(locked)} {'is a safety limit' if len(locked) == 1 else 'are safety limits'}, "
+                                  "read-only over the bus (restart the service with --allow-limit-changes to allow it)")
         with self._lock:
             new_values = dict(self.values)
             new_values.update(checked)
@@ -100,6 +140,28 @@ class ServiceConfig:
                 self.on_change(dict(new_values))  # may raise ConfigError to refuse a combination
             self.values = new_values
             return dict(new_values)
+
+
+def flag_name(dest: str) -> str:
+    return "--" + dest.replace("_", "-")
+
+
+def check_options(options: dict[str, Param] | None, args: Any, command: str = "") -> None:
+    """Validate the parsed options ``args`` (flags, config file and environment already merged
+    into it by the CLI) against the service's ``OPTIONS`` specs; ConfigError names the flag,
+    its environment variable and the allowed range. A None value (optional flag not given) passes."""
+    for dest, spec in (options or {}).items():
+        if not hasattr(args, dest):
+            continue
+        value = getattr(args, dest)
+        if value is None:
+            continue
+        try:
+            setattr(args, dest, spec.validate(dest, value))
+        except ConfigError as exc:
+            detail = str(exc).split(": ", 1)[-1]
+            raise ConfigError(f"option {flag_name(dest)} (flag, LASERNAV_{dest.upper()} or config file key "
+                              f"'{dest}'): {detail}") from None
 
 
 def load_overrides(path: str | None) -> dict[str, Any]:

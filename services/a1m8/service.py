@@ -20,6 +20,7 @@ from dataclasses import replace
 from schemas import keys
 
 from .driver import BAUDRATE, Driver, DriverOptions, PortError, describe_open_error
+from .params import A1M8_RANGE_MAX_M, LIVE, OPTIONS  # noqa: F401 - OPTIONS: ranges the CLI checks
 from .stream import SCAN_MODES
 
 log = logging.getLogger("lasernav.a1m8")
@@ -39,8 +40,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="samples with a lower quality byte (0..255) are published as no return")
     parser.add_argument("--range-min", type=float, default=0.0, metavar="M",
                         help="samples closer than this are published as no return [m]")
-    parser.add_argument("--range-max", type=float, default=math.inf, metavar="M",
-                        help="samples farther than this are published as no return [m] (inf = no limit)")
+    parser.add_argument("--range-max", type=float, default=A1M8_RANGE_MAX_M, metavar="M",
+                        help="samples farther than this are published as no return [m] (the A1M8's 12 m)")
     parser.add_argument("--data-timeout", type=float, default=2.0, metavar="S",
                         help="no valid scan data for S seconds restarts the scan [s]")
     parser.add_argument("--wait-for-port", action="store_true",
@@ -55,7 +56,7 @@ def options_from_args(args: argparse.Namespace) -> DriverOptions:
 
 def run(args: argparse.Namespace) -> int:
     from services.bus import Bus
-    from services.config import ConfigError, Param, ServiceConfig
+    from services.config import ConfigError, ServiceConfig, check_options
     from services.runtime import stop_event
 
     overrides = dict(getattr(args, "config_overrides", {}) or {})
@@ -63,6 +64,7 @@ def run(args: argparse.Namespace) -> int:
         if name in overrides:  # config-file names of the run-time parameters
             setattr(args, {"range_min_m": "range_min", "range_max_m": "range_max"}.get(name, name), overrides.pop(name))
     try:
+        check_options(OPTIONS, args)  # again: config-file names of the run-time parameters mapped above
         options = options_from_args(args)
     except ValueError as exc:
         sys.stderr.write(f"lasernav a1m8: {exc}\n")
@@ -85,12 +87,10 @@ def run(args: argparse.Namespace) -> int:
             except ValueError as exc:
                 raise ConfigError(f"config: {exc}") from exc
 
-        max_range = options.range_max_m if math.isfinite(options.range_max_m) else 1e9
+        max_range = options.range_max_m if math.isfinite(options.range_max_m) else LIVE["range_max_m"].max
+        started = {"min_quality": options.min_quality, "range_min_m": options.range_min_m, "range_max_m": max_range}
         config = ServiceConfig({
-            "min_quality": Param(options.min_quality, int, min=0, max=255,
-                                 help="samples with a lower quality byte become no return"),
-            "range_min_m": Param(options.range_min_m, float, min=0.0, help="closer samples become no return [m]"),
-            "range_max_m": Param(max_range, float, min=0.0, help="farther samples become no return [m]"),
+            name: spec.with_default(started[name]) for name, spec in LIVE.items()
         }, on_change=on_change)
         bus.serve_config(config)
         log.info("a1m8 driver on %s (%s scan), publishing %s and %s", port, options.scan_mode,

@@ -228,8 +228,11 @@ def run(args: argparse.Namespace) -> int:
     except (MapError, ValueError) as exc:
         log.error("%s", exc)
         return EXIT_USAGE
-    if not (math.isfinite(args.speed) and 0.01 <= args.speed <= 1000.0):  # the sim's own bounds
-        log.error("--speed %g: must be in 0.01..1000 (sim time / wall time)", args.speed)
+    from services.sim.params import OPTIONS as SIM_OPTIONS
+
+    speed = SIM_OPTIONS["speed"]  # the sim's own bounds
+    if not (math.isfinite(args.speed) and speed.min <= args.speed <= speed.max):
+        log.error("--speed %g: must be in %s (sim time / wall time)", args.speed, speed.range_text())
         return EXIT_USAGE
     try:
         from services.bus import BusError, validate_namespace

@@ -27,6 +27,8 @@ import time
 
 import numpy as np
 
+from services.planner.params import OPTIONS  # noqa: F401 - ranges of every option (the CLI checks them)
+
 log = logging.getLogger("lasernav.planner")
 STALE_TELEOP_WINDOW_S = 1.0
 """A teleop Twist stamped up to this long before the current goal's stamp does not cancel it [s]."""
@@ -68,29 +70,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def build_config(args):
-    from services.config import Param, ServiceConfig
-    from services.planner.astar import HEURISTICS
-    from services.planner.follower import KINEMATICS
+    """The ``planner/config`` parameters: services/planner/params.py specs, defaults = the values started with."""
+    from services.config import ServiceConfig
+    from services.planner.params import LIVE, OPTIONS
 
-    p = {
-        "safety_distance_m": Param(args.safety_distance_m, float, min=0.01, max=5.0, help="cell side [m]"),
-        "perc_occupancy": Param(args.perc_occupancy, float, min=0.0, max=100.0,
-                                help="% of blocked pixels that makes a cell occupied"),
-        "heuristic": Param(args.heuristic, str, choices=HEURISTICS, help="A* heuristic"),
-        "connectivity": Param(args.connectivity, int, choices=(4, 8), help="A* moves"),
-        "robot_radius_m": Param(args.robot_radius_m, float, min=0.0, max=5.0, help="robot radius [m]"),
-        "kinematics": Param(args.kinematics, str, choices=KINEMATICS, help="omni or diff controller"),
-        "max_speed_mps": Param(args.max_speed_mps, float, min=0.01, max=10.0, help="speed limit [m/s]"),
-        "max_wz_radps": Param(args.max_wz_radps, float, min=0.01, max=20.0, help="rotation limit [rad/s]"),
-        "lookahead_m": Param(args.lookahead_m, float, min=0.05, max=10.0, help="look-ahead [m]"),
-        "goal_tolerance_m": Param(args.goal_tolerance_m, float, min=0.01, max=5.0, help="goal tolerance [m]"),
-        "slow_down_m": Param(0.6, float, min=0.0, max=10.0, help="slow down within this of the goal [m]"),
-        "stop_distance_m": Param(args.stop_distance_m, float, min=0.0, max=5.0, help="obstacle stop look-ahead [m]"),
-        "blocked_timeout_s": Param(args.blocked_timeout_s, float, min=0.5, max=600.0,
-                                   help="no-progress time before recovery [s]"),
-        "max_recoveries": Param(2, int, min=0, max=20, help="recoveries before blocked"),
-    }
-    return ServiceConfig(p)
+    return ServiceConfig({name: OPTIONS[name].with_default(getattr(args, name, OPTIONS[name].default))
+                          for name in LIVE})
 
 
 def options_from_config(values: dict):

@@ -34,6 +34,7 @@ import time
 from dataclasses import replace
 
 from services.sim.kinematics import KINEMATICS
+from services.sim.params import OPTIONS  # noqa: F401 - ranges of every option (the CLI checks them)
 
 log = logging.getLogger("lasernav.sim")
 EXIT_USAGE = 2
@@ -102,24 +103,17 @@ def default_start(map_image, map_path: str) -> tuple[float, float, float]:
 
 
 def build_config(args, sim_options, scan_options):
-    from services.config import Param, ServiceConfig
+    """The ``sim/config`` parameters: services/sim/params.py specs, defaults = the values started with."""
+    from services.config import ServiceConfig
+    from services.sim.params import LIVE, OPTIONS
 
-    params = {
-        "speed": Param(args.speed, float, min=0.01, max=1000.0, help="sim time / wall time"),
-        "rate_hz": Param(scan_options.rate_hz, float, min=0.1, max=100.0, help="scan rate [Hz, sim time]"),
-        "truth_hz": Param(args.truth_hz, float, min=20.0, max=500.0, help="truth rate [Hz, sim time]"),
-        "kinematics": Param(sim_options.kinematics, str, choices=KINEMATICS, help="omni or diff base"),
-        "robot_radius_m": Param(sim_options.robot_radius_m, float, min=0.0, max=5.0, help="collision radius [m]"),
-        "max_vx_mps": Param(sim_options.max_vx_mps, float, min=0.0, max=20.0, help="|vx| limit [m/s]"),
-        "max_vy_mps": Param(sim_options.max_vy_mps, float, min=0.0, max=20.0, help="|vy| limit [m/s]"),
-        "max_wz_radps": Param(sim_options.max_wz_radps, float, min=0.0, max=50.0, help="|wz| limit [rad/s]"),
-        "deadman_s": Param(sim_options.deadman_s, float, min=0.0, max=60.0, help="deadman timeout [s, sim time]"),
-        "noise_std_m": Param(scan_options.noise_std_m, float, min=0.0, max=1.0, help="range noise std, constant [m]"),
-        "noise_std_frac": Param(scan_options.noise_std_frac, float, min=0.0, max=0.5,
-                                help="range noise std, fraction of range"),
-        "dropout_prob": Param(scan_options.dropout_prob, float, min=0.0, max=1.0, help="chance a hit is dropped"),
-    }
-    return ServiceConfig(params)
+    current = {"speed": args.speed, "rate_hz": scan_options.rate_hz, "truth_hz": args.truth_hz,
+               "kinematics": sim_options.kinematics, "robot_radius_m": sim_options.robot_radius_m,
+               "max_vx_mps": sim_options.max_vx_mps, "max_vy_mps": sim_options.max_vy_mps,
+               "max_wz_radps": sim_options.max_wz_radps, "deadman_s": sim_options.deadman_s,
+               "noise_std_m": scan_options.noise_std_m, "noise_std_frac": scan_options.noise_std_frac,
+               "dropout_prob": scan_options.dropout_prob}
+    return ServiceConfig({name: OPTIONS[name].with_default(current[name]) for name in LIVE})
 
 
 class SimService:

@@ -29,6 +29,7 @@ import time
 from dataclasses import fields, replace
 
 from services.slam.options import GRID_UPDATES, MATCHERS, REFINES, SlamOptions, SlamOptionsError
+from services.slam.params import OPTIONS  # noqa: F401 - ranges of every option (the CLI checks them)
 
 log = logging.getLogger("lasernav.slam")
 EXIT_USAGE = 2
@@ -115,16 +116,11 @@ def options_from_args(args: argparse.Namespace) -> SlamOptions:
 
 
 def build_config(options: SlamOptions):
-    """A ServiceConfig with one parameter per SlamOptions field (same names and units)."""
-    from services.config import Param, ServiceConfig
+    """A ServiceConfig with one parameter per SlamOptions field (same names and units; ranges in params.py)."""
+    from services.config import ServiceConfig
+    from services.slam.params import field_param
 
-    params = {}
-    for f in fields(SlamOptions):
-        value = getattr(options, f.name)
-        kind = bool if isinstance(value, bool) else int if isinstance(value, int) else float \
-            if isinstance(value, float) else str
-        params[f.name] = Param(value, kind, choices=_CHOICES.get(f.name), help=f"SlamOptions.{f.name}")
-    return ServiceConfig(params)
+    return ServiceConfig({f.name: field_param(f.name, getattr(options, f.name)) for f in fields(SlamOptions)})
 
 
 class SlamService:

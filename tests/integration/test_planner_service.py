@@ -72,8 +72,10 @@ def test_json_goal_no_path_teleop_cancel_and_garbage(services, client):
     cfg = json.loads(client.bus.get("planner/config")[0])
     assert cfg["heuristic"] == "octile" and cfg["safety_distance_m"] == pytest.approx(0.2)
     assert "perc_occupancy" in cfg and cfg["kinematics"] == "omni"
-    new = json.loads(client.bus.get("planner/config", json.dumps({"max_speed_mps": 0.35}).encode())[0])
-    assert new["max_speed_mps"] == pytest.approx(0.35)
+    new = json.loads(client.bus.get("planner/config", json.dumps({"lookahead_m": 0.9}).encode())[0])
+    assert new["lookahead_m"] == pytest.approx(0.9)
+    refused = client.bus.query("planner/config", json.dumps({"max_speed_mps": 0.35}).encode())
+    assert not refused[0].ok and "safety limit" in refused[0].payload.decode()  # read-only over the bus
 
     # a goal sent as JSON bytes works
     client.bus.publish(keys.GOAL, json.dumps({"x": 2.5, "y": 1.5}).encode())

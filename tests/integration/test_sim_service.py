@@ -59,7 +59,7 @@ def test_scans_arrive_at_the_configured_rate(services, client):
 
 
 def test_twist_moves_truth_the_expected_distance_and_deadman_stops(services, client):
-    proc, truths = start_sim(services, client, "--start", "5,5,1.5707963", "--map", "generic")
+    proc, truths = start_sim(services, client, "--start", "5,5,1.5707963", "--map", "generic", "--allow-limit-changes")
     t0 = settled(truths)
     assert (t0.x, t0.y) == pytest.approx((5.0, 5.0))
     # one Twist, then nothing: the deadman stops the robot after exactly 0.5 s of sim time

@@ -136,6 +136,11 @@ class ParamsScreen(ModalScreen[None]):
                 lo = "" if p.get("min") is None else p["min"]
                 hi = "" if p.get("max") is None else p["max"]
                 bounds = f" [{lo}..{hi}]"
+            if p.get("unit"):
+                bounds += f" {p['unit']}"
+            if p.get("read_only"):
+                bounds += " (read-only: safety limit)"
+                editor.disabled = True
             children.append(Horizontal(
                 Label(name, classes="param-name", markup=False), editor,
                 Label(f"{p.get('help', '')}{bounds}", classes="param-help", markup=False),

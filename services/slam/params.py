@@ -1,0 +1,110 @@
+"""Ranges and units of every SLAM option: the one place they are declared.
+
+``FIELDS``: one spec per :class:`services.slam.options.SlamOptions` field (the names of the
+``slam/config`` queryable, SI units). ``OPTIONS``: the ``lasernav slam`` flags, derived from
+``FIELDS`` (flags in degrees are the radian specs scaled). The CLI checks flags, ``--config``
+entries and ``LASERNAV_*`` variables against ``OPTIONS``; bus patches are validated with
+``FIELDS``; SlamOptions itself still checks cross-field rules (range_max_m > range_min_m).
+Bounds keep one scan's work and the map's memory bounded (search_linear_m <= 2 m,
+resolution >= 2 cm, initial map side <= 100 m, range_max_m <= 40 m).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+from services.config import Param
+from services.slam.options import GRID_UPDATES, MATCHERS, REFINES
+
+_PI = math.pi
+
+
+def _deg(spec: Param) -> Param:
+    """A radian spec as a degree flag's spec."""
+    scale = 180.0 / _PI
+    return replace(spec, default=spec.default * scale, unit="deg",
+                   min=None if spec.min is None else spec.min * scale,
+                   max=None if spec.max is None else spec.max * scale)
+
+
+FIELDS: dict[str, Param] = {
+    "resolution_m": Param(0.05, float, min=0.02, max=0.5, unit="m", help="grid cell size"),
+    "initial_size_m": Param(40.0, float, min=2.0, max=100.0, unit="m", help="side of the first map allocation"),
+    "grow": Param(True, bool, help="grow the map when the robot nears an edge"),
+    "grow_step_m": Param(10.0, float, min=1.0, max=50.0, unit="m", help="minimum growth per re-allocation"),
+    "grid_update": Param("logodds", str, choices=GRID_UPDATES, help="occupancy update model"),
+    "w": Param(0.7, float, min=0.0, max=0.99, unit="1", help="weighted update: weight of the previous value"),
+    "hit_prob": Param(0.7, float, min=0.51, max=0.99, unit="1", help="logodds: inverse sensor model at a return"),
+    "miss_prob": Param(0.4, float, min=0.01, max=0.49, unit="1", help="logodds: inverse sensor model along a ray"),
+    "logodds_clamp": Param(4.0, float, min=0.5, max=20.0, unit="logodds", help="|cell value| limit"),
+    "free_stop_m": Param(0.1, float, min=0.0, max=1.0, unit="m", help="free space stops this short of a return"),
+    "no_return_free_m": Param(0.0, float, min=0.0, max=12.0, unit="m", help="free along no-return beams (0 = off)"),
+    "map_margin_cells": Param(5, int, min=0, max=100, unit="cells", help="margin around the published map"),
+    "range_min_m": Param(0.15, float, min=0.0, max=2.0, unit="m", help="closer returns are invalid"),
+    "range_max_m": Param(8.0, float, min=0.5, max=40.0, unit="m", help="farther returns count as no return"),
+    "min_valid_points": Param(20, int, min=3, max=8192, unit="points", help="fewer valid returns: scan skipped"),
+    "ignore_human": Param(False, bool, help="drop an angular sector (the person carrying the lidar)"),
+    "ignore_human_center_rad": Param(_PI, float, min=-2 * _PI, max=2 * _PI, unit="rad",
+                                     help="ignored sector centre, robot frame CCW"),
+    "ignore_human_width_rad": Param(math.radians(60.0), float, min=0.01, max=2 * _PI - 0.01, unit="rad",
+                                    help="ignored sector full width"),
+    "matcher": Param("fast", str, choices=MATCHERS, help="fast (multi-resolution + LM) or bruteforce (thesis)"),
+    "refine": Param("auto", str, choices=REFINES, help="Levenberg-Marquardt refinement"),
+    "x_var_cells": Param(2, int, min=1, max=50, unit="cells", help="bruteforce x step"),
+    "y_var_cells": Param(2, int, min=1, max=50, unit="cells", help="bruteforce y step"),
+    "angle_var_deg": Param(3.0, float, min=0.5, max=45.0, unit="deg", help="bruteforce angle step"),
+    "range_x_cells": Param(20, int, min=0, max=100, unit="cells", help="bruteforce x window width"),
+    "range_y_cells": Param(20, int, min=0, max=100, unit="cells", help="bruteforce y window width"),
+    "range_angle_deg": Param(60.0, float, min=0.0, max=360.0, unit="deg", help="bruteforce angle window width"),
+    "search_linear_m": Param(0.25, float, min=0.0, max=2.0, unit="m", help="fast: +- translation window"),
+    "search_angular_rad": Param(math.radians(15.0), float, min=0.0, max=_PI, unit="rad",
+                                help="fast: +- rotation window"),
+    "search_angle_step_rad": Param(math.radians(1.0), float, min=math.radians(0.1), max=math.radians(10.0),
+                                   unit="rad", help="fast: angular step of the search"),
+    "search_levels": Param(3, int, min=1, max=6, unit="levels", help="fast: pyramid levels"),
+    "search_keep": Param(8, int, min=1, max=64, unit="candidates", help="fast: candidates kept per level"),
+    "search_voxel_m": Param(0.10, float, min=0.0, max=0.5, unit="m", help="search points voxel size"),
+    "refine_voxel_m": Param(0.03, float, min=0.0, max=0.2, unit="m", help="refinement points voxel size"),
+    "refine_iterations": Param(12, int, min=1, max=100, unit="iterations", help="LM iterations (max)"),
+    "likelihood_sigma_m": Param(0.06, float, min=0.005, max=0.5, unit="m", help="likelihood field std"),
+    "refine_final_sigma_m": Param(0.015, float, min=0.0, max=0.5, unit="m", help="second LM stage std (0 = off)"),
+    "refine_coarse_on_search_points": Param(False, bool, help="first LM stage on the search points"),
+    "range_noise_std_m": Param(0.0, float, min=0.0, max=0.5, unit="m", help="return noise model, constant part"),
+    "range_noise_frac": Param(0.0, float, min=0.0, max=0.2, unit="1", help="return noise model, fraction of range"),
+    "likelihood_refresh_m": Param(0.25, float, min=0.0, max=10.0, unit="m", help="rebuild the field after moving"),
+    "likelihood_refresh_rad": Param(math.radians(30.0), float, min=0.0, max=2 * _PI, unit="rad",
+                                    help="... or turning"),
+    "likelihood_refresh_scans": Param(8, int, min=1, max=1000, unit="scans", help="... or after this many scans"),
+    "min_score": Param(0.25, float, min=0.0, max=1.0, unit="1", help="below: match rejected"),
+    "max_rejects": Param(5, int, min=0, max=1000, unit="scans", help="rejects in a row before accepting"),
+    "max_correction_m": Param(0.5, float, min=0.01, max=5.0, unit="m", help="refined pose this far off: rejected"),
+    "initial_x_m": Param(0.0, float, min=-10000.0, max=10000.0, unit="m", help="initial pose x, map frame"),
+    "initial_y_m": Param(0.0, float, min=-10000.0, max=10000.0, unit="m", help="initial pose y, map frame"),
+    "initial_theta_rad": Param(0.0, float, min=-2 * _PI, max=2 * _PI, unit="rad", help="initial pose theta"),
+}
+
+OPTIONS: dict[str, Param] = {
+    **{name: FIELDS[name] for name in (
+        "resolution_m", "matcher", "refine", "x_var_cells", "y_var_cells", "angle_var_deg", "range_x_cells",
+        "range_y_cells", "range_angle_deg", "search_linear_m", "grid_update", "w", "no_return_free_m",
+        "range_min_m", "range_max_m")},
+    "search_angular_deg": _deg(FIELDS["search_angular_rad"]),
+    "ignore_human_center_deg": _deg(FIELDS["ignore_human_center_rad"]),
+    "ignore_human_width_deg": _deg(FIELDS["ignore_human_width_rad"]),
+    "map_size_m": FIELDS["initial_size_m"],
+    "map_rate_hz": Param(2.0, float, min=0.01, max=2.0, unit="Hz", help="map publishing rate"),
+    "motion_prior": Param("none", str, choices=("none", "cmd_vel"), help="prior for the match"),
+    "lidar_yaw_rad": Param(0.0, float, min=-_PI, max=_PI, unit="rad", help="lidar front vs robot +x, CCW"),
+}
+
+
+def field_param(name: str, value) -> Param:
+    """The spec of SlamOptions field ``name`` with default ``value``; a field not (yet) declared
+    here gets a type-only spec (tests/unit/test_param_ranges.py lists such fields)."""
+    spec = FIELDS.get(name)
+    if spec is not None:
+        return spec.with_default(value)
+    kind = bool if isinstance(value, bool) else int if isinstance(value, int) else float \
+        if isinstance(value, float) else str
+    return Param(value, kind, help=f"SlamOptions.{name}")
