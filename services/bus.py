@@ -67,10 +67,12 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--connect-wait-s", type=float, default=float(os.environ.get("LASERNAV_CONNECT_WAIT_S", "10")),
                        help="in client mode, how long to keep retrying to reach a router before giving up, "
                             "0 = forever [s, env LASERNAV_CONNECT_WAIT_S, default: %(default)s]")
-    group.add_argument("--allow-limit-changes", action="store_true",
-                       default=_env_flag("LASERNAV_ALLOW_LIMIT_CHANGES"),
-                       help="let bus config patches change safety limits (speeds, deadman, robot radius, stop "
-                            "distance); without it they are read-only over the bus [env LASERNAV_ALLOW_LIMIT_CHANGES=1]")
+    if "--allow-limit-changes" not in parser._option_string_actions:  # a service may declare it itself
+        group.add_argument("--allow-limit-changes", action="store_true",
+                           default=_env_flag("LASERNAV_ALLOW_LIMIT_CHANGES"),
+                           help="let bus config patches change safety limits (speeds, deadman, robot radius, "
+                                "stop distance); without it they are read-only over the bus "
+                                "[env LASERNAV_ALLOW_LIMIT_CHANGES=1]")
     group.add_argument("--log-level", default=os.environ.get("LASERNAV_LOG_LEVEL", "INFO"),
                        choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="log verbosity [default: %(default)s]")
 

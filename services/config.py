@@ -87,6 +87,7 @@ class ServiceConfig:
     on_change: Callable[[dict[str, Any]], None] | None = None
     values: dict[str, Any] = field(default_factory=dict)
     allow_limit_changes: bool = False  # --allow-limit-changes: read_only params may be patched over the bus
+    read_only_hint: str = ""  # how to change read-only parameters, for the error reply
 
     def __post_init__(self) -> None:
         self._lock = threading.Lock()
@@ -116,23 +117,23 @@ class ServiceConfig:
                              "choices": list(p.choices) if p.choices else None}
         return out
 
-    def apply(self, patch: dict[str, Any], remote: bool = False) -> dict[str, Any]:
+    def apply(self, patch: dict[str, Any], remote: bool = False, *, allow_read_only: bool = False) -> dict[str, Any]:
         """Validate every field of ``patch``, then apply all of them; returns the new values.
 
         ``remote``: the patch came over the bus, so changing a ``read_only`` parameter is
-        refused unless ``allow_limit_changes``."""
+        refused unless ``allow_limit_changes`` (or ``allow_read_only``: the service's own start-up)."""
         if not isinstance(patch, dict):
             raise ConfigError("config patch must be a map of parameter names to values")
         unknown = sorted(set(map(str, patch)) - set(self.params))
         if unknown:
             raise ConfigError(f"config: unknown parameter(s) {', '.join(unknown)} (known: {', '.join(sorted(self.params))})")
         checked = {name: self.params[name].validate(name, value) for name, value in patch.items()}
-        if remote and not self.allow_limit_changes:
+        if remote and not (self.allow_limit_changes or allow_read_only):
             with self._lock:
                 locked = sorted(n for n, v in checked.items() if self.params[n].read_only and v != self.values[n])
             if locked:
                 raise ConfigError(f"config: {', '.join(locked)} {'is a safety limit' if len(locked) == 1 else 'are safety limits'}, "
-                                  "read-only over the bus (restart the service with --allow-limit-changes to allow it)")
+                                  f"read-only over the bus ({self.read_only_hint or 'restart the service with new flags, or with --allow-limit-changes on a trusted bus'})")
         with self._lock:
             new_values = dict(self.values)
             new_values.update(checked)
