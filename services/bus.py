@@ -28,6 +28,11 @@ log = logging.getLogger("lasernav.bus")
 M = TypeVar("M")
 MODES = ("peer", "client", "router")
 DEFAULT_ROUTER_PORT = 7447
+MAX_MESSAGE_BYTES = 8 * 1024 * 1024
+"""Zenoh transport limit of one message [bytes] (``transport/link/rx/max_message_size``, Zenoh's
+default is 1 GiB): a larger message is dropped by the receiving link, so a flood of huge
+payloads cannot make a router or a service buffer them. The biggest real message, an
+uncompressed 2000 x 2000 cell map, is 4 MB."""
 
 
 class BusError(RuntimeError):
@@ -46,9 +51,9 @@ def _env_flag(name: str) -> bool:
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     """The connection flags every lasernav program shares (defaults from LASERNAV_* variables)."""
     group = parser.add_argument_group("bus (Zenoh) options")
-    group.add_argument("--mode", choices=MODES, default=os.environ.get("LASERNAV_MODE", "peer"),
+    group.add_argument("--mode", choices=MODES, default=os.environ.get("LASERNAV_MODE"),
                        help="Zenoh mode: peer, client (needs --connect to a router) or router "
-                            "[env LASERNAV_MODE, default: %(default)s]")
+                            "[env LASERNAV_MODE, default: the --zenoh-config file's mode, else peer]")
     group.add_argument("-e", "--connect", action="append", default=None, metavar="ENDPOINT",
                        help="endpoint to connect to, e.g. tcp/192.168.1.10:7447; repeatable "
                             "[env LASERNAV_CONNECT, comma-separated]")
@@ -92,10 +97,11 @@ def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
         conf = zenoh.Config.from_file(path) if path else zenoh.Config()
     except Exception as exc:  # zenoh raises ZError for unreadable / invalid files
         raise BusError(f"Zenoh config file '{path}': {exc}") from exc
-    mode = getattr(args, "mode", "peer")
+    mode = getattr(args, "mode", None) or (_config_value(conf, "mode") if path else None) or "peer"
+    args.mode = mode  # a secure profile's client config keeps its client mode unless --mode says otherwise
     connect = getattr(args, "connect", None) or _env_list("LASERNAV_CONNECT")
     listen = getattr(args, "listen", None) or _env_list("LASERNAV_LISTEN")
-    if mode == "client" and not connect:
+    if mode == "client" and not connect and not (path and _config_value(conf, "connect/endpoints")):
         raise BusError("--mode client needs a router to connect to: add --connect tcp/HOST:7447 "
                        "(start one with `lasernav router`)")
     try:
@@ -106,9 +112,19 @@ def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
             conf.insert_json5("listen/endpoints", json.dumps(listen))
         if getattr(args, "no_multicast_scouting", False):
             conf.insert_json5("scouting/multicast/enabled", "false")
+        if not path:  # a config file states its own limit (secure profiles do)
+            conf.insert_json5("transport/link/rx/max_message_size", str(MAX_MESSAGE_BYTES))
     except Exception as exc:
         raise BusError(f"invalid Zenoh option ({exc}); endpoints look like tcp/127.0.0.1:7447") from exc
     return conf
+
+
+def _config_value(conf: zenoh.Config, key: str) -> Any:
+    """A value of a Zenoh config (None when unset or unreadable)."""
+    try:
+        return json.loads(conf.get_json(key))
+    except Exception:  # unknown key / older layout
+        return None
 
 
 def open_session(args: argparse.Namespace, stop: threading.Event | None = None) -> zenoh.Session:
@@ -128,6 +144,10 @@ def open_session(args: argparse.Namespace, stop: threading.Event | None = None) 
                 endpoints = getattr(args, "connect", None) or getattr(args, "listen", None) or []
                 hint = (" - is a router running there? start one with `lasernav router`"
                         if retriable else "")
+                if retriable and _config_value(conf, "transport/auth/usrpwd/user"):
+                    hint = " - is a router running there, and are the credentials right (the secure profile's)?"
+                elif retriable and getattr(args, "zenoh_config", None) is None:
+                    hint += " (a secure router also needs credentials: --zenoh-config DIR/ROLE.json5)"
                 raise BusError(f"cannot open Zenoh session ({mode}, {', '.join(endpoints) or 'defaults'}): "
                                f"{text}{hint}") from exc
             log.info("waiting for a Zenoh router at %s (%s); retrying in %.1f s",

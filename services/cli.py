@@ -29,6 +29,7 @@ COMMANDS: dict[str, tuple[str, str, bool]] = {
     "hz": ("services.tools.hz", "measure the publishing rate of a key", True),
     "goal": ("services.tools.goal", "send a navigation goal (x y in the map frame, metres)", True),
     "cancel": ("services.tools.cancel", "cancel the current navigation goal", True),
+    "secure": ("services.secure.service", "secure init DIR: credentials per role and an access-controlled router", False),
 }
 
 BENCHES: dict[str, str] = {

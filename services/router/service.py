@@ -10,6 +10,7 @@ busy endpoint -> one error line, exit 2. Declares the liveliness token ``{ns}/al
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import json
 import logging
 import re
@@ -27,13 +28,51 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.epilog = f"Without --listen the router listens on {DEFAULT_LISTEN}."
 
 
+def _file_listens(path: str | None) -> bool:
+    """True when a --zenoh-config file states listen endpoints (a secure profile's router.json5)."""
+    if not path:
+        return False
+    import zenoh
+
+    try:
+        return bool(json.loads(zenoh.Config.from_file(path).get_json("listen/endpoints")))
+    except Exception:  # unreadable: zenoh_config() reports it
+        return False
+
+
+def _loopback(endpoint: str) -> bool:
+    host = endpoint.partition("/")[2].rsplit(":", 1)[0].strip("[]").split("#")[0]
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def exposure_warning(endpoints: list, conf) -> str | None:
+    """One line when the router listens beyond loopback without authentication, else None."""
+    from services.bus import _config_value
+
+    exposed = [str(e) for e in endpoints if not _loopback(str(e))]
+    if not exposed:
+        return None
+    usrpwd = _config_value(conf, "transport/auth/usrpwd/dictionary_file")
+    mtls = _config_value(conf, "transport/link/tls/enable_mtls")
+    if usrpwd or mtls:
+        return None
+    return (f"router listens on {', '.join(exposed)} WITHOUT authentication: anyone on that network can drive "
+            "the robot; use `lasernav secure init DIR` and `--zenoh-config DIR/router.json5` (docs/security.md), "
+            "or --listen tcp/127.0.0.1:7447")
+
+
 def run(args: argparse.Namespace) -> int:
     import zenoh
 
     from services.bus import Bus, BusError, zenoh_config
 
     args.mode = "router"
-    if not getattr(args, "listen", None):
+    if not getattr(args, "listen", None) and not _file_listens(getattr(args, "zenoh_config", None)):
         args.listen = [DEFAULT_LISTEN]
     stop = stop_event()
     try:
@@ -64,6 +103,9 @@ def run(args: argparse.Namespace) -> int:
         except Exception:  # older/newer config layouts: fall back to the flags
             endpoints = args.listen
         log.info("Zenoh router %s listening on %s", session.info.zid(), ", ".join(map(str, endpoints)))
+        warning = exposure_warning(endpoints, conf)
+        if warning:
+            log.warning("%s", warning)
         stop.wait()
     log.info("router stopped")
     return 0
