@@ -5,6 +5,8 @@
 #   docker compose run --rm tui           ... or the TUI in a container
 #   LASERNAV_MAP=maze LASERNAV_START=1.5,1.5,0 docker compose up -d     another bundled map
 #   docker compose --profile lidar up -d --scale sim=0          the real A1M8 instead of the sim
+#   docker compose --profile secure run --rm secure-init        once: credentials + ACL in ./secure
+#   LASERNAV_SECURE=/secure docker compose up -d                the same stack, authenticated (docs/security.md)
 #
 # Every service is the same image; the command is the `lasernav` subcommand. Services reach
 # the router at tcp/router:7447 through LASERNAV_* variables; the router's port 7447 is
@@ -18,11 +20,17 @@ x-bus: &bus
   LASERNAV_NO_MULTICAST_SCOUTING: "1"
   LASERNAV_CONNECT_WAIT_S: "0"
   LASERNAV_LOG_LEVEL: ${LASERNAV_LOG_LEVEL:-INFO}
+  # the secure profile: /secure holds `lasernav secure init` output; each service uses its role's config
+  LASERNAV_SECURE: ${LASERNAV_SECURE:-}
+
+x-secure-volume: &secure-volume "${LASERNAV_SECURE_DIR:-./secure}:/secure:ro"
 
 x-service: &service
   image: lasernav:latest
   restart: unless-stopped
   init: true
+  volumes:
+    - *secure-volume
   depends_on:
     router:
       condition: service_healthy
@@ -42,6 +50,9 @@ services:
       LASERNAV_NAMESPACE: ${LASERNAV_NAMESPACE:-robot}
       LASERNAV_NO_MULTICAST_SCOUTING: "1"
       LASERNAV_LOG_LEVEL: ${LASERNAV_LOG_LEVEL:-INFO}
+      LASERNAV_SECURE: ${LASERNAV_SECURE:-}
+    volumes:
+      - *secure-volume
     ports:
       - "${LASERNAV_ROUTER_PORT:-7447}:7447/tcp"
     restart: unless-stopped
@@ -63,6 +74,7 @@ services:
       LASERNAV_START: ${LASERNAV_START:-2.0,2.0,0.0}
     volumes:
       - ./maps:/opt/lasernav/maps:ro
+      - *secure-volume
     healthcheck:
       <<: *health
       test: ["CMD", "lasernav", "status", "--check", "sim", "--connect-wait-s", "3"]
@@ -114,3 +126,14 @@ services:
     healthcheck:
       <<: *health
       test: ["CMD", "lasernav", "status", "--check", "a1m8", "--connect-wait-s", "3"]
+
+  # The secure profile: `docker compose --profile secure run --rm secure-init` writes usrpwd
+  # credentials per role and the router's ACL to ./secure (LASERNAV_SECURE_DIR); then
+  # `LASERNAV_SECURE=/secure docker compose up -d` runs every service with its role's config.
+  secure-init:
+    image: lasernav:latest
+    profiles: ["secure"]
+    restart: "no"
+    command: ["secure", "init", "/secure", "--connect", "tcp/router:7447", "--host", "router"]
+    volumes:
+      - "${LASERNAV_SECURE_DIR:-./secure}:/secure"

@@ -66,6 +66,9 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
                        help="JSON file of this service's options (flags override it) [env LASERNAV_CONFIG]")
     group.add_argument("--zenoh-config", default=os.environ.get("LASERNAV_ZENOH_CONFIG"), metavar="FILE",
                        help="a Zenoh JSON5 configuration file, applied before the flags [env LASERNAV_ZENOH_CONFIG]")
+    group.add_argument("--secure", default=os.environ.get("LASERNAV_SECURE") or None, metavar="DIR",
+                       help="use this process's role credentials from a secure profile (`lasernav secure init DIR`): "
+                            "the same as --zenoh-config DIR/ROLE.json5 [env LASERNAV_SECURE]")
     group.add_argument("--no-multicast-scouting", action="store_true",
                        default=_env_flag("LASERNAV_NO_MULTICAST_SCOUTING"),
                        help="disable multicast discovery of peers [env LASERNAV_NO_MULTICAST_SCOUTING=1]")
@@ -117,6 +120,19 @@ def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
     except Exception as exc:
         raise BusError(f"invalid Zenoh option ({exc}); endpoints look like tcp/127.0.0.1:7447") from exc
     return conf
+
+
+def use_secure_profile(args: argparse.Namespace, service: str) -> None:
+    """With ``--secure DIR`` (and no --zenoh-config): the role's client config of ``service``."""
+    directory = getattr(args, "secure", None)
+    if not directory or getattr(args, "zenoh_config", None):
+        return
+    from services.secure.profile import ProfileError, service_flags
+
+    try:
+        args.zenoh_config = service_flags(directory, service.split("/")[0])[1]
+    except ProfileError as exc:
+        raise BusError(str(exc)) from exc
 
 
 def _config_value(conf: zenoh.Config, key: str) -> Any:
@@ -225,6 +241,7 @@ class Bus:
     @classmethod
     def open(cls, args: argparse.Namespace, service: str, stop: threading.Event | None = None) -> "Bus":
         namespace = validate_namespace(getattr(args, "namespace", keys.DEFAULT_NAMESPACE))
+        use_secure_profile(args, service)
         session = open_session(args, stop)
         bus = cls(session, namespace, service)
         bus.allow_limit_changes = bool(getattr(args, "allow_limit_changes", False))

@@ -47,6 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--kinematics", choices=("omni", "diff"), default="omni", help="sim base kinematics")
     parser.add_argument("--speed", type=float, default=1.0, help="sim time / wall time")
     parser.add_argument("--namespace", default="robot", help="key prefix of every service")
+    parser.add_argument("--secure", default=None, metavar="DIR",
+                        help="run under a secure profile made by `lasernav secure init DIR`: each process uses its "
+                             "role's credentials, the router enforces the ACL (docs/security.md)")
     parser.add_argument("--log-dir", default=None, help="directory for the children's logs; unset = a new temp dir")
     parser.add_argument("--ready-timeout-s", type=float, default=60.0,
                         help="how long to wait for every service's liveliness token [s]")
@@ -248,6 +251,13 @@ def run(args: argparse.Namespace) -> int:
         log.error("port %d on 127.0.0.1 is busy (another `lasernav up` or router?); pick one with --port", args.port)
         return EXIT_USAGE
 
+    from services.secure.profile import ProfileError, service_flags
+
+    try:
+        secure = {name: service_flags(args.secure, name) for name in ("router", "sim", *available_services(), "tui", "up")}
+    except ProfileError as exc:
+        log.error("--secure: %s", exc)
+        return EXIT_USAGE
     stop = stop_event()
     log_dir = args.log_dir or tempfile.mkdtemp(prefix="lasernav-up-")
     os.makedirs(log_dir, exist_ok=True)
@@ -266,7 +276,7 @@ def run(args: argparse.Namespace) -> int:
     bus = None
     try:
         router = stack.start("router", ["router", "--listen", endpoint, "--namespace", args.namespace,
-                                        "--no-multicast-scouting", "--log-level", args.log_level])
+                                        "--no-multicast-scouting", "--log-level", args.log_level, *secure["router"]])
         deadline = time.monotonic() + 15.0
         while not _port_open(args.port):
             if router.popen.poll() is not None or time.monotonic() > deadline or stop.is_set():
@@ -276,15 +286,16 @@ def run(args: argparse.Namespace) -> int:
                 return rc
             time.sleep(0.05)
         stack.start("sim", ["sim", "--map", map_path, "--start", pose_text, "--kinematics", args.kinematics,
-                            "--speed", repr(float(args.speed)), *common])
+                            "--speed", repr(float(args.speed)), *common, *secure["sim"]])
         for name in services[1:]:
             extra = ["--initial-pose", pose_text] if name == "slam" else []
-            stack.start(name, [name, *extra, *common])
+            stack.start(name, [name, *extra, *common, *secure[name]])
 
         from services.bus import Bus
 
         bus_args = argparse.Namespace(mode="client", connect=[endpoint], listen=None, namespace=args.namespace,
-                                      zenoh_config=None, no_multicast_scouting=True, connect_wait_s=10.0)
+                                      zenoh_config=(secure["up"] or [None, None])[1], no_multicast_scouting=True,
+                                      connect_wait_s=10.0)
         bus = Bus.open(bus_args, "up", stop)
         status = StatusLine(bus)
         expected = {"router", *services}
@@ -311,7 +322,7 @@ def run(args: argparse.Namespace) -> int:
             log.info("not on a terminal; running headless (no TUI)")
         if not args.headless and tui_available() and interactive:
             tui = stack.start("tui", ["tui", "--mode", "client", "--connect", endpoint, "--namespace",
-                                      args.namespace, "--no-multicast-scouting"], foreground=True)
+                                      args.namespace, "--no-multicast-scouting", *secure["tui"]], foreground=True)
             while not stop.is_set():
                 if tui.popen.poll() is not None:
                     return 0 if tui.popen.returncode in (0, 130, -signal.SIGINT) else tui.popen.returncode

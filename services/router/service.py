@@ -69,9 +69,14 @@ def exposure_warning(endpoints: list, conf) -> str | None:
 def run(args: argparse.Namespace) -> int:
     import zenoh
 
-    from services.bus import Bus, BusError, zenoh_config
+    from services.bus import Bus, BusError, use_secure_profile, zenoh_config
 
     args.mode = "router"
+    try:
+        use_secure_profile(args, "router")
+    except BusError as exc:
+        log.error("%s", exc)
+        return EXIT_USAGE
     if not getattr(args, "listen", None) and not _file_listens(getattr(args, "zenoh_config", None)):
         args.listen = [DEFAULT_LISTEN]
     stop = stop_event()

@@ -206,6 +206,9 @@ def test_compose_file_shape():
     for name, spec in services.items():
         command = service_command(spec)
         assert command[0] in COMMANDS, f"{name}: '{command[0]}' is not a lasernav command"
+        if name == "secure-init":  # a one-shot of the secure profile (docs/security.md)
+            assert spec["profiles"] == ["secure"] and command[:3] == ["secure", "init", "/secure"]
+            continue
         if name != "tui":
             assert spec["restart"] == "unless-stopped", name
             assert healthcheck_command(spec)[:4] == ["lasernav", "status", "--check", command[0]], name

@@ -37,7 +37,7 @@ def profile(tmp_path):
 def secure_router(profile, log_dir):
     router = _router(profile, log_dir)
     yield router
-    router.proc.stop()
+    router.proc.stop(timeout_s=15.0)
 
 
 class SecureServices(Services):
@@ -92,7 +92,8 @@ def _settled(truths: Collector, quiet_s: float = 0.6) -> Truth:
 
 
 def test_viewer_cannot_drive_or_patch_but_reads_and_base_drives(secure_services, secure_router, profile):
-    sim = secure_services.start("sim", "--map", "generic")
+    # --secure DIR (LASERNAV_SECURE in compose): the service picks its role's config itself
+    sim = Services.start(secure_services, "sim", "--map", "generic", "--secure", str(profile))
     viewer = open_bus(secure_router, role_config(profile, "viewer"), name="cli/viewer")
     operator = open_bus(secure_router, role_config(profile, "operator"), name="cli/operator")
     base = open_bus(secure_router, role_config(profile, "base"), name="sim-driver")
@@ -199,4 +200,45 @@ def test_mutual_tls_profile(tmp_path, log_dir):
             viewer.close()
         assert router.proc.alive()
     finally:
-        proc.stop()
+        proc.stop(timeout_s=15.0)
+
+
+def test_up_secure_runs_the_stack_with_role_credentials(profile, tmp_path):
+    import signal
+    import subprocess
+
+    from services.launch.up import available_services
+    from tests.conftest import REPO, _env, lasernav_cmd
+
+    port = free_port()
+    log_path = tmp_path / "up.log"
+    with open(log_path, "wb") as handle:
+        up = subprocess.Popen(lasernav_cmd("up", "--headless", "--port", str(port), "--secure", str(profile),
+                                           "--log-dir", str(tmp_path / "logs")),
+                              stdout=handle, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=REPO, env=_env())
+    try:
+        wait_for(lambda: "all up" in log_path.read_text() or up.poll() is not None, 90.0, what="all up")
+        assert up.poll() is None, log_path.read_text()
+        router = Router(port, None)  # type: ignore[arg-type]
+        with pytest.raises(BusError):
+            open_bus(router, None, wait_s=1.0)  # the stack's router wants credentials
+        viewer = open_bus(router, role_config(profile, "viewer"), name="cli/viewer")
+        try:
+            assert {"router", "sim", *available_services()} <= viewer.alive_services(1.0)
+        finally:
+            viewer.close()
+        cmdlines = " ".join(open(f"/proc/{pid}/cmdline").read() for pid in _children(up.pid))
+        for role in ("router", "base", "nav"):
+            assert f"{role}.json5" in cmdlines
+        up.send_signal(signal.SIGTERM)
+        assert up.wait(20) == 0, log_path.read_text()
+    finally:
+        if up.poll() is None:
+            up.kill()
+            up.wait()
+
+
+def _children(pid: int) -> list[int]:
+    from tests.integration.test_up import descendants
+
+    return sorted(descendants(pid))
