@@ -14,6 +14,11 @@ import msgpack
 import numpy as np
 
 SCHEMA_VERSION = 1
+MAX_PAYLOAD_BYTES = 8 * 1024 * 1024
+"""Largest payload any message may have [bytes]; bigger ones are refused before unpacking (the
+largest real message, an uncompressed 2000 x 2000 cell map, is 4 MB). The bus drops larger
+samples before copying them, and Zenoh's low-pass filter drops them on every link
+(services/bus.py)."""
 
 
 class SchemaError(ValueError):
@@ -39,6 +44,8 @@ def unpack(payload: bytes | bytearray | memoryview, key: str, msg_type: str, *, 
         payload = payload.tobytes()
     if not isinstance(payload, (bytes, bytearray)):
         raise SchemaError(f"{where(key)}: payload must be bytes, got {type(payload).__name__}")
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise SchemaError(f"{where(key)}: {len(payload)}-byte payload is larger than the {MAX_PAYLOAD_BYTES} allowed")
     try:
         body = msgpack.unpackb(payload, raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several unrelated types for garbage

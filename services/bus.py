@@ -20,6 +20,7 @@ import msgpack
 import zenoh
 
 from schemas import SchemaError, keys
+from schemas.codec import MAX_PAYLOAD_BYTES
 from .config import ConfigError, ServiceConfig
 from .runtime import RateLimitedLog
 
@@ -28,11 +29,25 @@ log = logging.getLogger("lasernav.bus")
 M = TypeVar("M")
 MODES = ("peer", "client", "router")
 DEFAULT_ROUTER_PORT = 7447
-MAX_MESSAGE_BYTES = 8 * 1024 * 1024
-"""Zenoh transport limit of one message [bytes] (``transport/link/rx/max_message_size``, Zenoh's
-default is 1 GiB): a larger message is dropped by the receiving link, so a flood of huge
-payloads cannot make a router or a service buffer them. The biggest real message, an
-uncompressed 2000 x 2000 cell map, is 4 MB."""
+MAX_MESSAGE_BYTES = MAX_PAYLOAD_BYTES
+"""Largest message a lasernav session or router lets through [bytes] (:func:`bounded_config`).
+Two Zenoh settings together: ``transport/link/rx/max_message_size`` (default 1 GiB) bounds
+what a link reassembles from fragments, so a 100 MB put costs a router 10 MB, not 130 MB;
+the low-pass filter drops bigger put/delete/query/reply messages on every link (the rx limit
+alone still let a 10 MB put through a router in our measurement, zenoh 1.10), so services
+never see them. ``lasernav bench flood`` measures both."""
+
+
+def bounded_config(limit_bytes: int = MAX_MESSAGE_BYTES) -> dict[str, Any]:
+    """Zenoh config sections that bound message sizes (merged into every lasernav session)."""
+    return {"transport": {"link": {"rx": {"max_message_size": int(limit_bytes)}}},
+            "low_pass_filter": payload_filter(limit_bytes)}
+
+
+def payload_filter(limit_bytes: int = MAX_MESSAGE_BYTES) -> list[dict[str, Any]]:
+    """The ``low_pass_filter`` section: drop messages larger than ``limit_bytes``, both directions."""
+    return [{"id": "lasernav_max_message", "messages": ["put", "delete", "query", "reply"],
+             "flows": ["ingress", "egress"], "key_exprs": ["**"], "size_limit": int(limit_bytes)}]
 
 
 class BusError(RuntimeError):
@@ -116,6 +131,7 @@ def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
         if getattr(args, "no_multicast_scouting", False):
             conf.insert_json5("scouting/multicast/enabled", "false")
         if not path:  # a config file states its own limit (secure profiles do)
+            conf.insert_json5("low_pass_filter", json.dumps(payload_filter()))
             conf.insert_json5("transport/link/rx/max_message_size", str(MAX_MESSAGE_BYTES))
     except Exception as exc:
         raise BusError(f"invalid Zenoh option ({exc}); endpoints look like tcp/127.0.0.1:7447") from exc
@@ -310,6 +326,11 @@ class Bus:
 
     def _subscribe_bytes(self, key: str, callback: Callable[[bytes], None]) -> None:
         def on_sample(sample: zenoh.Sample) -> None:
+            size = len(sample.payload)
+            if size > MAX_PAYLOAD_BYTES:  # never copied into Python, never decoded
+                self.bad.warning(f"big:{key}", f"dropped a {size}-byte payload on '{key}' "
+                                               f"(more than the {MAX_PAYLOAD_BYTES} allowed)")
+                return
             try:
                 callback(sample.payload.to_bytes())
             except Exception as exc:  # a bug in a handler must not kill the Zenoh thread silently

@@ -38,6 +38,7 @@ BENCHES: dict[str, str] = {
     "planner": "services.planner.bench",
     "a1m8": "services.a1m8.bench",
     "tui": "tui.bench",
+    "flood": "services.secure.flood_bench",
 }
 
 EXIT_USAGE = 2

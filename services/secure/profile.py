@@ -40,7 +40,7 @@ class ProfileOptions:
     connect: str = "tcp/127.0.0.1:7447"        # clients connect here
     tls: bool = False                          # mutual TLS (listen/connect become tls/...)
     hosts: tuple[str, ...] = ("localhost", "127.0.0.1")  # router certificate names (with --tls)
-    max_message_bytes: int = 8 * 1024 * 1024   # transport limit of one message [bytes]
+    max_message_bytes: int = 8 * 1024 * 1024   # larger messages are dropped on every link [bytes]
 
 
 def role_config(directory: str | os.PathLike, role: str) -> Path:
@@ -80,7 +80,7 @@ def _tls_endpoint(endpoint: str) -> str:
 def init_profile(directory: str | os.PathLike, options: ProfileOptions = ProfileOptions(),
                  force: bool = False) -> list[Path]:
     """Write the profile; returns the files written. Refuses to overwrite unless ``force``."""
-    from services.bus import validate_namespace
+    from services.bus import payload_filter, validate_namespace
 
     validate_namespace(options.namespace)
     root = Path(directory)
@@ -129,6 +129,7 @@ def init_profile(directory: str | os.PathLike, options: ProfileOptions = Profile
                                           "dictionary_file": str(creds.resolve())}},
                       "link": router_link},
         "access_control": acl,
+        "low_pass_filter": payload_filter(options.max_message_bytes),
     }
     path = root / "router.json5"
     _write(path, _dump(f"lasernav secure profile: the router (namespace '{options.namespace}').\n"
@@ -145,6 +146,7 @@ def init_profile(directory: str | os.PathLike, options: ProfileOptions = Profile
             "connect": {"endpoints": [connect]},
             "scouting": {"multicast": {"enabled": False}},
             "transport": {"auth": {"usrpwd": {"user": role, "password": passwords[role]}}, "link": client_link},
+            "low_pass_filter": payload_filter(options.max_message_bytes),
         }
         path = root / f"{role}.json5"
         _write(path, _dump(f"lasernav secure profile: role '{role}' (a Zenoh client of {connect}).\n"
