@@ -431,6 +431,9 @@ def make_app(bus, options: TuiOptions | None = None) -> LasernavApp:
 # --- CLI -------------------------------------------------------------------------------------
 
 
+from tui.params import OPTIONS  # noqa: E402,F401 - ranges of every option (the CLI checks them)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     d = TeleopOptions()
     g = parser.add_argument_group("teleop")

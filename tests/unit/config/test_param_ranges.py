@@ -13,7 +13,7 @@ import pytest
 from services import cli
 from services.config import ConfigError, Param, ServiceConfig, check_options
 
-SERVICES = ("sim", "slam", "planner", "a1m8")
+SERVICES = ("sim", "slam", "planner", "a1m8", "tui")
 NO_RANGE = {"seed"}  # numeric options whose range is all valid values of their type (still bounded, no unit)
 
 
