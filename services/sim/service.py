@@ -39,6 +39,7 @@ from services.sim.params import OPTIONS  # noqa: F401 - ranges of every option (
 log = logging.getLogger("lasernav.sim")
 EXIT_USAGE = 2
 MAX_LAG_WALL_S = 1.0  # behind by more than this -> re-anchor sim time
+MAX_LOCK_HOLD_S = 0.05  # longest stretch of simulation work per lock hold [s, wall]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -231,8 +232,11 @@ class SimService:
                     self.bus.bad.warning("lag", "cannot keep up with --speed; sim time re-anchored")
                     self._reanchor(min(next_scan, next_truth))
                     now = self.sim_now()
-                # handle due events in time order, stepping the world exactly to each
-                while min(next_scan, next_truth) <= now and not self.stop.is_set():
+                # handle due events in time order, stepping the world exactly to each; at most
+                # MAX_LOCK_HOLD_S of work per pass, so bus callbacks (a config patch) never wait long
+                budget_end = time.monotonic() + MAX_LOCK_HOLD_S
+                while min(next_scan, next_truth) <= now and not self.stop.is_set() \
+                        and time.monotonic() < budget_end:
                     if next_truth <= next_scan:
                         self._advance_to(next_truth)
                         self.publish_truth()
@@ -241,7 +245,7 @@ class SimService:
                         self._advance_to(next_scan)
                         self.publish_scan()
                         next_scan += 1.0 / self.rate_hz
-                self._advance_to(now)
+                self._advance_to(min(now, next_scan, next_truth))
                 wait_wall = (min(next_scan, next_truth) - self.sim_now()) / self.speed
             self.stop.wait(max(0.0, min(wait_wall, 0.05)))
 
