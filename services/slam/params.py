@@ -5,8 +5,12 @@
 ``FIELDS`` (flags in degrees are the radian specs scaled). The CLI checks flags, ``--config``
 entries and ``LASERNAV_*`` variables against ``OPTIONS``; bus patches are validated with
 ``FIELDS``; SlamOptions itself still checks cross-field rules (range_max_m > range_min_m).
-Bounds keep one scan's work and the map's memory bounded (search_linear_m <= 2 m,
-resolution >= 2 cm, initial map side <= 100 m, range_max_m <= 40 m).
+Bounds keep one scan's work and the map's memory bounded: resolution >= 2 cm, a first map
+<= 100 m wide, range_max_m <= 40 m, and search windows whose worst case was measured on the
+shared 2-core machine (sim + slam, maze): fast at search_linear_m 1 m, +-30 deg, 0.5 deg
+steps took 0.6-1.2 s per scan (2 m, +-180 deg, 0.2 deg: > 50 s, and a config patch waited
+that long); bruteforce 1/1/40/40/1/120 took 2 s per scan, hence <= 30 cells and 90 deg.
+Slower scans are dropped (newest wins), config patches are still answered within a scan.
 """
 
 from __future__ import annotations
@@ -53,14 +57,14 @@ FIELDS: dict[str, Param] = {
     "refine": Param("auto", str, choices=REFINES, help="Levenberg-Marquardt refinement"),
     "x_var_cells": Param(2, int, min=1, max=50, unit="cells", help="bruteforce x step"),
     "y_var_cells": Param(2, int, min=1, max=50, unit="cells", help="bruteforce y step"),
-    "angle_var_deg": Param(3.0, float, min=0.5, max=45.0, unit="deg", help="bruteforce angle step"),
-    "range_x_cells": Param(20, int, min=0, max=100, unit="cells", help="bruteforce x window width"),
-    "range_y_cells": Param(20, int, min=0, max=100, unit="cells", help="bruteforce y window width"),
-    "range_angle_deg": Param(60.0, float, min=0.0, max=360.0, unit="deg", help="bruteforce angle window width"),
-    "search_linear_m": Param(0.25, float, min=0.0, max=2.0, unit="m", help="fast: +- translation window"),
-    "search_angular_rad": Param(math.radians(15.0), float, min=0.0, max=_PI, unit="rad",
+    "angle_var_deg": Param(3.0, float, min=1.0, max=45.0, unit="deg", help="bruteforce angle step"),
+    "range_x_cells": Param(20, int, min=0, max=30, unit="cells", help="bruteforce x window width"),
+    "range_y_cells": Param(20, int, min=0, max=30, unit="cells", help="bruteforce y window width"),
+    "range_angle_deg": Param(60.0, float, min=0.0, max=90.0, unit="deg", help="bruteforce angle window width"),
+    "search_linear_m": Param(0.25, float, min=0.0, max=1.0, unit="m", help="fast: +- translation window"),
+    "search_angular_rad": Param(math.radians(15.0), float, min=0.0, max=math.radians(45.0), unit="rad",
                                 help="fast: +- rotation window"),
-    "search_angle_step_rad": Param(math.radians(1.0), float, min=math.radians(0.1), max=math.radians(10.0),
+    "search_angle_step_rad": Param(math.radians(1.0), float, min=math.radians(0.5), max=math.radians(10.0),
                                    unit="rad", help="fast: angular step of the search"),
     "search_levels": Param(3, int, min=1, max=6, unit="levels", help="fast: pyramid levels"),
     "search_keep": Param(8, int, min=1, max=64, unit="candidates", help="fast: candidates kept per level"),
