@@ -242,3 +242,23 @@ def _children(pid: int) -> list[int]:
     from tests.integration.test_up import descendants
 
     return sorted(descendants(pid))
+
+
+def test_router_warns_once_when_exposed_without_auth(log_dir, profile):
+    port = free_port()
+    exposed = start_process("router", ["router", "--listen", f"tcp/0.0.0.0:{port}", "--no-multicast-scouting"],
+                            log_dir)
+    try:
+        wait_for(lambda: "WITHOUT authentication" in exposed.log() or not exposed.alive(), 15.0, what="warning")
+        lines = [l for l in exposed.log().splitlines() if "WITHOUT authentication" in l]
+        assert len(lines) == 1 and "WARNING" in lines[0] and "secure init" in lines[0]
+    finally:
+        exposed.stop(timeout_s=15.0)
+    for args in (["--listen", f"tcp/127.0.0.1:{free_port()}"],  # loopback: fine
+                 ["--zenoh-config", str(profile / "router.json5"), "--listen", f"tcp/0.0.0.0:{free_port()}"]):
+        quiet = start_process("router", ["router", *args, "--no-multicast-scouting"], log_dir)
+        try:
+            wait_for(lambda: "listening on" in quiet.log() or not quiet.alive(), 15.0, what="router up")
+            assert quiet.alive() and "WITHOUT authentication" not in quiet.log(), quiet.log()
+        finally:
+            quiet.stop(timeout_s=15.0)
