@@ -317,6 +317,9 @@ class Bus:
         key = self.key(name)
 
         def on_sample(sample: zenoh.Sample) -> None:
+            if len(sample.payload) > MAX_PAYLOAD_BYTES:
+                self.bad.warning(f"big:{key}", f"dropped a {len(sample.payload)}-byte payload on '{sample.key_expr}'")
+                return
             try:
                 callback(str(sample.key_expr), sample.payload.to_bytes())
             except Exception:
@@ -376,6 +379,9 @@ class Bus:
         key = self.key(name)
 
         def on_query(query: zenoh.Query) -> None:
+            if query.payload is not None and len(query.payload) > MAX_PAYLOAD_BYTES:
+                query.reply_err(json.dumps({"error": f"request larger than {MAX_PAYLOAD_BYTES} bytes"}).encode())
+                return
             try:
                 answer = handler(_payload_bytes(query.payload))
             except ValueError as exc:  # ConfigError, SchemaError, bad request
