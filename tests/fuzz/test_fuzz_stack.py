@@ -68,7 +68,19 @@ class Stack:
         self.params = {s: json.loads(self.bus.get(keys.config_key(s) + "/describe", timeout_s=5.0)[0])
                        for s in CONFIG_SERVICES}
         self.original = {s: {n: p["value"] for n, p in spec.items()} for s, spec in self.params.items()}
+        self._warm_up()
         self.rss_before = self.rss()
+
+    def _warm_up(self) -> None:
+        """One valid goal first (the planner compiles its A* on the first plan), so the memory
+        baseline is a working stack's."""
+        status = Collector(NavStatus)
+        self.bus.subscribe(keys.NAV_STATUS, NavStatus, status)
+        self.bus.publish(keys.GOAL, Goal(x=2.6, y=2.0, stamp=time.time()))
+        wait_for(lambda: status.last is not None and status.last.state in ("navigating", "reached", "no_path"),
+                 60.0, what="warm-up goal")
+        self.bus.publish(keys.GOAL_CANCEL, b"{}")
+        time.sleep(1.0)
 
     def procs(self):
         return [self.router_proc, *self.services.procs]
@@ -241,7 +253,7 @@ def test_zz_stack_still_serves_after_fuzzing(stack):
     after = stack.rss()
     print("fuzz RSS before -> after [MB]:", {n: f"{stack.rss_before[n]:.0f} -> {after[n]:.0f}" for n in after})
     for name, before in stack.rss_before.items():
-        assert after[name] - before < 300.0, f"{name} RSS {before:.0f} -> {after[name]:.0f} MB"
+        assert after[name] - before < 150.0, f"{name} RSS {before:.0f} -> {after[name]:.0f} MB"
     for proc in stack.procs():
         text = proc.log()
         assert "Traceback" not in text, f"{proc.name}:\n{text[-3000:]}"
