@@ -50,3 +50,28 @@ def test_malformed_description_shows_an_error_and_the_other_services_still_work(
             assert app.return_code is None
 
     asyncio.run(scenario())
+
+
+class LimitsBridge(FakeBridge):
+    def describe_config(self, service: str, timeout_s: float = 1.0) -> dict:
+        return {"max_vx_mps": {"value": 0.5, "type": "float", "min": 0.0, "max": 2.0, "unit": "m/s",
+                               "read_only": True, "help": "|vx| limit"},
+                "noise_m": {"value": 0.01, "type": "float", "min": 0.0, "max": 0.2, "unit": "m", "help": "noise"}}
+
+
+def test_ranges_units_and_read_only_limits_are_shown():
+    class LimitsHost(App):
+        def on_mount(self) -> None:
+            self.push_screen(ParamsScreen(LimitsBridge(), ["sim"]))
+
+    async def scenario():
+        app = LimitsHost()
+        async with app.run_test(size=(140, 40)) as pilot:
+            screen = app.screen
+            await _until(pilot, lambda: screen.query(f"#{widget_id('sim', 'noise_m')}"))
+            helps = " ".join(str(label.render()) for label in screen.query(".param-help"))
+            assert "[0.0..2.0] m/s (read-only: safety limit)" in helps and "[0.0..0.2] m" in helps
+            assert screen.query_one(f"#{widget_id('sim', 'max_vx_mps')}").disabled
+            assert not screen.query_one(f"#{widget_id('sim', 'noise_m')}").disabled
+
+    asyncio.run(scenario())
