@@ -406,7 +406,7 @@ class Bus:
 
         def on_config(payload: bytes | None) -> bytes:
             if payload:
-                config.apply(decode_map(payload), remote=True)
+                config.apply(decode_map(payload))
                 log.info("%s config changed: %s", self.service, config.get())
             return json.dumps(config.get()).encode()
 

@@ -24,6 +24,10 @@ class ConfigError(ValueError):
     """A configuration value or patch is invalid."""
 
 
+def _num(value: float) -> str:
+    return str(value) if isinstance(value, int) else f"{value:g}"
+
+
 @dataclass(frozen=True)
 class Param:
     """One parameter: default value, type, optional choices or numeric bounds (inclusive), unit,
@@ -42,17 +46,23 @@ class Param:
         """The same spec with another default (e.g. the value the service started with)."""
         return replace(self, default=default)
 
+    def bounds_text(self, name: str) -> str:
+        """``'0 <= max_vx_mps <= 2 m/s'`` (for error messages)."""
+        unit = f" {self.unit}" if self.unit else ""
+        if self.min is not None and self.max is not None:
+            return f"{_num(self.min)} <= {name} <= {_num(self.max)}{unit}"
+        if self.min is not None:
+            return f"{name} >= {_num(self.min)}{unit}"
+        return f"{name} <= {_num(self.max)}{unit}"
+
     def range_text(self) -> str:
         """``'0 .. 5 m/s'``, ``'one of omni, diff'`` or ``''`` (for help texts and UIs)."""
         if self.choices is not None:
             return "one of " + ", ".join(map(str, self.choices))
         if self.min is None and self.max is None:
             return self.unit
-        def num(v: float) -> str:
-            return str(v) if isinstance(v, int) else f"{v:g}"
-
-        lo = "-inf" if self.min is None else num(self.min)
-        hi = "inf" if self.max is None else num(self.max)
+        lo = "-inf" if self.min is None else _num(self.min)
+        hi = "inf" if self.max is None else _num(self.max)
         return f"{lo} .. {hi}" + (f" {self.unit}" if self.unit else "")
 
     def validate(self, name: str, value: Any) -> Any:
@@ -70,7 +80,7 @@ class Param:
                 raise ConfigError(f"config '{name}': must be a whole number, got {value!r}")
             value = self.type(value)
             if (self.min is not None and value < self.min) or (self.max is not None and value > self.max):
-                raise ConfigError(f"config '{name}': {value if isinstance(value, int) else format(value, 'g')} is out of range, must be in {self.range_text()}")
+                raise ConfigError(f"config '{name}': {_num(value)} is out of range, must be {self.bounds_text(name)}")
         elif self.type is str:
             if not isinstance(value, str):
                 raise ConfigError(f"config '{name}': must be a string, got {value!r}")
@@ -117,23 +127,25 @@ class ServiceConfig:
                              "choices": list(p.choices) if p.choices else None}
         return out
 
-    def apply(self, patch: dict[str, Any], remote: bool = False, *, allow_read_only: bool = False) -> dict[str, Any]:
+    def apply(self, patch: dict[str, Any], *, allow_read_only: bool = False) -> dict[str, Any]:
         """Validate every field of ``patch``, then apply all of them; returns the new values.
 
-        ``remote``: the patch came over the bus, so changing a ``read_only`` parameter is
-        refused unless ``allow_limit_changes`` (or ``allow_read_only``: the service's own start-up)."""
+        Changing a ``read_only`` parameter (a safety limit) is refused unless
+        ``allow_read_only`` (the service's own start-up: flags, --config file) or the service
+        runs with ``--allow-limit-changes`` (``allow_limit_changes``). Bus patches use the default."""
         if not isinstance(patch, dict):
             raise ConfigError("config patch must be a map of parameter names to values")
         unknown = sorted(set(map(str, patch)) - set(self.params))
         if unknown:
             raise ConfigError(f"config: unknown parameter(s) {', '.join(unknown)} (known: {', '.join(sorted(self.params))})")
-        checked = {name: self.params[name].validate(name, value) for name, value in patch.items()}
-        if remote and not (self.allow_limit_changes or allow_read_only):
-            with self._lock:
-                locked = sorted(n for n, v in checked.items() if self.params[n].read_only and v != self.values[n])
+        if not (self.allow_limit_changes or allow_read_only):
+            with self._lock:  # an unchanged value may be sent back (a whole form)
+                locked = sorted(n for n, v in patch.items() if self.params[n].read_only and v != self.values[n])
             if locked:
-                raise ConfigError(f"config: {', '.join(locked)} {'is a safety limit' if len(locked) == 1 else 'are safety limits'}, "
-                                  f"read-only over the bus ({self.read_only_hint or 'restart the service with new flags, or with --allow-limit-changes on a trusted bus'})")
+                hint = self.read_only_hint or "restart the service with new flags, or with --allow-limit-changes"
+                raise ConfigError(f"config: {', '.join(locked)} read-only over the bus "
+                                  f"({'a safety limit' if len(locked) == 1 else 'safety limits'}: {hint})")
+        checked = {name: self.params[name].validate(name, value) for name, value in patch.items()}
         with self._lock:
             new_values = dict(self.values)
             new_values.update(checked)

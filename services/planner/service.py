@@ -279,7 +279,7 @@ def run(args: argparse.Namespace) -> int:
         config = build_config(args)
         overrides = getattr(args, "config_overrides", None) or {}
         if overrides:
-            config.apply(overrides)
+            config.apply(overrides, allow_read_only=True)  # our own --config file, at start-up
         nav = Navigator(options_from_config(config.get()))
     except (ValueError, ConfigError) as exc:
         log.error("%s", exc)

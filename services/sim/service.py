@@ -283,7 +283,7 @@ def run(args: argparse.Namespace) -> int:
         config = build_config(args, sim_options, scan_options)
         overrides = getattr(args, "config_overrides", None) or {}
         if overrides:
-            config.apply(overrides)
+            config.apply(overrides, allow_read_only=True)  # our own --config file, at start-up
     except StartPoseError as exc:
         log.error("map '%s': %s", map_image.name, exc)
         return EXIT_USAGE

@@ -280,7 +280,7 @@ def run(args: argparse.Namespace) -> int:
         config = build_config(options)
         overrides = getattr(args, "config_overrides", None) or {}
         if overrides:
-            config.apply(overrides)
+            config.apply(overrides, allow_read_only=True)  # our own --config file, at start-up
             options = SlamOptions(**config.get())
     except (ValueError, ConfigError, TypeError) as exc:
         log.error("%s", exc)

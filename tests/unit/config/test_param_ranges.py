@@ -97,19 +97,23 @@ def test_bus_patch_of_a_safety_limit_needs_allow_limit_changes():
     spec = {"max_vx_mps": Param(0.5, float, min=0.0, max=2.0, unit="m/s", read_only=True),
             "noise": Param(0.1, float, min=0.0, max=1.0, unit="m")}
     config = ServiceConfig(dict(spec))
-    assert config.apply({"noise": 0.2}, remote=True)["noise"] == 0.2
-    with pytest.raises(ConfigError, match="max_vx_mps is a safety limit.*--allow-limit-changes"):
-        config.apply({"max_vx_mps": 1.0, "noise": 0.3}, remote=True)
+    assert config.apply({"noise": 0.2})["noise"] == 0.2
+    with pytest.raises(ConfigError, match="max_vx_mps read-only over the bus .a safety limit.*--allow-limit-changes"):
+        config.apply({"max_vx_mps": 1.0, "noise": 0.3})
+    with pytest.raises(ConfigError, match="read-only"):  # refused before its range is even looked at
+        config.apply({"max_vx_mps": 20.0})
     assert config.get() == {"max_vx_mps": 0.5, "noise": 0.2}  # all or nothing
-    assert config.apply({"max_vx_mps": 0.5}, remote=True)["max_vx_mps"] == 0.5  # unchanged value: fine
-    assert config.apply({"max_vx_mps": 1.0})["max_vx_mps"] == 1.0  # local (config file at start): allowed
+    assert config.apply({"max_vx_mps": 0.5})["max_vx_mps"] == 0.5  # unchanged value: fine
+    assert config.apply({"max_vx_mps": 1.0}, allow_read_only=True)["max_vx_mps"] == 1.0  # start-up config file
+    with pytest.raises(ConfigError, match="<="):
+        config.apply({"max_vx_mps": 20.0}, allow_read_only=True)
     assert config.describe()["max_vx_mps"]["read_only"] is True
     assert config.describe()["max_vx_mps"]["unit"] == "m/s"
     allowed = ServiceConfig(dict(spec), allow_limit_changes=True)
-    assert allowed.apply({"max_vx_mps": 2.0}, remote=True)["max_vx_mps"] == 2.0
+    assert allowed.apply({"max_vx_mps": 2.0})["max_vx_mps"] == 2.0
     assert allowed.describe()["max_vx_mps"]["read_only"] is False
     with pytest.raises(ConfigError, match="out of range"):
-        allowed.apply({"max_vx_mps": 20.0}, remote=True)
+        allowed.apply({"max_vx_mps": 20.0})
 
 
 @pytest.mark.parametrize("module_name,limits", [
@@ -125,7 +129,7 @@ def test_safety_limits_are_read_only(module_name, limits):
 def test_check_options_same_rule_as_bus():
     spec = {"speed": Param(1.0, float, min=0.01, max=50.0, unit="x")}
     args = argparse.Namespace(speed=60.0)
-    with pytest.raises(ConfigError, match=r"--speed .*LASERNAV_SPEED.*60 is out of range, must be in 0.01 .. 50 x"):
+    with pytest.raises(ConfigError, match=r"--speed .*LASERNAV_SPEED.*60 is out of range, must be 0.01 <= speed <= 50 x"):
         check_options(spec, args)
-    with pytest.raises(ConfigError, match="60 is out of range, must be in 0.01 .. 50 x"):
-        ServiceConfig(dict(spec)).apply({"speed": 60.0}, remote=True)
+    with pytest.raises(ConfigError, match="60 is out of range, must be 0.01 <= speed <= 50 x"):
+        ServiceConfig(dict(spec)).apply({"speed": 60.0})
