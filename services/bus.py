@@ -179,7 +179,7 @@ def open_session(args: argparse.Namespace, stop: threading.Event | None = None) 
                 if retriable and _config_value(conf, "transport/auth/usrpwd/user"):
                     hint = " - is a router running there, and are the credentials right (the secure profile's)?"
                 elif retriable and getattr(args, "zenoh_config", None) is None:
-                    hint += " (a secure router also needs credentials: --zenoh-config DIR/ROLE.json5)"
+                    hint += " (a secure router also needs credentials: --secure DIR or --zenoh-config DIR/ROLE.json5)"
                 raise BusError(f"cannot open Zenoh session ({mode}, {', '.join(endpoints) or 'defaults'}): "
                                f"{text}{hint}") from exc
             log.info("waiting for a Zenoh router at %s (%s); retrying in %.1f s",
