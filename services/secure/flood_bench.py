@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -142,6 +143,7 @@ def run_case(name: str, payload_mb: float, seconds: float, settle_s: float) -> d
             except subprocess.TimeoutExpired:
                 proc.kill()
         logs.close()
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def run(args: argparse.Namespace) -> int:
