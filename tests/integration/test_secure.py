@@ -121,6 +121,10 @@ def test_viewer_cannot_drive_or_patch_but_reads_and_base_drives(secure_services,
         assert patched and patched[0].ok and json.loads(patched[0].payload)["noise_std_m"] == 0.01
         limit = operator.query(keys.config_key("sim"), json.dumps({"max_vx_mps": 2.0}).encode())
         assert limit and not limit[0].ok and "safety limit" in limit[0].payload.decode()
+        # nor can a viewer answer gets on another role's latched key (a fake map for the planner)
+        viewer.session.declare_queryable("robot/map", lambda q: q.reply("robot/map", b"fake map"))
+        time.sleep(0.5)
+        assert operator.get(keys.MAP, timeout_s=2.0) == []
         # a base-role client (the safety layer's credentials) may drive: the ACL is what stopped the viewer
         for _ in range(10):
             base.publish(keys.CMD_VEL, Twist(stamp=time.time(), vx=0.3, vy=0.0, wz=0.0, source="safety"))
