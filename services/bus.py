@@ -20,6 +20,7 @@ import msgpack
 import zenoh
 
 from schemas import SchemaError, keys
+from schemas.codec import MAX_PAYLOAD_BYTES
 from .config import ConfigError, ServiceConfig
 from .runtime import RateLimitedLog
 
@@ -28,6 +29,25 @@ log = logging.getLogger("lasernav.bus")
 M = TypeVar("M")
 MODES = ("peer", "client", "router")
 DEFAULT_ROUTER_PORT = 7447
+MAX_MESSAGE_BYTES = MAX_PAYLOAD_BYTES
+"""Largest message a lasernav session or router lets through [bytes] (:func:`bounded_config`).
+Two Zenoh settings together: ``transport/link/rx/max_message_size`` (default 1 GiB) bounds
+what a link reassembles from fragments, so a 100 MB put costs a router 10 MB, not 130 MB;
+the low-pass filter drops bigger put/delete/query/reply messages on every link (the rx limit
+alone still let a 10 MB put through a router in our measurement, zenoh 1.10), so services
+never see them. ``lasernav bench flood`` measures both."""
+
+
+def bounded_config(limit_bytes: int = MAX_MESSAGE_BYTES) -> dict[str, Any]:
+    """Zenoh config sections that bound message sizes (merged into every lasernav session)."""
+    return {"transport": {"link": {"rx": {"max_message_size": int(limit_bytes)}}},
+            "low_pass_filter": payload_filter(limit_bytes)}
+
+
+def payload_filter(limit_bytes: int = MAX_MESSAGE_BYTES) -> list[dict[str, Any]]:
+    """The ``low_pass_filter`` section: drop messages larger than ``limit_bytes``, both directions."""
+    return [{"id": "lasernav_max_message", "messages": ["put", "delete", "query", "reply"],
+             "flows": ["ingress", "egress"], "key_exprs": ["**"], "size_limit": int(limit_bytes)}]
 
 
 class BusError(RuntimeError):
@@ -46,9 +66,9 @@ def _env_flag(name: str) -> bool:
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     """The connection flags every lasernav program shares (defaults from LASERNAV_* variables)."""
     group = parser.add_argument_group("bus (Zenoh) options")
-    group.add_argument("--mode", choices=MODES, default=os.environ.get("LASERNAV_MODE", "peer"),
+    group.add_argument("--mode", choices=MODES, default=os.environ.get("LASERNAV_MODE"),
                        help="Zenoh mode: peer, client (needs --connect to a router) or router "
-                            "[env LASERNAV_MODE, default: %(default)s]")
+                            "[env LASERNAV_MODE, default: the --zenoh-config file's mode, else peer]")
     group.add_argument("-e", "--connect", action="append", default=None, metavar="ENDPOINT",
                        help="endpoint to connect to, e.g. tcp/192.168.1.10:7447; repeatable "
                             "[env LASERNAV_CONNECT, comma-separated]")
@@ -61,12 +81,21 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
                        help="JSON file of this service's options (flags override it) [env LASERNAV_CONFIG]")
     group.add_argument("--zenoh-config", default=os.environ.get("LASERNAV_ZENOH_CONFIG"), metavar="FILE",
                        help="a Zenoh JSON5 configuration file, applied before the flags [env LASERNAV_ZENOH_CONFIG]")
+    group.add_argument("--secure", default=os.environ.get("LASERNAV_SECURE") or None, metavar="DIR",
+                       help="use this process's role credentials from a secure profile (`lasernav secure init DIR`): "
+                            "the same as --zenoh-config DIR/ROLE.json5 [env LASERNAV_SECURE]")
     group.add_argument("--no-multicast-scouting", action="store_true",
                        default=_env_flag("LASERNAV_NO_MULTICAST_SCOUTING"),
                        help="disable multicast discovery of peers [env LASERNAV_NO_MULTICAST_SCOUTING=1]")
     group.add_argument("--connect-wait-s", type=float, default=float(os.environ.get("LASERNAV_CONNECT_WAIT_S", "10")),
                        help="in client mode, how long to keep retrying to reach a router before giving up, "
                             "0 = forever [s, env LASERNAV_CONNECT_WAIT_S, default: %(default)s]")
+    if "--allow-limit-changes" not in parser._option_string_actions:  # a service may declare it itself
+        group.add_argument("--allow-limit-changes", action="store_true",
+                           default=_env_flag("LASERNAV_ALLOW_LIMIT_CHANGES"),
+                           help="let bus config patches change safety limits (speeds, deadman, robot radius, "
+                                "stop distance); without it they are read-only over the bus "
+                                "[env LASERNAV_ALLOW_LIMIT_CHANGES=1]")
     group.add_argument("--log-level", default=os.environ.get("LASERNAV_LOG_LEVEL", "INFO"),
                        choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="log verbosity [default: %(default)s]")
 
@@ -86,10 +115,11 @@ def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
         conf = zenoh.Config.from_file(path) if path else zenoh.Config()
     except Exception as exc:  # zenoh raises ZError for unreadable / invalid files
         raise BusError(f"Zenoh config file '{path}': {exc}") from exc
-    mode = getattr(args, "mode", "peer")
+    mode = getattr(args, "mode", None) or (_config_value(conf, "mode") if path else None) or "peer"
+    args.mode = mode  # a secure profile's client config keeps its client mode unless --mode says otherwise
     connect = getattr(args, "connect", None) or _env_list("LASERNAV_CONNECT")
     listen = getattr(args, "listen", None) or _env_list("LASERNAV_LISTEN")
-    if mode == "client" and not connect:
+    if mode == "client" and not connect and not (path and _config_value(conf, "connect/endpoints")):
         raise BusError("--mode client needs a router to connect to: add --connect tcp/HOST:7447 "
                        "(start one with `lasernav router`)")
     try:
@@ -100,9 +130,33 @@ def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
             conf.insert_json5("listen/endpoints", json.dumps(listen))
         if getattr(args, "no_multicast_scouting", False):
             conf.insert_json5("scouting/multicast/enabled", "false")
+        if not path:  # a config file states its own limit (secure profiles do)
+            conf.insert_json5("low_pass_filter", json.dumps(payload_filter()))
+            conf.insert_json5("transport/link/rx/max_message_size", str(MAX_MESSAGE_BYTES))
     except Exception as exc:
         raise BusError(f"invalid Zenoh option ({exc}); endpoints look like tcp/127.0.0.1:7447") from exc
     return conf
+
+
+def use_secure_profile(args: argparse.Namespace, service: str) -> None:
+    """With ``--secure DIR`` (and no --zenoh-config): the role's client config of ``service``."""
+    directory = getattr(args, "secure", None)
+    if not directory or getattr(args, "zenoh_config", None):
+        return
+    from services.secure.profile import ProfileError, service_flags
+
+    try:
+        args.zenoh_config = service_flags(directory, service.split("/")[0])[1]
+    except ProfileError as exc:
+        raise BusError(str(exc)) from exc
+
+
+def _config_value(conf: zenoh.Config, key: str) -> Any:
+    """A value of a Zenoh config (None when unset or unreadable)."""
+    try:
+        return json.loads(conf.get_json(key))
+    except Exception:  # unknown key / older layout
+        return None
 
 
 def open_session(args: argparse.Namespace, stop: threading.Event | None = None) -> zenoh.Session:
@@ -122,6 +176,10 @@ def open_session(args: argparse.Namespace, stop: threading.Event | None = None) 
                 endpoints = getattr(args, "connect", None) or getattr(args, "listen", None) or []
                 hint = (" - is a router running there? start one with `lasernav router`"
                         if retriable else "")
+                if retriable and _config_value(conf, "transport/auth/usrpwd/user"):
+                    hint = " - is a router running there, and are the credentials right (the secure profile's)?"
+                elif retriable and getattr(args, "zenoh_config", None) is None:
+                    hint += " (a secure router also needs credentials: --secure DIR or --zenoh-config DIR/ROLE.json5)"
                 raise BusError(f"cannot open Zenoh session ({mode}, {', '.join(endpoints) or 'defaults'}): "
                                f"{text}{hint}") from exc
             log.info("waiting for a Zenoh router at %s (%s); retrying in %.1f s",
@@ -192,14 +250,18 @@ class Bus:
         self._lock = threading.Lock()
         self._token = session.liveliness().declare_token(self.key(keys.alive_key(service)))
         self._closed = False
+        self.allow_limit_changes = False  # set from --allow-limit-changes by Bus.open
 
     # -- construction -----------------------------------------------------------
 
     @classmethod
     def open(cls, args: argparse.Namespace, service: str, stop: threading.Event | None = None) -> "Bus":
         namespace = validate_namespace(getattr(args, "namespace", keys.DEFAULT_NAMESPACE))
+        use_secure_profile(args, service)
         session = open_session(args, stop)
-        return cls(session, namespace, service)
+        bus = cls(session, namespace, service)
+        bus.allow_limit_changes = bool(getattr(args, "allow_limit_changes", False))
+        return bus
 
     def __enter__(self) -> "Bus":
         return self
@@ -255,6 +317,9 @@ class Bus:
         key = self.key(name)
 
         def on_sample(sample: zenoh.Sample) -> None:
+            if len(sample.payload) > MAX_PAYLOAD_BYTES:
+                self.bad.warning(f"big:{key}", f"dropped a {len(sample.payload)}-byte payload on '{sample.key_expr}'")
+                return
             try:
                 callback(str(sample.key_expr), sample.payload.to_bytes())
             except Exception:
@@ -264,6 +329,11 @@ class Bus:
 
     def _subscribe_bytes(self, key: str, callback: Callable[[bytes], None]) -> None:
         def on_sample(sample: zenoh.Sample) -> None:
+            size = len(sample.payload)
+            if size > MAX_PAYLOAD_BYTES:  # never copied into Python, never decoded
+                self.bad.warning(f"big:{key}", f"dropped a {size}-byte payload on '{key}' "
+                                               f"(more than the {MAX_PAYLOAD_BYTES} allowed)")
+                return
             try:
                 callback(sample.payload.to_bytes())
             except Exception as exc:  # a bug in a handler must not kill the Zenoh thread silently
@@ -309,6 +379,9 @@ class Bus:
         key = self.key(name)
 
         def on_query(query: zenoh.Query) -> None:
+            if query.payload is not None and len(query.payload) > MAX_PAYLOAD_BYTES:
+                query.reply_err(json.dumps({"error": f"request larger than {MAX_PAYLOAD_BYTES} bytes"}).encode())
+                return
             try:
                 answer = handler(_payload_bytes(query.payload))
             except ValueError as exc:  # ConfigError, SchemaError, bad request
@@ -325,8 +398,11 @@ class Bus:
     def serve_config(self, config: ServiceConfig) -> None:
         """``{ns}/{service}/config``: get -> JSON values; get with a JSON/msgpack map -> apply, reply new values.
 
-        ``{ns}/{service}/config/describe`` replies each parameter's value, type, bounds, choices and help.
+        ``{ns}/{service}/config/describe`` replies each parameter's value, type, bounds, unit, choices,
+        help and read_only (and ignores any payload, so reading it needs no right to patch).
+        Safety limits (``Param.read_only``) are refused unless the process has ``--allow-limit-changes``.
         """
+        config.allow_limit_changes = config.allow_limit_changes or self.allow_limit_changes
 
         def on_config(payload: bytes | None) -> bytes:
             if payload:

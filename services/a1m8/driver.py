@@ -34,6 +34,7 @@ from .nodes import Nodes
 from .protocol import (HEALTH_DESCRIPTOR, INFO_DESCRIPTOR, SAMPLERATE_DESCRIPTOR, Cmd, Descriptor, DeviceHealth,
                        DeviceInfo, Health, ProtocolError, SampleRate, build_request, express_scan_request,
                        motor_pwm_request)
+from .params import A1M8_RANGE_MAX_M, A1M8_RANGE_MIN_M
 from .stream import SCAN_MODES, Revolution, RevolutionAssembler, ResponseReader, ScanStreamDecoder, drop_intruders
 
 log = logging.getLogger("lasernav.a1m8")
@@ -41,8 +42,6 @@ log = logging.getLogger("lasernav.a1m8")
 BAUDRATE = 115200
 STREAM_READ_S = 0.02  # while scanning, a read returns after this long [s] ...
 STREAM_READ_BYTES = 4096  # ... or once this many bytes arrived (115200 baud: ~11.5 kB/s)
-A1M8_RANGE_MIN_M = 0.15  # the A1M8's specified measuring range (datasheet): 0.15-12 m
-A1M8_RANGE_MAX_M = 12.0
 HELP_UDEV = "see docs/a1m8.md for the udev rule deploy/99-rplidar.rules"
 
 
