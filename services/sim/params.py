@@ -15,7 +15,7 @@ from services.sim.kinematics import KINEMATICS
 
 OPTIONS: dict[str, Param] = {
     "speed": Param(1.0, float, min=0.01, max=50.0, unit="x", help="sim time / wall time"),
-    "rate_hz": Param(7.0, float, min=1.0, max=20.0, unit="Hz", help="scan rate, sim time"),
+    "rate_hz": Param(7.0, float, min=0.1, max=20.0, unit="Hz", help="scan rate, sim time (below 5 Hz: a failing lidar)"),
     "truth_hz": Param(30.0, float, min=20.0, max=200.0, unit="Hz", help="truth rate, sim time"),
     "seed": Param(0, int, min=0, max=2**32 - 1, help="random seed of the scan model"),
     "kinematics": Param("omni", str, choices=KINEMATICS, help="omni or diff base"),

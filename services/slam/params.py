@@ -100,6 +100,9 @@ OPTIONS: dict[str, Param] = {
     "map_rate_hz": Param(2.0, float, min=0.01, max=2.0, unit="Hz", help="map publishing rate"),
     "motion_prior": Param("none", str, choices=("none", "cmd_vel"), help="prior for the match"),
     "lidar_yaw_rad": Param(0.0, float, min=-_PI, max=_PI, unit="rad", help="lidar front vs robot +x, CCW"),
+    # slam --replay (services/logs/replay.py)
+    "replay_prior": Param("auto", str, choices=("auto", "none", "odom", "cmd_vel"), help="--replay motion prior"),
+    "replay_max_scans": Param(0, int, min=0, max=10_000_000, unit="scans", help="--replay: only the first N (0 = all)"),
 }
 
 
