@@ -71,7 +71,7 @@ def test_every_slam_options_field_declares_range_and_unit():
                                               ("sim", "--speed", "1e6"), ("slam", "--search-linear-m", "100"),
                                               ("slam", "--range-max-m", "1e308"), ("slam", "--range-max-m", "inf"),
                                               ("planner", "--robot-radius-m", "0"),
-                                              ("planner", "--stop-distance-m", "0"), ("a1m8", "--range-max", "1e9")])
+                                              ("planner", "--stop-distance-m", "-0.1"), ("a1m8", "--range-max", "1e9")])
 def test_out_of_range_flag_env_and_config_file_exit_2_with_one_line(command, flag, bad, tmp_path, monkeypatch,
                                                                       capsys):
     dest = flag[2:].replace("-", "_")
