@@ -188,6 +188,7 @@ class Bus:
         self.service = service
         self.bad = RateLimitedLog(logging.getLogger(f"lasernav.{service}"))
         self._publishers: dict[str, zenoh.Publisher] = {}
+        self._sequence: dict[str, int] = {}
         self._entities: list[Any] = []
         self._lock = threading.Lock()
         self._token = session.liveliness().declare_token(self.key(keys.alive_key(service)))
@@ -223,14 +224,18 @@ class Bus:
         return f"{self.namespace}/{name}"
 
     def publish(self, name: str, msg: Any) -> None:
-        """Put an encoded message (or raw bytes) on ``{ns}/{name}``."""
+        """Put an encoded message (or raw bytes) on ``{ns}/{name}``.
+
+        Each sample carries Zenoh source info (this publisher's global id and a sequence
+        number), so subscribers can tell two publishers of one key apart (:meth:`watch_publishers`)."""
         payload = msg if isinstance(msg, (bytes, bytearray)) else msg.encode()
         with self._lock:
             pub = self._publishers.get(name)
             if pub is None:
                 pub = self.session.declare_publisher(self.key(name))
                 self._publishers[name] = pub
-        pub.put(bytes(payload))
+            sn = self._sequence[name] = (self._sequence.get(name, 0) + 1) & 0xFFFFFFFF
+        pub.put(bytes(payload), source_info=zenoh.SourceInfo(pub.id, sn))
 
     def subscribe(self, name: str, msg_cls: type[M], callback: Callable[[M], None]) -> None:
         """Decode each sample on ``{ns}/{name}`` as ``msg_cls``; a bad payload is logged and dropped."""
@@ -259,6 +264,23 @@ class Bus:
                 callback(str(sample.key_expr), sample.payload.to_bytes())
             except Exception:
                 self.bad.logger.exception("handler for '%s' failed", key)
+
+        self._entities.append(self.session.declare_subscriber(key, on_sample))
+
+    def watch_publishers(self, name: str, callback: Callable[[str, str | None], None]) -> None:
+        """(key, publisher id) of every sample on ``{ns}/{name}``, payload untouched (cheap on big maps).
+
+        The id is the publishing session's Zenoh id (one per process), from the sample's source info;
+        None for samples put without it (e.g. the zenoh CLI)."""
+        key = self.key(name)
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            info = sample.source_info
+            source = str(info.source_id.zid) if info is not None and info.source_id is not None else None
+            try:
+                callback(str(sample.key_expr), source)
+            except Exception:
+                self.bad.logger.exception("publisher watch on '%s' failed", key)
 
         self._entities.append(self.session.declare_subscriber(key, on_sample))
 

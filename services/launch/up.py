@@ -12,15 +12,20 @@ in the foreground (``lasernav tui --connect tcp/127.0.0.1:PORT``) or, with ``--h
 (or without a TUI), prints a live status line: true pose, scan rate, alive services.
 
 Ctrl-C / SIGTERM (or quitting the TUI) stops all children (SIGTERM, then SIGKILL after
-``--stop-timeout-s``); if a child dies unexpectedly, ``up`` says which, shows its last log
+``--stop-timeout-s``). A child that dies unexpectedly is restarted with a doubling backoff
+(``--restart-backoff-s``, up to 10 s; see services/launch/supervisor.py), counted in the
+status line and in ``lasernav status`` (``{ns}/up/status``); when one crashes more than
+``--max-restarts`` times within ``--restart-window-s``, ``up`` says which, shows its last log
 lines, stops the rest and exits 1. Children also get SIGTERM if ``up`` itself is killed
-(Linux parent-death signal). Each child's output goes to ``LOG_DIR/NAME.log``.
+(Linux parent-death signal). Each child's output goes to ``LOG_DIR/NAME.log`` (appended to
+on a restart).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib.util
+import json
 import logging
 import math
 import os
@@ -32,6 +37,8 @@ import tempfile
 import threading
 import time
 from dataclasses import dataclass
+
+from services.launch.supervisor import RestartOptions, RestartPolicy
 
 log = logging.getLogger("lasernav.up")
 EXIT_USAGE = 2
@@ -51,6 +58,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ready-timeout-s", type=float, default=60.0,
                         help="how long to wait for every service's liveliness token [s]")
     parser.add_argument("--stop-timeout-s", type=float, default=5.0, help="SIGTERM grace before SIGKILL [s]")
+    parser.add_argument("--max-restarts", type=int, default=5,
+                        help="restarts of a crashed child allowed within --restart-window-s; one more crash "
+                             "stops the stack (0 = stop on the first crash)")
+    parser.add_argument("--restart-window-s", type=float, default=60.0,
+                        help="crashes older than this no longer count towards --max-restarts [s]")
+    parser.add_argument("--restart-backoff-s", type=float, default=0.5,
+                        help="delay before the first restart of a child; doubles per crash in the window, "
+                             "up to 10 s [s]")
     parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"),
                         help="log level of up and its children")
 
@@ -75,7 +90,13 @@ def tui_available() -> bool:
 
 
 def _port_free(port: int) -> bool:
+    """True if a router could listen on 127.0.0.1:``port`` now.
+
+    SO_REUSEADDR, as the router's own listener uses: connections of a stack stopped a moment ago
+    sit in TIME_WAIT for about a minute and must not make the port look busy; a live listener
+    still does."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             sock.bind(("127.0.0.1", port))
         except OSError:
@@ -113,6 +134,9 @@ class Child:
     name: str
     popen: subprocess.Popen
     log_path: str | None
+    cmd: tuple[str, ...] = ()
+    foreground: bool = False
+    restart_at_s: float | None = None  # monotonic time of a pending restart (the child is down)
 
     def tail(self, lines: int = 8) -> str:
         if not self.log_path:
@@ -138,23 +162,61 @@ class Stack:
         preexec = _set_parent_death_signal if _PRCTL is not None else None
         if foreground:
             popen = subprocess.Popen(cmd, env=self.env, preexec_fn=preexec)
-            child = Child(name, popen, None)
+            child = Child(name, popen, None, tuple(cmd), foreground=True)
         else:
             path = os.path.join(self.log_dir, f"{name}.log")
-            with open(path, "wb") as handle:
-                # own session: a terminal Ctrl-C reaches only `up`, which stops children in order
-                popen = subprocess.Popen(cmd, env=self.env, stdout=handle, stderr=subprocess.STDOUT,
-                                         stdin=subprocess.DEVNULL, start_new_session=True, preexec_fn=preexec)
-            child = Child(name, popen, path)
+            child = Child(name, self._spawn_logged(cmd, path, "wb"), path, tuple(cmd))
         self.children.append(child)
-        log.debug("started %s (pid %d): %s", name, popen.pid, " ".join(cmd))
+        log.debug("started %s (pid %d): %s", name, child.popen.pid, " ".join(cmd))
         return child
+
+    def _spawn_logged(self, cmd: list[str] | tuple[str, ...], path: str, mode: str) -> subprocess.Popen:
+        preexec = _set_parent_death_signal if _PRCTL is not None else None
+        with open(path, mode) as handle:
+            if mode == "ab":
+                handle.write(b"--- restarted by lasernav up ---\n")
+                handle.flush()
+            # own session: a terminal Ctrl-C reaches only `up`, which stops children in order
+            return subprocess.Popen(list(cmd), env=self.env, stdout=handle, stderr=subprocess.STDOUT,
+                                    stdin=subprocess.DEVNULL, start_new_session=True, preexec_fn=preexec)
 
     def dead(self) -> Child | None:
         for child in self.children:
             if child.popen.poll() is not None:
                 return child
         return None
+
+    def supervise(self, policy: RestartPolicy, now_s: float) -> Child | None:
+        """Restart crashed background children once their backoff is over.
+
+        Returns the child ``policy`` gave up on (too many crashes in its window), else None."""
+        for child in self.children:
+            if child.foreground or self.stopping or child.popen.poll() is None:
+                continue
+            if child.restart_at_s is None:
+                delay = policy.on_crash(child.name, now_s)
+                if delay is None:
+                    return child
+                child.restart_at_s = now_s + delay
+                log.warning("%s exited unexpectedly with code %s; restarting it in %.1f s (crash %d, at most %d "
+                            "restarts within %.0f s). Last lines of its log:\n%s", child.name,
+                            child.popen.returncode, delay, policy.crashes_in_window(child.name),
+                            policy.options.max_restarts, policy.options.window_s, child.tail())
+            elif now_s >= child.restart_at_s:
+                child.popen = self._spawn_logged(child.cmd, child.log_path or os.devnull, "ab")
+                child.restart_at_s = None
+                policy.restarted(child.name)
+                log.info("restarted %s (pid %d; %d restart(s) so far)", child.name, child.popen.pid,
+                         policy.restarts()[child.name])
+        return None
+
+    def snapshot(self, policy: RestartPolicy) -> dict:
+        """``{ns}/up/status`` reply: every child's pid, state and restart count (JSON-able)."""
+        restarts = policy.restarts()
+        return {"children": {c.name: {"pid": c.popen.pid, "running": c.popen.poll() is None,
+                                      "restarting": c.restart_at_s is not None, "restarts": restarts.get(c.name, 0)}
+                             for c in self.children if not c.foreground},
+                "restarts_total": sum(restarts.values()), "log_dir": self.log_dir}
 
     def stop_all(self, timeout_s: float) -> None:
         self.stopping = True
@@ -185,6 +247,7 @@ class StatusLine:
         self.truth = None
         self.scan_times: list[float] = []
         self.alive: set[str] = set()
+        self.restarts: dict[str, int] = {}
         bus.subscribe(keys.SIM_TRUTH, Truth, self._on_truth)
         bus.subscribe_raw(keys.SCAN, self._on_scan)
         bus.watch_alive(self._on_alive)
@@ -210,9 +273,13 @@ class StatusLine:
             rate = len(recent) / 2.0
             truth = self.truth
             alive = sorted(self.alive - {"up"})
+            restarts = dict(self.restarts)
         pose = (f"pose x={truth.x:6.2f} y={truth.y:6.2f} th={truth.theta:+5.2f}  collisions={truth.collisions}"
                 if truth else "pose -")
-        return f"{pose}  scan {rate:4.1f} Hz  alive: {' '.join(alive) or '-'}"
+        text = f"{pose}  scan {rate:4.1f} Hz  alive: {' '.join(alive) or '-'}"
+        if restarts:
+            text += "  restarts: " + " ".join(f"{name} {n}" for name, n in restarts.items())
+        return text
 
 
 def run(args: argparse.Namespace) -> int:
@@ -240,6 +307,13 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     if not (0 < args.port < 65536):
         log.error("--port %d: must be 1..65535", args.port)
+        return EXIT_USAGE
+    try:
+        policy = RestartPolicy(RestartOptions(max_restarts=args.max_restarts, window_s=args.restart_window_s,
+                                              backoff_initial_s=args.restart_backoff_s,
+                                              backoff_max_s=max(10.0, args.restart_backoff_s)))
+    except ValueError as exc:
+        log.error("--max-restarts / --restart-window-s / --restart-backoff-s: %s", exc)
         return EXIT_USAGE
     if not _port_free(args.port):
         log.error("port %d on 127.0.0.1 is busy (another `lasernav up` or router?); pick one with --port", args.port)
@@ -284,12 +358,31 @@ def run(args: argparse.Namespace) -> int:
                                       zenoh_config=None, no_multicast_scouting=True, connect_wait_s=10.0)
         bus = Bus.open(bus_args, "up", stop)
         status = StatusLine(bus)
+        snapshot_lock = threading.Lock()
+        snapshot = {"value": stack.snapshot(policy)}
+
+        def supervise() -> Child | None:
+            """One supervision step of the main loop: restarts, then the published counts."""
+            failed = stack.supervise(policy, time.monotonic())
+            with snapshot_lock:
+                snapshot["value"] = stack.snapshot(policy)
+            with status.lock:
+                status.restarts = policy.restarts()
+            return failed
+
+        def on_up_status(_payload: bytes | None) -> bytes:
+            with snapshot_lock:
+                return json.dumps(snapshot["value"]).encode()
+
+        from schemas import keys
+
+        bus.queryable(keys.UP_STATUS, on_up_status)
         expected = {"router", *services}
         deadline = time.monotonic() + args.ready_timeout_s
         while not stop.is_set():
-            dead = stack.dead()
+            dead = supervise()
             if dead is not None:
-                return _report_death(dead)
+                return _report_death(dead, policy)
             with status.lock:
                 missing = expected - status.alive
             if not missing:
@@ -312,9 +405,9 @@ def run(args: argparse.Namespace) -> int:
             while not stop.is_set():
                 if tui.popen.poll() is not None:
                     return 0 if tui.popen.returncode in (0, 130, -signal.SIGINT) else tui.popen.returncode
-                dead = stack.dead()
+                dead = supervise()
                 if dead is not None:
-                    return _report_death(dead)
+                    return _report_death(dead, policy)
                 stop.wait(0.2)
             return 0
 
@@ -323,11 +416,11 @@ def run(args: argparse.Namespace) -> int:
         tty = sys.stdout.isatty()
         last_line = 0.0
         while not stop.is_set():
-            dead = stack.dead()
+            dead = supervise()
             if dead is not None:
                 if tty:
                     sys.stdout.write("\n")
-                return _report_death(dead)
+                return _report_death(dead, policy)
             now = time.monotonic()
             if tty:
                 sys.stdout.write("\r\x1b[2K" + status.text())
@@ -350,7 +443,9 @@ def run(args: argparse.Namespace) -> int:
         log.info("stopped %s", ", ".join(c.name for c in stack.children) or "nothing")
 
 
-def _report_death(child: Child) -> int:
-    log.error("%s exited unexpectedly with code %s; stopping the stack. Last lines of its log:\n%s",
-              child.name, child.popen.returncode, child.tail())
+def _report_death(child: Child, policy: RestartPolicy) -> int:
+    crashes = policy.crashes_in_window(child.name)
+    log.error("%s exited unexpectedly with code %s (%d crash(es) within %.0f s, --max-restarts %d); stopping the "
+              "stack. Last lines of its log:\n%s", child.name, child.popen.returncode, crashes,
+              policy.options.window_s, policy.options.max_restarts, child.tail())
     return 1

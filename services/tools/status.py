@@ -21,6 +21,7 @@ from typing import Any
 from schemas import keys
 from services import runtime
 from services.tools.common import RateStats, open_tool_bus, positive_float, relative_name
+from services.tools.publishers import PublisherTracker, warning_text
 from services.tools.zenoh_cli_codec import payload_to_jsonable
 
 EXIT_NOT_ALIVE = 1
@@ -131,11 +132,36 @@ class AliveSet:
             return set(self._alive)
 
 
-def format_table(namespace: str, alive: set[str], summary: dict[str, dict[str, Any]], window_s: float) -> str:
+NOTHING_ALIVE_HINT = ("  no service answered on namespace '{ns}' with {how}. Start the stack "
+                      "(`lasernav up`), or point at it: `lasernav status --mode client --connect tcp/HOST:7447` "
+                      "(and --namespace NS if it uses another)")
+
+
+def up_line(up: dict | None) -> str | None:
+    """`lasernav up`'s supervision summary from its {ns}/up/status reply, None without an `up`."""
+    if not up or not isinstance(up.get("children"), dict):
+        return None
+    children = up["children"]
+    restarts = {name: c.get("restarts", 0) for name, c in children.items() if c.get("restarts")}
+    down = [name for name, c in children.items() if not c.get("running")]
+    text = f"lasernav up: {len(children)} children, restarts: "
+    text += " ".join(f"{name} {n}" for name, n in sorted(restarts.items())) if restarts else "none"
+    if down:
+        text += f" (restarting: {', '.join(sorted(down))})"
+    return text
+
+
+def format_table(namespace: str, alive: set[str], summary: dict[str, dict[str, Any]], window_s: float,
+                 how: str = "", shared: dict[str, int] | None = None, up: dict | None = None) -> str:
     lines = [f"namespace: {namespace}",
-             f"services ({len(alive)} alive): {', '.join(sorted(alive)) if alive else '(none)'}",
-             "",
-             f"keys (listened {window_s:g} s):"]
+             f"services ({len(alive)} alive): {', '.join(sorted(alive)) if alive else '(none)'}"]
+    if not alive:
+        lines.append(NOTHING_ALIVE_HINT.format(ns=namespace, how=how or "these bus flags"))
+    if up_line(up):
+        lines.append(up_line(up))
+    if shared:
+        lines.append(warning_text(shared))
+    lines += ["", f"keys (listened {window_s:g} s):"]
     if not summary:
         lines.append("  (no messages)")
         return "\n".join(lines)
@@ -169,18 +195,29 @@ def run(args: argparse.Namespace) -> int:
         bus.watch_alive(alive_set.on_change)
         alive_key_prefix = bus.key(keys.ALIVE)
         bus.subscribe_samples("**", lambda k, p: None if k.startswith(alive_key_prefix) else monitor.on_sample(k, p))
+        tracker = PublisherTracker(bus.namespace, window_s=max(args.window_s, 1.0))
+        bus.watch_publishers("**", lambda k, source: tracker.on_sample(k, source, time.monotonic()))
         started = time.monotonic()
         alive_set.add(bus.alive_services(timeout_s=args.timeout_s))
         for name in keys.LATCHED_KEYS:
             for payload in bus.get(name, timeout_s=min(1.0, args.window_s)):
                 monitor.add_latched(bus.key(name), payload)
+        up = None
+        for payload in bus.get(keys.UP_STATUS, timeout_s=min(1.0, args.window_s)):
+            try:
+                up = json.loads(payload)
+            except ValueError:
+                pass
         stop.wait(max(0.0, args.window_s - (time.monotonic() - started)))
         end = time.monotonic()
         summary = monitor.summary(end - started, end, time.time())
+        publishers = tracker.publishers(end)
+        shared = tracker.shared_keys(end)
         alive = {name for name in alive_set.get() if "/" not in name}  # tools sit at alive/cli/NAME
     if args.json:
         print(json.dumps({"namespace": args.namespace, "alive": sorted(alive), "window_s": round(end - started, 3),
-                          "keys": summary}))
+                          "keys": summary, "publishers": publishers, "shared_keys": shared, "up": up}))
     else:
-        print(format_table(args.namespace, alive, summary, round(end - started, 2)))
+        how = f"--mode {args.mode}" + "".join(f" --connect {e}" for e in (args.connect or []))
+        print(format_table(args.namespace, alive, summary, round(end - started, 2), how=how, shared=shared, up=up))
     return 0
