@@ -419,3 +419,98 @@ def test_compose_stack_is_a_drivable_robot(compose_router, tmp_path):
     finally:
         codes = {s.name: s.stop() for s in reversed(stack)}
     assert all(rc == 0 for rc in codes.values()), codes
+
+
+# ------------------------------------------------------------------ docker compose up, for real
+
+
+def docker_unavailable() -> str | None:
+    """Why the real `docker build` + `docker compose up` test cannot run here, or None."""
+    docker = shutil.which("docker")
+    if docker is None:
+        return "no `docker` client on PATH (CI installs one with ../shared/tools/docker-offline.sh)"
+    try:
+        info = subprocess.run([docker, "info", "--format", "{{.ServerVersion}}"], capture_output=True, text=True,
+                              timeout=30)
+    except subprocess.TimeoutExpired:
+        return "`docker info` timed out: no Docker daemon answering"
+    if info.returncode != 0:
+        return f"no Docker daemon answering (`docker info`: {info.stderr.strip().splitlines()[-1:]})"
+    if compose_cli() is None:
+        return "no compose (`docker compose version` and `docker-compose version` fail)"
+    base = next(line.split()[1] for line in DOCKERFILE.read_text().splitlines() if line.startswith("FROM "))
+    if subprocess.run([docker, "image", "inspect", base], capture_output=True, timeout=30).returncode != 0:
+        return (f"base image {base} is not present and this machine reaches no image registry "
+                "(../shared/tools/docker-offline.sh builds a stand-in from Debian packages)")
+    return None
+
+
+def _project_containers(docker: str, project: str) -> list[tuple[str, str]]:
+    """(service, status) of every container of a compose project, e.g. ("sim", "Up 20 seconds (healthy)")."""
+    out = subprocess.run([docker, "ps", "-a", "--filter", f"label=com.docker.compose.project={project}",
+                          "--format", '{{.Label "com.docker.compose.service"}}\t{{.Status}}'],
+                         capture_output=True, text=True, timeout=30)
+    return [tuple(line.split("\t", 1)) for line in out.stdout.splitlines() if "\t" in line]  # type: ignore[misc]
+
+
+@pytest.mark.docker
+def test_docker_compose_up_builds_comes_healthy_reaches_a_goal_and_goes_down():
+    """The README's Docker Compose path, for real: build the image (base image local, packages from
+    PyPI only), `up -d`, every service healthy by its own healthcheck, a goal sent from the host over
+    the published router port is reached, `down` removes everything."""
+    from schemas import Goal, NavStatus
+
+    reason = docker_unavailable()
+    if reason:
+        pytest.skip(reason)
+    docker, cli = shutil.which("docker"), compose_cli()
+    assert docker and cli
+    build = subprocess.run([docker, "build", "--pull=false", "-t", "lasernav:latest", "."], capture_output=True,
+                           text=True, timeout=1500, cwd=ROOT)
+    assert build.returncode == 0, f"docker build failed:\n{build.stdout[-3000:]}\n{build.stderr[-3000:]}"
+    port = free_port()
+    project = f"lasernavtest{os.getpid()}"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("LASERNAV_")}
+    env["LASERNAV_ROUTER_PORT"] = str(port)
+    compose = [*cli, "-f", str(COMPOSE_FILE), "-p", project]
+    bus = None
+    try:
+        up = subprocess.run([*compose, "up", "-d"], capture_output=True, text=True, timeout=300, cwd=ROOT, env=env)
+        assert up.returncode == 0, f"compose up failed:\n{up.stdout}\n{up.stderr}"
+        expected = {n for n, spec in load_compose()["services"].items() if not spec.get("profiles")}
+
+        def all_healthy():
+            containers = dict(_project_containers(docker, project))
+            bad = {n: s for n, s in containers.items() if "unhealthy" in s or s.startswith("Exited")}
+            assert not bad, f"compose services failed: {bad}\n" + subprocess.run(
+                [*compose, "logs", "--tail", "30"], capture_output=True, text=True, timeout=60, cwd=ROOT,
+                env=env).stdout[-5000:]
+            return set(containers) == expected and all("(healthy)" in s for s in containers.values())
+
+        wait_for(all_healthy, 240.0, interval_s=1.0, what=f"compose services {sorted(expected)} healthy")
+        bus = client_bus(port)
+        statuses = Collector(NavStatus)
+        bus.subscribe(keys.NAV_STATUS, NavStatus, statuses)
+        x0, y0, _ = (float(v) for v in service_environment(load_compose()["services"]["sim"])["LASERNAV_START"]
+                     .split(","))
+        goal = Goal(x0 + 1.0, y0)
+
+        def reached():
+            bus.publish(keys.GOAL, goal)  # again while the planner has not taken it (it may still be starting)
+            try:
+                return statuses.wait(1, 3.0, where=lambda s: s.goal is not None and abs(s.goal["x"] - goal.x) < 1e-6
+                                     and s.state in ("navigating", "reached"))
+            except AssertionError:
+                return None
+
+        wait_for(reached, 60.0, interval_s=0.0, what="the compose planner taking a goal from the host")
+        done = statuses.wait(1, 120.0, where=lambda s: s.goal is not None and abs(s.goal["x"] - goal.x) < 1e-6
+                             and s.state in ("reached", "no_path", "blocked"))[0]
+        assert done.state == "reached", done
+    finally:
+        if bus is not None:
+            bus.close()
+        down = subprocess.run([*compose, "down", "-t", "10", "--remove-orphans"], capture_output=True, text=True,
+                              timeout=300, cwd=ROOT, env=env)
+    assert down.returncode == 0, down.stderr
+    assert _project_containers(docker, project) == [], "containers left after compose down"
