@@ -394,8 +394,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="map YAML/PNG the scan model casts against, or a bundled map name "
                              "(generic, maze, complex)")
     parser.add_argument("--pose", type=parse_pose, default=None, metavar="X,Y[,THETA]",
-                        help="lidar pose in the map frame [m, m, rad] (default: the bundled map's start pose, "
-                             "else 0,0,0)")
+                        help="lidar pose in the map frame [m, m, rad] (default: where `lasernav sim` starts: the "
+                             "bundled map's start pose, else the free point farthest from walls)")
     parser.add_argument("--tcp", type=parse_hostport, default=None, metavar="HOST:PORT",
                         help="listen on TCP for a pyserial socket:// client instead of opening a pseudo-terminal")
     parser.add_argument("--link", default=None, metavar="PATH",
@@ -417,13 +417,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--log-level", default="INFO", help="logging level")
 
 
-def _resolve_map(name: str) -> tuple[str, tuple[float, float, float] | None]:
-    from services.maps.map_io import BUNDLED_MAPS, bundled_map_info, bundled_map_path
+def _resolve_map(name: str) -> tuple[str, tuple[float, float, float]]:
+    """The map file and the free start pose the simulator would use on it, whatever form the map
+    is given in (bundled name, its YAML or image path, or any map of your own)."""
+    from services.maps.map_io import load_map, resolve_map_argument
+    from services.maps.start_pose import free_start_pose
 
-    if name in BUNDLED_MAPS:
-        start = bundled_map_info(name)["start"]
-        return bundled_map_path(name), (float(start[0]), float(start[1]), float(start[2]))
-    return name, None
+    path = resolve_map_argument(name)
+    return path, free_start_pose(load_map(path), path)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -434,7 +435,7 @@ def run(args: argparse.Namespace) -> int:
     stop = stop_event()
     try:
         map_path, start = _resolve_map(args.map)
-        pose = args.pose or start or (0.0, 0.0, 0.0)
+        pose = args.pose or start
         source = scan_model_source(map_path, pose, args.rate_hz, args.seed)
         options = EmulatorOptions(rate_hz=args.rate_hz, health=args.health, health_sticky=args.health_sticky,
                                   garbage_rate=args.garbage_rate, drop_rate=args.drop_rate, seed=args.seed)

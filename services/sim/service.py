@@ -85,20 +85,9 @@ def parse_pose(text: str) -> tuple[float, float, float]:
 
 def default_start(map_image, map_path: str) -> tuple[float, float, float]:
     """The bundled map's start, else the free pixel farthest from any obstacle."""
-    import cv2
-    import numpy as np
+    from services.maps.start_pose import free_start_pose
 
-    from services.maps.map_io import BUNDLED_MAPS, bundled_map_info, bundled_map_path
-
-    for name in BUNDLED_MAPS:
-        if os.path.abspath(map_path) == os.path.abspath(bundled_map_path(name)):
-            return tuple(bundled_map_info(name)["start"])  # type: ignore[return-value]
-    free = map_image.free.astype(np.uint8)
-    free[0, :] = free[-1, :] = free[:, 0] = free[:, -1] = 0
-    dist = cv2.distanceTransform(free, cv2.DIST_L2, 5)
-    row, col = np.unravel_index(int(np.argmax(dist)), dist.shape)
-    x, y = map_image.pixel_to_world(row, col)
-    return float(x), float(y), 0.0
+    return free_start_pose(map_image, map_path)
 
 
 def build_config(args, sim_options, scan_options):
