@@ -129,6 +129,7 @@ class LasernavApp(App[int]):
         self._last_pub_s = -1.0
         self._last_pub_v: Velocity | None = None
         self._last_nav: tuple[str, str] | None = None
+        self._goal_note: str | None = None  # why the last goal looks unreachable (tui/goal_check.py)
         self._log_handler: _UiLogHandler | None = None
         self._map_view = MapView(robot_radius_m=self.options.robot_radius_m, max_fps=self.options.max_fps, id="map")
         self._side_panel = SidePanel(id="side")
@@ -239,7 +240,22 @@ class LasernavApp(App[int]):
             self.notify(f"goal not sent: {exc}", severity="error")
             return
         self.map_view.set_goal((goal.x, goal.y))
-        self.notify(f"goal → ({goal.x:.2f}, {goal.y:.2f})", timeout=3)
+        self._goal_note = self._check_goal(goal)
+        if self._goal_note:
+            self.notify(self._goal_note, title="goal", severity="warning", timeout=8)
+        else:
+            self.notify(f"goal → ({goal.x:.2f}, {goal.y:.2f})", timeout=3)
+
+    def _check_goal(self, goal: Goal) -> str | None:
+        """Why this goal looks unreachable on the SLAM map now (tui/goal_check.py), or None."""
+        layer = self.map_view.map_layer
+        if layer is None:
+            return None
+        from .goal_check import goal_problem
+
+        robot = (self.ui.pose.x, self.ui.pose.y) if self.ui.pose is not None else None
+        return goal_problem(layer.levels[0], layer.resolution, layer.origin_x, layer.origin_y, (goal.x, goal.y),
+                            robot)
 
     @on(MapView.Clicked)
     def map_clicked(self, event: MapView.Clicked) -> None:
@@ -374,6 +390,8 @@ class LasernavApp(App[int]):
                 label = msg.state.replace("_", " ")
                 why = msg.message or "no reason given"
                 text = why if why.lower().startswith(label) else f"{label}: {why}"
+                if msg.state == "no_path" and self._goal_note:
+                    text = f"no path: {self._goal_note}"
                 self.notify(text, title="navigation", severity=FAILURE_STATES[msg.state], timeout=8)
             elif msg.state == "reached":
                 self.notify("goal reached", title="navigation", timeout=4)
@@ -420,6 +438,7 @@ class LasernavApp(App[int]):
                                                    ("scan", mv.show_scan)) if on_)
         if not self.teleop.active(time.monotonic()) and self._last_pub_v is not None and self._last_pub_v.is_zero:
             ui.teleop_cmd = (0.0, 0.0, 0.0)
+        ui.shared_keys = self.bridge.publishers.shared_keys(time.monotonic())
         panel.show(ui, self.bridge.stats, time.monotonic())
 
 

@@ -135,6 +135,9 @@ class Bridge:
         self._closed = threading.Event()
         self._threads: list[threading.Thread] = []
         self._live_seen: set[str] = set()
+        from services.tools.publishers import PublisherTracker
+
+        self.publishers = PublisherTracker(bus.namespace)  # keys with more than one publisher
 
     # --- life cycle -----------------------------------------------------------------
     def start(self, *, late_join: bool = True, probe_services: bool = True) -> None:
@@ -143,6 +146,7 @@ class Bridge:
         for key, cls in EVENTS.items():
             self.bus.subscribe(key, cls, self._make_event_callback(key))
         self.bus.watch_alive(self._on_alive)
+        self.bus.watch_publishers("**", lambda key, source: self.publishers.on_sample(key, source, self.clock()))
         self._spawn(self._heavy_worker, "tui-maps")
         if late_join or probe_services:
             self._spawn(lambda: self._startup(late_join, probe_services), "tui-startup")

@@ -30,3 +30,4 @@ class UiState:
     last_warning: str = ""
     map_size: tuple[int, int] | None = None  # (width, height) cells
     map_resolution: float | None = None
+    shared_keys: dict[str, int] = field(default_factory=dict)  # keys with > 1 publisher (name -> count)

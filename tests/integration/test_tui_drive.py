@@ -172,8 +172,9 @@ def test_service_going_away_shows_and_comes_back(router, services, client):
             services.start("sim", "--map", "generic")
             await until(pilot, lambda: "sim" in app.ui.alive, 30.0, "sim back")
             assert any("sim is back" in n[1] for n in app.notification_log)
-            await until(pilot, lambda: app.bridge.stats[keys.SIM_TRUTH].age_s(time.monotonic()) < 1.0,
-                        10.0, "fresh truth after the restart")
+            # age_s() is None until the TUI has received a first truth (it may not have before the stop)
+            await until(pilot, lambda: (age := app.bridge.stats[keys.SIM_TRUTH].age_s(time.monotonic())) is not None
+                        and age < 1.0, 10.0, "fresh truth after the restart")
 
     try:
         run(scenario())
@@ -211,6 +212,28 @@ def test_goal_sent_while_driving_is_not_cancelled_by_the_release_stop(router, se
         teleop = sorted((t for k, t in events if k == "twist" and t.source == "teleop"), key=lambda t: t.stamp)
         assert [t for t in teleop if t.stamp >= goal.stamp] == [], (goal, teleop[-3:])
         assert teleop[-1].vx == 0.0  # the stop came first, stamped before the goal
+
+    try:
+        run(scenario())
+    finally:
+        tui_bus.close()
+
+
+def test_two_publishers_on_scan_are_flagged_in_the_side_panel(router, services, client):
+    """A second simulator on the same namespace (another user's stack joining) is shown, not silent."""
+    _start_sim(services, client)
+    tui_bus = open_client_bus(router, name="tui")
+
+    async def scenario():
+        app = make_app(tui_bus)
+        async with app.run_test(size=(120, 40)) as pilot:
+            await until(pilot, lambda: app.bridge.stats[keys.SCAN].count > 0, 20.0, "scans")
+            await pilot.pause(0.5)
+            assert "scan" not in app.bridge.publishers.shared_keys(time.monotonic())
+            services.start("sim", "--map", "maze")
+            await until(pilot, lambda: "scan" in app.ui.shared_keys, 30.0, "two scan publishers flagged")
+            await until(pilot, lambda: "PUBLISHERS" in str(app.query_one("#panel-state").render()), 5.0,
+                        "warning in the side panel")
 
     try:
         run(scenario())

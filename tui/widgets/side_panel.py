@@ -22,6 +22,9 @@ NAV_STYLE = {"idle": "dim", "navigating": "bold cyan", "reached": "bold green", 
              "blocked": "bold yellow", "canceled": "yellow"}
 
 
+PANEL_COLUMNS = 29  # text columns inside the 32-wide panel (border, padding, scrollbar)
+
+
 def _deg(theta: float) -> float:
     return math.degrees(math.atan2(math.sin(theta), math.cos(theta)))
 
@@ -75,9 +78,13 @@ def format_state(state, stats: dict[str, KeyStats], now_s: float) -> Text:
         if n.state == "navigating":
             t.append(f" {n.remaining_m:.2f} m left")
         t.append("\n")
-        if n.goal:
-            t.append(f" goal ({n.goal.get('x', 0.0):.2f}, {n.goal.get('y', 0.0):.2f})")
-        t.append(f" replans {n.replans}\n", style="dim")
+        goal = f" goal ({n.goal.get('x', 0.0):.2f}, {n.goal.get('y', 0.0):.2f})" if n.goal else ""
+        replans = f" replans {n.replans}"
+        if goal and len(goal) + len(replans) > PANEL_COLUMNS:  # e.g. (-10.00, -12.50) replans 279
+            t.append(goal + "\n")
+            goal = ""
+        t.append(goal)
+        t.append(replans + "\n", style="dim")
         if n.message:
             t.append(f" {n.message[:80]}\n", style="italic")
     if state.path is not None and len(state.path.points):
@@ -92,6 +99,13 @@ def format_state(state, stats: dict[str, KeyStats], now_s: float) -> Text:
         t.append(f" {d.model} fw {d.firmware} health {d.health}\n scans {d.scans} bad bytes {d.bad_bytes}\n")
         if d.message:
             t.append(f" {d.message[:80]}\n", style="italic")
+
+    shared = getattr(state, "shared_keys", None)
+    if shared:
+        t.append("! 2+ PUBLISHERS\n", style="bold red")
+        for name, count in shared.items():
+            t.append(f" {name[:18]}: {count} sources\n", style="red")
+        t.append(" another stack joined?\n", style="red")
 
     t.append("ALIVE", style=hs)
     names = sorted(set(state.alive) | set(state.gone) | set(EXPECTED_SERVICES))

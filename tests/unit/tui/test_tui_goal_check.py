@@ -1,0 +1,57 @@
+"""tui/goal_check.py: the reason a goal cannot work, from the SLAM map's classes."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tui import render
+from tui.goal_check import goal_problem
+from tui.state import UiState
+from tui.widgets.side_panel import PANEL_COLUMNS, format_state
+from schemas import NavStatus
+
+
+def room() -> np.ndarray:
+    """10 m x 10 m at 0.1 m: free room, walls round it, a closed 1 m box at (6..7, 6..7) with unknown
+    inside, an unknown strip at the top (y > 9) and an occupied pillar at (2, 8)."""
+    c = np.full((100, 100), render.FREE, np.uint8)
+    c[0, :] = c[-1, :] = c[:, 0] = c[:, -1] = render.OCCUPIED
+    c[60:71, 60:71] = render.OCCUPIED
+    c[61:70, 61:70] = render.UNKNOWN
+    c[90:99, 1:99] = render.UNKNOWN
+    c[80, 20] = render.OCCUPIED
+    return c
+
+
+def test_free_goal_is_fine():
+    assert goal_problem(room(), 0.1, 0.0, 0.0, (3.0, 3.0), (1.0, 1.0)) is None
+
+
+def test_goal_on_a_wall_and_inside_a_closed_box_say_inside_an_obstacle():
+    assert "inside an obstacle" in goal_problem(room(), 0.1, 0.0, 0.0, (2.05, 8.05), (1.0, 1.0))
+    assert "inside an obstacle" in goal_problem(room(), 0.1, 0.0, 0.0, (6.5, 6.5), (1.0, 1.0))
+
+
+def test_goal_outside_and_in_unknown():
+    assert "outside the map" in goal_problem(room(), 0.1, 0.0, 0.0, (-3.0, -3.0))
+    assert "unexplored" in goal_problem(room(), 0.1, 0.0, 0.0, (5.0, 9.5), (1.0, 1.0))
+
+
+def test_goal_walled_off_from_the_robot():
+    c = room()
+    c[:, 50] = render.OCCUPIED  # a wall splits the room
+    assert "walled off" in goal_problem(c, 0.1, 0.0, 0.0, (8.0, 2.0), (1.0, 1.0))
+
+
+def test_side_panel_lines_fit_with_long_goal_and_many_replans():
+    state = UiState(nav=NavStatus(stamp=0.0, state="navigating", goal={"x": -10.0, "y": -12.5}, remaining_m=3.0,
+                                  replans=279, message=""))
+    lines = format_state(state, {}, 0.0).plain.splitlines()
+    goal_lines = [line for line in lines if "goal" in line or "replans" in line]
+    assert goal_lines and all(len(line) <= PANEL_COLUMNS for line in goal_lines), goal_lines
+    assert any("replans 279" in line for line in lines)
+
+
+def test_side_panel_flags_shared_keys():
+    text = format_state(UiState(shared_keys={"scan": 2}), {}, 0.0).plain
+    assert "PUBLISHERS" in text and "scan: 2 sources" in text
