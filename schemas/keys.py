@@ -21,6 +21,7 @@ A1M8_STATUS = "a1m8/status"
 SLAM_SAVE = "slam/save"
 SLAM_RESET = "slam/reset"
 ALIVE = "alive"  # liveliness tokens: {ns}/alive/{service}
+LOG = "log"  # JSON {stamp, service, level, message}: every rate-limited bad-input line of a service
 UP_STATUS = "up/status"  # queryable of `lasernav up`: JSON of its children (pid, running, restarts)
 
 # second round (shared/DESIGN.md "Additions planned"); message classes land with their issues

@@ -186,7 +186,7 @@ class Bus:
         self.session = session
         self.namespace = validate_namespace(namespace)
         self.service = service
-        self.bad = RateLimitedLog(logging.getLogger(f"lasernav.{service}"))
+        self.bad = RateLimitedLog(logging.getLogger(f"lasernav.{service}"), sink=self._publish_log)
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._sequence: dict[str, int] = {}
         self._entities: list[Any] = []
@@ -217,6 +217,12 @@ class Bus:
         except Exception:  # session may already be closing
             pass
         self.session.close()
+
+    def _publish_log(self, level: str, text: str) -> None:
+        """A bad-input line, also on ``{ns}/log`` (JSON), so whoever sent it can see it (TUI, `echo log`)."""
+        if not self._closed:
+            self.publish(keys.LOG, json.dumps({"stamp": time.time(), "service": self.service, "level": level,
+                                               "message": text}).encode())
 
     # -- keys and data ----------------------------------------------------------
 

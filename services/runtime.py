@@ -33,13 +33,20 @@ def stop_event() -> threading.Event:
 
 
 class RateLimitedLog:
-    """Logs at most one line per ``interval_s`` for a recurring problem, with the running count."""
+    """Logs at most one line per ``interval_s`` for a recurring problem, with the running count.
 
-    def __init__(self, logger: logging.Logger, interval_s: float = 1.0) -> None:
+    Occurrences inside the interval are not lost: when the interval ends, one summary line says
+    how many more there were and repeats the latest message. ``sink(level, text)``, if given,
+    receives every line logged (the Bus publishes them on ``{ns}/log`` for the TUI and `echo`)."""
+
+    def __init__(self, logger: logging.Logger, interval_s: float = 1.0, sink=None) -> None:
         self.logger = logger
         self.interval_s = interval_s
+        self.sink = sink
         self.counts: dict[str, int] = {}
         self._last: dict[str, float] = {}
+        self._suppressed: dict[str, tuple[int, str]] = {}  # topic -> (how many, latest message)
+        self._timers: dict[str, threading.Timer] = {}
         self._lock = threading.Lock()
 
     def warning(self, topic: str, message: str) -> int:
@@ -51,6 +58,31 @@ class RateLimitedLog:
             due = now - self._last.get(topic, -1e9) >= self.interval_s
             if due:
                 self._last[topic] = now
+            else:
+                n, _ = self._suppressed.get(topic, (0, ""))
+                self._suppressed[topic] = (n + 1, message)
+                if topic not in self._timers:
+                    timer = threading.Timer(max(0.0, self._last[topic] + self.interval_s - now), self._flush, (topic,))
+                    timer.daemon = True
+                    self._timers[topic] = timer
+                    timer.start()
         if due:
-            self.logger.warning("%s (%d so far)", message, count)
+            self._emit(f"{message} ({count} so far)")
         return count
+
+    def _flush(self, topic: str) -> None:
+        with self._lock:
+            self._timers.pop(topic, None)
+            n, message = self._suppressed.pop(topic, (0, ""))
+            count = self.counts.get(topic, 0)
+            self._last[topic] = time.monotonic()
+        if n:
+            self._emit(f"{message} ({count} so far; {n} more within {self.interval_s:g} s)")
+
+    def _emit(self, text: str) -> None:
+        self.logger.warning("%s", text)
+        if self.sink is not None:
+            try:
+                self.sink("warning", text)
+            except Exception:  # the bus may be closing; the log line above is what matters
+                pass

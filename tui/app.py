@@ -372,6 +372,9 @@ class LasernavApp(App[int]):
                 self.notify(f"A1M8 {msg.state}: {msg.message}", severity="warning")
         elif event.key == keys.GOAL:
             self.map_view.set_goal((msg.x, msg.y))
+        elif event.key == keys.LOG:  # a service dropped bad input (maybe ours, maybe a zenoh CLI put)
+            self.ui.last_warning = f"{msg['service']}: {msg['message']}"
+            self.notify(msg["message"], title=msg["service"], severity="warning", timeout=6)
 
     def _nav_status(self, msg) -> None:
         self.ui.nav = msg

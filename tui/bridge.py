@@ -147,6 +147,7 @@ class Bridge:
             self.bus.subscribe(key, cls, self._make_event_callback(key))
         self.bus.watch_alive(self._on_alive)
         self.bus.watch_publishers("**", lambda key, source: self.publishers.on_sample(key, source, self.clock()))
+        self.bus.subscribe_raw(keys.LOG, self._on_log)
         self._spawn(self._heavy_worker, "tui-maps")
         if late_join or probe_services:
             self._spawn(lambda: self._startup(late_join, probe_services), "tui-startup")
@@ -237,6 +238,17 @@ class Bridge:
                     self._pending.add(key)
                 if post:
                     self._post(BusData(key))
+
+    def _on_log(self, payload: bytes) -> None:
+        """A service's bad-input line on {ns}/log (JSON) -> BusEvent(LOG, {service, message})."""
+        try:
+            body = json.loads(payload)
+            if not isinstance(body, dict):
+                return
+            self._post(BusEvent(keys.LOG, {"service": str(body.get("service", "?")),
+                                           "message": str(body.get("message", ""))[:300]}))
+        except (ValueError, UnicodeDecodeError):
+            return
 
     def _on_alive(self, service: str, alive: bool) -> None:
         self._post(AliveChanged(service, alive))

@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import math
+
 import importlib.util
 import json
 
@@ -85,11 +87,17 @@ def test_goal_and_cancel_reach_the_bus(services, client):
     client.bus.subscribe(keys.GOAL, Goal, goals)
     cancels: list[bytes] = []
     client.bus.subscribe_raw(keys.GOAL_CANCEL, cancels.append)
-    out = services.run("goal", "2.5", "-1.0", "--theta", "0.5", "--ack-timeout-s", "0")
+    refused = services.run("goal", "2.5", "-1.0", "--theta", "0.5", "--ack-timeout-s", "0")
+    assert refused.returncode == 1 and "no planner alive" in refused.stderr  # nobody listens: not sent, exit 1
+    assert "--no-check" in refused.stderr
+    out = services.run("goal", "2.5", "-1.0", "--theta", "0.5", "--ack-timeout-s", "0", "--no-check")
     assert out.returncode == 0, out.stderr
     goal = goals.wait(1, 10.0)[0]
     assert (goal.x, goal.y, goal.theta) == (2.5, -1.0, 0.5) and goal.stamp is not None
-    assert "no planner alive" in out.stderr  # nobody listens in this test: the user is told
+    assert len(goals.items) == 1  # the refused one was never sent
+    out = services.run("goal", "1.0", "1.0", "--theta-deg", "90", "--ack-timeout-s", "0", "--no-check")
+    assert out.returncode == 0, out.stderr
+    assert abs(goals.wait(2, 10.0)[1].theta - math.pi / 2) < 1e-9
     out = services.run("cancel", "--ack-timeout-s", "0")
     assert out.returncode == 0, out.stderr
     wait_for(lambda: cancels, 10.0, what="cancel payload")
