@@ -8,9 +8,11 @@ and ``run(args) -> int``.
 from __future__ import annotations
 
 import argparse
+import copy
 import importlib
 import logging
 import os
+import re
 import sys
 from typing import Any
 
@@ -42,6 +44,58 @@ BENCHES: dict[str, str] = {
 EXIT_USAGE = 2
 
 
+def version() -> str:
+    """The installed distribution's version, else pyproject.toml's (a source checkout)."""
+    try:
+        from importlib.metadata import version as dist_version
+
+        return dist_version("lasernav")
+    except Exception:  # not installed: read it from the checkout
+        path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "pyproject.toml")
+        try:
+            with open(path) as handle:
+                found = re.search(r'^version\s*=\s*"([^"]+)"', handle.read(), re.M)
+            return found.group(1) if found else "unknown"
+        except OSError:
+            return "unknown"
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Defaults appended once (not when the help already names its default) and floats shown
+    short (``15``, not ``14.999999999999998``)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction)):
+            return text  # an on/off flag: "(default: False)" says nothing
+        if re.search(r"\bdefault\b", text.replace("%(default)s", "")) and "%(default)" not in text:
+            return text
+        return super()._get_help_string(action)
+
+    def _expand_help(self, action: argparse.Action) -> str:
+        if isinstance(action.default, float):
+            action = copy.copy(action)
+            action.default = f"{action.default:.12g}"
+        return super()._expand_help(action)
+
+
+BENCH_HELP: dict[str, str] = {
+    "sim": "A1M8 scan model and physics sub-step speed",
+    "slam": "SLAM update time, trajectory error and map quality on the bundled maps",
+    "planner": "closed-loop navigation (thesis table 4.2), raw A* against peers, random goals",
+    "a1m8": "protocol decoding speed (clean and faulty streams) and driver memory",
+    "tui": "grid rendering time and key press -> Twist latency",
+}
+
+
+def _bench_help() -> str:
+    lines = [f"usage: lasernav bench {{{','.join(BENCHES)}}} [options]", "",
+             "Benchmarks print a table, then one JSON line of figures as the last line.", "", "benchmarks:"]
+    lines += [f"  {name:<10} {BENCH_HELP.get(name, '')}" for name in BENCHES]
+    lines += ["", "Run `lasernav bench NAME --help` for a benchmark's options."]
+    return "\n".join(lines) + "\n"
+
+
 def _root_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="lasernav", description="lasernav: a low-cost autonomous indoor lidar robot stack over Zenoh.",
@@ -50,6 +104,7 @@ def _root_parser() -> argparse.ArgumentParser:
         + f"\n  {'bench':<14} benchmarks: bench {{{','.join(BENCHES)}}}\n\n"
           "Run `lasernav COMMAND --help` for a command's options.")
     parser.add_argument("command", nargs="?", help="one of the commands below")
+    parser.add_argument("-V", "--version", action="version", version=f"lasernav {version()}")
     return parser
 
 
@@ -140,7 +195,7 @@ def build_parser(command: str) -> tuple[argparse.ArgumentParser, Any]:
     module_name, help_, bus_flags = COMMANDS[command]
     module = _load(module_name, command)
     parser = argparse.ArgumentParser(prog=f"lasernav {command}", description=help_,
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                     formatter_class=HelpFormatter)
     module.add_arguments(parser)
     if bus_flags:
         from services.bus import add_bus_arguments
@@ -155,14 +210,20 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or argv[0] in ("-h", "--help"):
         root.print_help()
         return 0 if argv else EXIT_USAGE
+    if argv[0] in ("-V", "--version"):
+        print(f"lasernav {version()}")
+        return 0
     command, rest = argv[0], argv[1:]
     if command == "bench":
-        if not rest or rest[0] not in BENCHES:
-            sys.stderr.write(f"usage: lasernav bench {{{','.join(BENCHES)}}} [options]\n")
-            return EXIT_USAGE
+        if not rest or rest[0] in ("-h", "--help") or rest[0] not in BENCHES:
+            out = sys.stdout if rest and rest[0] in ("-h", "--help") else sys.stderr
+            out.write(_bench_help())
+            if rest and rest[0] not in ("-h", "--help"):
+                sys.stderr.write(f"lasernav bench: unknown benchmark '{rest[0]}'\n")
+            return 0 if out is sys.stdout else EXIT_USAGE
         module = _load(BENCHES[rest[0]], f"bench {rest[0]}")
-        parser = argparse.ArgumentParser(prog=f"lasernav bench {rest[0]}",
-                                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        parser = argparse.ArgumentParser(prog=f"lasernav bench {rest[0]}", description=BENCH_HELP.get(rest[0]),
+                                         formatter_class=HelpFormatter)
         module.add_arguments(parser)
         args = parser.parse_args(rest[1:])
         from services.runtime import setup_logging

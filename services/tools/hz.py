@@ -1,11 +1,11 @@
 """``lasernav hz KEY``: the publishing rate of a key (like ``ros2 topic hz``).
 
 Every ``--every-s`` it prints the average rate and the min / max / std dev of the period over
-the last ``--window`` arrivals; it stops after ``--count`` messages, ``--duration-s`` seconds
+the last ``--window-msgs`` arrivals; it stops after ``--count`` messages, ``--duration-s`` seconds
 or Ctrl-C. Arrival times are taken when the sample reaches this process (monotonic clock).
 
     lasernav hz scan
-    lasernav hz sim/truth --window 50 --duration-s 5 --json
+    lasernav hz sim/truth --window-msgs 50 --duration-s 5 --json
 """
 
 from __future__ import annotations
@@ -25,8 +25,9 @@ from services.tools.common import (KeyArgumentError, RateStats, full_key, open_t
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("key", help="key under the namespace (scan, pose, sim/truth), or /absolute/key")
-    parser.add_argument("--window", type=positive_int, default=10000,
-                        help="number of most recent arrivals the statistics use")
+    parser.add_argument("--window-msgs", "--window", dest="window", type=positive_int, default=10000,
+                        help="number of most recent arrivals the statistics use [messages, not seconds; "
+                             "--window is the old name]")
     parser.add_argument("--count", type=positive_int, default=None, help="stop after N messages")
     parser.add_argument("--duration-s", "--duration", dest="duration_s", type=positive_float, default=None,
                         help="stop after this long [s]")
