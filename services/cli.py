@@ -31,6 +31,9 @@ COMMANDS: dict[str, tuple[str, str, bool]] = {
     "hz": ("services.tools.hz", "measure the publishing rate of a key", True),
     "goal": ("services.tools.goal", "send a navigation goal (x y in the map frame, metres)", True),
     "cancel": ("services.tools.cancel", "cancel the current navigation goal", True),
+    "teleop": ("services.tools.teleop", "drive from the keyboard (teleop_twist_keyboard's keys) in any terminal",
+               True),
+    "pub": ("services.tools.pub", "publish a message on any key: pub KEY JSON (like ros2 topic pub)", True),
 }
 
 BENCHES: dict[str, str] = {
