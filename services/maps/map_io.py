@@ -14,14 +14,24 @@ layout as ``schemas.OccupancyGrid``: pixel (row, col) covers
 ``x in [origin_x + col*res, origin_x + (col+1)*res)``, ``y in [origin_y + row*res, ...)``.
 ``origin_yaw`` is stored but not applied (as most ROS consumers do).
 
+Size limits: a map of more than ``MAX_MAP_CELLS`` (16 M cells, e.g. 4000 x 4000 = 200 m x
+200 m at 0.05 m) is downsampled on load by the smallest integer factor that fits (a cell is
+occupied if any pixel in its block is, free only if all are; resolution x factor), with one
+log line saying so; an image of more than ``MAX_IMAGE_PIXELS`` (400 M, 20000 x 20000) is refused
+before it is decoded (PNG and PGM headers are read first). Big images are classified through a
+256-entry lookup table (one byte per pixel), never as floating point.
+
 Every problem with a map file raises ``MapError`` whose message is one line saying what is
-wrong and how to fix it. No zenoh, no printing.
+wrong and how to fix it; a YAML that is not valid map_server YAML is reported as a syntax
+error with its line. No zenoh, no printing (progress goes to the ``lasernav.maps`` logger).
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import os
+import struct
 import sys
 from dataclasses import dataclass, field
 from typing import Any
@@ -40,6 +50,10 @@ PGM_FREE = 254
 PGM_UNKNOWN = 205
 
 BUNDLED_MAPS = ("generic", "maze", "complex")
+MAX_MAP_CELLS = 16_000_000       # above: downsampled on load (documented in docs/sim.md)
+MAX_IMAGE_PIXELS = 400_000_000   # above: refused before decoding
+BIG_IMAGE_PIXELS = 4_000_000     # above: one log line before decoding (it takes a moment)
+log = logging.getLogger("lasernav.maps")
 
 
 def _find_maps_dir() -> str:
@@ -211,11 +225,13 @@ def parse_map_yaml(text: str, where: str = "map YAML") -> dict[str, Any]:
     """
     result: dict[str, Any] = {}
     pending_key: str | None = None
+    syntax = f"{where}: YAML syntax error at line"
     for lineno, raw in enumerate(text.splitlines(), start=1):
         line = _strip_comment(raw).rstrip()
         if not line.strip() or line.strip() in ("---", "..."):
             continue
         stripped = line.strip()
+        _check_yaml_syntax(stripped, line, lineno, syntax, pending_key is not None)
         if stripped.startswith("- ") or stripped == "-":
             if pending_key is None:
                 raise MapError(f"{where}: line {lineno}: list item without a key; write 'key: [a, b, c]'")
@@ -229,6 +245,10 @@ def parse_map_yaml(text: str, where: str = "map YAML") -> dict[str, Any]:
         key = key.strip().strip("'\"")
         if not key:
             raise MapError(f"{where}: line {lineno}: empty key; expected 'key: value'")
+        if any(c in key for c in " \t{}[],") :
+            raise MapError(f"{syntax} {lineno}: {key!r} is not a key; map_server YAML is one 'key: value' per line")
+        if value.strip() and not value.startswith((" ", "\t")):
+            raise MapError(f"{syntax} {lineno}: a space must follow ':' in {stripped[:40]!r}")
         if value.strip() == "":
             result[key] = None
             pending_key = key
@@ -236,6 +256,27 @@ def parse_map_yaml(text: str, where: str = "map YAML") -> dict[str, Any]:
             result[key] = _parse_scalar(value)
             pending_key = None
     return result
+
+
+def _check_yaml_syntax(stripped: str, line: str, lineno: int, syntax: str, in_block_list: bool) -> None:
+    """Raise MapError for what YAML itself would reject (or read as something else) on one line."""
+    for opener, closer in (("[", "]"), ("{", "}")):
+        if stripped.count(opener) != stripped.count(closer):
+            raise MapError(f"{syntax} {lineno}: unbalanced '{opener}' '{closer}' in {stripped[:40]!r}")
+    for quote in ("'", '"'):
+        if stripped.count(quote) % 2:
+            raise MapError(f"{syntax} {lineno}: unclosed {quote} in {stripped[:40]!r}")
+    if stripped.startswith("{"):
+        raise MapError(f"{syntax} {lineno}: a flow mapping ({{...}}) is not map_server YAML; "
+                       "write one 'key: value' per line")
+    if "\t" in line[: len(line) - len(line.lstrip())]:
+        raise MapError(f"{syntax} {lineno}: tab used for indentation (YAML allows spaces only)")
+    if line[:1] in (" ", "\t") and not stripped.startswith("-") and not in_block_list:
+        raise MapError(f"{syntax} {lineno}: unexpected indentation of {stripped[:40]!r}; "
+                       "map_server keys start at column 1")
+    key, sep, value = stripped.partition(":")
+    if sep and ": " in value and not value.strip().startswith(("'", '"', "[")):
+        raise MapError(f"{syntax} {lineno}: two 'key: value' pairs on one line ({stripped[:40]!r})")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -248,7 +289,24 @@ def _finite_number(value: Any, key: str, where: str) -> float:
     return float(value)
 
 
-def _read_image_gray(path: str, where: str) -> np.ndarray:
+def image_size(raw: bytes) -> tuple[int, int] | None:
+    """(width, height) from a PNG or binary/ASCII PGM header without decoding, else None."""
+    if raw[:8] == b"\x89PNG\r\n\x1a\n" and len(raw) >= 24 and raw[12:16] == b"IHDR":
+        width, height = struct.unpack(">II", raw[16:24])
+        return int(width), int(height)
+    if raw[:2] in (b"P2", b"P5"):
+        fields: list[int] = []
+        for line in raw[2:512].split(b"\n"):
+            for token in line.split(b"#", 1)[0].split():
+                if not token.isdigit():
+                    return None
+                fields.append(int(token))
+            if len(fields) >= 2:
+                return fields[0], fields[1]
+    return None
+
+
+def _read_image_gray(path: str, where: str, max_pixels: int = MAX_IMAGE_PIXELS) -> np.ndarray:
     """Image file -> uint8[H, W] as stored (row 0 = top)."""
     import cv2  # local import: the Pi build of the driver does not need OpenCV
 
@@ -259,6 +317,15 @@ def _read_image_gray(path: str, where: str) -> np.ndarray:
         raise MapError(f"{where}: cannot read image '{path}': {exc.strerror or exc}") from exc
     if not raw:
         raise MapError(f"{where}: image '{path}' is empty; give a PNG or PGM map image")
+    size = image_size(raw)
+    if size is not None:
+        pixels = size[0] * size[1]
+        if pixels > max_pixels:
+            raise MapError(f"{where}: image '{os.path.basename(path)}' is {size[0]} x {size[1]} px "
+                           f"({pixels / 1e6:.0f} M), above the {max_pixels / 1e6:.0f} M px limit; "
+                           "shrink it (e.g. to 0.1 m/px) and scale 'resolution' to match")
+        if pixels > BIG_IMAGE_PIXELS:
+            log.info("%s: decoding a large image (%d x %d px, %.0f M px)...", where, size[0], size[1], pixels / 1e6)
     try:
         img = cv2.imdecode(np.frombuffer(raw, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
     except cv2.error as exc:  # e.g. a header claiming more pixels than OpenCV accepts
@@ -281,16 +348,63 @@ def _read_image_gray(path: str, where: str) -> np.ndarray:
     return img
 
 
+CLASS_FREE, CLASS_UNKNOWN, CLASS_OCCUPIED = 0, 1, 2  # ordered so a block's max is the safe class
+
+
+def classify_to_classes(gray: np.ndarray, negate: bool, occupied_thresh: float, free_thresh: float,
+                        inplace: bool = False) -> np.ndarray:
+    """uint8 image -> uint8 classes (CLASS_*) through a 256-entry lookup table (1 byte per pixel;
+    ``inplace`` overwrites ``gray``, for big images)."""
+    import cv2
+
+    v = np.arange(256, dtype=np.float64)
+    p = v / 255.0 if negate else (255.0 - v) / 255.0
+    lut = np.full(256, CLASS_UNKNOWN, np.uint8)
+    lut[p > occupied_thresh] = CLASS_OCCUPIED
+    lut[p < free_thresh] = CLASS_FREE
+    gray = np.ascontiguousarray(gray)
+    return cv2.LUT(gray, lut, dst=gray) if inplace else cv2.LUT(gray, lut)
+
+
 def classify_pixels(
     gray: np.ndarray, negate: bool, occupied_thresh: float, free_thresh: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """uint8 image -> (occupied, unknown) bool arrays, ROS map_server trinary semantics."""
-    v = gray.astype(np.float64)
-    p = v / 255.0 if negate else (255.0 - v) / 255.0
-    occupied = p > occupied_thresh
-    free = p < free_thresh
-    unknown = ~(occupied | free)
-    return occupied, unknown
+    classes = classify_to_classes(gray, negate, occupied_thresh, free_thresh)
+    return classes == CLASS_OCCUPIED, classes == CLASS_UNKNOWN
+
+
+def downsample_classes(classes: np.ndarray, factor: int) -> np.ndarray:
+    """Max over factor x factor blocks (occupied if any pixel is, free only if all are). A partial
+    block at the far rows / columns counts its missing pixels as unknown, so cell (0, 0)'s corner
+    (the map origin, for a row-0-lowest-y grid) stays where it was. OpenCV dilation, vectorised."""
+    if factor <= 1:
+        return classes
+    import cv2
+
+    h, w = classes.shape
+    kernel = np.ones((factor, factor), np.uint8)
+    out = cv2.dilate(np.ascontiguousarray(classes), kernel, anchor=(0, 0),
+                     borderType=cv2.BORDER_CONSTANT, borderValue=0)[::factor, ::factor].copy()
+    if h % factor:
+        out[-1, :] = np.maximum(out[-1, :], CLASS_UNKNOWN)
+    if w % factor:
+        out[:, -1] = np.maximum(out[:, -1], CLASS_UNKNOWN)
+    return out
+
+
+def _fit_classes(classes: np.ndarray, resolution: float, where: str, max_cells: int) -> tuple[np.ndarray, float]:
+    """Downsample so the map has at most ``max_cells`` cells; (classes, resolution)."""
+    h, w = classes.shape
+    if h * w <= max_cells:
+        return classes, resolution
+    factor = max(2, math.ceil(math.sqrt(h * w / max_cells)))
+    while math.ceil(h / factor) * math.ceil(w / factor) > max_cells:
+        factor += 1
+    out = downsample_classes(classes, factor)
+    log.warning("%s: %d x %d px is above the %.0f M cell limit: downsampled by %d to %d x %d at %.3g m/px",
+                where, w, h, max_cells / 1e6, factor, out.shape[1], out.shape[0], resolution * factor)
+    return out, resolution * factor
 
 
 def _check_thresholds(occ: float, free: float, where: str) -> None:
@@ -301,8 +415,22 @@ def _check_thresholds(occ: float, free: float, where: str) -> None:
         )
 
 
-def load_map(path: str) -> MapImage:
+def _map_image(gray: np.ndarray, negate: bool, occ: float, free: float, resolution: float, where: str,
+               max_cells: int, **kwargs: Any) -> MapImage:
+    import cv2
+
+    classes = classify_to_classes(gray, negate, occ, free, inplace=True)  # the image is ours: reuse its memory
+    classes = cv2.flip(classes, 0, dst=classes)  # row 0 = lowest y from here on
+    del gray
+    classes, resolution = _fit_classes(classes, resolution, where, max_cells)  # pads at high y / x: origin kept
+    return MapImage(occupied=np.ascontiguousarray(classes == CLASS_OCCUPIED),
+                    unknown=np.ascontiguousarray(classes == CLASS_UNKNOWN), resolution=resolution, **kwargs)
+
+
+def load_map(path: str, max_cells: int = MAX_MAP_CELLS, max_pixels: int = MAX_IMAGE_PIXELS) -> MapImage:
     """Load a ROS map_server YAML (and its image) or a bare PNG/PGM image.
+
+    Above ``max_cells`` the map is downsampled, above ``max_pixels`` refused (module doc).
 
     Raises ``MapError`` for a missing file, an unreadable or garbage image, a missing image
     next to the YAML, bad or missing keys, bad thresholds or a non-positive resolution.
@@ -317,15 +445,9 @@ def load_map(path: str) -> MapImage:
     name = os.path.splitext(base)[0]
     ext = os.path.splitext(base)[1].lower()
     if ext not in YAML_EXTENSIONS:
-        gray = _read_image_gray(path, where)
-        occupied, unknown = classify_pixels(gray, False, DEFAULT_OCCUPIED_THRESH, DEFAULT_FREE_THRESH)
-        return MapImage(
-            occupied=np.ascontiguousarray(np.flipud(occupied)),
-            unknown=np.ascontiguousarray(np.flipud(unknown)),
-            resolution=DEFAULT_RESOLUTION_M,
-            name=name,
-            source_path=os.path.abspath(path),
-        )
+        gray = _read_image_gray(path, where, max_pixels)
+        return _map_image(gray, False, DEFAULT_OCCUPIED_THRESH, DEFAULT_FREE_THRESH, DEFAULT_RESOLUTION_M, where,
+                          max_cells, name=name, source_path=os.path.abspath(path))
 
     try:
         with open(path, "rb") as handle:
@@ -382,12 +504,9 @@ def load_map(path: str) -> MapImage:
             f"{where}: image '{image_name}' not found next to it (looked in {os.path.dirname(os.path.abspath(image_path))}); "
             "fix the 'image' key or put the image there"
         )
-    gray = _read_image_gray(image_path, where)
-    occupied, unknown = classify_pixels(gray, negate, occ, free)
-    return MapImage(
-        occupied=np.ascontiguousarray(np.flipud(occupied)),
-        unknown=np.ascontiguousarray(np.flipud(unknown)),
-        resolution=resolution,
+    gray = _read_image_gray(image_path, where, max_pixels)
+    return _map_image(
+        gray, negate, occ, free, resolution, where, max_cells,
         origin_x=origin_x,
         origin_y=origin_y,
         origin_yaw=origin_yaw,

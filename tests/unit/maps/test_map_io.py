@@ -91,7 +91,7 @@ def test_colour_image_is_averaged(tmp_path):
 @pytest.mark.parametrize("case, expect", [
     ("missing_file", "file not found"),
     ("garbage_image", "not a readable image"),
-    ("oversized_image", "not a readable image"),
+    ("oversized_image", "above the 400 M px limit"),
     ("empty_image", "is empty"),
     ("missing_image", "not found next to it (looked in"),
     ("missing_key", "missing key(s) resolution"),
