@@ -2,7 +2,33 @@
 #   docker build -t lasernav .          docker compose up        (see docs/deploy.md)
 # The entrypoint is the `lasernav` command; a container's command is the subcommand,
 # e.g. `docker run --rm lasernav sim --map maps/maze.yaml`. Bus flags come from LASERNAV_* env vars.
-FROM python:3.11-slim
+# Raspberry Pi, the A1M8 driver only: `docker build --target pi -t lasernav-pi .` (no OpenCV,
+# no Textual, no numba: requirements-pi.txt). The default target (the last stage) is the full image.
+
+# ---- pi: the driver alone, slim ----------------------------------------------------------------
+FROM python:3.11-slim AS pi
+
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    PIP_ROOT_USER_ACTION=ignore
+
+RUN useradd --create-home --uid 10001 --user-group --groups dialout lasernav
+WORKDIR /opt/lasernav
+COPY requirements-pi.txt ./
+RUN pip install -r requirements-pi.txt
+COPY pyproject.toml README.md ./
+COPY schemas ./schemas
+COPY services ./services
+COPY maps ./maps
+RUN pip install -r requirements-pi.txt && pip install --no-deps . && rm -rf build ./*.egg-info
+USER lasernav
+ENTRYPOINT ["lasernav"]
+CMD ["a1m8", "--help"]
+
+# ---- full: every service (the default target) ----------------------------------------------------
+FROM python:3.11-slim AS full
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \

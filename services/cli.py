@@ -179,6 +179,31 @@ def _apply_env_and_config(parser: argparse.ArgumentParser, args: argparse.Namesp
         args.listen = [x.strip() for x in os.environ.get("LASERNAV_LISTEN", "").split(",") if x.strip()] or None
 
 
+# import name -> PyPI distribution, for the one-line "what to install" message
+DISTRIBUTIONS = {"cv2": "opencv-python-headless", "textual": "textual", "numba": "numba", "yaml": "pyyaml",
+                 "zenoh": "eclipse-zenoh", "serial": "pyserial", "msgpack": "msgpack", "numpy": "numpy"}
+
+
+def missing_dependency_message(command: str, module: str) -> str:
+    """One line: which package ``command`` needs, pinned as in requirements.txt when it is there."""
+    top = (module or "?").split(".")[0]
+    dist = DISTRIBUTIONS.get(top, top)
+    pin = dist
+    path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "requirements.txt")
+    try:
+        with open(path) as handle:
+            for line in handle:
+                name = re.split(r"[=<>!~ ]", line.strip(), maxsplit=1)[0]
+                if name.lower() == dist.lower():
+                    pin = line.split("#", 1)[0].strip()
+    except OSError:
+        pass
+    pi = (" (the Raspberry Pi install, requirements-pi.txt, leaves it out: it runs only the a1m8 driver)"
+          if top in ("cv2", "textual", "numba") else "")
+    return (f"lasernav {command}: needs the Python package '{top}'{pi}; install it with `pip install {pin}` "
+            f"or everything with `pip install -r requirements.txt`")
+
+
 def _load(module_name: str, command: str) -> Any:
     try:
         return importlib.import_module(module_name)
@@ -186,8 +211,7 @@ def _load(module_name: str, command: str) -> Any:
         if exc.name and (module_name == exc.name or module_name.startswith(exc.name + ".")):
             sys.stderr.write(f"lasernav: '{command}' is not available in this installation ({module_name} missing)\n")
             raise SystemExit(EXIT_USAGE) from exc
-        sys.stderr.write(f"lasernav {command}: missing dependency '{exc.name}': install it with "
-                         f"`pip install -r requirements.txt` (or requirements-pi.txt for the driver)\n")
+        sys.stderr.write(missing_dependency_message(command, exc.name or "?") + "\n")
         raise SystemExit(EXIT_USAGE) from exc
 
 
@@ -248,6 +272,11 @@ def main(argv: list[str] | None = None) -> int:
         return int(module.run(args) or 0)
     except KeyboardInterrupt:
         return 130
+    except ModuleNotFoundError as exc:  # a lazily imported dependency (cv2 in sim / a1m8-emulator on a Pi)
+        if exc.name and exc.name.split(".")[0] in DISTRIBUTIONS:
+            sys.stderr.write(missing_dependency_message(command, exc.name) + "\n")
+            return EXIT_USAGE
+        raise
     except Exception as exc:
         # Known user-facing errors carry a one-line message; anything else is a bug worth a traceback.
         from services.bus import BusError

@@ -232,16 +232,23 @@ def test_dockerfile_shape_and_install_command_matches_the_docs():
     text = DOCKERFILE.read_text()
     instructions = [line.strip() for line in re.sub(r"\\\n", " ", text).splitlines()
                     if line.strip() and not line.lstrip().startswith("#")]
-    assert instructions[0] == "FROM python:3.11-slim"
-    users = [line.split()[1] for line in instructions if line.startswith("USER ")]
+    stages = [line.split() for line in instructions if line.startswith("FROM ")]
+    assert all(stage[1] == "python:3.11-slim" for stage in stages), stages
+    assert [stage[-1] for stage in stages] == ["pi", "full"], "a slim `pi` target, the full image last (default)"
+    full = instructions[instructions.index(" ".join(stages[-1])):]
+    users = [line.split()[1] for line in full if line.startswith("USER ")]
     assert users and users[-1] not in ("root", "0"), "the image must run as a non-root user"
-    assert 'ENTRYPOINT ["lasernav"]' in instructions
-    runs = [line[4:] for line in instructions if line.startswith("RUN ")]
+    assert 'ENTRYPOINT ["lasernav"]' in full
+    runs = [line[4:] for line in full if line.startswith("RUN ")]
     assert any(INSTALL_COMMAND in run for run in runs), f"no RUN step with `{INSTALL_COMMAND}`"
-    for run in runs:  # every pip install in the image uses the pinned requirements only
+    all_runs = [line[4:] for line in instructions if line.startswith("RUN ")]
+    for run in all_runs:  # every pip install in the image uses the pinned requirements only
         for part in run.split("&&"):
             if "pip install" in part:
-                assert "-r requirements.txt" in part or "--no-deps ." in part, part
+                assert any(x in part for x in ("-r requirements.txt", "-r requirements-pi.txt", "--no-deps .")), part
+    pi = instructions[:instructions.index(" ".join(stages[-1]))]
+    assert not any("requirements.txt" in line.replace("requirements-pi.txt", "") for line in pi), \
+        "the pi target installs requirements-pi.txt only"
     for line in (ROOT / "requirements.txt").read_text().splitlines():
         line = line.split("#", 1)[0].strip()
         assert not line or "==" in line, f"requirements.txt: '{line}' is not pinned"
@@ -465,8 +472,8 @@ def test_docker_compose_up_builds_comes_healthy_reaches_a_goal_and_goes_down():
         pytest.skip(reason)
     docker, cli = shutil.which("docker"), compose_cli()
     assert docker and cli
-    build = subprocess.run([docker, "build", "--pull=false", "-t", "lasernav:latest", "."], capture_output=True,
-                           text=True, timeout=1500, cwd=ROOT)
+    build = subprocess.run([docker, "build", "--pull=false", "--target", "full", "-t", "lasernav:latest", "."],
+                           capture_output=True, text=True, timeout=1500, cwd=ROOT)
     assert build.returncode == 0, f"docker build failed:\n{build.stdout[-3000:]}\n{build.stderr[-3000:]}"
     port = free_port()
     project = f"lasernavtest{os.getpid()}"
@@ -514,3 +521,41 @@ def test_docker_compose_up_builds_comes_healthy_reaches_a_goal_and_goes_down():
                               timeout=300, cwd=ROOT, env=env)
     assert down.returncode == 0, down.stderr
     assert _project_containers(docker, project) == [], "containers left after compose down"
+
+
+@pytest.mark.docker
+def test_pi_target_is_slim_runs_the_driver_and_says_what_the_rest_needs():
+    """`docker build --target pi`: requirements-pi.txt only (no OpenCV/Textual), `a1m8` works, `sim`
+    answers with one line saying what to install."""
+    reason = docker_unavailable()
+    if reason:
+        pytest.skip(reason)
+    docker = shutil.which("docker")
+    tag = f"lasernav-pi:test{os.getpid()}"
+    build = subprocess.run([docker, "build", "--pull=false", "--target", "pi", "-t", tag, "."], capture_output=True,
+                           text=True, timeout=1500, cwd=ROOT)
+    assert build.returncode == 0, f"docker build --target pi failed:\n{build.stdout[-3000:]}\n{build.stderr[-3000:]}"
+    try:
+        def run(*argv: str) -> subprocess.CompletedProcess:
+            return subprocess.run([docker, "run", "--rm", "--network", "none", tag, *argv], capture_output=True,
+                                  text=True, timeout=120)
+
+        freeze = subprocess.run([docker, "run", "--rm", "--entrypoint", "pip", tag, "freeze"], capture_output=True,
+                                text=True, timeout=120)
+        assert freeze.returncode == 0 and "pyserial" in freeze.stdout, freeze.stderr
+        assert not re.search(r"^(opencv|textual|numba)", freeze.stdout.lower(), re.M), freeze.stdout
+        helped = run("a1m8", "--help")
+        assert helped.returncode == 0 and "--port" in helped.stdout, helped.stderr
+        sim = run("sim")
+        assert sim.returncode == 2 and "Traceback" not in sim.stderr, sim.stderr
+        assert "pip install" in sim.stderr and len(sim.stderr.strip().splitlines()) == 1, sim.stderr
+        sizes = {}
+        for image in (tag, "lasernav:latest"):
+            out = subprocess.run([docker, "image", "inspect", "--format", "{{.Size}}", image], capture_output=True,
+                                 text=True, timeout=30)
+            if out.returncode == 0:
+                sizes[image] = int(out.stdout.strip())
+        if "lasernav:latest" in sizes:
+            assert sizes[tag] < 0.6 * sizes["lasernav:latest"], sizes
+    finally:
+        subprocess.run([docker, "image", "rm", "-f", tag], capture_output=True, timeout=60)

@@ -41,3 +41,34 @@ def test_hz_window_is_named_in_messages():
     assert parser.parse_args(["scan", "--window-msgs", "5"]).window == 5
     assert parser.parse_args(["scan", "--window", "7"]).window == 7  # the old name still works
     assert "messages" in parser.format_help()
+
+
+BLOCK_CV2 = r"""
+import sys
+class NoOpenCV:  # as on a Raspberry Pi installed from requirements-pi.txt: no cv2 importable
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] == "cv2":
+            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+        return None
+sys.meta_path.insert(0, NoOpenCV())
+sys.modules.pop("cv2", None)
+from services.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.parametrize("argv", [["sim", "--map", "generic", "--mode", "client", "--connect", "tcp/127.0.0.1:9",
+                                   "--connect-wait-s", "0.1"],
+                                  ["a1m8-emulator", "--map", "maps/generic.yaml"]])
+def test_without_opencv_sim_and_emulator_say_what_to_install(argv):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[3]
+    out = subprocess.run([sys.executable, "-c", BLOCK_CV2, *argv], capture_output=True, text=True, timeout=60,
+                         cwd=root, stdin=subprocess.DEVNULL)
+    assert out.returncode == 2, out.stderr
+    assert "Traceback" not in out.stderr, out.stderr
+    lines = [line for line in out.stderr.splitlines() if "cv2" in line]
+    assert len(lines) == 1 and "pip install opencv-python-headless==" in lines[0], out.stderr

@@ -58,4 +58,33 @@ def test_docs_reference_the_deploy_files_and_their_install_paths():
                  "/etc/systemd/system/", "requirements-pi.txt", "7447/tcp"):
         assert name in docs, f"docs/deploy.md does not mention {name}"
     working_dir = unit_sections()["Service"]["WorkingDirectory"]
-    assert working_dir.endswith("/lasernav") and "~/lasernav" in docs  # the docs clone where the unit looks
+    assert working_dir.endswith("/lasernav") and working_dir in docs  # the docs clone where the unit looks
+
+
+def test_udev_rule_keeps_modemmanager_off_the_port():
+    rule = [l for l in RULES.read_text().splitlines() if 'SYMLINK+="rplidar"' in l]
+    assert rule and 'ENV{ID_MM_DEVICE_IGNORE}="1"' in rule[0]
+
+
+def test_systemd_unit_needs_no_login_user_and_gets_the_serial_group():
+    service = unit_sections()["Service"]
+    assert "User" not in service, "current Raspberry Pi OS images have no `pi` user"
+    assert service.get("DynamicUser") == "yes" and "dialout" in service.get("SupplementaryGroups", "").split()
+    exec_start = shlex.split(service["ExecStart"])[0]
+    assert exec_start.startswith(service["WorkingDirectory"] + "/")
+
+
+def test_systemd_analyze_accepts_the_unit(tmp_path):
+    import shutil
+    import subprocess
+    import sys
+
+    tool = shutil.which("systemd-analyze")
+    if tool is None:
+        pytest.skip("systemd-analyze is not installed here")
+    unit = tmp_path / "lasernav-a1m8.service"  # the ExecStart binary must exist for verify: point at python
+    text = re.sub(r"^ExecStart=\S+", f"ExecStart={sys.executable}", UNIT.read_text(), flags=re.M)
+    unit.write_text(text)
+    out = subprocess.run([tool, "verify", str(unit)], capture_output=True, text=True, timeout=60)
+    complaints = [l for l in (out.stdout + out.stderr).splitlines() if "lasernav-a1m8.service" in l]
+    assert out.returncode == 0 and not complaints, out.stdout + out.stderr
