@@ -4,7 +4,7 @@
 #   lasernav tui --mode client --connect tcp/localhost:7447     drive it from the host
 #   docker compose run --rm tui           ... or the TUI in a container
 #   LASERNAV_MAP=maze LASERNAV_START=1.5,1.5,0 docker compose up -d     another bundled map
-#   docker compose --profile lidar up -d --scale sim=0          the real A1M8 instead of the sim
+#   docker compose --profile lidar up -d                        the real A1M8 instead of the sim
 #
 # Every service is the same image; the command is the `lasernav` subcommand. Services reach
 # the router at tcp/router:7447 through LASERNAV_* variables; the router's port 7447 is
@@ -61,6 +61,8 @@ services:
       # start pose X,Y,THETA in the map frame [m, m, rad]; SLAM starts from the same pose so its
       # map, the true map and goals share one frame (generic: 2,2,0; maze and complex: 1.5,1.5,0)
       LASERNAV_START: ${LASERNAV_START:-2.0,2.0,0.0}
+      # the lidar profile replaces the simulator: no sim scans/truth while an a1m8 is alive
+      LASERNAV_YIELD_TO: a1m8
     volumes:
       - ./maps:/opt/lasernav/maps:ro
     healthcheck:
@@ -99,16 +101,22 @@ services:
       TERM: xterm-256color
       COLORTERM: truecolor
 
-  # The real lidar: `docker compose --profile lidar up -d --scale sim=0`.
+  # The real lidar: `docker compose --profile lidar up -d` (the sim then goes quiet, see above).
   # LASERNAV_LIDAR_DEVICE is the host's serial device (the udev rule in deploy/ makes /dev/rplidar).
+  # The host's /dev is bind-mounted (not `devices:`, which fails container creation while the lidar
+  # is unplugged) and only USB serial devices are allowed (ttyUSB major 188, ttyACM 166), so the
+  # driver starts without the lidar and --wait-for-port picks it up when it is plugged in.
   a1m8:
     <<: *service
     profiles: ["lidar"]
-    command: ["a1m8", "--port", "/dev/rplidar", "--wait-for-port"]
+    command: ["a1m8", "--port", "${LASERNAV_LIDAR_DEVICE:-/dev/rplidar}", "--wait-for-port"]
     environment:
       <<: *bus
-    devices:
-      - "${LASERNAV_LIDAR_DEVICE:-/dev/rplidar}:/dev/rplidar"
+    volumes:
+      - /dev:/dev
+    device_cgroup_rules:
+      - "c 188:* rmw"
+      - "c 166:* rmw"
     group_add:
       - dialout
     healthcheck:

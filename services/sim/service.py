@@ -65,6 +65,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--noise-std-frac", type=float, default=0.005,
                    help="range-proportional part of the range noise std [fraction of range]")
     g.add_argument("--lidar-yaw-rad", type=float, default=0.0, help="lidar front vs robot +x, CCW [rad]")
+    g.add_argument("--yield-to", default=None, metavar="SERVICE",
+                   help="publish no scans and no truth while SERVICE's liveliness token is present "
+                        "(compose: a1m8, so the lidar profile replaces the simulator)")
 
 
 def parse_pose(text: str) -> tuple[float, float, float]:
@@ -128,6 +131,7 @@ class SimService:
         self._anchor_sim = 0.0
         self.scan_seq = 0
         self.commands = 0
+        self.yielding = False  # --yield-to SERVICE is alive: the real sensor speaks, we stay quiet
 
     # -- time ------------------------------------------------------------------------------
     def sim_now(self) -> float:
@@ -194,10 +198,23 @@ class SimService:
             x, y, theta = self.world.pose
             return json.dumps({"x": x, "y": y, "theta": theta, "time_s": self.world.time_s}).encode()
 
+    def watch_yield(self, name: str):
+        """Liveliness callback for --yield-to NAME: quiet while NAME is alive (one log line per change)."""
+        def on_alive(service: str, alive: bool) -> None:
+            if service != name or alive == self.yielding:
+                return
+            self.yielding = alive
+            log.info("%s is %s: %s scans and truth", name, "alive" if alive else "gone",
+                     "pausing" if alive else "resuming")
+
+        return on_alive
+
     # -- main loop -------------------------------------------------------------------------
     def publish_truth(self) -> None:
         from schemas import Truth, keys
 
+        if self.yielding:
+            return
         x, y, theta = self.world.pose
         vx, vy, wz = self.world.velocity
         self.bus.publish(keys.SIM_TRUTH, Truth(stamp=self.epoch0 + self.world.time_s, x=x, y=y, theta=theta,
@@ -206,6 +223,8 @@ class SimService:
     def publish_scan(self) -> None:
         from schemas import Scan, keys
 
+        if self.yielding:
+            return
         angles, ranges, quality = self.world.scan()
         opts = self.world.scan_model.options
         scan = Scan.from_polar(angles, ranges, stamp=self.epoch0 + self.world.time_s, seq=self.scan_seq, source="sim",
@@ -289,6 +308,8 @@ def run(args: argparse.Namespace) -> int:
             service.on_config_change(config.get())
         config.on_change = service.on_config_change
         bus.subscribe(keys.CMD_VEL, Twist, service.on_cmd_vel)
+        if args.yield_to:
+            bus.watch_alive(service.watch_yield(args.yield_to))
         bus.serve_config(config)
         bus.queryable("sim/pose", service.on_pose_query)
         bus.latched("sim/map").put(map_image.to_occupancy_grid(stamp=service.epoch0))

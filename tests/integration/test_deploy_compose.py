@@ -217,7 +217,9 @@ def test_compose_file_shape():
         assert not services[name].get("profiles"), f"{name} must start with a plain `docker compose up`"
     assert services["tui"]["profiles"] == ["tui"] and services["tui"]["tty"] and services["tui"]["stdin_open"]
     assert services["a1m8"]["profiles"] == ["lidar"]
-    assert services["a1m8"]["devices"] == [f"/dev/rplidar:{CONTAINER_DEVICE}"]
+    assert "devices" not in services["a1m8"], "devices: fails container creation while the lidar is unplugged"
+    assert "/dev:/dev" in services["a1m8"]["volumes"] and "c 188:* rmw" in services["a1m8"]["device_cgroup_rules"]
+    assert service_environment(services["sim"])["LASERNAV_YIELD_TO"] == "a1m8", "the lidar profile replaces the sim"
     assert CONTAINER_DEVICE in service_command(services["a1m8"])
     assert "./maps:/opt/lasernav/maps:ro" in services["sim"]["volumes"]
     assert service_environment(services["sim"])["LASERNAV_MAP"] == "generic"
@@ -559,3 +561,49 @@ def test_pi_target_is_slim_runs_the_driver_and_says_what_the_rest_needs():
             assert sizes[tag] < 0.6 * sizes["lasernav:latest"], sizes
     finally:
         subprocess.run([docker, "image", "rm", "-f", tag], capture_output=True, timeout=60)
+
+
+@pytest.mark.docker
+def test_docker_compose_lidar_profile_starts_without_the_device_and_replaces_the_sim():
+    """`docker compose --profile lidar up -d` with the lidar unplugged: the a1m8 container starts (no
+    `devices:` creation failure) and waits for the port; the sim, yielding to it, publishes no scans."""
+    from schemas import DeviceStatus, Scan
+
+    reason = docker_unavailable()
+    if reason:
+        pytest.skip(reason)
+    docker, cli = shutil.which("docker"), compose_cli()
+    build = subprocess.run([docker, "build", "--pull=false", "--target", "full", "-t", "lasernav:latest", "."],
+                           capture_output=True, text=True, timeout=1500, cwd=ROOT)  # this checkout's code (cached)
+    assert build.returncode == 0, build.stderr[-3000:]
+    port = free_port()
+    project = f"lasernavlidar{os.getpid()}"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("LASERNAV_")}
+    env.update(LASERNAV_ROUTER_PORT=str(port), LASERNAV_LIDAR_DEVICE=f"/dev/no-rplidar-{os.getpid()}")
+    compose = [*cli, "-f", str(COMPOSE_FILE), "-p", project, "--profile", "lidar"]
+    bus = None
+    try:
+        up = subprocess.run([*compose, "up", "-d"], capture_output=True, text=True, timeout=300, cwd=ROOT, env=env)
+        assert up.returncode == 0, f"compose up failed (a missing device must not stop it):\n{up.stderr}"
+        wait_for(lambda: dict(_project_containers(docker, project)).get("sim", "").endswith("(healthy)"), 240.0,
+                 interval_s=1.0, what="sim healthy")
+        status = dict(_project_containers(docker, project))["a1m8"]
+        assert status.startswith("Up"), status
+        bus = client_bus(port)
+        states = Collector(DeviceStatus)
+        bus.subscribe(keys.A1M8_STATUS, DeviceStatus, states)
+        wait_for(lambda: "a1m8" in bus.alive_services(timeout_s=1.0), 60.0, what="a1m8 alive")
+        assert states.wait(1, 20.0)[-1].state != "connected"
+        scans = Collector(Scan)
+        bus.subscribe(keys.SCAN, Scan, scans)
+        heard = Collector(DeviceStatus)
+        bus.subscribe(keys.A1M8_STATUS, DeviceStatus, heard)
+        heard.wait(2, 20.0)  # a second or two of the bus, with the sim running and yielding
+        assert not scans.items, f"{len(scans.items)} scans with the lidar profile and no lidar (sim did not yield)"
+    finally:
+        if bus is not None:
+            bus.close()
+        down = subprocess.run([*compose, "down", "-t", "10", "--remove-orphans"], capture_output=True, text=True,
+                              timeout=300, cwd=ROOT, env=env)
+    assert down.returncode == 0, down.stderr
+    assert _project_containers(docker, project) == []

@@ -33,7 +33,7 @@ def test_udev_rule_names_the_device_the_compose_file_and_unit_use():
     rule = [l for l in RULES.read_text().splitlines() if l.strip() and not l.lstrip().startswith("#")]
     assert any('SYMLINK+="rplidar"' in l and 'ATTRS{idVendor}=="10c4"' in l for l in rule)
     compose = (ROOT / "docker-compose.yml").read_text()
-    assert "${LASERNAV_LIDAR_DEVICE:-/dev/rplidar}:/dev/rplidar" in compose
+    assert '"--port", "${LASERNAV_LIDAR_DEVICE:-/dev/rplidar}"' in compose
     assert "--port /dev/rplidar" in unit_sections()["Service"]["ExecStart"]
 
 
