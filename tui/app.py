@@ -324,7 +324,9 @@ class LasernavApp(App[int]):
             for r in replies:
                 if not r.ok:
                     raise ValueError(error_text(r.payload))
-            return replies[0].payload.decode("utf-8", "replace")[:200]
+            from .screens.save_map import describe_save_reply
+
+            return describe_save_reply(replies[0].payload)
 
         self.push_screen(SaveMapScreen(save))
 

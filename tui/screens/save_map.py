@@ -16,6 +16,25 @@ def default_map_path() -> str:
     return time.strftime("maps/slam-%Y%m%d-%H%M%S")
 
 
+CLOSE_AFTER_SAVE_S = 2.0  # the dialog shows the result this long, then closes (the notification stays)
+
+
+def describe_save_reply(payload: bytes) -> str:
+    """SLAM's JSON save reply -> 'NAME.pgm + NAME.yaml (W x H cells) in DIR'; other text as it is."""
+    import json
+    import os
+
+    try:
+        body = json.loads(payload)
+    except (ValueError, UnicodeDecodeError):
+        return payload.decode("utf-8", "replace")[:200]
+    if not isinstance(body, dict) or not isinstance(body.get("pgm"), str):
+        return json.dumps(body)[:200]
+    files = [os.path.basename(body[k]) for k in ("pgm", "yaml", "state", "slam") if isinstance(body.get(k), str)]
+    size = f" ({body['width']} x {body['height']} cells)" if "width" in body and "height" in body else ""
+    return f"{' + '.join(files)}{size} in {os.path.dirname(body['pgm']) or '.'}"
+
+
 class SaveMapScreen(ModalScreen[str | None]):
     """Dismisses with the reply text on success, None when closed."""
 
@@ -56,7 +75,18 @@ class SaveMapScreen(ModalScreen[str | None]):
         except Exception as exc:  # ValueError from the service, or no SLAM answering
             self.app.call_from_thread(self._show, str(exc), True)
             return
-        self.app.call_from_thread(self._show, f"saved: {reply}", False)
+        self.app.call_from_thread(self._saved, reply)
+
+    def _saved(self, reply: str) -> None:
+        """Success: the readable answer in the dialog and as a notification, then the dialog closes."""
+        self._show(f"saved: {reply}", False)
+        if self.is_mounted:
+            self.app.notify(f"map saved: {reply}", title="SLAM", timeout=8)
+            self.set_timer(CLOSE_AFTER_SAVE_S, lambda: self._close_after_save(reply))
+
+    def _close_after_save(self, reply: str) -> None:
+        if self.is_mounted and self.app.screen is self:
+            self.dismiss(reply)  # not awaited: called from a timer
 
     def _show(self, text: str, error: bool = False) -> None:
         if not self.is_mounted:  # closed before SLAM answered

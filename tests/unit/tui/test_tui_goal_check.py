@@ -55,3 +55,14 @@ def test_side_panel_lines_fit_with_long_goal_and_many_replans():
 def test_side_panel_flags_shared_keys():
     text = format_state(UiState(shared_keys={"scan": 2}), {}, 0.0).plain
     assert "PUBLISHERS" in text and "scan: 2 sources" in text
+
+
+def test_save_reply_is_told_in_words():
+    import json
+
+    from tui.screens.save_map import describe_save_reply
+
+    text = describe_save_reply(json.dumps({"pgm": "/m/office.pgm", "yaml": "/m/office.yaml", "width": 400,
+                                           "height": 300}).encode())
+    assert text == "office.pgm + office.yaml (400 x 300 cells) in /m"
+    assert describe_save_reply(b"plain text") == "plain text"
