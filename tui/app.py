@@ -130,6 +130,9 @@ class LasernavApp(App[int]):
         self._last_pub_v: Velocity | None = None
         self._last_nav: tuple[str, str] | None = None
         self._goal_note: str | None = None  # why the last goal looks unreachable (tui/goal_check.py)
+        from .state import RemainingWatch
+
+        self._remaining_watch = RemainingWatch()
         self._log_handler: _UiLogHandler | None = None
         self._map_view = MapView(robot_radius_m=self.options.robot_radius_m, max_fps=self.options.max_fps, id="map")
         self._side_panel = SidePanel(id="side")
@@ -379,6 +382,7 @@ class LasernavApp(App[int]):
             self.notify(msg["message"], title=msg["service"], severity="warning", timeout=6)
 
     def _nav_status(self, msg) -> None:
+        self.ui.remaining_stale = self._remaining_watch.stale(msg, self.ui.nav)
         self.ui.nav = msg
         sig = (msg.state, msg.message)
         changed = sig != self._last_nav

@@ -76,7 +76,7 @@ def format_state(state, stats: dict[str, KeyStats], now_s: float) -> Text:
         n = state.nav
         t.append(f"{n.state}", style=NAV_STYLE.get(n.state, ""))
         if n.state == "navigating":
-            t.append(f" {n.remaining_m:.2f} m left")
+            t.append(" … m left" if getattr(state, "remaining_stale", False) else f" {n.remaining_m:.2f} m left")
         t.append("\n")
         goal = f" goal ({n.goal.get('x', 0.0):.2f}, {n.goal.get('y', 0.0):.2f})" if n.goal else ""
         replans = f" replans {n.replans}"

@@ -66,3 +66,21 @@ def test_save_reply_is_told_in_words():
                                            "height": 300}).encode())
     assert text == "office.pgm + office.yaml (400 x 300 cells) in /m"
     assert describe_save_reply(b"plain text") == "plain text"
+
+
+def test_previous_goals_remaining_is_not_shown_for_a_new_goal():
+    from tui.state import RemainingWatch
+
+    def nav(x, remaining):
+        return NavStatus(stamp=0.0, state="navigating", goal={"x": x, "y": 0.0}, remaining_m=remaining, replans=1,
+                         message="")
+
+    watch = RemainingWatch()
+    first = nav(1.0, 4.0)
+    assert not watch.stale(first, None)
+    second = nav(5.0, 4.0)  # new goal, the planner still reports the old goal's 4.0 m
+    assert watch.stale(second, first)
+    state = UiState(nav=second, remaining_stale=True)
+    assert "… m left" in format_state(state, {}, 0.0).plain
+    assert not watch.stale(nav(5.0, 7.5), second)  # its own figure arrived
+    assert not watch.stale(nav(5.0, 4.0), nav(5.0, 7.5))  # same goal: a real 4.0 m is shown
