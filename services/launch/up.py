@@ -194,6 +194,9 @@ class Stack:
             if child.foreground or self.stopping or child.popen.poll() is None:
                 continue
             if child.restart_at_s is None:
+                if child.popen.returncode == EXIT_USAGE:  # a bad option or file: restarting cannot help
+                    policy.on_crash(child.name, now_s)
+                    return child
                 delay = policy.on_crash(child.name, now_s)
                 if delay is None:
                     return child

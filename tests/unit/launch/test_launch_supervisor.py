@@ -48,3 +48,30 @@ def test_zero_restarts_gives_up_at_once():
 def test_bad_options_are_refused(kwargs):
     with pytest.raises(ValueError):
         RestartOptions(**kwargs)
+
+
+def test_stack_gives_up_at_once_on_a_usage_error_and_restarts_a_crash(tmp_path):
+    """Stack.supervise with real (tiny) child processes: exit 2 = bad option, not restarted."""
+    import sys
+    import time
+
+    from services.launch.up import Stack
+
+    stack = Stack(str(tmp_path), env={})
+    crash = stack.start("crasher", [])  # `python -m services.cli` with no command: usage, exit 2
+    crash.popen.wait(30)
+    assert crash.popen.returncode == 2
+    policy = RestartPolicy(RestartOptions(max_restarts=5))
+    assert stack.supervise(policy, time.monotonic()) is crash  # given up on at once
+    stack.children.clear()
+    other = stack.start("flaky", [])
+    other.cmd = (sys.executable, "-c", "raise SystemExit(3)")  # a crash (exit 3): restarted after the backoff
+    other.popen = __import__("subprocess").Popen(other.cmd)
+    other.popen.wait(30)
+    policy = RestartPolicy(RestartOptions(max_restarts=5, backoff_initial_s=0.0))
+    now = time.monotonic()
+    assert stack.supervise(policy, now) is None and other.restart_at_s is not None
+    assert stack.supervise(policy, now + 0.01) is None
+    assert policy.restarts() == {"flaky": 1}
+    other.popen.wait(30)
+    assert "restarted by lasernav up" in open(tmp_path / "flaky.log").read()
