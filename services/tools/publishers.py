@@ -25,7 +25,7 @@ class PublisherTracker:
     def __init__(self, namespace: str, window_s: float = 5.0) -> None:
         self.prefix = namespace + "/"
         self.window_s = window_s
-        self._seen: dict[str, dict[str, float]] = {}  # key (relative) -> publisher id -> last seen [s]
+        self._seen: dict[str, dict[str, list[float]]] = {}  # key (relative) -> publisher id -> [first, last] [s]
         self._lock = threading.Lock()
 
     def on_sample(self, key: str, source: str | None, now_s: float) -> None:
@@ -33,22 +33,34 @@ class PublisherTracker:
             return
         name = key[len(self.prefix):] if key.startswith(self.prefix) else key
         with self._lock:
-            self._seen.setdefault(name, {})[source] = now_s
+            span = self._seen.setdefault(name, {}).setdefault(source, [now_s, now_s])
+            span[1] = now_s
+
+    def _expire(self, now_s: float) -> dict[str, dict[str, list[float]]]:
+        for name, sources in self._seen.items():
+            for source in [s for s, (_first, last) in sources.items() if now_s - last > self.window_s]:
+                del sources[source]
+        return {name: sources for name, sources in self._seen.items() if sources}
 
     def publishers(self, now_s: float) -> dict[str, int]:
         """Relative key -> number of distinct publishers seen within the window."""
         with self._lock:
-            out = {}
-            for name, sources in self._seen.items():
-                for source in [s for s, t in sources.items() if now_s - t > self.window_s]:
-                    del sources[source]
-                if sources:
-                    out[name] = len(sources)
-            return dict(sorted(out.items()))
+            return {name: len(sources) for name, sources in sorted(self._expire(now_s).items())}
 
     def shared_keys(self, now_s: float) -> dict[str, int]:
-        """Keys meant to have one producer that have more than one now (relative key -> count)."""
-        return {name: n for name, n in self.publishers(now_s).items() if n > 1 and name not in MULTI_PUBLISHER_KEYS}
+        """Keys meant to have one producer that have several publishing at the same time (relative key
+        -> how many). A publisher that replaced another (a restarted service: the old one's last
+        sample came before the new one's first) is not a second publisher."""
+        with self._lock:
+            out = {}
+            for name, sources in sorted(self._expire(now_s).items()):
+                if name in MULTI_PUBLISHER_KEYS or len(sources) < 2:
+                    continue
+                spans = list(sources.values())
+                overlap = max(sum(1 for f, l in spans if f <= last and l >= first) for first, last in spans)
+                if overlap > 1:
+                    out[name] = overlap
+            return out
 
 
 def warning_text(shared: dict[str, int]) -> str:
