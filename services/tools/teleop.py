@@ -11,8 +11,10 @@
 A key drives for ``--key-timeout-s`` (renewed by the terminal's key repeat, so holding a key
 drives and releasing it stops), like teleop_twist_keyboard's ``key_timeout``. Commands go
 out at ``--rate-hz`` as Twist (robot frame: vx forward, vy left [m/s], wz CCW [rad/s],
-source ``teleop``) on ``cmd_vel``; the simulator's deadman stops the robot if this process
-dies. Needs a terminal (stdin a TTY).
+source ``teleop``) on ``cmd_vel/teleop`` when a ``safety`` service is alive (it muxes and
+limits every command source and alone drives ``cmd_vel``), else on ``cmd_vel``; ``--key``
+picks one. The simulator's deadman stops the robot if this process dies. Needs a terminal
+(stdin a TTY).
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from services.tools.common import open_tool_bus, positive_float
 
 log = logging.getLogger("lasernav.teleop")
 EXIT_USAGE = 2
-DEFAULT_KEY = keys.CMD_VEL  # the key the TUI's teleop uses too
+SAFETY_KEY = keys.cmd_vel_source_key("teleop")  # with a safety layer: it muxes and limits the sources
 
 # teleop_twist_keyboard's moveBindings: key -> (x, y, th) unit directions (its z keys t/b: no z here)
 MOVE_BINDINGS: dict[str, tuple[int, int, int]] = {
@@ -100,7 +102,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--key-timeout-s", type=positive_float, default=0.6,
                         help="a key drives this long; the terminal's key repeat renews it [s]")
     parser.add_argument("--rate-hz", type=positive_float, default=10.0, help="publish rate while driving [Hz]")
-    parser.add_argument("--key", default=DEFAULT_KEY, help="key the Twist goes on, under the namespace")
+    parser.add_argument("--key", default=None,
+                        help=f"key the Twist goes on, under the namespace (default: {SAFETY_KEY} when a safety "
+                             f"service is alive, else {keys.CMD_VEL})")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -116,6 +120,9 @@ def run(args: argparse.Namespace) -> int:
     fd = sys.stdin.fileno()
     saved = termios.tcgetattr(fd)
     with open_tool_bus(args, "teleop", stop) as bus:
+        if args.key is None:
+            args.key = SAFETY_KEY if "safety" in bus.alive_services(timeout_s=1.0) else keys.CMD_VEL
+
         def send(v: tuple[float, float, float]) -> None:
             bus.publish(args.key, Twist(stamp=time.time(), vx=v[0], vy=v[1], wz=v[2], source="teleop"))
 

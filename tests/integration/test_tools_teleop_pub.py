@@ -32,9 +32,16 @@ def test_pub_puts_a_validated_goal_and_refuses_a_bad_one(services, client):
     assert len(twists.wait(5, 10.0)) == 5
 
 
-def test_teleop_keys_drive_and_ctrl_c_stops(router, client):
+@pytest.mark.parametrize("with_safety", [False, True])
+def test_teleop_keys_drive_and_ctrl_c_stops(router, client, with_safety):
+    from tests.conftest import open_client_bus
+
     twists = Collector(Twist)
-    client.bus.subscribe(keys.CMD_VEL, Twist, twists)
+    key = keys.cmd_vel_source_key("teleop") if with_safety else keys.CMD_VEL
+    client.bus.subscribe(key, Twist, twists)
+    safety = open_client_bus(router, name="safety") if with_safety else None  # its liveliness token
+    if safety is not None:
+        wait_for(lambda: "safety" in client.bus.alive_services(timeout_s=1.0), 10.0, what="safety token")
     master, slave = pty.openpty()
     proc = subprocess.Popen(lasernav_cmd("teleop", "--mode", "client", "--connect", router.endpoint,
                                          "--no-multicast-scouting", "--key-timeout-s", "0.3"),
@@ -70,11 +77,14 @@ def test_teleop_keys_drive_and_ctrl_c_stops(router, client):
         proc.send_signal(signal.SIGINT)
         assert proc.wait(10) == 0, read_some().decode(errors="replace")
         assert twists.wait(1, 5.0, where=lambda t: t.vx == 0.0 and t.vy == 0.0)
+        assert f"publishing on robot/{key}" in read_some().decode(errors="replace")
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
         os.close(master)
+        if safety is not None:
+            safety.close()
 
 
 def test_teleop_without_a_terminal_is_one_line_and_exit_2(router):
