@@ -4,7 +4,7 @@
 #   lasernav tui --mode client --connect tcp/localhost:7447     drive it from the host
 #   docker compose run --rm tui           ... or the TUI in a container
 #   LASERNAV_MAP=maze LASERNAV_START=1.5,1.5,0 docker compose up -d     another bundled map
-#   docker compose --profile lidar up -d                        the real A1M8 instead of the sim
+#   docker compose --profile lidar up -d --scale sim=0          the real A1M8 instead of the sim
 #
 # Every service is the same image; the command is the `lasernav` subcommand. Services reach
 # the router at tcp/router:7447 through LASERNAV_* variables; the router's port 7447 is
@@ -57,12 +57,13 @@ services:
     command: ["sim"]
     environment:
       <<: *bus
+      # the lidar profile replaces the simulator (`--scale sim=0` is not needed): no sim scans or
+      # truth while an a1m8 is alive
+      LASERNAV_YIELD_TO: a1m8
       LASERNAV_MAP: ${LASERNAV_MAP:-generic}
       # start pose X,Y,THETA in the map frame [m, m, rad]; SLAM starts from the same pose so its
       # map, the true map and goals share one frame (generic: 2,2,0; maze and complex: 1.5,1.5,0)
       LASERNAV_START: ${LASERNAV_START:-2.0,2.0,0.0}
-      # the lidar profile replaces the simulator: no sim scans/truth while an a1m8 is alive
-      LASERNAV_YIELD_TO: a1m8
     volumes:
       - ./maps:/opt/lasernav/maps:ro
     healthcheck:
