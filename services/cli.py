@@ -29,11 +29,11 @@ COMMANDS: dict[str, tuple[str, str, bool]] = {
     "status": ("services.tools.status", "alive services, and each key's rate and last-message age", True),
     "echo": ("services.tools.echo", "print messages on a key as JSON lines", True),
     "hz": ("services.tools.hz", "measure the publishing rate of a key", True),
-    "goal": ("services.tools.goal", "send a navigation goal (x y in the map frame, metres)", True),
-    "cancel": ("services.tools.cancel", "cancel the current navigation goal", True),
+    "pub": ("services.tools.pub", "publish a message on any key: pub KEY JSON (like ros2 topic pub)", True),
     "teleop": ("services.tools.teleop", "drive from the keyboard (teleop_twist_keyboard's keys) in any terminal",
                True),
-    "pub": ("services.tools.pub", "publish a message on any key: pub KEY JSON (like ros2 topic pub)", True),
+    "goal": ("services.tools.goal", "send a navigation goal (x y in the map frame, metres)", True),
+    "cancel": ("services.tools.cancel", "cancel the current navigation goal", True),
 }
 
 BENCHES: dict[str, str] = {
