@@ -368,7 +368,10 @@ class LasernavApp(App[int]):
     @on(BusEvent)
     def bus_event(self, event: BusEvent) -> None:
         msg = event.msg
-        if event.key == keys.NAV_STATUS:
+        if event.key == keys.LOG:  # a service dropped bad input (maybe ours, maybe a zenoh CLI put)
+            self.ui.last_warning = f"{msg['service']}: {msg['message']}"
+            self.notify(msg["message"], title=msg["service"], severity="warning", timeout=6)
+        elif event.key == keys.NAV_STATUS:
             self._nav_status(msg)
         elif event.key == keys.A1M8_STATUS:
             old = self.ui.device
@@ -377,9 +380,7 @@ class LasernavApp(App[int]):
                 self.notify(f"A1M8 {msg.state}: {msg.message}", severity="warning")
         elif event.key == keys.GOAL:
             self.map_view.set_goal((msg.x, msg.y))
-        elif event.key == keys.LOG:  # a service dropped bad input (maybe ours, maybe a zenoh CLI put)
-            self.ui.last_warning = f"{msg['service']}: {msg['message']}"
-            self.notify(msg["message"], title=msg["service"], severity="warning", timeout=6)
+
 
     def _nav_status(self, msg) -> None:
         self.ui.remaining_stale = self._remaining_watch.stale(msg, self.ui.nav)
