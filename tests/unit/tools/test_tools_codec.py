@@ -13,8 +13,9 @@ import msgpack
 import numpy as np
 import pytest
 
-from schemas import (ALL_MESSAGES, CellGrid, DeviceStatus, Goal, MESSAGE_FOR_KEY, NavStatus, OccupancyGrid, Path as PathMsg,
-                     Pose, Scan, Truth, Twist, keys, to_jsonable)
+from schemas import (ALL_MESSAGES, CellGrid, DeviceStatus, ExploreStatus, Goal, MESSAGE_FOR_KEY, NavStatus, Odometry,
+                     OccupancyGrid, Path as PathMsg, Pose, SafetyStatus, Scan, SlamStatus, Truth, Twist, keys,
+                     to_jsonable)
 from services.tools.zenoh_cli_codec import (CodecError, decode_msgpack, encode_msgpack, encode_value,
                                             message_class_for_key, payload_to_jsonable)
 
@@ -34,6 +35,10 @@ def samples() -> list:
         Truth(4.0, 1.0, 2.0, 0.1, 0.2, 0.0, 0.3, 4),
         DeviceStatus(5.0, "connected", "/dev/rplidar", "A1M8", "1.29", "7", "ABC", 0, 0, "standard", 10, 3, ""),
         PathMsg(6.0, rng.normal(size=(9, 2)).astype(np.float32), 4.2, 9, 0.4, "octile"),
+        Odometry(7.0, 1.0, 2.0, 0.3, vx=0.2),  # the second round's messages
+        SlamStatus(8.0, "mapping", "tracking", nodes=12),
+        SafetyStatus(9.0, "slowed", nearest_m=0.6, source="teleop"),
+        ExploreStatus(10.0, "exploring", frontiers=3, explored_m2=12.5),
     ]
 
 

@@ -64,7 +64,7 @@ def test_echo_line_and_no_arrays():
     line = format_line("robot/pose", Pose(1.0, 2, 3.0, 4.0, 0.5).encode(), show_key=True)
     assert json.loads(line) == {"key": "robot/pose", "type": "Pose",
                                 "value": {"stamp": 1.0, "seq": 2, "x": 3.0, "y": 4.0, "theta": 0.5, "score": 1.0,
-                                          "update_ms": 0.0}}
+                                          "update_ms": 0.0, "status": "matched"}}
     assert shorten_arrays({"a": list(range(20)), "b": [1, 2]}) == {"a": "<20 items>", "b": [1, 2]}
     assert json.loads(format_line("robot/x", b"\x00\x01")) == {"len": 2, "hex": "0001"}
 
