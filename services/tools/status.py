@@ -137,6 +137,22 @@ NOTHING_ALIVE_HINT = ("  no service answered on namespace '{ns}' with {how}. Sta
                       "(and --namespace NS if it uses another)")
 
 
+def local_router_hint(connect: list[str] | None, port: int = 7447) -> str | None:
+    """When we were not pointed at 127.0.0.1:PORT but a router listens there (a local `lasernav up`),
+    the exact command to look at it."""
+    import socket
+
+    endpoint = f"tcp/127.0.0.1:{port}"
+    if connect and any(endpoint in e or f"localhost:{port}" in e for e in connect):
+        return None
+    with socket.socket() as sock:
+        sock.settimeout(0.2)
+        if sock.connect_ex(("127.0.0.1", port)) != 0:
+            return None
+    return (f"  a router answers on {endpoint} (a local `lasernav up`?): "
+            f"`lasernav status --mode client --connect {endpoint}`")
+
+
 def up_line(up: dict | None) -> str | None:
     """`lasernav up`'s supervision summary from its {ns}/up/status reply, None without an `up`."""
     if not up or not isinstance(up.get("children"), dict):
@@ -152,11 +168,14 @@ def up_line(up: dict | None) -> str | None:
 
 
 def format_table(namespace: str, alive: set[str], summary: dict[str, dict[str, Any]], window_s: float,
-                 how: str = "", shared: dict[str, int] | None = None, up: dict | None = None) -> str:
+                 how: str = "", shared: dict[str, int] | None = None, up: dict | None = None,
+                 local_hint: str | None = None) -> str:
     lines = [f"namespace: {namespace}",
              f"services ({len(alive)} alive): {', '.join(sorted(alive)) if alive else '(none)'}"]
     if not alive:
         lines.append(NOTHING_ALIVE_HINT.format(ns=namespace, how=how or "these bus flags"))
+        if local_hint:
+            lines.append(local_hint)
     if up_line(up):
         lines.append(up_line(up))
     if shared:
@@ -219,5 +238,7 @@ def run(args: argparse.Namespace) -> int:
                           "keys": summary, "publishers": publishers, "shared_keys": shared, "up": up}))
     else:
         how = f"--mode {args.mode}" + "".join(f" --connect {e}" for e in (args.connect or []))
-        print(format_table(args.namespace, alive, summary, round(end - started, 2), how=how, shared=shared, up=up))
+        hint = local_router_hint(args.connect) if not alive else None
+        print(format_table(args.namespace, alive, summary, round(end - started, 2), how=how, shared=shared, up=up,
+                           local_hint=hint))
     return 0
