@@ -18,7 +18,8 @@ RUN useradd --create-home --uid 10001 --user-group --groups dialout lasernav
 WORKDIR /opt/lasernav
 COPY requirements-pi.txt ./
 RUN pip install -r requirements-pi.txt
-COPY pyproject.toml README.md ./
+# requirements.txt is not installed here: it only gives `lasernav sim` & co. the pinned package to name
+COPY requirements.txt pyproject.toml README.md ./
 COPY schemas ./schemas
 COPY services ./services
 COPY maps ./maps

@@ -189,15 +189,16 @@ def missing_dependency_message(command: str, module: str) -> str:
     top = (module or "?").split(".")[0]
     dist = DISTRIBUTIONS.get(top, top)
     pin = dist
-    path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "requirements.txt")
-    try:
-        with open(path) as handle:
-            for line in handle:
-                name = re.split(r"[=<>!~ ]", line.strip(), maxsplit=1)[0]
-                if name.lower() == dist.lower():
-                    pin = line.split("#", 1)[0].strip()
-    except OSError:
-        pass
+    for folder in (os.path.dirname(os.path.dirname(os.path.abspath(__file__))), os.getcwd()):  # checkout, clone dir
+        try:
+            with open(os.path.join(folder, "requirements.txt")) as handle:
+                for line in handle:
+                    name = re.split(r"[=<>!~ ]", line.strip(), maxsplit=1)[0]
+                    if name.lower() == dist.lower():
+                        pin = line.split("#", 1)[0].strip()
+            break
+        except OSError:
+            continue
     pi = (" (the Raspberry Pi install, requirements-pi.txt, leaves it out: it runs only the a1m8 driver)"
           if top in ("cv2", "textual", "numba") else "")
     return (f"lasernav {command}: needs the Python package '{top}'{pi}; install it with `pip install {pin}` "

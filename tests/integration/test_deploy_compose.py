@@ -249,7 +249,7 @@ def test_dockerfile_shape_and_install_command_matches_the_docs():
             if "pip install" in part:
                 assert any(x in part for x in ("-r requirements.txt", "-r requirements-pi.txt", "--no-deps .")), part
     pi = instructions[:instructions.index(" ".join(stages[-1]))]
-    assert not any("requirements.txt" in line.replace("requirements-pi.txt", "") for line in pi), \
+    assert not any("-r requirements.txt" in line for line in pi if line.startswith("RUN ")), \
         "the pi target installs requirements-pi.txt only"
     for line in (ROOT / "requirements.txt").read_text().splitlines():
         line = line.split("#", 1)[0].strip()
@@ -548,9 +548,11 @@ def test_pi_target_is_slim_runs_the_driver_and_says_what_the_rest_needs():
         assert not re.search(r"^(opencv|textual|numba)", freeze.stdout.lower(), re.M), freeze.stdout
         helped = run("a1m8", "--help")
         assert helped.returncode == 0 and "--port" in helped.stdout, helped.stderr
-        sim = run("sim")
-        assert sim.returncode == 2 and "Traceback" not in sim.stderr, sim.stderr
-        assert "pip install" in sim.stderr and len(sim.stderr.strip().splitlines()) == 1, sim.stderr
+        for command in ("sim", "a1m8-emulator"):
+            out = run(command)
+            assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+            assert "pip install opencv-python-headless==" in out.stderr, out.stderr
+            assert len(out.stderr.strip().splitlines()) == 1, out.stderr
         sizes = {}
         for image in (tag, "lasernav:latest"):
             out = subprocess.run([docker, "image", "inspect", "--format", "{{.Size}}", image], capture_output=True,
