@@ -68,6 +68,9 @@ services:
     command: ["sim"]
     environment:
       <<: *bus
+      # the lidar profile replaces the simulator (`--scale sim=0` is not needed): no sim scans or
+      # truth while an a1m8 is alive
+      LASERNAV_YIELD_TO: a1m8
       LASERNAV_MAP: ${LASERNAV_MAP:-generic}
       # start pose X,Y,THETA in the map frame [m, m, rad]; SLAM starts from the same pose so its
       # map, the true map and goals share one frame (generic: 2,2,0; maze and complex: 1.5,1.5,0)
@@ -121,16 +124,22 @@ services:
       TERM: xterm-256color
       COLORTERM: truecolor
 
-  # The real lidar: `docker compose --profile lidar up -d --scale sim=0`.
+  # The real lidar: `docker compose --profile lidar up -d` (the sim then goes quiet, see above).
   # LASERNAV_LIDAR_DEVICE is the host's serial device (the udev rule in deploy/ makes /dev/rplidar).
+  # The host's /dev is bind-mounted (not `devices:`, which fails container creation while the lidar
+  # is unplugged) and only USB serial devices are allowed (ttyUSB major 188, ttyACM 166), so the
+  # driver starts without the lidar and --wait-for-port picks it up when it is plugged in.
   a1m8:
     <<: *service
     profiles: ["lidar"]
-    command: ["a1m8", "--port", "/dev/rplidar", "--wait-for-port"]
+    command: ["a1m8", "--port", "${LASERNAV_LIDAR_DEVICE:-/dev/rplidar}", "--wait-for-port"]
     environment:
       <<: *bus
-    devices:
-      - "${LASERNAV_LIDAR_DEVICE:-/dev/rplidar}:/dev/rplidar"
+    volumes:
+      - /dev:/dev
+    device_cgroup_rules:
+      - "c 188:* rmw"
+      - "c 166:* rmw"
     group_add:
       - dialout
     healthcheck:

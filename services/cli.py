@@ -8,9 +8,11 @@ and ``run(args) -> int``.
 from __future__ import annotations
 
 import argparse
+import copy
 import importlib
 import logging
 import os
+import re
 import sys
 from typing import Any
 
@@ -28,6 +30,9 @@ COMMANDS: dict[str, tuple[str, str, bool]] = {
     "status": ("services.tools.status", "alive services, and each key's rate and last-message age", True),
     "echo": ("services.tools.echo", "print messages on a key as JSON lines", True),
     "hz": ("services.tools.hz", "measure the publishing rate of a key", True),
+    "pub": ("services.tools.pub", "publish a message on any key: pub KEY JSON (like ros2 topic pub)", True),
+    "teleop": ("services.tools.teleop", "drive from the keyboard (teleop_twist_keyboard's keys) in any terminal",
+               True),
     "goal": ("services.tools.goal", "send a navigation goal (x y in the map frame, metres)", True),
     "cancel": ("services.tools.cancel", "cancel the current navigation goal", True),
     "record": ("services.logs.record", "record bus keys into an MCAP log (ros2 bag record)", True),
@@ -55,6 +60,58 @@ BENCHES: dict[str, str] = {
 EXIT_USAGE = 2
 
 
+def version() -> str:
+    """The installed distribution's version, else pyproject.toml's (a source checkout)."""
+    try:
+        from importlib.metadata import version as dist_version
+
+        return dist_version("lasernav")
+    except Exception:  # not installed: read it from the checkout
+        path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "pyproject.toml")
+        try:
+            with open(path) as handle:
+                found = re.search(r'^version\s*=\s*"([^"]+)"', handle.read(), re.M)
+            return found.group(1) if found else "unknown"
+        except OSError:
+            return "unknown"
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Defaults appended once (not when the help already names its default) and floats shown
+    short (``15``, not ``14.999999999999998``)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction)):
+            return text  # an on/off flag: "(default: False)" says nothing
+        if re.search(r"\bdefault\b", text.replace("%(default)s", "")) and "%(default)" not in text:
+            return text
+        return super()._get_help_string(action)
+
+    def _expand_help(self, action: argparse.Action) -> str:
+        if isinstance(action.default, float):
+            action = copy.copy(action)
+            action.default = f"{action.default:.12g}"
+        return super()._expand_help(action)
+
+
+BENCH_HELP: dict[str, str] = {
+    "sim": "A1M8 scan model and physics sub-step speed",
+    "slam": "SLAM update time, trajectory error and map quality on the bundled maps",
+    "planner": "closed-loop navigation (thesis table 4.2), raw A* against peers, random goals",
+    "a1m8": "protocol decoding speed (clean and faulty streams) and driver memory",
+    "tui": "grid rendering time and key press -> Twist latency",
+}
+
+
+def _bench_help() -> str:
+    lines = [f"usage: lasernav bench {{{','.join(BENCHES)}}} [options]", "",
+             "Benchmarks print a table, then one JSON line of figures as the last line.", "", "benchmarks:"]
+    lines += [f"  {name:<10} {BENCH_HELP.get(name, '')}" for name in BENCHES]
+    lines += ["", "Run `lasernav bench NAME --help` for a benchmark's options."]
+    return "\n".join(lines) + "\n"
+
+
 def _root_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="lasernav", description="lasernav: a low-cost autonomous indoor lidar robot stack over Zenoh.",
@@ -63,6 +120,7 @@ def _root_parser() -> argparse.ArgumentParser:
         + f"\n  {'bench':<14} benchmarks: bench {{{','.join(BENCHES)}}}\n\n"
           "Run `lasernav COMMAND --help` for a command's options.")
     parser.add_argument("command", nargs="?", help="one of the commands below")
+    parser.add_argument("-V", "--version", action="version", version=f"lasernav {version()}")
     return parser
 
 
@@ -134,6 +192,32 @@ def _apply_env_and_config(parser: argparse.ArgumentParser, args: argparse.Namesp
         args.listen = [x.strip() for x in os.environ.get("LASERNAV_LISTEN", "").split(",") if x.strip()] or None
 
 
+# import name -> PyPI distribution, for the one-line "what to install" message
+DISTRIBUTIONS = {"cv2": "opencv-python-headless", "textual": "textual", "numba": "numba", "yaml": "pyyaml",
+                 "zenoh": "eclipse-zenoh", "serial": "pyserial", "msgpack": "msgpack", "numpy": "numpy"}
+
+
+def missing_dependency_message(command: str, module: str) -> str:
+    """One line: which package ``command`` needs, pinned as in requirements.txt when it is there."""
+    top = (module or "?").split(".")[0]
+    dist = DISTRIBUTIONS.get(top, top)
+    pin = dist
+    for folder in (os.path.dirname(os.path.dirname(os.path.abspath(__file__))), os.getcwd()):  # checkout, clone dir
+        try:
+            with open(os.path.join(folder, "requirements.txt")) as handle:
+                for line in handle:
+                    name = re.split(r"[=<>!~ ]", line.strip(), maxsplit=1)[0]
+                    if name.lower() == dist.lower():
+                        pin = line.split("#", 1)[0].strip()
+            break
+        except OSError:
+            continue
+    pi = (" (the Raspberry Pi install, requirements-pi.txt, leaves it out: it runs only the a1m8 driver)"
+          if top in ("cv2", "textual", "numba") else "")
+    return (f"lasernav {command}: needs the Python package '{top}'{pi}; install it with `pip install {pin}` "
+            f"or everything with `pip install -r requirements.txt`")
+
+
 def _load(module_name: str, command: str) -> Any:
     try:
         return importlib.import_module(module_name)
@@ -141,8 +225,7 @@ def _load(module_name: str, command: str) -> Any:
         if exc.name and (module_name == exc.name or module_name.startswith(exc.name + ".")):
             sys.stderr.write(f"lasernav: '{command}' is not available in this installation ({module_name} missing)\n")
             raise SystemExit(EXIT_USAGE) from exc
-        sys.stderr.write(f"lasernav {command}: missing dependency '{exc.name}': install it with "
-                         f"`pip install -r requirements.txt` (or requirements-pi.txt for the driver)\n")
+        sys.stderr.write(missing_dependency_message(command, exc.name or "?") + "\n")
         raise SystemExit(EXIT_USAGE) from exc
 
 
@@ -153,7 +236,7 @@ def build_parser(command: str) -> tuple[argparse.ArgumentParser, Any]:
     module_name, help_, bus_flags = COMMANDS[command]
     module = _load(module_name, command)
     parser = argparse.ArgumentParser(prog=f"lasernav {command}", description=help_,
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                     formatter_class=HelpFormatter)
     module.add_arguments(parser)
     if bus_flags:
         from services.bus import add_bus_arguments
@@ -177,14 +260,20 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or argv[0] in ("-h", "--help"):
         root.print_help()
         return 0 if argv else EXIT_USAGE
+    if argv[0] in ("-V", "--version"):
+        print(f"lasernav {version()}")
+        return 0
     command, rest = argv[0], argv[1:]
     if command == "bench":
-        if not rest or rest[0] not in BENCHES:
-            sys.stderr.write(f"usage: lasernav bench {{{','.join(BENCHES)}}} [options]\n")
-            return EXIT_USAGE
+        if not rest or rest[0] in ("-h", "--help") or rest[0] not in BENCHES:
+            out = sys.stdout if rest and rest[0] in ("-h", "--help") else sys.stderr
+            out.write(_bench_help())
+            if rest and rest[0] not in ("-h", "--help"):
+                sys.stderr.write(f"lasernav bench: unknown benchmark '{rest[0]}'\n")
+            return 0 if out is sys.stdout else EXIT_USAGE
         module = _load(BENCHES[rest[0]], f"bench {rest[0]}")
-        parser = argparse.ArgumentParser(prog=f"lasernav bench {rest[0]}",
-                                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        parser = argparse.ArgumentParser(prog=f"lasernav bench {rest[0]}", description=BENCH_HELP.get(rest[0]),
+                                         formatter_class=HelpFormatter)
         module.add_arguments(parser)
         args = parser.parse_args(rest[1:])
         from services.runtime import setup_logging
@@ -212,6 +301,11 @@ def main(argv: list[str] | None = None) -> int:
         return int(module.run(args) or 0)
     except KeyboardInterrupt:
         return 130
+    except ModuleNotFoundError as exc:  # a lazily imported dependency (cv2 in sim / a1m8-emulator on a Pi)
+        if exc.name and exc.name.split(".")[0] in DISTRIBUTIONS:
+            sys.stderr.write(missing_dependency_message(command, exc.name) + "\n")
+            return EXIT_USAGE
+        raise
     except Exception as exc:
         # Known user-facing errors carry a one-line message; anything else is a bug worth a traceback.
         from services.bus import BusError

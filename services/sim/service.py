@@ -67,6 +67,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--noise-std-frac", type=float, default=0.005,
                    help="range-proportional part of the range noise std [fraction of range]")
     g.add_argument("--lidar-yaw-rad", type=float, default=0.0, help="lidar front vs robot +x, CCW [rad]")
+    g.add_argument("--yield-to", default=None, metavar="SERVICE",
+                   help="publish no scans and no truth while SERVICE's liveliness token is present "
+                        "(compose: a1m8, so the lidar profile replaces the simulator)")
 
 
 def parse_pose(text: str) -> tuple[float, float, float]:
@@ -87,20 +90,9 @@ def parse_pose(text: str) -> tuple[float, float, float]:
 
 def default_start(map_image, map_path: str) -> tuple[float, float, float]:
     """The bundled map's start, else the free pixel farthest from any obstacle."""
-    import cv2
-    import numpy as np
+    from services.maps.start_pose import free_start_pose
 
-    from services.maps.map_io import BUNDLED_MAPS, bundled_map_info, bundled_map_path
-
-    for name in BUNDLED_MAPS:
-        if os.path.abspath(map_path) == os.path.abspath(bundled_map_path(name)):
-            return tuple(bundled_map_info(name)["start"])  # type: ignore[return-value]
-    free = map_image.free.astype(np.uint8)
-    free[0, :] = free[-1, :] = free[:, 0] = free[:, -1] = 0
-    dist = cv2.distanceTransform(free, cv2.DIST_L2, 5)
-    row, col = np.unravel_index(int(np.argmax(dist)), dist.shape)
-    x, y = map_image.pixel_to_world(row, col)
-    return float(x), float(y), 0.0
+    return free_start_pose(map_image, map_path)
 
 
 def build_config(args, sim_options, scan_options):
@@ -134,6 +126,7 @@ class SimService:
         self._anchor_sim = 0.0
         self.scan_seq = 0
         self.commands = 0
+        self.yielding = False  # --yield-to SERVICE is alive: the real sensor speaks, we stay quiet
 
     # -- time ------------------------------------------------------------------------------
     def sim_now(self) -> float:
@@ -200,10 +193,23 @@ class SimService:
             x, y, theta = self.world.pose
             return json.dumps({"x": x, "y": y, "theta": theta, "time_s": self.world.time_s}).encode()
 
+    def watch_yield(self, name: str):
+        """Liveliness callback for --yield-to NAME: quiet while NAME is alive (one log line per change)."""
+        def on_alive(service: str, alive: bool) -> None:
+            if service != name or alive == self.yielding:
+                return
+            self.yielding = alive
+            log.info("%s is %s: %s scans and truth", name, "alive" if alive else "gone",
+                     "pausing" if alive else "resuming")
+
+        return on_alive
+
     # -- main loop -------------------------------------------------------------------------
     def publish_truth(self) -> None:
         from schemas import Truth, keys
 
+        if self.yielding:
+            return
         x, y, theta = self.world.pose
         vx, vy, wz = self.world.velocity
         self.bus.publish(keys.SIM_TRUTH, Truth(stamp=self.epoch0 + self.world.time_s, x=x, y=y, theta=theta,
@@ -212,6 +218,8 @@ class SimService:
     def publish_scan(self) -> None:
         from schemas import Scan, keys
 
+        if self.yielding:
+            return
         angles, ranges, quality = self.world.scan()
         opts = self.world.scan_model.options
         scan = Scan.from_polar(angles, ranges, stamp=self.epoch0 + self.world.time_s, seq=self.scan_seq, source="sim",
@@ -298,6 +306,8 @@ def run(args: argparse.Namespace) -> int:
             service.on_config_change(config.get())
         config.on_change = service.on_config_change
         bus.subscribe(keys.CMD_VEL, Twist, service.on_cmd_vel)
+        if args.yield_to:
+            bus.watch_alive(service.watch_yield(args.yield_to))
         bus.serve_config(config)
         bus.queryable("sim/pose", service.on_pose_query)
         bus.latched("sim/map").put(map_image.to_occupancy_grid(stamp=service.epoch0))

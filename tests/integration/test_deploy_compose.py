@@ -220,7 +220,9 @@ def test_compose_file_shape():
         assert not services[name].get("profiles"), f"{name} must start with a plain `docker compose up`"
     assert services["tui"]["profiles"] == ["tui"] and services["tui"]["tty"] and services["tui"]["stdin_open"]
     assert services["a1m8"]["profiles"] == ["lidar"]
-    assert services["a1m8"]["devices"] == [f"/dev/rplidar:{CONTAINER_DEVICE}"]
+    assert "devices" not in services["a1m8"], "devices: fails container creation while the lidar is unplugged"
+    assert "/dev:/dev" in services["a1m8"]["volumes"] and "c 188:* rmw" in services["a1m8"]["device_cgroup_rules"]
+    assert service_environment(services["sim"])["LASERNAV_YIELD_TO"] == "a1m8", "the lidar profile replaces the sim"
     assert CONTAINER_DEVICE in service_command(services["a1m8"])
     assert "./maps:/opt/lasernav/maps:ro" in services["sim"]["volumes"]
     assert service_environment(services["sim"])["LASERNAV_MAP"] == "generic"
@@ -235,16 +237,23 @@ def test_dockerfile_shape_and_install_command_matches_the_docs():
     text = DOCKERFILE.read_text()
     instructions = [line.strip() for line in re.sub(r"\\\n", " ", text).splitlines()
                     if line.strip() and not line.lstrip().startswith("#")]
-    assert instructions[0] == "FROM python:3.11-slim"
-    users = [line.split()[1] for line in instructions if line.startswith("USER ")]
+    stages = [line.split() for line in instructions if line.startswith("FROM ")]
+    assert all(stage[1] == "python:3.11-slim" for stage in stages), stages
+    assert [stage[-1] for stage in stages] == ["pi", "full"], "a slim `pi` target, the full image last (default)"
+    full = instructions[instructions.index(" ".join(stages[-1])):]
+    users = [line.split()[1] for line in full if line.startswith("USER ")]
     assert users and users[-1] not in ("root", "0"), "the image must run as a non-root user"
-    assert 'ENTRYPOINT ["lasernav"]' in instructions
-    runs = [line[4:] for line in instructions if line.startswith("RUN ")]
+    assert 'ENTRYPOINT ["lasernav"]' in full
+    runs = [line[4:] for line in full if line.startswith("RUN ")]
     assert any(INSTALL_COMMAND in run for run in runs), f"no RUN step with `{INSTALL_COMMAND}`"
-    for run in runs:  # every pip install in the image uses the pinned requirements only
+    all_runs = [line[4:] for line in instructions if line.startswith("RUN ")]
+    for run in all_runs:  # every pip install in the image uses the pinned requirements only
         for part in run.split("&&"):
             if "pip install" in part:
-                assert "-r requirements.txt" in part or "--no-deps ." in part, part
+                assert any(x in part for x in ("-r requirements.txt", "-r requirements-pi.txt", "--no-deps .")), part
+    pi = instructions[:instructions.index(" ".join(stages[-1]))]
+    assert not any("-r requirements.txt" in line for line in pi if line.startswith("RUN ")), \
+        "the pi target installs requirements-pi.txt only"
     for line in (ROOT / "requirements.txt").read_text().splitlines():
         line = line.split("#", 1)[0].strip()
         assert not line or "==" in line, f"requirements.txt: '{line}' is not pinned"
@@ -423,3 +432,184 @@ def test_compose_stack_is_a_drivable_robot(compose_router, tmp_path):
     finally:
         codes = {s.name: s.stop() for s in reversed(stack)}
     assert all(rc == 0 for rc in codes.values()), codes
+
+
+# ------------------------------------------------------------------ docker compose up, for real
+
+
+def docker_unavailable() -> str | None:
+    """Why the real `docker build` + `docker compose up` test cannot run here, or None."""
+    docker = shutil.which("docker")
+    if docker is None:
+        return "no `docker` client on PATH (CI installs one with ../shared/tools/docker-offline.sh)"
+    try:
+        info = subprocess.run([docker, "info", "--format", "{{.ServerVersion}}"], capture_output=True, text=True,
+                              timeout=30)
+    except subprocess.TimeoutExpired:
+        return "`docker info` timed out: no Docker daemon answering"
+    if info.returncode != 0:
+        return f"no Docker daemon answering (`docker info`: {info.stderr.strip().splitlines()[-1:]})"
+    if compose_cli() is None:
+        return "no compose (`docker compose version` and `docker-compose version` fail)"
+    base = next(line.split()[1] for line in DOCKERFILE.read_text().splitlines() if line.startswith("FROM "))
+    if subprocess.run([docker, "image", "inspect", base], capture_output=True, timeout=30).returncode != 0:
+        return (f"base image {base} is not present and this machine reaches no image registry "
+                "(../shared/tools/docker-offline.sh builds a stand-in from Debian packages)")
+    return None
+
+
+def _project_containers(docker: str, project: str) -> list[tuple[str, str]]:
+    """(service, status) of every container of a compose project, e.g. ("sim", "Up 20 seconds (healthy)")."""
+    out = subprocess.run([docker, "ps", "-a", "--filter", f"label=com.docker.compose.project={project}",
+                          "--format", '{{.Label "com.docker.compose.service"}}\t{{.Status}}'],
+                         capture_output=True, text=True, timeout=30)
+    return [tuple(line.split("\t", 1)) for line in out.stdout.splitlines() if "\t" in line]  # type: ignore[misc]
+
+
+@pytest.mark.docker
+def test_docker_compose_up_builds_comes_healthy_reaches_a_goal_and_goes_down():
+    """The README's Docker Compose path, for real: build the image (base image local, packages from
+    PyPI only), `up -d`, every service healthy by its own healthcheck, a goal sent from the host over
+    the published router port is reached, `down` removes everything."""
+    from schemas import Goal, NavStatus
+
+    reason = docker_unavailable()
+    if reason:
+        pytest.skip(reason)
+    docker, cli = shutil.which("docker"), compose_cli()
+    assert docker and cli
+    build = subprocess.run([docker, "build", "--pull=false", "--target", "full", "-t", "lasernav:latest", "."],
+                           capture_output=True, text=True, timeout=1500, cwd=ROOT)
+    assert build.returncode == 0, f"docker build failed:\n{build.stdout[-3000:]}\n{build.stderr[-3000:]}"
+    port = free_port()
+    project = f"lasernavtest{os.getpid()}"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("LASERNAV_")}
+    env["LASERNAV_ROUTER_PORT"] = str(port)
+    compose = [*cli, "-f", str(COMPOSE_FILE), "-p", project]
+    bus = None
+    try:
+        up = subprocess.run([*compose, "up", "-d"], capture_output=True, text=True, timeout=300, cwd=ROOT, env=env)
+        assert up.returncode == 0, f"compose up failed:\n{up.stdout}\n{up.stderr}"
+        expected = {n for n, spec in load_compose()["services"].items() if not spec.get("profiles")}
+
+        def all_healthy():
+            containers = dict(_project_containers(docker, project))
+            bad = {n: s for n, s in containers.items() if "unhealthy" in s or s.startswith("Exited")}
+            assert not bad, f"compose services failed: {bad}\n" + subprocess.run(
+                [*compose, "logs", "--tail", "30"], capture_output=True, text=True, timeout=60, cwd=ROOT,
+                env=env).stdout[-5000:]
+            return set(containers) == expected and all("(healthy)" in s for s in containers.values())
+
+        wait_for(all_healthy, 240.0, interval_s=1.0, what=f"compose services {sorted(expected)} healthy")
+        bus = client_bus(port)
+        statuses = Collector(NavStatus)
+        bus.subscribe(keys.NAV_STATUS, NavStatus, statuses)
+        x0, y0, _ = (float(v) for v in service_environment(load_compose()["services"]["sim"])["LASERNAV_START"]
+                     .split(","))
+        goal = Goal(x0 + 1.0, y0)
+
+        def reached():
+            bus.publish(keys.GOAL, goal)  # again while the planner has not taken it (it may still be starting)
+            try:
+                return statuses.wait(1, 3.0, where=lambda s: s.goal is not None and abs(s.goal["x"] - goal.x) < 1e-6
+                                     and s.state in ("navigating", "reached"))
+            except AssertionError:
+                return None
+
+        wait_for(reached, 60.0, interval_s=0.0, what="the compose planner taking a goal from the host")
+        done = statuses.wait(1, 120.0, where=lambda s: s.goal is not None and abs(s.goal["x"] - goal.x) < 1e-6
+                             and s.state in ("reached", "no_path", "blocked"))[0]
+        assert done.state == "reached", done
+    finally:
+        if bus is not None:
+            bus.close()
+        down = subprocess.run([*compose, "down", "-t", "10", "--remove-orphans"], capture_output=True, text=True,
+                              timeout=300, cwd=ROOT, env=env)
+    assert down.returncode == 0, down.stderr
+    assert _project_containers(docker, project) == [], "containers left after compose down"
+
+
+@pytest.mark.docker
+def test_pi_target_is_slim_runs_the_driver_and_says_what_the_rest_needs():
+    """`docker build --target pi`: requirements-pi.txt only (no OpenCV/Textual), `a1m8` works, `sim`
+    answers with one line saying what to install."""
+    reason = docker_unavailable()
+    if reason:
+        pytest.skip(reason)
+    docker = shutil.which("docker")
+    tag = f"lasernav-pi:test{os.getpid()}"
+    build = subprocess.run([docker, "build", "--pull=false", "--target", "pi", "-t", tag, "."], capture_output=True,
+                           text=True, timeout=1500, cwd=ROOT)
+    assert build.returncode == 0, f"docker build --target pi failed:\n{build.stdout[-3000:]}\n{build.stderr[-3000:]}"
+    try:
+        def run(*argv: str) -> subprocess.CompletedProcess:
+            return subprocess.run([docker, "run", "--rm", "--network", "none", tag, *argv], capture_output=True,
+                                  text=True, timeout=120)
+
+        freeze = subprocess.run([docker, "run", "--rm", "--entrypoint", "pip", tag, "freeze"], capture_output=True,
+                                text=True, timeout=120)
+        assert freeze.returncode == 0 and "pyserial" in freeze.stdout, freeze.stderr
+        assert not re.search(r"^(opencv|textual|numba)", freeze.stdout.lower(), re.M), freeze.stdout
+        helped = run("a1m8", "--help")
+        assert helped.returncode == 0 and "--port" in helped.stdout, helped.stderr
+        for command in ("sim", "a1m8-emulator"):
+            out = run(command)
+            assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+            assert "pip install opencv-python-headless==" in out.stderr, out.stderr
+            assert len(out.stderr.strip().splitlines()) == 1, out.stderr
+        sizes = {}
+        for image in (tag, "lasernav:latest"):
+            out = subprocess.run([docker, "image", "inspect", "--format", "{{.Size}}", image], capture_output=True,
+                                 text=True, timeout=30)
+            if out.returncode == 0:
+                sizes[image] = int(out.stdout.strip())
+        if "lasernav:latest" in sizes:
+            assert sizes[tag] < 0.6 * sizes["lasernav:latest"], sizes
+    finally:
+        subprocess.run([docker, "image", "rm", "-f", tag], capture_output=True, timeout=60)
+
+
+@pytest.mark.docker
+def test_docker_compose_lidar_profile_starts_without_the_device_and_replaces_the_sim():
+    """`docker compose --profile lidar up -d` with the lidar unplugged: the a1m8 container starts (no
+    `devices:` creation failure) and waits for the port; the sim, yielding to it, publishes no scans."""
+    from schemas import DeviceStatus, Scan
+
+    reason = docker_unavailable()
+    if reason:
+        pytest.skip(reason)
+    docker, cli = shutil.which("docker"), compose_cli()
+    build = subprocess.run([docker, "build", "--pull=false", "--target", "full", "-t", "lasernav:latest", "."],
+                           capture_output=True, text=True, timeout=1500, cwd=ROOT)  # this checkout's code (cached)
+    assert build.returncode == 0, build.stderr[-3000:]
+    port = free_port()
+    project = f"lasernavlidar{os.getpid()}"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("LASERNAV_")}
+    env.update(LASERNAV_ROUTER_PORT=str(port), LASERNAV_LIDAR_DEVICE=f"/dev/no-rplidar-{os.getpid()}")
+    compose = [*cli, "-f", str(COMPOSE_FILE), "-p", project, "--profile", "lidar"]
+    bus = None
+    try:
+        up = subprocess.run([*compose, "up", "-d"], capture_output=True, text=True, timeout=300, cwd=ROOT, env=env)
+        assert up.returncode == 0, f"compose up failed (a missing device must not stop it):\n{up.stderr}"
+        wait_for(lambda: dict(_project_containers(docker, project)).get("sim", "").endswith("(healthy)"), 240.0,
+                 interval_s=1.0, what="sim healthy")
+        status = dict(_project_containers(docker, project))["a1m8"]
+        assert status.startswith("Up"), status
+        bus = client_bus(port)
+        states = Collector(DeviceStatus)
+        bus.subscribe(keys.A1M8_STATUS, DeviceStatus, states)
+        wait_for(lambda: "a1m8" in bus.alive_services(timeout_s=1.0), 60.0, what="a1m8 alive")
+        assert states.wait(1, 20.0)[-1].state != "connected"
+        scans = Collector(Scan)
+        bus.subscribe(keys.SCAN, Scan, scans)
+        heard = Collector(DeviceStatus)
+        bus.subscribe(keys.A1M8_STATUS, DeviceStatus, heard)
+        heard.wait(2, 20.0)  # a second or two of the bus, with the sim running and yielding
+        assert not scans.items, f"{len(scans.items)} scans with the lidar profile and no lidar (sim did not yield)"
+    finally:
+        if bus is not None:
+            bus.close()
+        down = subprocess.run([*compose, "down", "-t", "10", "--remove-orphans"], capture_output=True, text=True,
+                              timeout=300, cwd=ROOT, env=env)
+    assert down.returncode == 0, down.stderr
+    assert _project_containers(docker, project) == []
