@@ -65,6 +65,7 @@ def test_stack_gives_up_at_once_on_a_usage_error_and_restarts_a_crash(tmp_path):
     assert stack.supervise(policy, time.monotonic()) is crash  # given up on at once
     stack.children.clear()
     other = stack.start("flaky", [])
+    other.popen.wait(30)  # its usage text must be in the log before the restart marker is appended
     other.cmd = (sys.executable, "-c", "raise SystemExit(3)")  # a crash (exit 3): restarted after the backoff
     other.popen = __import__("subprocess").Popen(other.cmd)
     other.popen.wait(30)
