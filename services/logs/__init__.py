@@ -1,0 +1,1 @@
+"""Recorded data: readers and writers of robot logs (CARMEN, ...)."""
