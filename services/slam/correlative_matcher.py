@@ -11,6 +11,12 @@ resolution) is then refined by :mod:`services.slam.refine`.
 Prefer it over :mod:`services.slam.bruteforce_matcher` (the thesis's exhaustive search)
 everywhere but for reproducing the thesis: it evaluates ~100x fewer poses for a larger
 window. It is not guaranteed exact (a beam, not full branch and bound).
+
+Prior cost (Cartographer's real-time correlative matcher, translation_delta_cost_weight /
+rotation_delta_cost_weight): with weights > 0 every candidate's score is multiplied by
+``exp(-(wt (d / sigma_xy)^2 + wr (dtheta / sigma_theta)^2) / 2)``, d and dtheta its offset from
+the prediction (the window centre); a block's factor uses its translation nearest the centre,
+so the pyramid bound stays an upper bound. The returned ``score`` is the raw mean likelihood.
 """
 
 from __future__ import annotations
@@ -63,10 +69,12 @@ def _score(level: np.ndarray, rows: np.ndarray, cols: np.ndarray, ai: np.ndarray
 
 def match_correlative(patch: LikelihoodPatch, points: np.ndarray, x: float, y: float, theta: float, *,
                       linear_window_m: float, angular_window_rad: float, angle_step_rad: float,
-                      levels: int = 3, keep: int = 8) -> MatchResult:
+                      levels: int = 3, keep: int = 8, sigma_xy_m: float = 1.0, sigma_theta_rad: float = 1.0,
+                      translation_weight: float = 0.0, rotation_weight: float = 0.0) -> MatchResult:
     """Best pose within +-linear_window_m (x and y) and +-angular_window_rad of (x, y, theta).
 
     ``points``: robot frame (N, 2) [m]. ``patch`` must cover the points over the window.
+    ``sigma_*`` / ``*_weight``: the prior cost (module docstring; weights 0 = none).
     """
     n = len(points)
     ka = int(math.floor(angular_window_rad / angle_step_rad + 1e-9))
@@ -79,9 +87,21 @@ def match_correlative(patch: LikelihoodPatch, points: np.ndarray, x: float, y: f
     a_grid, sy_grid, sx_grid = np.meshgrid(np.arange(len(thetas)), starts, starts, indexing="ij")
     ai, sx, sy = a_grid.ravel(), sx_grid.ravel(), sy_grid.ravel()
     evaluated = 0
+    res = patch.resolution
+    use_cost = translation_weight > 0 or rotation_weight > 0
+    if use_cost:
+        kt = 0.5 * translation_weight * (res / sigma_xy_m) ** 2       # per cell^2
+        ang_cost = 0.5 * rotation_weight * ((thetas - theta) / sigma_theta_rad) ** 2
     for h in range(levels - 1, -1, -1):
         scores = _score(maps[h], rows, cols, ai, sx, sy)
         evaluated += len(ai)
+        if use_cost:
+            span = (1 << h) - 1                       # the block covers offsets s .. s + span
+            nx = np.maximum(0, np.maximum(sx, -(sx + span)))
+            ny = np.maximum(0, np.maximum(sy, -(sy + span)))
+            pen = np.exp(-(kt * (nx * nx + ny * ny) + ang_cost[ai]))
+            raw = scores
+            scores = scores * pen
         if h == 0:
             break
         if len(scores) > keep:
@@ -96,6 +116,5 @@ def match_correlative(patch: LikelihoodPatch, points: np.ndarray, x: float, y: f
         ok = (sx <= wc) & (sy <= wc)
         ai, sx, sy = ai[ok], sx[ok], sy[ok]
     i = int(np.argmax(scores))
-    res = patch.resolution
-    return MatchResult(x + sx[i] * res, y + sy[i] * res, float(thetas[ai[i]]),
-                       float(scores[i]) / max(n, 1), evaluated)
+    best = float(raw[i]) if use_cost else float(scores[i])
+    return MatchResult(x + sx[i] * res, y + sy[i] * res, float(thetas[ai[i]]), best / max(n, 1), evaluated)

@@ -30,6 +30,10 @@ _KNOWN_LUT = np.r_[np.zeros(1, np.uint8), np.ones(255, np.uint8)]   # code > 0 -
 HIT_COUNT_CAP = 30    # running-mean memory of a cell's return position [returns]
 
 
+class GridCapError(MemoryError):
+    """Growing the grid would exceed its cell cap (``max_cells``); the grid is unchanged."""
+
+
 def _logit(p: float) -> float:
     return math.log(p / (1.0 - p))
 
@@ -39,8 +43,10 @@ class GridMap:
 
     def __init__(self, resolution_m: float, center_x_m: float, center_y_m: float, size_m: float, *,
                  mode: str = "logodds", w: float = 0.7, hit_prob: float = 0.7, miss_prob: float = 0.4,
-                 clamp: float = 4.0, grow: bool = True, grow_step_m: float = 10.0) -> None:
+                 clamp: float = 4.0, grow: bool = True, grow_step_m: float = 10.0,
+                 max_cells: int | None = None) -> None:
         self.resolution = float(resolution_m)
+        self.max_cells = max_cells
         self.mode = mode
         self.grow = grow
         self.grow_step_cells = max(1, int(math.ceil(grow_step_m / resolution_m)))
@@ -112,6 +118,11 @@ class GridMap:
         step = self.grow_step_cells
         add_l, add_r, add_b, add_t = (max(a, step) if a else 0 for a in (add_l, add_r, add_b, add_t))
         nh, nw = h + add_b + add_t, w + add_l + add_r
+        if self.max_cells is not None and nh * nw > self.max_cells:
+            raise GridCapError(f"the map would grow to {nw} x {nh} cells ({nw * res:.0f} m x {nh * res:.0f} m), "
+                               f"beyond max_grid_cells {self.max_cells}: the run probably diverged "
+                               f"(reset it) or the area is larger (raise --max-grid-cells)")
+
         def grown(a: np.ndarray, fill: float) -> np.ndarray:
             out = np.full((nh, nw), fill, a.dtype)
             out[add_b:add_b + h, add_l:add_l + w] = a

@@ -18,6 +18,7 @@ from typing import Any
 MATCHERS = ("fast", "bruteforce")
 REFINES = ("auto", "lm", "none")
 GRID_UPDATES = ("logodds", "weighted")
+ROBUST_KERNELS = ("cauchy", "huber", "none")
 
 
 class SlamOptionsError(ValueError):
@@ -41,6 +42,8 @@ class SlamOptions:
     free_stop_m: float = 0.1              # free space along a ray stops this short of its return [m]
     no_return_free_m: float = 0.0         # mark free up to this distance along no-return beams [m] (0 = off)
     map_margin_cells: int = 5             # margin around the known bounding box in occupancy_grid() [cells]
+    max_grid_cells: int = 36_000_000      # the grid may not grow beyond this many cells (~13 B each;
+                                          # 36 M = 300 m x 300 m at 5 cm): a diverging run stops there
 
     # --- scan filtering ------------------------------------------------------------------
     range_min_m: float = 0.15             # returns closer than this are invalid [m]
@@ -49,6 +52,13 @@ class SlamOptions:
     ignore_human: bool = False            # drop the sector below (thesis "ignore human")
     ignore_human_center_rad: float = math.pi  # sector centre, robot frame CCW [rad] (pi = behind)
     ignore_human_width_rad: float = math.radians(60.0)  # full sector width [rad]
+    # lidar mount pose in the robot frame: scan angles/ranges are in the sensor frame; points are
+    # moved to the robot frame and free-space rays start at the sensor, not the robot centre
+    lidar_x_m: float = 0.0                # sensor position, robot frame [m] (+x forward)
+    lidar_y_m: float = 0.0                # [m] (+y left)
+    lidar_yaw_rad: float = 0.0            # sensor front vs robot +x, CCW [rad]
+    fov_center_rad: float = 0.0           # usable field of view: centre, sensor frame CCW [rad]
+    fov_width_rad: float = 2 * math.pi    # ... full width [rad] (2 pi = every beam); beams outside: dropped
 
     # --- matching ------------------------------------------------------------------------
     matcher: str = "fast"                 # "fast" (multi-resolution + LM) or "bruteforce" (thesis)
@@ -80,6 +90,49 @@ class SlamOptions:
     min_score: float = 0.25               # below: match rejected, prediction kept, map untouched
     max_rejects: int = 5                  # after this many rejects in a row the match is accepted
     max_correction_m: float = 0.5         # a refined pose farther than this from the search result: rejected [m]
+    lost_after_rejects: int = 3           # this many rejects in a row: Pose.status "lost" (else "rejected")
+
+    # --- the motion prior (Cartographer's real-time correlative matcher + Ceres costs) -----------
+    # Uncertainty of a given motion prior (odometry / cmd_vel), per scan: std = base + frac * motion.
+    prior_sigma_xy_m: float = 0.03        # translation std of a prior [m] ...
+    prior_sigma_xy_frac: float = 0.10     # ... + this fraction of the distance moved
+    prior_sigma_theta_rad: float = math.radians(1.5)  # rotation std of a prior [rad] ...
+    prior_sigma_theta_frac: float = 0.10  # ... + this fraction of the angle turned
+    prior_sigma_theta_per_m_rad: float = math.radians(2.0)  # ... + this per metre moved [rad/m]
+    # without a prior (constant-velocity prediction) the prior is weak: these stds
+    cv_sigma_xy_m: float = 0.25           # [m]
+    cv_sigma_theta_rad: float = math.radians(15.0)  # [rad]
+    # search scores are multiplied by exp(-(wt (d/sxy)^2 + wr (dth/sth)^2) / 2), d = offset from the prior
+    translation_delta_cost_weight: float = 0.5    # [1] (0 = no cost: the thesis / round-one matcher)
+    rotation_delta_cost_weight: float = 0.5       # [1]
+    refine_prior_weight: float = 0.002    # LM: prior residual weight per point, in units of (d/sigma)^2 [1]
+    prior_gate_sigma: float = 3.0         # a correction beyond this many prior stds (Mahalanobis) ...
+    prior_override_margin: float = 0.08   # ... needs a score this much better than the prior pose's
+    search_window_sigma: float = 3.0      # search window half-width >= this many prior stds ...
+    search_linear_max_m: float = 1.5      # ... up to this [m]
+    search_angular_max_rad: float = math.radians(30.0)  # ... and this [rad]
+
+    # --- back end: key frames, pose graph, loop closure (services/slam/pose_graph.py) ------
+    loop_closure: bool = True             # build the pose graph and close loops (needs gtsam)
+    loop_background: bool = True          # search + optimise in a worker thread (False: inline, deterministic)
+    keyframe_distance_m: float = 0.3      # a new key frame after moving this far [m] ...
+    keyframe_angle_rad: float = math.radians(15.0)  # ... or turning this much [rad]
+    loop_min_travel_m: float = 8.0        # candidates: key frames at least this far back along the path [m]
+    loop_search_radius_m: float = 1.0     # base search radius around the current estimate [m] ...
+    loop_search_growth: float = 0.03      # ... + this fraction of the path travelled since the candidate
+    loop_search_max_m: float = 4.0        # ... capped [m]
+    loop_search_angular_rad: float = math.radians(20.0)  # +- rotation window of the loop search [rad]
+    loop_min_score: float = 0.55          # a closure candidate needs at least this score (sharper field) ...
+    loop_chi2_gate: float = 16.3          # ... and a correction inside the chain's uncertainty (chi^2, 3 dof, 99.9 %)
+    loop_submap_keyframes: int = 10       # key frames either side of the candidate in its submap
+    loop_every_keyframes: int = 2         # search from every n-th key frame
+    loop_max_candidates: int = 3          # nearest candidate submaps tried per search
+    edge_sigma_xy_m: float = 0.02         # std of a scan-matching edge between consecutive key frames [m] ...
+    edge_sigma_xy_frac: float = 0.02      # ... + this fraction of its length
+    edge_sigma_theta_rad: float = math.radians(0.5)  # [rad]
+    loop_sigma_xy_m: float = 0.05         # std of a loop-closure edge [m]
+    loop_sigma_theta_rad: float = math.radians(1.0)  # [rad]
+    loop_robust_kernel: str = "cauchy"    # robust kernel of loop edges: cauchy | huber | none
 
     # --- initial pose (map frame) --------------------------------------------------------
     initial_x_m: float = 0.0
@@ -137,6 +190,23 @@ class SlamOptions:
         check(0 <= self.min_score <= 1, "min_score", "must be in [0, 1]")
         check(self.max_rejects >= 0, "max_rejects", "must be >= 0")
         check(self.max_correction_m > 0, "max_correction_m", "must be > 0")
+        check(self.max_grid_cells >= 10_000, "max_grid_cells", "must be >= 10000")
+        check(0 < self.fov_width_rad <= 2 * math.pi, "fov_width_rad", "must be in (0, 2 pi]")
+        check(self.lost_after_rejects >= 1, "lost_after_rejects", "must be >= 1")
+        for name in ("prior_sigma_xy_m", "prior_sigma_theta_rad", "cv_sigma_xy_m", "cv_sigma_theta_rad",
+                     "edge_sigma_xy_m", "edge_sigma_theta_rad", "loop_sigma_xy_m", "loop_sigma_theta_rad",
+                     "keyframe_distance_m", "keyframe_angle_rad", "loop_search_radius_m", "loop_search_max_m",
+                     "prior_gate_sigma", "search_window_sigma", "search_linear_max_m", "search_angular_max_rad",
+                     "loop_search_angular_rad", "loop_chi2_gate"):
+            check(getattr(self, name) > 0, name, "must be > 0")
+        for name in ("prior_sigma_xy_frac", "prior_sigma_theta_frac", "prior_sigma_theta_per_m_rad",
+                     "translation_delta_cost_weight", "rotation_delta_cost_weight", "refine_prior_weight",
+                     "prior_override_margin", "loop_min_travel_m", "loop_search_growth", "edge_sigma_xy_frac"):
+            check(getattr(self, name) >= 0, name, "must be >= 0")
+        check(0 <= self.loop_min_score <= 1, "loop_min_score", "must be in [0, 1]")
+        for name in ("loop_submap_keyframes", "loop_every_keyframes", "loop_max_candidates"):
+            check(getattr(self, name) >= 1, name, "must be >= 1")
+        check(self.loop_robust_kernel in ROBUST_KERNELS, "loop_robust_kernel", f"must be one of {ROBUST_KERNELS}")
 
     @property
     def uses_refinement(self) -> bool:

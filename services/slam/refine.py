@@ -281,13 +281,18 @@ class _CompiledEval:
 
 def refine_lm(patch: LikelihoodPatch, points: np.ndarray, x: float, y: float, theta: float, *,
               iterations: int = 12, tol_m: float = 5e-4, tol_rad: float = 5e-5,
-              extra_var_m2: np.ndarray | float = 0.0, kernel: str = "auto") -> RefineResult:
+              extra_var_m2: np.ndarray | float = 0.0, kernel: str = "auto",
+              prior: tuple[float, float, float] | None = None,
+              prior_weight: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> RefineResult:
     """Refine (x, y, theta) so the robot-frame ``points`` (N, 2) best fit the field.
 
     ``extra_var_m2``: per-point measurement variance [m^2] added to the field's (range noise).
     Stops when a step moves less than ``tol_m`` / ``tol_rad`` (0.5 mm / 0.003 deg: far below the
     5 cm cell and the 5 mm range noise, and it saves a third of the evaluations).
     ``kernel``: "auto" (numba when importable and the patch has wall lines), "numba" or "numpy".
+    ``prior`` / ``prior_weight``: adds ``w_x (x - x0)^2 + w_y (y - y0)^2 + w_t (theta - theta0)^2``
+    to the cost (Cartographer's Ceres translation / rotation weights; [1/m^2, 1/m^2, 1/rad^2],
+    in units of the points' squared residuals); the returned score stays the points' own.
     """
     if kernel not in ("auto", "numba", "numpy"):
         raise ValueError(f"kernel {kernel!r} unknown; use auto, numba or numpy")
@@ -295,6 +300,8 @@ def refine_lm(patch: LikelihoodPatch, points: np.ndarray, x: float, y: float, th
     if kernel == "numba" and fn is None:
         raise ValueError(f"kernel 'numba' unavailable: {numba_error() or 'patch without wall labels / no points'}")
     evaluate = _CompiledEval(fn, patch, points, extra_var_m2) if fn is not None else _numpy_eval(patch, points, extra_var_m2)
+    if prior is not None and any(w > 0 for w in prior_weight):
+        evaluate = _with_prior(evaluate, np.asarray(prior, np.float64), np.asarray(prior_weight, np.float64))
     return _lm(evaluate, len(points), x, y, theta, iterations, tol_m, tol_rad)
 
 
@@ -326,6 +333,19 @@ def _lm(evaluate, n: int, x: float, y: float, theta: float, iterations: int, tol
             break
     score = float(1.0 - sr / n) if n else 0.0
     return RefineResult(float(pose[0]), float(pose[1]), float(pose[2]), score, done)
+
+
+def _with_prior(evaluate, p0: np.ndarray, w: np.ndarray):
+    """``evaluate`` plus the quadratic prior residuals sqrt(w) (p - p0) (angle wrapped)."""
+    W = np.diag(w)
+
+    def wrapped(p: np.ndarray):
+        cost, sr, H, g = evaluate(p)
+        d = p - p0
+        d[2] = math.atan2(math.sin(d[2]), math.cos(d[2]))
+        return cost + float(w @ (d * d)), sr, H + W, g + w * d
+
+    return wrapped
 
 
 def _numpy_eval(patch: LikelihoodPatch, points: np.ndarray, extra_var_m2: np.ndarray | float):

@@ -3,15 +3,24 @@
 Per scan (``Slam.update``):
 1. filter: drop non-finite angles and the "ignore human" sector; returns outside
    [range_min_m, range_max_m] (0, nan, inf included) are "no return";
+   beams outside the field of view (``fov_*``, sensor frame) are dropped; the lidar mount
+   pose (``lidar_x_m, lidar_y_m, lidar_yaw_rad``) moves the points to the robot frame;
 2. predict: the previous pose composed with ``motion_prior`` (robot-frame dx, dy, dtheta
-   since the previous scan) or, without one, with the last motion scaled to the stamp
-   interval (constant velocity);
+   since the previous scan; priors of skipped scans are composed into the next one) or,
+   without one, with the last motion scaled to the stamp interval (constant velocity); the
+   prior's std grows with the motion (``prior_sigma_*``; weak ``cv_sigma_*`` without a prior);
 3. match against a likelihood field of the current map: ``fast`` = multi-resolution
-   correlative search + Levenberg-Marquardt; ``bruteforce`` = the thesis's exhaustive window;
-4. sanity check: a score below ``min_score`` (or a refinement that ran away) rejects the
-   match: the prediction is kept, the score reported, the map untouched (after
+   correlative search (scores weighted by the deviation from the prior, window >= 3 prior stds)
+   + Levenberg-Marquardt (with prior residuals); ``bruteforce`` = the thesis's exhaustive window;
+4. sanity check: a score below ``min_score`` (or a refinement that ran away), or a correction
+   beyond ``prior_gate_sigma`` prior stds whose score is not ``prior_override_margin`` better
+   than the prior pose's, rejects the match: the prediction is kept, the map untouched (after
    ``max_rejects`` rejects in a row the match is accepted, so new areas still get mapped);
-5. integrate the scan into the grid at the pose.
+   ``Pose.status`` says matched / rejected / lost (``lost_after_rejects`` in a row);
+5. integrate the scan into the grid at the pose (rays start at the sensor);
+6. back end (``loop_closure``): every ``keyframe_*`` of motion the scan becomes a key frame of
+   the pose graph (services/slam/backend.py); loop closures found off the scan thread
+   correct the pose and replace the grid with one re-rendered from the optimised key frames.
 The first scan is integrated at the initial pose.
 """
 
@@ -29,12 +38,17 @@ from .bruteforce_matcher import match_bruteforce
 from .correlative_matcher import match_correlative
 from .likelihood import build_likelihood
 from .occupancy_grid import GridMap
+from .occupancy_grid import GridCapError
 from .options import SlamOptions
 from .refine import refine_lm, score_at, warm_up
 
 
 class SlamInputError(ValueError):
     """A scan was unusable (too few valid returns, bad shapes); it was skipped."""
+
+
+class SlamMapFullError(SlamInputError):
+    """The scan would grow the grid beyond ``max_grid_cells``; it was skipped (pose: predicted)."""
 
 
 def wrap(a: float) -> float:
@@ -85,7 +99,7 @@ class Slam:
         o = self.options
         self.grid = GridMap(o.resolution_m, o.initial_x_m, o.initial_y_m, o.initial_size_m, mode=o.grid_update,
                             w=o.w, hit_prob=o.hit_prob, miss_prob=o.miss_prob, clamp=o.logodds_clamp,
-                            grow=o.grow, grow_step_m=o.grow_step_m)
+                            grow=o.grow, grow_step_m=o.grow_step_m, max_cells=o.max_grid_cells)
         self.pose = (o.initial_x_m, o.initial_y_m, wrap(o.initial_theta_rad))
         self.seq = 0
         self.scans = 0              # scans integrated or matched
@@ -98,6 +112,34 @@ class Slam:
         self.last_score = 1.0
         self._lf = None             # cached likelihood field: (patch, pose, reach, generation, scans)
         self.lf_builds = 0
+        self.last_prior_gate = False  # the last match was refused by the prior gate
+        self.status = "matched"     # of the last update (Pose.status)
+        self.skipped = 0            # scans skipped (SlamInputError)
+        self._pending = None        # motion prior accumulated over skipped scans: (dx, dy, dth, var_xy, var_th)
+        self._last_kf = None        # pose of the last key frame
+        old = getattr(self, "backend", None)
+        if old is not None:
+            old.close()
+        self.backend = None
+        if o.loop_closure:
+            from .backend import Backend, backend_unavailable
+
+            why = backend_unavailable()
+            if why is None:
+                self.backend = Backend(o)
+            else:
+                import logging
+                logging.getLogger("lasernav.slam").warning("loop closure off: %s", why)
+
+    def close(self) -> None:
+        """Stop the back end's worker thread (if any)."""
+        if self.backend is not None:
+            self.backend.close()
+
+    @property
+    def loop_closures(self) -> int:
+        """Loop-closure edges accepted so far."""
+        return 0 if self.backend is None else self.backend.closures
 
     # --- scan handling -------------------------------------------------------------------
     def _points(self, angles_rad: np.ndarray, ranges_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -108,6 +150,10 @@ class Slam:
         if a.shape != r.shape:
             raise SlamInputError(f"scan angles ({a.size}) and ranges ({r.size}) differ in length")
         keep = np.isfinite(a)
+        if o.fov_width_rad < 2 * math.pi:
+            d = np.abs((a - o.fov_center_rad + math.pi) % (2 * math.pi) - math.pi)
+            keep &= d <= o.fov_width_rad / 2
+        a = a + o.lidar_yaw_rad                          # sensor frame -> robot-frame directions
         if o.ignore_human:
             d = np.abs((a - o.ignore_human_center_rad + math.pi) % (2 * math.pi) - math.pi)
             keep &= d > o.ignore_human_width_rad / 2
@@ -118,15 +164,49 @@ class Slam:
             raise SlamInputError(f"scan has {n_valid} valid returns of {a.size} samples "
                                  f"(< min_valid_points {o.min_valid_points}); skipped")
         av, rv = a[valid], r[valid]
-        pts = np.column_stack([rv * np.cos(av), rv * np.sin(av)])
+        pts = np.column_stack([rv * np.cos(av) + o.lidar_x_m, rv * np.sin(av) + o.lidar_y_m])
         return pts, a[keep & ~valid]
+
+    def _accumulate_prior(self, motion_prior, prior_sigma) -> None:
+        """Compose ``motion_prior`` (and its variance) into the pending prior."""
+        try:
+            d = tuple(float(v) for v in motion_prior)
+        except (TypeError, ValueError):
+            d = ()
+        if len(d) != 3 or not all(math.isfinite(v) for v in d):
+            raise SlamInputError(f"motion_prior must be 3 finite numbers (dx, dy, dtheta), got {motion_prior!r}")
+        o = self.options
+        dist = math.hypot(d[0], d[1])
+        if prior_sigma is not None:
+            sxy, sth = (float(v) for v in prior_sigma)
+        else:
+            sxy = o.prior_sigma_xy_m + o.prior_sigma_xy_frac * dist
+            sth = o.prior_sigma_theta_rad + o.prior_sigma_theta_frac * abs(d[2]) + o.prior_sigma_theta_per_m_rad * dist
+        p = self._pending
+        if p is None:
+            self._pending = (*d, sxy * sxy, sth * sth)
+        else:
+            c = compose((p[0], p[1], p[2]), d)       # type: ignore[arg-type]
+            self._pending = (*c, p[3] + sxy * sxy, p[4] + sth * sth)
+
+    def predicted_pose(self, stamp: float) -> Pose:
+        """The prediction (pose + pending prior, else constant velocity) as a Pose with status
+        "predicted": what the service publishes for a skipped scan."""
+        pred, _, _ = self._prediction(float(stamp))
+        return Pose(stamp=float(stamp), seq=self.seq, x=pred[0], y=pred[1], theta=pred[2], score=0.0,
+                    update_ms=0.0, status="predicted")
+
+    def _prediction(self, stamp: float) -> tuple[tuple[float, float, float], float, float]:
+        """(predicted pose, translation std [m], rotation std [rad]), and whether a prior was given."""
+        o = self.options
+        if self._pending is not None:
+            p = self._pending
+            return compose(self.pose, (p[0], p[1], p[2])), math.sqrt(p[3]), math.sqrt(p[4])
+        return self._predict(stamp, None), o.cv_sigma_xy_m, o.cv_sigma_theta_rad
 
     def _predict(self, stamp: float, motion_prior) -> tuple[float, float, float]:
         if motion_prior is not None:
-            d = tuple(float(v) for v in motion_prior)
-            if len(d) != 3 or not all(math.isfinite(v) for v in d):
-                raise SlamInputError(f"motion_prior must be 3 finite numbers (dx, dy, dtheta), got {motion_prior!r}")
-            return compose(self.pose, d)  # type: ignore[arg-type]
+            return compose(self.pose, tuple(float(v) for v in motion_prior))  # type: ignore[arg-type]
         scale = 1.0
         if self._last_stamp is not None and self._last_dt > 0:
             dt = stamp - self._last_stamp
@@ -136,25 +216,50 @@ class Slam:
         return compose(self.pose, (d[0] * scale, d[1] * scale, d[2] * scale))
 
     def update(self, angles_rad: np.ndarray, ranges_m: np.ndarray, stamp: float,
-               motion_prior: tuple[float, float, float] | None = None) -> Pose:
+               motion_prior: tuple[float, float, float] | None = None,
+               prior_sigma: tuple[float, float] | None = None) -> Pose:
         """Process one scan; return the robot pose (map frame) at ``stamp``.
 
-        angles_rad: robot frame, CCW [rad], any order/FOV; ranges_m [m], 0/nan/inf = no return.
-        Raises SlamInputError (pose and map untouched) for an unusable scan.
+        angles_rad: sensor frame (= robot frame for the default mount), CCW [rad], any order/FOV;
+        ranges_m [m], 0/nan/inf = no return. motion_prior: robot-frame (dx, dy, dtheta) since the
+        previous scan given to update (skipped ones included: their priors are kept and composed);
+        prior_sigma: its (translation [m], rotation [rad]) std (default: the ``prior_sigma_*`` model).
+        Raises SlamInputError (pose and map untouched, the prior kept) for an unusable scan.
         """
         t0 = time.perf_counter()
         o = self.options
-        pts, no_ret = self._points(angles_rad, ranges_m)
+        if self.backend is not None:
+            self._apply_backend()
+        if motion_prior is not None:
+            self._accumulate_prior(motion_prior, prior_sigma)
+        try:
+            pts, no_ret = self._points(angles_rad, ranges_m)
+        except SlamInputError:
+            self.skipped += 1
+            self.status = "predicted"
+            raise
         stamp = float(stamp)
         prev = self.pose
+        status = "matched"
         if self.scans == 0:
             pose, score, accepted = self.pose, 1.0, True
         else:
-            pred = self._predict(stamp, motion_prior)
-            pose, score, accepted = self._match(pts, pred)
+            pred, sxy, sth = self._prediction(stamp)
+            pose, score, accepted = self._match(pts, pred, sxy, sth)
+            if not accepted:
+                status = "lost" if self._rejects_in_row >= o.lost_after_rejects else "rejected"
         if accepted:
-            self._integrate(pose, pts, no_ret)
+            try:
+                self._integrate(pose, pts, no_ret)
+            except GridCapError as exc:
+                self.skipped += 1
+                self.status = "lost"
+                raise SlamMapFullError(str(exc)) from exc
+        self._pending = None
+        self.status = status
         self.pose = pose
+        if accepted and self.backend is not None:
+            self._maybe_keyframe(pose, stamp, pts, no_ret)
         if self.scans > 0:
             if self._last_stamp is not None:
                 self._last_dt = stamp - self._last_stamp
@@ -164,16 +269,47 @@ class Slam:
         self.seq += 1
         self.last_score = score
         ms = (time.perf_counter() - t0) * 1e3
-        return Pose(stamp=stamp, seq=self.seq, x=pose[0], y=pose[1], theta=pose[2], score=float(score), update_ms=ms)
+        return Pose(stamp=stamp, seq=self.seq, x=pose[0], y=pose[1], theta=pose[2], score=float(score), update_ms=ms,
+                    status=status)
 
-    def _match(self, pts: np.ndarray, pred: tuple[float, float, float]) -> tuple[tuple[float, float, float], float, bool]:
+    # --- back end ------------------------------------------------------------------------
+    def _maybe_keyframe(self, pose, stamp: float, pts: np.ndarray, no_ret: np.ndarray) -> None:
+        o = self.options
+        k = self._last_kf
+        if k is not None:
+            d = relative(k, pose)
+            if math.hypot(d[0], d[1]) < o.keyframe_distance_m and abs(d[2]) < o.keyframe_angle_rad:
+                return
+        self._last_kf = pose
+        self.backend.add_keyframe(pose, stamp, pts, no_ret, (o.lidar_x_m, o.lidar_y_m))
+
+    def _apply_backend(self) -> None:
+        """Take a finished optimisation: correct the pose and swap in the re-rendered grid."""
+        out = self.backend.take_result(self.grid)
+        if out is None:
+            return
+        grid, correct = out
+        self.pose = correct(self.pose)
+        if self._last_kf is not None:
+            self._last_kf = correct(self._last_kf)
+        self.grid = grid
+        self._lf = None
+
+    def _match(self, pts: np.ndarray, pred: tuple[float, float, float], sxy: float = 1.0,
+               sth: float = 1.0) -> tuple[tuple[float, float, float], float, bool]:
         o = self.options
         res = o.resolution_m
+        given = self._pending is not None
+        lin_w = o.search_linear_m
+        ang_w = o.search_angular_rad
+        if given:       # a given prior: the window covers search_window_sigma of its stds (capped)
+            lin_w = max(lin_w, min(o.search_window_sigma * sxy, o.search_linear_max_m))
+            ang_w = max(ang_w, min(o.search_window_sigma * sth, o.search_angular_max_rad))
         if o.matcher == "bruteforce":
             lin = max(o.range_x_cells, o.range_y_cells) / 2 * res + res
             search_pts = pts
         else:
-            lin = o.search_linear_m + (1 << (o.search_levels - 1)) * res
+            lin = lin_w + (1 << (o.search_levels - 1)) * res
             search_pts = voxel_filter(pts, o.search_voxel_m)
         reach = float(np.sqrt((pts * pts).sum(axis=1)).max()) + lin + 2 * res
         lf = self._likelihood(pred, reach)
@@ -185,9 +321,11 @@ class Slam:
                                  range_x_cells=o.range_x_cells, range_y_cells=o.range_y_cells,
                                  range_angle_deg=o.range_angle_deg)
         else:
-            m = match_correlative(lf, search_pts, *pred, linear_window_m=o.search_linear_m,
-                                  angular_window_rad=o.search_angular_rad, angle_step_rad=o.search_angle_step_rad,
-                                  levels=o.search_levels, keep=o.search_keep)
+            m = match_correlative(lf, search_pts, *pred, linear_window_m=lin_w,
+                                  angular_window_rad=ang_w, angle_step_rad=o.search_angle_step_rad,
+                                  levels=o.search_levels, keep=o.search_keep, sigma_xy_m=sxy, sigma_theta_rad=sth,
+                                  translation_weight=o.translation_delta_cost_weight,
+                                  rotation_weight=o.rotation_delta_cost_weight)
         pose = (m.x, m.y, m.theta)
         ref_pts = voxel_filter(pts, o.refine_voxel_m)
         if o.uses_refinement:
@@ -195,14 +333,19 @@ class Slam:
                 return (o.range_noise_std_m + o.range_noise_frac * np.sqrt((p * p).sum(axis=1))) ** 2
 
             var = noise_var(ref_pts)
+            kw = {}
+            if o.refine_prior_weight > 0:
+                wxy = o.refine_prior_weight * len(ref_pts) / (sxy * sxy)
+                kw = {"prior": pred, "prior_weight": (wxy, wxy, o.refine_prior_weight * len(ref_pts) / (sth * sth))}
             if o.refine_final_sigma_m > 0 and o.refine_coarse_on_search_points:
                 r = refine_lm(lf, search_pts, *pose, iterations=o.refine_iterations,
-                              extra_var_m2=noise_var(search_pts))
+                              extra_var_m2=noise_var(search_pts), **kw)
             else:
-                r = refine_lm(lf, ref_pts, *pose, iterations=o.refine_iterations, extra_var_m2=var)
+                r = refine_lm(lf, ref_pts, *pose, iterations=o.refine_iterations, extra_var_m2=var, **kw)
             if o.refine_final_sigma_m > 0:
                 sharp = replace(lf, sigma_m=o.refine_final_sigma_m)   # shares data and cache
-                r = refine_lm(sharp, ref_pts, r.x, r.y, r.theta, iterations=o.refine_iterations, extra_var_m2=var)
+                r = refine_lm(sharp, ref_pts, r.x, r.y, r.theta, iterations=o.refine_iterations, extra_var_m2=var,
+                              **kw)
                 r = replace(r, score=score_at(lf, ref_pts, r.x, r.y, r.theta))
             if math.hypot(r.x - m.x, r.y - m.y) <= o.max_correction_m:
                 pose, score = (r.x, r.y, wrap(r.theta)), r.score
@@ -210,7 +353,15 @@ class Slam:
                 score = score_at(lf, ref_pts, *pose)
         else:
             score = m.score        # the matcher's own (cell-centre) score: no wall-line fits needed
-        if score < o.min_score and self._rejects_in_row < o.max_rejects:
+        bad = score < o.min_score
+        if not bad and o.prior_gate_sigma > 0:
+            dx, dy, dth = pose[0] - pred[0], pose[1] - pred[1], wrap(pose[2] - pred[2])
+            maha = math.sqrt((dx * dx + dy * dy) / (sxy * sxy) + (dth / sth) ** 2)
+            if maha > o.prior_gate_sigma:   # a correction beyond the prior's uncertainty: clearly better?
+                prior_score = score_at(lf, ref_pts, *pred) if o.uses_refinement else m.score
+                bad = score < prior_score + o.prior_override_margin
+        self.last_prior_gate = bad and score >= o.min_score
+        if bad and self._rejects_in_row < o.max_rejects:
             self._rejects_in_row += 1
             self.rejected += 1
             return pred, score, False
@@ -242,13 +393,29 @@ class Slam:
         x, y, t = pose
         c, s = math.cos(t), math.sin(t)
         hits = np.column_stack([c * pts[:, 0] - s * pts[:, 1] + x, s * pts[:, 0] + c * pts[:, 1] + y])
+        sx = x + c * o.lidar_x_m - s * o.lidar_y_m       # rays start at the sensor
+        sy = y + s * o.lidar_x_m + c * o.lidar_y_m
         free = None
         if o.no_return_free_m > 0 and len(no_ret):
             d = o.no_return_free_m
-            free = np.column_stack([x + d * np.cos(no_ret + t), y + d * np.sin(no_ret + t)])
+            free = np.column_stack([sx + d * np.cos(no_ret + t), sy + d * np.sin(no_ret + t)])
         reach = max(o.range_max_m, o.no_return_free_m) + 1.0
         self.grid.ensure_contains(x - reach, y - reach, x + reach, y + reach)
-        self.grid.integrate(x, y, hits, free, o.free_stop_m)
+        self.grid.integrate(sx, sy, hits, free, o.free_stop_m)
+
+    # --- pose graph state (for Slam.export_state / import_state) ------------------------------
+    def graph_state(self) -> dict | None:
+        """The back end's pose graph and key frames (nodes with poses, stamps and scan points;
+        edges with stds) as a msgpack-able dict, or None without a back end."""
+        return None if self.backend is None else self.backend.to_dict()
+
+    def load_graph_state(self, state: dict | None) -> None:
+        """Restore ``graph_state()`` output; the front end continues from the last key frame."""
+        if not state or self.backend is None:
+            return
+        self.backend.load_dict(state)
+        if len(self.backend.graph):
+            self._last_kf = tuple(float(v) for v in self.backend.graph.poses[-1])
 
     # --- outputs -------------------------------------------------------------------------
     def occupancy_grid(self, stamp: float) -> OccupancyGrid:

@@ -1,0 +1,122 @@
+"""Loop-closure search: a new key frame against submaps of older key frames.
+
+Candidates (``candidates``): key frames at least ``loop_min_travel_m`` back along the path whose
+current pose estimate lies within the search radius of the new key frame's; the radius grows
+with the path travelled since the candidate (``loop_search_radius_m + loop_search_growth *
+travel``, capped at ``loop_search_max_m``): the uncertainty the front end accumulated.
+
+Match (``match_submap``): the candidate and ``loop_submap_keyframes`` key frames either side
+are rendered into a submap at their current poses; the new key frame's scan is searched over
+the whole window (``services.slam.correlative_matcher`` with a deep pyramid and a wide beam —
+wt-loc's exact branch and bound was not on this branch yet) and refined by Levenberg-Marquardt.
+Verification: score >= ``loop_min_score`` and the implied correction consistent with the
+uncertainty accumulated along the chain (chi^2 <= ``loop_chi2_gate``); the optimiser then
+checks the closure once more against the whole graph (pose_graph.PoseGraph.optimise).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .correlative_matcher import match_correlative
+from .keyframes import KeyFrame, render
+from .likelihood import build_likelihood
+from .options import SlamOptions
+from .pose_graph import Edge, PoseGraph, chain_variance, path_lengths, wrap
+from .refine import refine_lm, score_at
+
+
+@dataclass(frozen=True)
+class Closure:
+    """A verified closure: the edge, its score and its chi^2 against the chain."""
+
+    edge: Edge
+    score: float
+    chi2: float
+
+
+def candidates(o: SlamOptions, poses: np.ndarray, n: int) -> list[tuple[int, float]]:
+    """(index, search radius [m]) of older key frames near key frame n, nearest first, one per
+    stretch of path (at most ``loop_max_candidates``)."""
+    if n < 2:
+        return []
+    s = path_lengths(poses[:n + 1])
+    travel = s[n] - s[:n]
+    old = np.flatnonzero(travel >= o.loop_min_travel_m)
+    if len(old) == 0:
+        return []
+    radius = np.minimum(o.loop_search_radius_m + o.loop_search_growth * travel[old], o.loop_search_max_m)
+    d = np.hypot(poses[old, 0] - poses[n, 0], poses[old, 1] - poses[n, 1])
+    ok = d <= radius
+    old, radius, d = old[ok], radius[ok], d[ok]
+    out: list[tuple[int, float]] = []
+    for k in np.argsort(d):
+        i = int(old[k])
+        if all(abs(s[i] - s[j]) > 2.0 * o.loop_submap_keyframes * o.keyframe_distance_m for j, _ in out):
+            out.append((i, float(radius[k])))
+        if len(out) >= o.loop_max_candidates:
+            break
+    return out
+
+
+def match_submap(o: SlamOptions, poses: np.ndarray, frames: list[KeyFrame], graph: PoseGraph, n: int,
+                 cand: int, radius_m: float) -> Closure | None:
+    """Match key frame n against the submap around key frame ``cand``; a verified Closure or None."""
+    lo = max(0, cand - o.loop_submap_keyframes)
+    hi = min(cand + o.loop_submap_keyframes + 1, n)
+    s = path_lengths(poses[:n + 1])
+    idx = [k for k in range(lo, hi) if s[n] - s[k] >= o.loop_min_travel_m]
+    if not idx:
+        return None
+    sub = render(o, poses, frames, idx, size_m=2 * o.range_max_m + 4, cap=False)
+    kf = frames[n]
+    pts = kf.points.astype(np.float64)
+    if len(pts) < o.min_valid_points:
+        return None
+    from .slam import voxel_filter
+
+    search_pts = voxel_filter(pts, max(o.search_voxel_m, 0.05))
+    ref_pts = voxel_filter(pts, o.refine_voxel_m)
+    res = o.resolution_m
+    levels = max(3, min(6, int(math.ceil(math.log2(max(2.0, radius_m / res / 2.0)))) + 1))
+    reach = float(np.sqrt((pts * pts).sum(axis=1)).max()) + radius_m + (1 << levels) * res + 2 * res
+    x, y, th = poses[n]
+    lf = build_likelihood(sub, x - reach, y - reach, x + reach, y + reach, o.likelihood_sigma_m)
+    m = match_correlative(lf, search_pts, x, y, th, linear_window_m=radius_m, angular_window_rad=o.loop_search_angular_rad,
+                          angle_step_rad=o.search_angle_step_rad, levels=levels, keep=max(32, o.search_keep))
+    r = refine_lm(lf, ref_pts, m.x, m.y, m.theta, iterations=o.refine_iterations)
+    if o.refine_final_sigma_m > 0:
+        r = refine_lm(replace(lf, sigma_m=o.refine_final_sigma_m), ref_pts, r.x, r.y, r.theta,
+                      iterations=o.refine_iterations)
+    if math.hypot(r.x - m.x, r.y - m.y) > o.max_correction_m:
+        return None
+    score = score_at(lf, ref_pts, r.x, r.y, r.theta)
+    if score < o.loop_min_score:
+        return None
+    # the measured pose of n seen from cand, vs the chain's estimate
+    pc = poses[cand]
+    c, si = math.cos(pc[2]), math.sin(pc[2])
+    dx, dy = r.x - pc[0], r.y - pc[1]
+    meas = (c * dx + si * dy, -si * dx + c * dy, wrap(r.theta - pc[2]))
+    ex, ey = r.x - x, r.y - y
+    eth = wrap(r.theta - th)
+    vxy, vth = chain_variance(graph.edges, cand, n, float(s[n] - s[cand]))
+    vxy += o.loop_sigma_xy_m ** 2
+    vth += o.loop_sigma_theta_rad ** 2
+    chi2 = (ex * ex + ey * ey) / vxy + eth * eth / vth
+    if chi2 > o.loop_chi2_gate:
+        return None
+    return Closure(Edge(cand, n, *meas, o.loop_sigma_xy_m, o.loop_sigma_theta_rad, "loop"), score, chi2)
+
+
+def search(o: SlamOptions, poses: np.ndarray, frames: list[KeyFrame], graph: PoseGraph, n: int) -> list[Closure]:
+    """Every verified closure of key frame n (at most one per candidate submap)."""
+    out = []
+    for cand, radius in candidates(o, poses, n):
+        c = match_submap(o, poses, frames, graph, n, cand, radius)
+        if c is not None:
+            out.append(c)
+    return out
