@@ -53,6 +53,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="thesis rows only: use the first N scans of the tour (0 = all) to bound run time")
     parser.add_argument("--no-memory", action="store_true", help="skip the 100 m x 100 m memory run")
     parser.add_argument("--seed", type=int, default=0, help="scan model seed")
+    g = parser.add_argument_group("real logs and drift (services/slam/bench_dataset.py)")
+    g.add_argument("--dataset", action="append", default=None, metavar="FILE.log.gz",
+                   help="run a CARMEN log instead of the thesis table (repeatable): ATE/RPE vs its corrected poses")
+    g.add_argument("--drift-tour", action="store_true",
+                   help="looped --tour-m (default 150 m) tours on --maps with injected odometry drift, "
+                        "with and without loop closure")
+    g.add_argument("--modes", default="odom,odom+noise,none",
+                   help="dataset priors: odom (the log's), odom+noise (injected drift), none (default all)")
+    g.add_argument("--closures", default="on,off", help="loop closure: on, off or on,off (default on,off)")
+    g.add_argument("--odom-noise", type=float, default=0.05, help="injected odometry noise, share of each step (default 0.05)")
+    g.add_argument("--odom-drift-deg-per-m", type=float, default=2.0, help="injected heading noise [deg/m] (default 2)")
+    g.add_argument("--range-max-m", type=float, default=30.0, help="dataset: usable range [m] (default 30)")
+    g.add_argument("--resolution-m", type=float, default=0.05, help="dataset: grid cell [m] (default 0.05)")
 
 
 # --- tour ----------------------------------------------------------------------------------
@@ -275,6 +288,48 @@ def _memory_subprocess() -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def _run_dataset(args: argparse.Namespace) -> int:
+    from services.logs.carmen import CarmenFormatError
+    from services.maps.map_io import BUNDLED_MAPS
+    from services.slam import bench_dataset as bd
+
+    modes = [m.strip() for m in args.modes.split(",") if m.strip()]
+    bad = [m for m in modes if m not in ("odom", "odom+noise", "none")]
+    closures = {"on": True, "off": False}
+    lcs = [c.strip() for c in args.closures.split(",") if c.strip()]
+    if bad or not modes or not lcs or any(c not in closures for c in lcs):
+        print("bench slam: --modes takes odom,odom+noise,none and --closures on,off", file=sys.stderr)
+        return 2
+    lc = [closures[c] for c in lcs]
+    print(f"lasernav bench slam (datasets): {platform.machine()}, {os.cpu_count()} cores, load average "
+          f"{os.getloadavg()[0]:.1f}; injected noise {args.odom_noise:g} of each step, {args.odom_drift_deg_per_m:g} deg/m")
+    print(bd.HEADER)
+    results = []
+    for path in args.dataset or []:
+        try:
+            rows = bd.dataset_runs(path, modes, lc, range_max_m=args.range_max_m, noise=args.odom_noise,
+                                   drift_deg_per_m=args.odom_drift_deg_per_m, seed=args.seed,
+                                   resolution_m=args.resolution_m)
+        except CarmenFormatError as exc:
+            print(f"bench slam: {exc}", file=sys.stderr)
+            return 2
+        for r in rows:
+            print(bd.row_text(r), flush=True)
+        results += rows
+    if args.drift_tour:
+        maps = [m.strip() for m in args.maps.split(",") if m.strip()]
+        if any(m not in BUNDLED_MAPS for m in maps):
+            print(f"bench slam: unknown map in {args.maps!r} (bundled: {', '.join(BUNDLED_MAPS)})", file=sys.stderr)
+            return 2
+        rows = bd.drift_tour_runs(maps, args.tour_m or 150.0, lc, noise=args.odom_noise,
+                                  drift_deg_per_m=args.odom_drift_deg_per_m, seed=args.seed)
+        for r in rows:
+            print(bd.row_text(r), flush=True)
+        results += rows
+    print(json.dumps({"bench": "slam-datasets", "results": results}))
+    return 0
+
+
 # --- main ------------------------------------------------------------------------------------
 def run(args: argparse.Namespace) -> int:
     from services.maps.map_io import BUNDLED_MAPS, bundled_map_info
@@ -283,6 +338,8 @@ def run(args: argparse.Namespace) -> int:
     import cv2
 
     cv2.setNumThreads(1)   # one update = one core; OpenCV's thread pool only adds contention here
+    if args.dataset or args.drift_tour:
+        return _run_dataset(args)
     maps = [m.strip() for m in args.maps.split(",") if m.strip()]
     for m in maps:
         if m not in BUNDLED_MAPS:

@@ -105,7 +105,7 @@ class SlamOptions:
     # search scores are multiplied by exp(-(wt (d/sxy)^2 + wr (dth/sth)^2) / 2), d = offset from the prior
     translation_delta_cost_weight: float = 0.5    # [1] (0 = no cost: the thesis / round-one matcher)
     rotation_delta_cost_weight: float = 0.5       # [1]
-    refine_prior_weight: float = 0.002    # LM: prior residual weight per point, in units of (d/sigma)^2 [1]
+    refine_prior_weight: float = 0.01     # LM: prior residual weight per point, in units of (d/sigma)^2 [1]
     prior_gate_sigma: float = 3.0         # a correction beyond this many prior stds (Mahalanobis) ...
     prior_override_margin: float = 0.08   # ... needs a score this much better than the prior pose's
     search_window_sigma: float = 3.0      # search window half-width >= this many prior stds ...

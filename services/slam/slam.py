@@ -241,20 +241,20 @@ class Slam:
         stamp = float(stamp)
         prev = self.pose
         status = "matched"
-        if self.scans == 0:
-            pose, score, accepted = self.pose, 1.0, True
-        else:
-            pred, sxy, sth = self._prediction(stamp)
-            pose, score, accepted = self._match(pts, pred, sxy, sth)
-            if not accepted:
-                status = "lost" if self._rejects_in_row >= o.lost_after_rejects else "rejected"
-        if accepted:
-            try:
+        try:
+            if self.scans == 0:
+                pose, score, accepted = self.pose, 1.0, True
+            else:
+                pred, sxy, sth = self._prediction(stamp)
+                pose, score, accepted = self._match(pts, pred, sxy, sth)
+                if not accepted:
+                    status = "lost" if self._rejects_in_row >= o.lost_after_rejects else "rejected"
+            if accepted:
                 self._integrate(pose, pts, no_ret)
-            except GridCapError as exc:
-                self.skipped += 1
-                self.status = "lost"
-                raise SlamMapFullError(str(exc)) from exc
+        except GridCapError as exc:
+            self.skipped += 1
+            self.status = "lost"
+            raise SlamMapFullError(str(exc)) from exc
         self._pending = None
         self.status = status
         self.pose = pose
