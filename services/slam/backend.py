@@ -66,11 +66,14 @@ class Backend:
         self._result = None          # (M, poses[:M + 1], grid | None)
         self._thread: threading.Thread | None = None
         self._stop = False
+        self._busy = False
 
     # --- front-end side ------------------------------------------------------------------
     def add_keyframe(self, pose, stamp: float, points: np.ndarray, no_return: np.ndarray,
-                     sensor_xy: tuple[float, float]) -> int:
-        """Append a key frame at the front end's ``pose``; returns its node index."""
+                     sensor_xy: tuple[float, float], cov: np.ndarray | None = None) -> int:
+        """Append a key frame at the front end's ``pose``; returns its node index. ``cov``: the
+        front end's covariance (3x3, previous key frame's frame) of the motion since the previous
+        key frame (the floor ``edge_sigma_*`` is added); None: the ``edge_sigma_*`` model."""
         o = self.options
         kf = KeyFrame(np.asarray(points, np.float32), np.asarray(no_return, np.float32),
                       (float(sensor_xy[0]), float(sensor_xy[1])), float(stamp))
@@ -79,8 +82,12 @@ class Backend:
             self.frames.append(kf)
             if n > 0:
                 d = _relative(self.graph.poses[n - 1], pose)
-                self.graph.add_edge(Edge(n - 1, n, *d, o.edge_sigma_xy_m + o.edge_sigma_xy_frac * math.hypot(d[0], d[1]),
-                                         o.edge_sigma_theta_rad, "seq"))
+                sxy = o.edge_sigma_xy_m + o.edge_sigma_xy_frac * math.hypot(d[0], d[1])
+                c = None
+                if cov is not None:
+                    full = np.asarray(cov, np.float64).reshape(3, 3) + np.diag([sxy ** 2, sxy ** 2, o.edge_sigma_theta_rad ** 2])
+                    c = tuple(float(v) for v in (0.5 * (full + full.T)).ravel())
+                self.graph.add_edge(Edge(n - 1, n, *d, sxy, o.edge_sigma_theta_rad, "seq", c))
             if n > 0 and n % o.loop_every_keyframes == 0:
                 self._job = n
                 if o.loop_background:
@@ -121,6 +128,18 @@ class Backend:
             self._cv.notify()
             return grid, correct
 
+    def wait_idle(self, timeout_s: float = 30.0) -> bool:
+        """Wait until no job is running and none could start (none waiting, or a result waiting
+        to be taken first). True when idle, False on timeout."""
+        end = time.monotonic() + timeout_s
+        with self._lock:
+            while self._busy or (self._job is not None and self._result is None):
+                left = end - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cv.wait(timeout=min(left, 0.1))
+        return True
+
     def close(self) -> None:
         with self._lock:
             self._stop = True
@@ -141,6 +160,10 @@ class Backend:
                 self._run_job()
             except Exception as exc:   # a bug must not kill the back end: one line, keep going
                 log.warning("loop closure failed: %s: %s", type(exc).__name__, exc)
+            finally:
+                with self._lock:
+                    self._busy = False
+                    self._cv.notify_all()
 
     def _run_job(self) -> None:
         from .loop_closure import search
@@ -151,6 +174,7 @@ class Backend:
             n, self._job = self._job, None
             if n is None or self._result is not None:
                 return
+            self._busy = True
             poses = self.graph.poses[:n + 1].copy()
             frames = self.frames[:n + 1]
             snap = PoseGraph()
@@ -167,6 +191,8 @@ class Backend:
                 self.closures += len(found)
             self._optimise(snap, poses, frames, n)
         self.cpu_s += time.thread_time() - t0
+        if not o.loop_background:
+            self._busy = False
 
     def _optimise(self, snap: PoseGraph, poses: np.ndarray, frames: list[KeyFrame], n: int) -> None:
         o = self.options

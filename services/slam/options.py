@@ -18,7 +18,7 @@ from typing import Any
 MATCHERS = ("fast", "bruteforce")
 REFINES = ("auto", "lm", "none")
 GRID_UPDATES = ("logodds", "weighted")
-ROBUST_KERNELS = ("cauchy", "huber", "none")
+ROBUST_KERNELS = ("gnc", "cauchy", "huber", "none")
 
 
 class SlamOptionsError(ValueError):
@@ -127,12 +127,15 @@ class SlamOptions:
     loop_submap_keyframes: int = 10       # key frames either side of the candidate in its submap
     loop_every_keyframes: int = 2         # search from every n-th key frame
     loop_max_candidates: int = 3          # nearest candidate submaps tried per search
-    edge_sigma_xy_m: float = 0.02         # std of a scan-matching edge between consecutive key frames [m] ...
-    edge_sigma_xy_frac: float = 0.02      # ... + this fraction of its length
-    edge_sigma_theta_rad: float = math.radians(0.5)  # [rad]
+    edge_sigma_xy_m: float = 0.01         # std of a scan-matching edge between consecutive key frames [m] ...
+    edge_sigma_xy_frac: float = 0.01      # ... + this fraction of its length
+    edge_sigma_theta_rad: float = math.radians(0.1)  # [rad]
     loop_sigma_xy_m: float = 0.05         # std of a loop-closure edge [m]
     loop_sigma_theta_rad: float = math.radians(1.0)  # [rad]
-    loop_robust_kernel: str = "cauchy"    # robust kernel of loop edges: cauchy | huber | none
+    match_sigma_m: float = 0.01           # a match's translation std along well-seen wall normals [m]
+    match_sigma_rad: float = math.radians(0.1)  # a match's rotation std [rad]
+    match_points_ref: float = 20.0        # search points (10 cm voxels) that count as one independent normal [1]
+    loop_robust_kernel: str = "gnc"       # loop edges: gnc (graduated non-convexity, TLS) | cauchy | huber | none
 
     # --- initial pose (map frame) --------------------------------------------------------
     initial_x_m: float = 0.0
@@ -197,7 +200,7 @@ class SlamOptions:
                      "edge_sigma_xy_m", "edge_sigma_theta_rad", "loop_sigma_xy_m", "loop_sigma_theta_rad",
                      "keyframe_distance_m", "keyframe_angle_rad", "loop_search_radius_m", "loop_search_max_m",
                      "prior_gate_sigma", "search_window_sigma", "search_linear_max_m", "search_angular_max_rad",
-                     "loop_search_angular_rad", "loop_chi2_gate"):
+                     "loop_search_angular_rad", "loop_chi2_gate", "match_sigma_m", "match_sigma_rad", "match_points_ref"):
             check(getattr(self, name) > 0, name, "must be > 0")
         for name in ("prior_sigma_xy_frac", "prior_sigma_theta_frac", "prior_sigma_theta_per_m_rad",
                      "translation_delta_cost_weight", "rotation_delta_cost_weight", "refine_prior_weight",

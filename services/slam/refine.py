@@ -28,13 +28,17 @@ from .likelihood import LikelihoodPatch
 
 @dataclass(frozen=True)
 class RefineResult:
-    """Refined pose [m, m, rad, map frame]; score = mean likelihood (0..1); iterations done."""
+    """Refined pose [m, m, rad, map frame]; score = mean likelihood (0..1); iterations done;
+    cost (sum of squared residuals, prior included) and the Gauss-Newton Hessian J^T J (3x3,
+    order x, y, theta; prior weights included) at the result: the match's information."""
 
     x: float
     y: float
     theta: float
     score: float
     iterations: int
+    cost: float = 0.0
+    hessian: np.ndarray | None = None
 
 
 def sample(patch: LikelihoodPatch, wx: np.ndarray, wy: np.ndarray,
@@ -332,7 +336,7 @@ def _lm(evaluate, n: int, x: float, y: float, theta: float, iterations: int, tol
         if not step_ok or (math.hypot(delta[0], delta[1]) < tol_m and abs(delta[2]) < tol_rad):
             break
     score = float(1.0 - sr / n) if n else 0.0
-    return RefineResult(float(pose[0]), float(pose[1]), float(pose[2]), score, done)
+    return RefineResult(float(pose[0]), float(pose[1]), float(pose[2]), score, done, float(cost), H)
 
 
 def _with_prior(evaluate, p0: np.ndarray, w: np.ndarray):

@@ -117,6 +117,8 @@ class Slam:
         self.skipped = 0            # scans skipped (SlamInputError)
         self._pending = None        # motion prior accumulated over skipped scans: (dx, dy, dth, var_xy, var_th)
         self._last_kf = None        # pose of the last key frame
+        self._kf_cov = np.zeros((3, 3))   # front-end covariance accumulated since the last key frame
+        self.last_cov = np.zeros((3, 3))  # covariance of the last match (3x3, map-frame axes)
         old = getattr(self, "backend", None)
         if old is not None:
             old.close()
@@ -246,6 +248,7 @@ class Slam:
                 pose, score, accepted = self.pose, 1.0, True
             else:
                 pred, sxy, sth = self._prediction(stamp)
+                self.last_cov = np.diag([sxy * sxy, sxy * sxy, sth * sth])
                 pose, score, accepted = self._match(pts, pred, sxy, sth)
                 if not accepted:
                     status = "lost" if self._rejects_in_row >= o.lost_after_rejects else "rejected"
@@ -258,6 +261,8 @@ class Slam:
         self._pending = None
         self.status = status
         self.pose = pose
+        if self.backend is not None and self.scans > 0:
+            self._accumulate_cov(pose)
         if accepted and self.backend is not None:
             self._maybe_keyframe(pose, stamp, pts, no_ret)
         if self.scans > 0:
@@ -273,6 +278,15 @@ class Slam:
                     status=status)
 
     # --- back end ------------------------------------------------------------------------
+    def _accumulate_cov(self, pose) -> None:
+        """Add the last match's covariance, rotated into the last key frame's axes."""
+        k = self._last_kf
+        if k is None:
+            return
+        c, s = math.cos(k[2]), math.sin(k[2])
+        r = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+        self._kf_cov += r @ self.last_cov @ r.T
+
     def _maybe_keyframe(self, pose, stamp: float, pts: np.ndarray, no_ret: np.ndarray) -> None:
         o = self.options
         k = self._last_kf
@@ -281,7 +295,8 @@ class Slam:
             if math.hypot(d[0], d[1]) < o.keyframe_distance_m and abs(d[2]) < o.keyframe_angle_rad:
                 return
         self._last_kf = pose
-        self.backend.add_keyframe(pose, stamp, pts, no_ret, (o.lidar_x_m, o.lidar_y_m))
+        cov, self._kf_cov = self._kf_cov, np.zeros((3, 3))
+        self.backend.add_keyframe(pose, stamp, pts, no_ret, (o.lidar_x_m, o.lidar_y_m), cov if k is not None else None)
 
     def _apply_backend(self) -> None:
         """Take a finished optimisation: correct the pose and swap in the re-rendered grid."""
@@ -347,6 +362,7 @@ class Slam:
                 r = refine_lm(sharp, ref_pts, r.x, r.y, r.theta, iterations=o.refine_iterations, extra_var_m2=var,
                               **kw)
                 r = replace(r, score=score_at(lf, ref_pts, r.x, r.y, r.theta))
+            self.last_cov = self._match_covariance(search_pts, r.theta, sxy, sth)
             if math.hypot(r.x - m.x, r.y - m.y) <= o.max_correction_m:
                 pose, score = (r.x, r.y, wrap(r.theta)), r.score
             else:
@@ -367,6 +383,28 @@ class Slam:
             return pred, score, False
         self._rejects_in_row = 0
         return (pose[0], pose[1], wrap(pose[2])), score, True
+
+    def _match_covariance(self, pts: np.ndarray, theta: float, sxy: float, sth: float) -> np.ndarray:
+        """Covariance (3x3, map-frame axes) of a match: the scan's wall normals give the
+        translation information (``M = sum(n n^T) / match_points_ref``, ~0 along a featureless
+        corridor, over ``match_sigma_m^2``: correlated points count as fewer) on top of the prior's; rotation: the prior's with ``match_sigma_rad``."""
+        o = self.options
+        ang = np.arctan2(pts[:, 1], pts[:, 0])
+        p = pts[np.argsort(ang)]
+        t = np.roll(p, -1, axis=0) - np.roll(p, 1, axis=0)
+        ln = np.sqrt((t * t).sum(axis=1))
+        ok = (ln > 1e-6) & (ln < 0.3)
+        m = np.zeros((2, 2))
+        if ok.sum() >= 3:
+            n = np.column_stack([-t[ok, 1], t[ok, 0]]) / ln[ok, None]
+            m = n.T @ n / o.match_points_ref
+        c, s = math.cos(theta), math.sin(theta)
+        r = np.array([[c, -s], [s, c]])
+        info_xy = r @ m @ r.T / o.match_sigma_m ** 2 + np.eye(2) / sxy ** 2
+        out = np.zeros((3, 3))
+        out[:2, :2] = np.linalg.inv(info_xy)
+        out[2, 2] = 1.0 / (1.0 / o.match_sigma_rad ** 2 + 1.0 / sth ** 2)
+        return out
 
     def _likelihood(self, pred: tuple[float, float, float], reach: float):
         """The likelihood field around ``pred`` covering ``reach`` metres: cached, rebuilt when the

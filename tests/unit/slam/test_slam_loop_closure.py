@@ -1,0 +1,152 @@
+"""Pose graph + loop closure: a simulated loop closes (trajectory and map error before/after),
+injected false closures do not move the map, the worker thread, and the graph state round trip."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+pytest.importorskip("gtsam")
+
+from services.slam import synthetic as syn  # noqa: E402
+from services.slam.options import SlamOptions  # noqa: E402
+from services.slam.pose_graph import Edge  # noqa: E402
+from services.slam.slam import Slam, compose, relative  # noqa: E402
+
+ANGLES = np.linspace(-math.pi, math.pi, 360, endpoint=False)
+
+
+def ring(seed: int = 0) -> np.ndarray:
+    """A 30 m x 10 m ring corridor (2 m wide) round a block; boxes on the south wall fix x there,
+    the north corridor is featureless for ~14 m (its ends beyond the 8 m range)."""
+    rng = np.random.default_rng(seed)
+    s = [(0, 0, 30, 0), (30, 0, 30, 10), (30, 10, 0, 10), (0, 10, 0, 0),
+         (2, 2, 28, 2), (28, 2, 28, 8), (28, 8, 2, 8), (2, 8, 2, 2)]
+    for x in np.sort(rng.uniform(1, 27, 12)):
+        w, d = rng.uniform(0.2, 0.5), rng.uniform(0.2, 0.4)
+        s += [(x, 0, x, d), (x, d, x + w, d), (x + w, d, x + w, 0)]
+    return np.array(s, float)
+
+
+def ring_path(step: float = 0.15, turn: float = math.radians(10)) -> list:
+    """Once round the ring and 4 m past the start, turning on the spot at the corners."""
+    corners = [(4, 1), (29, 1), (29, 9), (1, 9), (1, 1), (8, 1)]
+    out, th = [], 0.0
+    for (ax, ay), (bx, by) in zip(corners[:-1], corners[1:]):
+        h = math.atan2(by - ay, bx - ax)
+        while out and abs(math.atan2(math.sin(h - th), math.cos(h - th))) > 1e-9:
+            d = math.atan2(math.sin(h - th), math.cos(h - th))
+            th += max(-turn, min(turn, d))
+            out.append((ax, ay, th))
+        th = h
+        n = int(round(math.hypot(bx - ax, by - ay) / step))
+        out += [(ax + (bx - ax) * k / n, ay + (by - ay) * k / n, h) for k in range(n)]
+    return out
+
+
+WORLD = ring()
+PATH = ring_path()
+
+
+def drive(loop_closure: bool, background: bool = False):
+    """Odometry 6 % long (injected drift): the featureless corridor stretches; returns the slam
+    and the final trajectory (each scan on its optimised key frame)."""
+    rng = np.random.default_rng(1)
+    slam = Slam(SlamOptions(initial_x_m=PATH[0][0], initial_y_m=PATH[0][1], loop_closure=loop_closure,
+                            loop_background=background))
+    link = []
+    for k, p in enumerate(PATH):
+        prior = None
+        if k:
+            d = relative(PATH[k - 1], p)
+            prior = (d[0] * 1.06, d[1] * 1.06, d[2])
+        out = slam.update(ANGLES, syn.noisy_scan(WORLD, p, ANGLES, rng, 0.01), k * 0.15, motion_prior=prior)
+        pose = (out.x, out.y, out.theta)
+        if slam.backend is not None:
+            kf = len(slam.backend.graph) - 1
+            link.append((kf, relative(tuple(slam.backend.graph.poses[kf]), pose)))
+        else:
+            link.append((-1, pose))
+    if slam.backend is not None:
+        for k in range(3):           # let the worker finish; each update takes a waiting result
+            assert slam.backend.wait_idle(120.0)
+            slam.update(ANGLES, syn.noisy_scan(WORLD, PATH[-1], ANGLES, rng, 0.01), (len(PATH) + k) * 0.15)
+        gp = slam.backend.graph.poses
+    est = np.array([compose(tuple(gp[kf]), r) if kf >= 0 else r for kf, r in link])
+    return slam, est
+
+
+def map_error_m(slam: Slam) -> float:
+    """Mean distance [m] from the map's occupied cells to the true walls."""
+    g = slam.occupancy_grid(0.0)
+    occ = g.data > 50
+    truth = np.zeros_like(occ, np.uint8)
+    for x0, y0, x1, y1 in WORLD:
+        r0, c0 = g.world_to_cell(x0, y0)
+        r1, c1 = g.world_to_cell(x1, y1)
+        cv2.line(truth, (int(c0), int(r0)), (int(c1), int(r1)), 1, 1)
+    dist = cv2.distanceTransform(1 - truth, cv2.DIST_L2, 5)
+    return float(dist[occ].mean()) * g.resolution
+
+
+@pytest.fixture(scope="module")
+def runs():
+    return {"off": drive(False), "on": drive(True)}
+
+
+def test_a_simulated_loop_closes(runs):
+    truth = np.array(PATH)
+    err = {k: np.hypot(*(est[:, :2] - truth[:, :2]).T) for k, (_, est) in runs.items()}
+    slam_on = runs["on"][0]
+    assert slam_on.loop_closures >= 1 and slam_on.backend.rerenders >= 1
+    assert err["off"][-1] > 0.5                       # back at the start, 0.5 m+ off without closure
+    assert err["on"][-1] < 0.05                       # ... closed
+    ate = {k: float(np.sqrt((e ** 2).mean())) for k, e in err.items()}
+    assert ate["on"] < 0.6 * ate["off"], ate
+    m_off, m_on = map_error_m(runs["off"][0]), map_error_m(runs["on"][0])
+    assert m_on < 0.75 * m_off, (m_off, m_on)        # the doubled walls at the start are gone
+
+
+def test_injected_false_closures_do_not_move_the_map(runs):
+    slam = runs["on"][0]
+    g = slam.backend.graph
+    clean = g.optimise()
+    rng = np.random.default_rng(3)
+    n = len(g)
+    injected = 0
+    for _ in range(12):              # false closures between far-apart nodes, 0.5-3 m and 5-40 deg off
+        i, j = sorted(rng.choice(n, 2, replace=False))
+        true_rel = relative(tuple(clean[i]), tuple(clean[j]))
+        off = rng.uniform(0.5, 3.0) * np.array([math.cos(a := rng.uniform(0, 2 * math.pi)), math.sin(a)])
+        dth = math.radians(rng.uniform(5, 40)) * rng.choice([-1, 1])
+        g.add_edge(Edge(int(i), int(j), true_rel[0] + off[0], true_rel[1] + off[1], true_rel[2] + dth,
+                        0.05, math.radians(1.0), "loop"))
+        injected += 1
+    before = g.rejected_loops
+    moved = g.optimise()
+    shift = np.hypot(moved[:, 0] - clean[:, 0], moved[:, 1] - clean[:, 1])
+    assert shift.max() < 0.05, shift.max()
+    assert g.rejected_loops - before >= injected
+
+
+def test_loop_closure_runs_off_the_scan_thread():
+    slam, est = drive(True, background=True)
+    assert slam.backend._thread is not None and slam.loop_closures >= 1
+    err = np.hypot(*(est[:, :2] - np.array(PATH)[:, :2]).T)
+    assert err[-1] < 0.1
+    slam.close()
+    assert not slam.backend._thread.is_alive()
+
+
+def test_graph_state_round_trip(runs):
+    slam = runs["on"][0]
+    state = slam.graph_state()
+    other = Slam(SlamOptions(loop_background=False))
+    other.load_graph_state(state)
+    a, b = slam.backend.graph, other.backend.graph
+    assert np.array_equal(a.poses, b.poses) and a.edges == b.edges and a.stamps == b.stamps
+    assert all(np.array_equal(x.points, y.points) for x, y in zip(slam.backend.frames, other.backend.frames))
+    assert other.loop_closures == slam.loop_closures
