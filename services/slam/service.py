@@ -5,9 +5,16 @@
 
 - subscribes ``{ns}/scan`` (Scan); scans are processed in a worker thread, newest wins:
   a scan that arrives while the previous one is still waiting is dropped and counted;
-- optionally ``{ns}/cmd_vel`` (``--motion-prior cmd_vel``): the last Twist integrated over
-  the scan interval is the match's prior (else constant velocity);
-- publishes ``{ns}/pose`` (Pose) for every processed scan (score 0..1, update_ms);
+- optionally ``{ns}/odom`` (``--motion-prior odom``; Odometry of a base with encoders): the
+  odometry pose difference since the previous scan is the match's prior, with its std from the
+  message's covariance difference when given (else the core's ``prior_sigma_*`` model);
+  ``{ns}/cmd_vel`` (``--motion-prior cmd_vel``): the last Twist integrated over the scan
+  interval; ``auto``: odom while it is fresh (< 0.5 s), else cmd_vel; none: constant velocity;
+- publishes ``{ns}/pose`` (Pose) for every scan: status ``matched`` / ``rejected`` / ``lost``
+  after a match, ``predicted`` (the motion prior only) for a skipped scan, whose prior the core
+  carries into the next update;
+- loop closure (``--no-loop-closure`` to turn off) runs in the core's worker thread; the map
+  published after a closure is the one re-rendered from the optimised key frames;
 - latched ``{ns}/map`` (OccupancyGrid of the known bounding box, zlib when large) at most
   ``--map-rate-hz`` (<= 2 Hz);
 - queryables ``{ns}/slam/save`` (payload ``{"path": "maps/mine"}`` -> writes mine.pgm +
@@ -28,12 +35,16 @@ import threading
 import time
 from dataclasses import fields, replace
 
-from services.slam.options import GRID_UPDATES, MATCHERS, REFINES, SlamOptions, SlamOptionsError
+import numpy as np
+
+from services.slam.options import GRID_UPDATES, MATCHERS, REFINES, ROBUST_KERNELS, SlamOptions, SlamOptionsError
 
 log = logging.getLogger("lasernav.slam")
 EXIT_USAGE = 2
 MAX_MAP_RATE_HZ = 2.0
-_CHOICES = {"matcher": MATCHERS, "refine": REFINES, "grid_update": GRID_UPDATES}
+_CHOICES = {"matcher": MATCHERS, "refine": REFINES, "grid_update": GRID_UPDATES, "loop_robust_kernel": ROBUST_KERNELS}
+MOTION_PRIORS = ("none", "cmd_vel", "odom", "auto")
+ODOM_FRESH_S = 0.5
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -77,9 +88,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--fixed-size", action="store_true", help="never grow the map beyond --map-size-m")
     g.add_argument("--map-rate-hz", type=float, default=MAX_MAP_RATE_HZ,
                    help="map publishing rate, at most 2 [Hz] (default 2)")
-    g.add_argument("--motion-prior", choices=("none", "cmd_vel"), default="none",
-                   help="prior for the match: none (constant velocity) or the integrated cmd_vel")
+    g.add_argument("--motion-prior", choices=MOTION_PRIORS, default="none",
+                   help="prior for the match: none (constant velocity), cmd_vel (integrated Twist), "
+                        "odom (the odom key's pose differences) or auto (odom when fresh, else cmd_vel)")
     g.add_argument("--lidar-yaw-rad", type=float, default=0.0, help="lidar front vs robot +x, CCW [rad]")
+    g.add_argument("--lidar-x-m", type=float, default=0.0, help="lidar position ahead of the robot centre [m]")
+    g.add_argument("--lidar-y-m", type=float, default=0.0, help="lidar position left of the robot centre [m]")
+    g.add_argument("--fov-center-deg", type=float, default=0.0,
+                   help="centre of the usable field of view, lidar frame CCW [deg] (default 0 = its front)")
+    g.add_argument("--fov-width-deg", type=float, default=360.0,
+                   help="width of the usable field of view [deg] (default 360 = every beam); "
+                        "beams outside (a blocked sector) are dropped")
+    g.add_argument("--no-loop-closure", action="store_true", help="front end only: no pose graph / loop closure")
+    g.add_argument("--max-grid-cells", type=int, default=d.max_grid_cells,
+                   help=f"the map may not grow beyond this many cells (default {d.max_grid_cells}: "
+                        f"300 m x 300 m at 5 cm, ~470 MB); a diverging run stops there with a clear log line")
 
 
 def parse_pose(text: str) -> tuple[float, float, float]:
@@ -111,7 +134,9 @@ def options_from_args(args: argparse.Namespace) -> SlamOptions:
         angle_var_deg=args.angle_var_deg, range_x_cells=args.range_x_cells, range_y_cells=args.range_y_cells,
         range_angle_deg=args.range_angle_deg, search_linear_m=args.search_linear_m,
         search_angular_rad=math.radians(args.search_angular_deg), initial_x_m=x, initial_y_m=y,
-        initial_theta_rad=theta)
+        initial_theta_rad=theta, lidar_x_m=args.lidar_x_m, lidar_y_m=args.lidar_y_m, lidar_yaw_rad=args.lidar_yaw_rad,
+        fov_center_rad=math.radians(args.fov_center_deg), fov_width_rad=math.radians(args.fov_width_deg),
+        loop_closure=not args.no_loop_closure, max_grid_cells=args.max_grid_cells)
 
 
 def build_config(options: SlamOptions):
@@ -138,7 +163,11 @@ class SlamService:
         self.lock = threading.Lock()
         self.map_period_s = 1.0 / map_rate_hz
         self.lidar_yaw_rad = lidar_yaw_rad
-        self.use_cmd_vel = motion_prior == "cmd_vel"
+        self.motion_prior = motion_prior
+        self.use_cmd_vel = motion_prior in ("cmd_vel", "auto")
+        self.use_odom = motion_prior in ("odom", "auto")
+        self._odom = None           # (Odometry, monotonic time received)
+        self._odom_at_last = None   # the Odometry used at the previous scan
         self._slot = None
         self._slot_cv = threading.Condition()
         self.received = 0
@@ -165,6 +194,9 @@ class SlamService:
 
     def on_cmd_vel(self, twist) -> None:
         self._twist = (twist, time.monotonic())
+
+    def on_odom(self, odom) -> None:
+        self._odom = (odom, time.monotonic())
 
     def on_config_change(self, values: dict) -> None:
         from services.config import ConfigError
@@ -215,6 +247,25 @@ class SlamService:
                            "theta": options.initial_theta_rad}).encode()
 
     # -- worker -------------------------------------------------------------------------------
+    def _odom_prior(self):
+        """(prior, sigma) from the odometry since the previous scan, or None (no / stale odom)."""
+        if not self.use_odom or self._odom is None:
+            return None
+        odom, received = self._odom
+        prev, self._odom_at_last = self._odom_at_last, odom
+        if time.monotonic() - received > ODOM_FRESH_S or prev is None:
+            return None
+        from services.slam.slam import relative
+
+        d = relative((prev.x, prev.y, prev.theta), (odom.x, odom.y, odom.theta))
+        sigma = None
+        c1 = np.asarray(odom.cov, np.float64).reshape(-1)
+        c0 = np.asarray(prev.cov, np.float64).reshape(-1)
+        if len(c1) == 9 and len(c0) == 9 and c1.any():
+            dv = np.maximum(c1 - c0, 0.0)           # growth of the odometry's covariance
+            sigma = (math.sqrt(0.5 * (dv[0] + dv[4])) + 1e-3, math.sqrt(dv[8]) + 1e-4)
+        return d, sigma
+
     def _prior(self, stamp: float):
         if not self.use_cmd_vel or self._twist is None or self._last_stamp is None:
             return None
@@ -233,15 +284,18 @@ class SlamService:
         angles = device_deg_to_robot_rad(scan.device_angles_deg(), self.lidar_yaw_rad)
         ranges = scan.ranges_m()
         with self.lock:
+            odom = self._odom_prior()
+            prior, sigma = odom if odom is not None else (self._prior(scan.stamp), None)
+            self._last_stamp = scan.stamp          # a skipped scan's prior is carried by the core
             try:
-                pose = self.slam.update(angles, ranges, scan.stamp, self._prior(scan.stamp))
+                pose = self.slam.update(angles, ranges, scan.stamp, prior, sigma)
             except SlamInputError as exc:
                 self.skipped += 1
                 self.bus.bad.warning("scan:unusable", f"scan seq {scan.seq} skipped: {exc}")
-                return
-            self._last_stamp = scan.stamp
-            self.processed += 1
-            self._map_dirty = True
+                pose = replace(self.slam.predicted_pose(scan.stamp), status=self.slam.status)
+            else:
+                self.processed += 1
+                self._map_dirty = True
         self.bus.publish(keys.POSE, pose)
 
     def publish_map_if_due(self, force: bool = False) -> None:
@@ -273,7 +327,7 @@ class SlamService:
 
 
 def run(args: argparse.Namespace) -> int:
-    from schemas import Scan, Twist, keys
+    from schemas import Odometry, Scan, Twist, keys
     from services.bus import Bus
     from services.config import ConfigError
     from services.runtime import stop_event
@@ -292,8 +346,9 @@ def run(args: argparse.Namespace) -> int:
 
     stop = stop_event()
     with Bus.open(args, "slam", stop) as bus:
-        service = SlamService(Slam(options), bus, stop, map_rate_hz=args.map_rate_hz,
-                              lidar_yaw_rad=args.lidar_yaw_rad, motion_prior=args.motion_prior)
+        slam = Slam(options)
+        service = SlamService(slam, bus, stop, map_rate_hz=args.map_rate_hz,
+                              lidar_yaw_rad=0.0, motion_prior=args.motion_prior)   # the mount is in the options
         config.on_change = service.on_config_change
         bus.serve_config(config)
         bus.queryable("slam/save", service.on_save)
@@ -301,9 +356,14 @@ def run(args: argparse.Namespace) -> int:
         bus.subscribe(keys.SCAN, Scan, service.on_scan)
         if service.use_cmd_vel:
             bus.subscribe(keys.CMD_VEL, Twist, service.on_cmd_vel)
+        if service.use_odom:
+            bus.subscribe(keys.ODOM, Odometry, service.on_odom)
         log.info("slam started: matcher %s, resolution %.3f m, initial pose (%.2f, %.2f, %.2f)", options.matcher,
                  options.resolution_m, options.initial_x_m, options.initial_y_m, options.initial_theta_rad)
-        service.run()
+        try:
+            service.run()
+        finally:
+            slam.close()
     log.info("slam stopped: %d scans received, %d processed, %d dropped (stale), %d skipped (unusable)",
              service.received, service.processed, service.dropped, service.skipped)
     return 0
