@@ -232,6 +232,7 @@ def run_row(row: str, scans, truths, map_image, start, max_scans: int = 0) -> di
     err = np.hypot(est[:, 0] - tru[:, 0], est[:, 1] - tru[:, 1])
     dth = np.abs((est[:, 2] - tru[:, 2] + math.pi) % (2 * math.pi) - math.pi)
     length = float(np.hypot(*np.diff(tru[:, :2], axis=0).T).sum())
+    slam.close()
     recall, false_occ = map_quality(slam.occupancy_grid(0.0), map_image)
     t = np.array(ms[1:]) if len(ms) > 1 else np.array(ms)
     tc = np.array(cpu[1:]) if len(cpu) > 1 else np.array(cpu)

@@ -87,10 +87,10 @@ def match_submap(o: SlamOptions, poses: np.ndarray, frames: list[KeyFrame], grap
     lf = build_likelihood(sub, x - reach, y - reach, x + reach, y + reach, o.likelihood_sigma_m)
     m = match_correlative(lf, search_pts, x, y, th, linear_window_m=radius_m, angular_window_rad=o.loop_search_angular_rad,
                           angle_step_rad=o.search_angle_step_rad, levels=levels, keep=max(32, o.search_keep))
-    r = refine_lm(lf, ref_pts, m.x, m.y, m.theta, iterations=o.refine_iterations)
+    r = refine_lm(lf, ref_pts, m.x, m.y, m.theta, iterations=o.refine_iterations, kernel=o.refine_kernel)
     if o.refine_final_sigma_m > 0:
         r = refine_lm(replace(lf, sigma_m=o.refine_final_sigma_m), ref_pts, r.x, r.y, r.theta,
-                      iterations=o.refine_iterations)
+                      iterations=o.refine_iterations, kernel=o.refine_kernel)
     if math.hypot(r.x - m.x, r.y - m.y) > o.max_correction_m:
         return None
     score = score_at(lf, ref_pts, r.x, r.y, r.theta)

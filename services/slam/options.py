@@ -79,6 +79,8 @@ class SlamOptions:
     search_voxel_m: float = 0.10          # points thinned to voxel centroids for the search [m]
     refine_voxel_m: float = 0.03          # points thinned to voxel centroids for refinement [m]
     refine_iterations: int = 12           # Levenberg-Marquardt iterations (max)
+    refine_kernel: str = "auto"           # LM evaluation: auto (numba when importable) | numba | numpy
+                                          # (numpy: ~40 % slower per scan, ~110 MB less RSS: no LLVM)
     likelihood_sigma_m: float = 0.06      # std of the smoothed likelihood field [m]
     refine_final_sigma_m: float = 0.015   # second LM stage on a sharper field [m] (0 = single stage)
     refine_coarse_on_search_points: bool = False  # first LM stage on the (sparser) search points
@@ -168,6 +170,7 @@ class SlamOptions:
         check(0 < self.ignore_human_width_rad < 2 * math.pi, "ignore_human_width_rad", "must be in (0, 2 pi)")
         check(self.matcher in MATCHERS, "matcher", f"must be one of {MATCHERS}")
         check(self.refine in REFINES, "refine", f"must be one of {REFINES}")
+        check(self.refine_kernel in ("auto", "numba", "numpy"), "refine_kernel", "must be auto, numba or numpy")
         for name in ("x_var_cells", "y_var_cells"):
             check(getattr(self, name) >= 1, name, "must be >= 1 cell")
         for name in ("range_x_cells", "range_y_cells"):

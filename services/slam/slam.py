@@ -90,7 +90,7 @@ class Slam:
         self.options = options or SlamOptions()
         # compile (first run, ~2 s) or load from numba's cache (~0.4 s) the LM kernel now, not on
         # the first matched scan; once per process
-        self.kernel_warm_up_s = warm_up() if self.options.uses_refinement else 0.0
+        self.kernel_warm_up_s = warm_up() if self.options.uses_refinement and self.options.refine_kernel != "numpy" else 0.0
         self.reset()
 
     # --- state ---------------------------------------------------------------------------
@@ -348,10 +348,10 @@ class Slam:
                 return (o.range_noise_std_m + o.range_noise_frac * np.sqrt((p * p).sum(axis=1))) ** 2
 
             var = noise_var(ref_pts)
-            kw = {}
+            kw = {"kernel": o.refine_kernel}
             if o.refine_prior_weight > 0:
                 wxy = o.refine_prior_weight * len(ref_pts) / (sxy * sxy)
-                kw = {"prior": pred, "prior_weight": (wxy, wxy, o.refine_prior_weight * len(ref_pts) / (sth * sth))}
+                kw |= {"prior": pred, "prior_weight": (wxy, wxy, o.refine_prior_weight * len(ref_pts) / (sth * sth))}
             if o.refine_final_sigma_m > 0 and o.refine_coarse_on_search_points:
                 r = refine_lm(lf, search_pts, *pose, iterations=o.refine_iterations,
                               extra_var_m2=noise_var(search_pts), **kw)
