@@ -7,11 +7,14 @@ travel``, capped at ``loop_search_max_m``): the uncertainty the front end accumu
 
 Match (``match_submap``): the candidate and ``loop_submap_keyframes`` key frames either side
 are rendered into a submap at their current poses; the new key frame's scan is searched over
-the whole window (``services.slam.correlative_matcher`` with a deep pyramid and a wide beam —
-wt-loc's exact branch and bound was not on this branch yet) and refined by Levenberg-Marquardt.
-Verification: score >= ``loop_min_score`` and the implied correction consistent with the
-uncertainty accumulated along the chain (chi^2 <= ``loop_chi2_gate``); the optimiser then
-checks the closure once more against the whole graph (pose_graph.PoseGraph.optimise).
+the whole window with the exact branch-and-bound matcher (services/slam/branch_bound.py,
+Cartographer's fast_correlative_scan_matcher_2d; ``loop_matcher="correlative"``: the beam
+search of services/slam/correlative_matcher.py with a deep pyramid) and refined by
+Levenberg-Marquardt. Verification: score >= ``loop_min_score``; not ambiguous (branch and bound
+again with the best pose's 0.5 m disc excluded: no other pose may reach ``loop_ambiguity_ratio``
+of its score - a corridor's along-axis aliases are refused); the implied correction consistent
+with the uncertainty accumulated along the chain (chi^2 <= ``loop_chi2_gate``); the optimiser
+then checks the closure once more against the whole graph (pose_graph.PoseGraph.optimise).
 """
 
 from __future__ import annotations
@@ -85,8 +88,22 @@ def match_submap(o: SlamOptions, poses: np.ndarray, frames: list[KeyFrame], grap
     reach = float(np.sqrt((pts * pts).sum(axis=1)).max()) + radius_m + (1 << levels) * res + 2 * res
     x, y, th = poses[n]
     lf = build_likelihood(sub, x - reach, y - reach, x + reach, y + reach, o.likelihood_sigma_m)
-    m = match_correlative(lf, search_pts, x, y, th, linear_window_m=radius_m, angular_window_rad=o.loop_search_angular_rad,
-                          angle_step_rad=o.search_angle_step_rad, levels=levels, keep=max(32, o.search_keep))
+    if o.loop_matcher == "bnb":
+        from .branch_bound import BranchAndBoundMatcher
+
+        bnb = BranchAndBoundMatcher(lf.data, res, lf.origin_x + lf.c0 * res, lf.origin_y + lf.r0 * res,
+                                    depth=levels + 1)
+        m = bnb.match(search_pts, x, y, th, radius_m, o.loop_search_angular_rad, 0.6 * o.loop_min_score)
+        if m is None:
+            return None
+        alt = bnb.match(search_pts, x, y, th, radius_m, o.loop_search_angular_rad,
+                        max(0.6 * o.loop_min_score, o.loop_ambiguity_ratio * m.score), exclude=(m.x, m.y, 0.5))
+        if alt is not None:
+            return None                         # another pose of the window fits about as well
+    else:
+        m = match_correlative(lf, search_pts, x, y, th, linear_window_m=radius_m,
+                              angular_window_rad=o.loop_search_angular_rad, angle_step_rad=o.search_angle_step_rad,
+                              levels=levels, keep=max(32, o.search_keep))
     r = refine_lm(lf, ref_pts, m.x, m.y, m.theta, iterations=o.refine_iterations, kernel=o.refine_kernel)
     if o.refine_final_sigma_m > 0:
         r = refine_lm(replace(lf, sigma_m=o.refine_final_sigma_m), ref_pts, r.x, r.y, r.theta,

@@ -42,7 +42,7 @@ from services.slam.options import GRID_UPDATES, MATCHERS, REFINES, ROBUST_KERNEL
 log = logging.getLogger("lasernav.slam")
 EXIT_USAGE = 2
 MAX_MAP_RATE_HZ = 2.0
-_CHOICES = {"matcher": MATCHERS, "refine": REFINES, "grid_update": GRID_UPDATES, "loop_robust_kernel": ROBUST_KERNELS}
+_CHOICES = {"matcher": MATCHERS, "refine": REFINES, "grid_update": GRID_UPDATES, "loop_robust_kernel": ROBUST_KERNELS, "loop_matcher": ("bnb", "correlative")}
 MOTION_PRIORS = ("none", "cmd_vel", "odom", "auto")
 ODOM_FRESH_S = 0.5
 
