@@ -120,9 +120,20 @@ def _node_score(grids, h, rows, cols, a, sx, sy):
     return s
 
 
-def _bnb_kernel(grids, rows, cols, top_a, top_sx, top_sy, top_key, depth_top, wc, nx, k_mul, best_key0):
+def _excluded(x0, y0, w, ex_x, ex_y, ex_r2):
+    """True when every offset of the block [x0, x0 + w) x [y0, y0 + w) lies in the exclusion disc."""
+    if ex_r2 < 0:
+        return False
+    dx = max(abs(x0 - ex_x), abs(x0 + w - 1 - ex_x))
+    dy = max(abs(y0 - ex_y), abs(y0 + w - 1 - ex_y))
+    return dx * dx + dy * dy <= ex_r2
+
+
+def _bnb_kernel(grids, rows, cols, top_a, top_sx, top_sy, top_key, depth_top, wc, nx, k_mul, best_key0,
+                ex_x, ex_y, ex_r2):
     """Depth-first branch and bound, best child first. Top candidates come sorted by ascending
-    key (the best is popped first). Returns (best_key, a, sx, sy, evaluated); a = -1: none."""
+    key (the best is popped first). Offsets within sqrt(ex_r2) cells of (ex_x, ex_y) are not
+    results (ex_r2 < 0: none). Returns (best_key, a, sx, sy, evaluated); a = -1: none."""
     m = top_a.shape[0]
     cap = m + 4 * (depth_top + 2)
     sa = np.empty(cap, np.int64)
@@ -156,6 +167,8 @@ def _bnb_kernel(grids, rows, cols, top_a, top_sx, top_sy, top_key, depth_top, wc
         x0 = ssx[sp]
         y0 = ssy[sp]
         h = sh[sp]
+        if _excluded_nb(x0, y0, 1 << h, ex_x, ex_y, ex_r2):
+            continue
         if h == 0:
             best_key = key
             ba = a
@@ -213,17 +226,19 @@ def _top_kernel(grids, rows, cols, starts, depth_top):
 
 # the kernels call this module global: the Python scorer, or its compiled version once bound
 _node_score_nb = _node_score
+_excluded_nb = _excluded
 _kernels: tuple | None = None
 
 
 def _get_kernels():
     """(top, bnb) numba kernels, or None without numba (first call compiles or loads the cache)."""
-    global _kernels, _node_score_nb
+    global _kernels, _node_score_nb, _excluded_nb
     if _kernels is None and numba_error() is None:
         node = compile_kernel(_node_score)
         if node is None:
             return None
-        _node_score_nb = node      # bound before the kernels compile: they call the compiled one
+        _node_score_nb = node      # bound before the kernels compile: they call the compiled ones
+        _excluded_nb = compile_kernel(_excluded)
         _kernels = (compile_kernel(_top_kernel), compile_kernel(_bnb_kernel))
     return _kernels
 
@@ -236,7 +251,7 @@ def warm_up() -> float:
     if _get_kernels() is None:
         return 0.0
     m = BranchAndBoundMatcher(np.ones((8, 8), np.float32), 0.1, 0.0, 0.0, depth=2, kernel="numba")
-    m.match(np.array([[0.1, 0.0], [0.0, 0.1], [-0.1, 0.0]]), 0.4, 0.4, 0.0, 0.1, 0.1, 0.0)
+    m.match(np.array([[0.1, 0.0], [0.0, 0.1], [-0.1, 0.0]]), 0.4, 0.4, 0.0, 0.1, 0.1, 0.0, exclude=(0.4, 0.4, 0.05))
     return time.perf_counter() - t0
 
 
@@ -329,11 +344,15 @@ class BranchAndBoundMatcher:
         return rows, cols
 
     def match(self, points_robot: np.ndarray, x: float, y: float, theta: float, window_xy_m: float,
-              window_theta_rad: float, min_score: float, angle_step_rad: float | None = None) -> BnbResult | None:
+              window_theta_rad: float, min_score: float, angle_step_rad: float | None = None,
+              exclude: tuple[float, float, float] | None = None) -> BnbResult | None:
         """The best pose (x + dx, y + dy, theta + dtheta), |dx|, |dy| <= window_xy_m (multiples of the
         resolution), |dtheta| <= window_theta_rad (multiples of the angular step; >= pi: the full
         circle), scored by the mean quantised likelihood at the points; None when no pose of the
-        window scores >= min_score (0..1) or there are no finite points."""
+        window scores >= min_score (0..1) or there are no finite points.
+
+        exclude: (x, y, radius_m) map frame - poses within radius_m of (x, y) (any heading) are not
+        results (the second-best hypothesis elsewhere, for an ambiguity test)."""
         pts = np.asarray(points_robot, np.float64).reshape(-1, 2)
         pts = pts[np.isfinite(pts).all(axis=1)]
         n = len(pts)
@@ -366,6 +385,14 @@ class BranchAndBoundMatcher:
         else:
             scores = _score_nodes(self.grids, top_h, rows, cols, a_t, sx_t, sy_t)
         keys = scores * k_mul - ((a_t * nx + (sy_t + wc)) * nx + (sx_t + wc))
+        ex_x = ex_y = 0.0
+        ex_r2 = -1.0
+        if exclude is not None:
+            ex_x = (float(exclude[0]) - float(x)) / self.resolution_m
+            ex_y = (float(exclude[1]) - float(y)) / self.resolution_m
+            ex_r2 = (float(exclude[2]) / self.resolution_m) ** 2
+            if not all(math.isfinite(v) for v in (ex_x, ex_y, ex_r2)):
+                raise ValueError(f"exclude must be 3 finite numbers (x, y, radius_m), got {exclude!r}")
         min_sum = int(math.ceil(max(min_score, 0.0) * 255.0 * n - 1e-6))
         best0 = (min_sum - 1) * k_mul
         keep = keys > best0
@@ -374,10 +401,10 @@ class BranchAndBoundMatcher:
         evaluated = len(thetas) * ns * ns
         if kernels is not None:
             best_key, ba, bsx, bsy, ev = kernels[1](self.grids, rows, cols, a_t, sx_t, sy_t, keys, top_h, wc,
-                                                    nx, k_mul, best0)
+                                                    nx, k_mul, best0, ex_x, ex_y, ex_r2)
         else:
             best_key, ba, bsx, bsy, ev = _numpy_search(self.grids, rows, cols, a_t, sx_t, sy_t, keys, top_h,
-                                                       wc, nx, k_mul, best0)
+                                                       wc, nx, k_mul, best0, ex_x, ex_y, ex_r2)
         evaluated += int(ev)
         if ba < 0:
             return None
@@ -398,7 +425,15 @@ class BranchAndBoundMatcher:
         return float(_score_nodes(self.grids, 0, rows, cols, z, z, z)[0]) / (255.0 * len(pts))
 
 
-def _numpy_search(grids, rows, cols, a, sx, sy, keys, top_h, wc, nx, k_mul, best0):
+def _excluded_np(sx, sy, w, ex_x, ex_y, ex_r2):
+    if ex_r2 < 0:
+        return np.zeros(len(sx), bool)
+    dx = np.maximum(np.abs(sx - ex_x), np.abs(sx + w - 1 - ex_x))
+    dy = np.maximum(np.abs(sy - ex_y), np.abs(sy + w - 1 - ex_y))
+    return dx * dx + dy * dy <= ex_r2
+
+
+def _numpy_search(grids, rows, cols, a, sx, sy, keys, top_h, wc, nx, k_mul, best0, ex_x=0.0, ex_y=0.0, ex_r2=-1.0):
     """Level-by-level branch and bound (numpy): the same result as the depth-first kernel.
 
     At each depth the best candidate is first followed greedily down to a leaf (a pose that
@@ -421,7 +456,11 @@ def _numpy_search(grids, rows, cols, a, sx, sy, keys, top_h, wc, nx, k_mul, best
         s = _score_nodes(grids, h - 1, rows, cols, ca, cx, cy)
         return ca, cx, cy, s * k_mul - ((ca * nx + (cy + wc)) * nx + (cx + wc))
 
-    while len(a):
+    while True:
+        keep = ~_excluded_np(sx, sy, 1 << h, ex_x, ex_y, ex_r2)
+        a, sx, sy, keys = a[keep], sx[keep], sy[keep], keys[keep]
+        if not len(a):
+            break
         if h == 0:
             i = int(np.argmax(keys))
             if keys[i] > best_key:
@@ -435,7 +474,7 @@ def _numpy_search(grids, rows, cols, a, sx, sy, keys, top_h, wc, nx, k_mul, best
             evaluated += len(da)
             j = int(np.argmax(dk))
             da, dx, dy, dk = da[j:j + 1], dx[j:j + 1], dy[j:j + 1], dk[j:j + 1]
-        if dk[0] > best_key:
+        if dk[0] > best_key and not _excluded_np(dx, dy, 1, ex_x, ex_y, ex_r2)[0]:
             best_key, best = int(dk[0]), (int(da[0]), int(dx[0]), int(dy[0]))
         keep = keys > best_key
         a, sx, sy = a[keep], sx[keep], sy[keep]

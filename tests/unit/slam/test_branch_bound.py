@@ -50,9 +50,10 @@ def clear_pose(rng, clearance=0.5):
             return pose
 
 
-def exhaustive(m: BranchAndBoundMatcher, pts, x, y, theta, window_xy_m, window_theta_rad, step):
+def exhaustive(m: BranchAndBoundMatcher, pts, x, y, theta, window_xy_m, window_theta_rad, step, exclude=None):
     """Reference: a plain loop over every rotation and cell offset, every point looked up by hand
     on the quantised map (zero outside). Ties: lowest (rotation, dy, dx)."""
+    res = m.resolution_m
     q = m.quantized.astype(np.int64)
     h, w = q.shape
     thetas = window_angles(theta, window_theta_rad, step)
@@ -64,6 +65,8 @@ def exhaustive(m: BranchAndBoundMatcher, pts, x, y, theta, window_xy_m, window_t
         cols = [math.floor((c * px - s * py + x - m.origin_x_m) / m.resolution_m) for px, py in pts]
         for dy in range(-wc, wc + 1):
             for dx in range(-wc, wc + 1):
+                if exclude is not None and math.hypot(x + dx * res - exclude[0], y + dy * res - exclude[1]) <= exclude[2] + 1e-9:
+                    continue
                 total = 0
                 for r, cc in zip(rows, cols):
                     r2, c2 = r + dy, cc + dx
@@ -108,12 +111,20 @@ def test_equals_exhaustive_search(kernel, case):
     want = exhaustive(m, pts, *guess, window_xy, window_t, step)
     assert got is not None
     assert (got.x, got.y, got.theta) == pytest.approx(want[:3], abs=1e-12)
+    # the best pose outside a disc around the best one (the ambiguity test's second search)
+    first = got
+    ex = (got.x, got.y, 0.12)
+    got = m.match(pts, *guess, window_xy, window_t, 0.0, angle_step_rad=step, exclude=ex)
+    want = exhaustive(m, pts, *guess, window_xy, window_t, step, exclude=ex)
+    assert math.hypot(got.x - ex[0], got.y - ex[1]) > ex[2]
+    assert got is not None
+    assert (got.x, got.y, got.theta) == pytest.approx(want[:3], abs=1e-12)
     assert got.score == pytest.approx(want[3], abs=1e-12)
     assert got.score == pytest.approx(m.score(pts, got.x, got.y, got.theta), abs=1e-12)
     # pruning: far fewer candidates than the exhaustive window on the smooth field
     if case % 2 == 0:
         full = len(window_angles(guess[2], window_t, step)) * (2 * int(window_xy / RES + 1e-9) + 1) ** 2
-        assert got.evaluated < full
+        assert first.evaluated < full
 
 
 @pytest.mark.parametrize("kernel", ["numpy", "numba"])
