@@ -121,19 +121,20 @@ def _node_score(grids, h, rows, cols, a, sx, sy):
 
 
 def _excluded(x0, y0, w, ex_x, ex_y, ex_r2):
-    """True when every offset of the block [x0, x0 + w) x [y0, y0 + w) lies in the exclusion disc."""
-    if ex_r2 < 0:
-        return False
-    dx = max(abs(x0 - ex_x), abs(x0 + w - 1 - ex_x))
-    dy = max(abs(y0 - ex_y), abs(y0 + w - 1 - ex_y))
-    return dx * dx + dy * dy <= ex_r2
+    """True when every offset of the block [x0, x0 + w) x [y0, y0 + w) lies in one exclusion disc
+    (centres ex_x, ex_y [cells, window offsets], squared radii ex_r2 [cells^2])."""
+    for k in range(ex_x.shape[0]):
+        dx = max(abs(x0 - ex_x[k]), abs(x0 + w - 1 - ex_x[k]))
+        dy = max(abs(y0 - ex_y[k]), abs(y0 + w - 1 - ex_y[k]))
+        if dx * dx + dy * dy <= ex_r2[k]:
+            return True
+    return False
 
 
 def _bnb_kernel(grids, rows, cols, top_a, top_sx, top_sy, top_key, depth_top, wc, nx, k_mul, best_key0,
                 ex_x, ex_y, ex_r2):
     """Depth-first branch and bound, best child first. Top candidates come sorted by ascending
-    key (the best is popped first). Offsets within sqrt(ex_r2) cells of (ex_x, ex_y) are not
-    results (ex_r2 < 0: none). Returns (best_key, a, sx, sy, evaluated); a = -1: none."""
+    key (the best is popped first). Offsets inside an exclusion disc are not results. Returns (best_key, a, sx, sy, evaluated); a = -1: none."""
     m = top_a.shape[0]
     cap = m + 4 * (depth_top + 2)
     sa = np.empty(cap, np.int64)
@@ -345,14 +346,14 @@ class BranchAndBoundMatcher:
 
     def match(self, points_robot: np.ndarray, x: float, y: float, theta: float, window_xy_m: float,
               window_theta_rad: float, min_score: float, angle_step_rad: float | None = None,
-              exclude: tuple[float, float, float] | None = None) -> BnbResult | None:
+              exclude=None) -> BnbResult | None:
         """The best pose (x + dx, y + dy, theta + dtheta), |dx|, |dy| <= window_xy_m (multiples of the
         resolution), |dtheta| <= window_theta_rad (multiples of the angular step; >= pi: the full
         circle), scored by the mean quantised likelihood at the points; None when no pose of the
         window scores >= min_score (0..1) or there are no finite points.
 
-        exclude: (x, y, radius_m) map frame - poses within radius_m of (x, y) (any heading) are not
-        results (the second-best hypothesis elsewhere, for an ambiguity test)."""
+        exclude: (x, y, radius_m) map frame, or a sequence of them - poses within radius_m of (x, y)
+        (any heading) are not results (the next-best hypotheses elsewhere, for an ambiguity test)."""
         pts = np.asarray(points_robot, np.float64).reshape(-1, 2)
         pts = pts[np.isfinite(pts).all(axis=1)]
         n = len(pts)
@@ -385,14 +386,15 @@ class BranchAndBoundMatcher:
         else:
             scores = _score_nodes(self.grids, top_h, rows, cols, a_t, sx_t, sy_t)
         keys = scores * k_mul - ((a_t * nx + (sy_t + wc)) * nx + (sx_t + wc))
-        ex_x = ex_y = 0.0
-        ex_r2 = -1.0
-        if exclude is not None:
-            ex_x = (float(exclude[0]) - float(x)) / self.resolution_m
-            ex_y = (float(exclude[1]) - float(y)) / self.resolution_m
-            ex_r2 = (float(exclude[2]) / self.resolution_m) ** 2
-            if not all(math.isfinite(v) for v in (ex_x, ex_y, ex_r2)):
-                raise ValueError(f"exclude must be 3 finite numbers (x, y, radius_m), got {exclude!r}")
+        discs = np.zeros((0, 3))
+        if exclude is not None and len(exclude):
+            discs = np.asarray(exclude, np.float64)
+            discs = discs.reshape(-1, 3) if discs.ndim == 1 else discs
+            if discs.ndim != 2 or discs.shape[1] != 3 or not np.isfinite(discs).all():
+                raise ValueError(f"exclude must be (x, y, radius_m) or a sequence of them, got {exclude!r}")
+        ex_x = np.ascontiguousarray((discs[:, 0] - float(x)) / self.resolution_m)
+        ex_y = np.ascontiguousarray((discs[:, 1] - float(y)) / self.resolution_m)
+        ex_r2 = np.ascontiguousarray((discs[:, 2] / self.resolution_m) ** 2)
         min_sum = int(math.ceil(max(min_score, 0.0) * 255.0 * n - 1e-6))
         best0 = (min_sum - 1) * k_mul
         keep = keys > best0
@@ -426,14 +428,16 @@ class BranchAndBoundMatcher:
 
 
 def _excluded_np(sx, sy, w, ex_x, ex_y, ex_r2):
-    if ex_r2 < 0:
-        return np.zeros(len(sx), bool)
-    dx = np.maximum(np.abs(sx - ex_x), np.abs(sx + w - 1 - ex_x))
-    dy = np.maximum(np.abs(sy - ex_y), np.abs(sy + w - 1 - ex_y))
-    return dx * dx + dy * dy <= ex_r2
+    out = np.zeros(len(sx), bool)
+    for k in range(len(ex_x)):
+        dx = np.maximum(np.abs(sx - ex_x[k]), np.abs(sx + w - 1 - ex_x[k]))
+        dy = np.maximum(np.abs(sy - ex_y[k]), np.abs(sy + w - 1 - ex_y[k]))
+        out |= dx * dx + dy * dy <= ex_r2[k]
+    return out
 
 
-def _numpy_search(grids, rows, cols, a, sx, sy, keys, top_h, wc, nx, k_mul, best0, ex_x=0.0, ex_y=0.0, ex_r2=-1.0):
+def _numpy_search(grids, rows, cols, a, sx, sy, keys, top_h, wc, nx, k_mul, best0, ex_x=None, ex_y=None,
+                  ex_r2=None):
     """Level-by-level branch and bound (numpy): the same result as the depth-first kernel.
 
     At each depth the best candidate is first followed greedily down to a leaf (a pose that
@@ -443,6 +447,8 @@ def _numpy_search(grids, rows, cols, a, sx, sy, keys, top_h, wc, nx, k_mul, best
     best_key, best = best0, (-1, 0, 0)
     evaluated = 0
     h = top_h
+    if ex_x is None:
+        ex_x = ex_y = ex_r2 = np.zeros(0)
     quad_x = np.array([0, 1, 0, 1], np.int64)
     quad_y = np.array([0, 0, 1, 1], np.int64)
 

@@ -65,7 +65,8 @@ def exhaustive(m: BranchAndBoundMatcher, pts, x, y, theta, window_xy_m, window_t
         cols = [math.floor((c * px - s * py + x - m.origin_x_m) / m.resolution_m) for px, py in pts]
         for dy in range(-wc, wc + 1):
             for dx in range(-wc, wc + 1):
-                if exclude is not None and math.hypot(x + dx * res - exclude[0], y + dy * res - exclude[1]) <= exclude[2] + 1e-9:
+                if exclude is not None and any(math.hypot(x + dx * res - e[0], y + dy * res - e[1]) <= e[2] + 1e-9
+                                               for e in exclude):
                     continue
                 total = 0
                 for r, cc in zip(rows, cols):
@@ -113,10 +114,14 @@ def test_equals_exhaustive_search(kernel, case):
     assert (got.x, got.y, got.theta) == pytest.approx(want[:3], abs=1e-12)
     # the best pose outside a disc around the best one (the ambiguity test's second search)
     first = got
-    ex = (got.x, got.y, 0.12)
-    got = m.match(pts, *guess, window_xy, window_t, 0.0, angle_step_rad=step, exclude=ex)
-    want = exhaustive(m, pts, *guess, window_xy, window_t, step, exclude=ex)
-    assert math.hypot(got.x - ex[0], got.y - ex[1]) > ex[2]
+    ex = [(got.x, got.y, 0.12)]
+    for _ in range(2):         # the best outside one disc, then outside two
+        got = m.match(pts, *guess, window_xy, window_t, 0.0, angle_step_rad=step, exclude=ex)
+        want = exhaustive(m, pts, *guess, window_xy, window_t, step, exclude=ex)
+        assert (got.x, got.y, got.theta) == pytest.approx(want[:3], abs=1e-12)
+        assert got.score == pytest.approx(want[3], abs=1e-12)
+        assert all(math.hypot(got.x - e[0], got.y - e[1]) > e[2] for e in ex)
+        ex.append((got.x, got.y, 0.08))
     assert got is not None
     assert (got.x, got.y, got.theta) == pytest.approx(want[:3], abs=1e-12)
     assert got.score == pytest.approx(want[3], abs=1e-12)
