@@ -9,6 +9,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,6 +34,8 @@ def _env() -> dict[str, str]:
     for name in list(env):  # a developer's LASERNAV_* settings must not leak into tests
         if name.startswith("LASERNAV_"):
             del env[name]
+    # SLAM autosaves go to a fresh directory per command, never the user's state dir nor another test's
+    env["LASERNAV_STATE_DIR"] = tempfile.mkdtemp(prefix="lasernav-test-state-")
     return env
 
 
@@ -84,8 +87,10 @@ def _port_open(port: int) -> bool:
 def start_process(name: str, args: list[str], log_dir: Path) -> Proc:
     log_path = log_dir / f"{name}-{time.monotonic_ns()}.log"
     handle = open(log_path, "wb")
+    env = _env()
+    env["LASERNAV_STATE_DIR"] = str(log_dir.parent / "state")   # SLAM autosaves: per test, never the user's
     popen = subprocess.Popen(lasernav_cmd(*args), stdout=handle, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                             cwd=REPO, env=_env())
+                             cwd=REPO, env=env)
     handle.close()
     return Proc(name, popen, log_path)
 

@@ -39,8 +39,9 @@ _CHOICES = {"matcher": MATCHERS, "refine": REFINES, "grid_update": GRID_UPDATES}
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     d = SlamOptions()
     g = parser.add_argument_group("slam options")
-    g.add_argument("--initial-pose", default="0,0,0", metavar="X,Y[,THETA]",
-                   help="pose of the first scan in the map frame [m, m, rad] (default 0,0,0)")
+    g.add_argument("--initial-pose", default=None, metavar="X,Y[,THETA]",
+                   help="pose of the first scan in the map frame [m, m, rad] (default 0,0,0); with --load, "
+                        "--localize or an autosave: where to look first")
     g.add_argument("--resolution-m", type=float, default=d.resolution_m, help=f"cell size [m] (default {d.resolution_m})")
     g.add_argument("--matcher", choices=MATCHERS, default=d.matcher,
                    help="fast: multi-resolution correlative search + Levenberg-Marquardt; "
@@ -80,6 +81,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--motion-prior", choices=("none", "cmd_vel"), default="none",
                    help="prior for the match: none (constant velocity) or the integrated cmd_vel")
     g.add_argument("--lidar-yaw-rad", type=float, default=0.0, help="lidar front vs robot +x, CCW [rad]")
+    from services.slam import session
+
+    session.add_arguments(parser.add_argument_group("maps, autosave and localization"))
 
 
 def parse_pose(text: str) -> tuple[float, float, float]:
@@ -98,7 +102,7 @@ def parse_pose(text: str) -> tuple[float, float, float]:
 
 def options_from_args(args: argparse.Namespace) -> SlamOptions:
     """SlamOptions from the flags (raises SlamOptionsError / ValueError)."""
-    x, y, theta = parse_pose(args.initial_pose)
+    x, y, theta = parse_pose(args.initial_pose) if args.initial_pose is not None else (0.0, 0.0, 0.0)
     if not (0 < args.map_rate_hz <= MAX_MAP_RATE_HZ):
         raise ValueError(f"--map-rate-hz must be in (0, {MAX_MAP_RATE_HZ:g}], got {args.map_rate_hz}")
     return SlamOptions(
@@ -131,8 +135,14 @@ class SlamService:
     """Scan slot + worker thread around one Slam; every Slam access holds ``lock``."""
 
     def __init__(self, slam, bus, stop: threading.Event, *, map_rate_hz: float, lidar_yaw_rad: float,
-                 motion_prior: str) -> None:
+                 motion_prior: str, localizer=None, maps_dir: str = "maps") -> None:
+        from services.slam.localizer import Localizer
+
         self.slam = slam
+        self.localizer = localizer or Localizer(slam, "mapping")   # tracking state, relocalization
+        self.maps_dir = maps_dir
+        self._status_sent = None
+        self._last_status_t = -1e9
         self.bus = bus
         self.stop = stop
         self.lock = threading.Lock()
@@ -150,6 +160,7 @@ class SlamService:
         self._last_map_t = -1e9
         self._map_dirty = False
         self.map_latch = bus.latched("map")
+        self.status_latch = bus.latched("slam/status")
 
     # -- callbacks (zenoh threads) ------------------------------------------------------------
     def on_scan(self, scan) -> None:
@@ -178,25 +189,66 @@ class SlamService:
 
     def on_save(self, payload: bytes | None) -> bytes:
         from services.bus import decode_map
-        from services.maps.map_io import MapError, save_map
+        from services.slam.persistence import SaveError, save_map_files
 
         body = decode_map(payload) if payload else {}
-        path = body.get("path") if isinstance(body, dict) else None
-        if not isinstance(path, str) or not path.strip():
-            raise ValueError('slam/save: payload must be a map with a "path" string, e.g. {"path": "maps/mine"}')
+        if not isinstance(body, dict):
+            raise ValueError('slam/save: payload must be a map naming the map, e.g. {"name": "mine"}')
+        name = body.get("name", body.get("path"))
+        overwrite = body.get("overwrite", False) is True
         with self.lock:
             grid = self.slam.occupancy_grid(time.time())
+            state = self.slam.export_state()
         try:
-            pgm, yaml_path = save_map(path, grid)
-        except (MapError, OSError) as exc:
-            raise ValueError(f"slam/save: could not write '{path}': {exc}") from exc
-        log.info("map saved: %s, %s (%d x %d cells)", pgm, yaml_path, grid.width, grid.height)
-        return json.dumps({"pgm": pgm, "yaml": yaml_path, "width": grid.width, "height": grid.height}).encode()
+            saved = save_map_files(self.maps_dir, name, grid, state, overwrite=overwrite)
+        except SaveError as exc:
+            raise ValueError(str(exc)) from exc
+        log.info("map saved: %s, %s, %s (%d x %d cells)", saved.pgm, saved.yaml, saved.state, grid.width, grid.height)
+        return json.dumps({"pgm": saved.pgm, "yaml": saved.yaml, "state": saved.state, "width": grid.width,
+                           "height": grid.height}).encode()
+
+    def on_initialpose(self, pose) -> None:
+        with self.lock:
+            self.localizer.set_pose(pose.x, pose.y, pose.theta)
+            message = self.localizer.message
+        log.info("initialpose (%.2f, %.2f, %.2f): %s", pose.x, pose.y, pose.theta, message)
+        self.publish_status(force=True)
+
+    def publish_status(self, force: bool = False) -> None:
+        """SlamStatus (latched) on change, else at 1 Hz."""
+        from schemas import SlamStatus
+
+        loc = self.localizer
+        fields_ = (loc.mode, loc.state, loc.message)
+        now = time.monotonic()
+        if not force and fields_ == self._status_sent and now - self._last_status_t < 1.0:
+            return
+        self._status_sent = fields_
+        self._last_status_t = now
+        graph = getattr(self.slam, "graph", None)
+        self.status_latch.put(SlamStatus(stamp=time.time(), mode=loc.mode, state=loc.state,
+                                         nodes=int(getattr(graph, "num_nodes", 0) or 0),
+                                         loop_closures=int(getattr(graph, "num_loop_closures", 0) or 0),
+                                         message=loc.message))
 
     def on_reset(self, payload: bytes | None) -> bytes:
         from services.bus import decode_map
 
         body = decode_map(payload) if payload else {}
+        if self.localizer.mode == "localizing":      # the map is fixed: a reset means "find me again"
+            with self.lock:
+                if isinstance(body, dict) and body:
+                    try:
+                        x, y = float(body["x"]), float(body["y"])
+                        theta = float(body.get("theta", 0.0))
+                        self.localizer.set_pose(x, y, theta)
+                    except (KeyError, TypeError, ValueError) as exc:
+                        raise ValueError(f"slam/reset: x, y, theta must be numbers ({exc})") from exc
+                else:
+                    self.localizer.state, self.localizer.hint = "relocalizing", None
+                    self.localizer.message = "reset: searching the whole map"
+                message = self.localizer.message
+            return json.dumps({"ok": True, "message": message}).encode()
         with self.lock:
             options = self.slam.options
             if isinstance(body, dict) and body:
@@ -208,6 +260,7 @@ class SlamService:
                     raise ValueError(f"slam/reset: x, y, theta must be numbers ({exc})") from exc
             self.slam.options = options
             self.slam.reset()
+            self.localizer.state = "tracking"
             self._last_stamp = None
             self._map_dirty = True
         log.info("reset to (%.2f, %.2f, %.2f)", options.initial_x_m, options.initial_y_m, options.initial_theta_rad)
@@ -234,7 +287,7 @@ class SlamService:
         ranges = scan.ranges_m()
         with self.lock:
             try:
-                pose = self.slam.update(angles, ranges, scan.stamp, self._prior(scan.stamp))
+                pose = self.localizer.update(angles, ranges, scan.stamp, self._prior(scan.stamp))
             except SlamInputError as exc:
                 self.skipped += 1
                 self.bus.bad.warning("scan:unusable", f"scan seq {scan.seq} skipped: {exc}")
@@ -243,6 +296,7 @@ class SlamService:
             self.processed += 1
             self._map_dirty = True
         self.bus.publish(keys.POSE, pose)
+        self.publish_status()
 
     def publish_map_if_due(self, force: bool = False) -> None:
         now = time.monotonic()
@@ -268,16 +322,17 @@ class SlamService:
                                                         f"{type(exc).__name__}: {exc}")
             try:
                 self.publish_map_if_due()
+                self.publish_status()
             except Exception as exc:   # same: one line, retry at the next due time
                 self.bus.bad.warning("map:error", f"map not published: {type(exc).__name__}: {exc}")
 
 
 def run(args: argparse.Namespace) -> int:
-    from schemas import Scan, Twist, keys
+    from schemas import Pose, Scan, Twist, keys
     from services.bus import Bus
     from services.config import ConfigError
     from services.runtime import stop_event
-    from services.slam.slam import Slam
+    from services.slam import session
 
     try:
         options = options_from_args(args)
@@ -286,24 +341,39 @@ def run(args: argparse.Namespace) -> int:
         if overrides:
             config.apply(overrides)
             options = SlamOptions(**config.get())
+        startup = session.start(args, options)
+        if startup.slam.options != options:
+            config = build_config(startup.slam.options)
     except (ValueError, ConfigError, TypeError) as exc:
         log.error("%s", exc)
         return EXIT_USAGE
 
     stop = stop_event()
     with Bus.open(args, "slam", stop) as bus:
-        service = SlamService(Slam(options), bus, stop, map_rate_hz=args.map_rate_hz,
-                              lidar_yaw_rad=args.lidar_yaw_rad, motion_prior=args.motion_prior)
+        service = SlamService(startup.slam, bus, stop, map_rate_hz=args.map_rate_hz,
+                              lidar_yaw_rad=args.lidar_yaw_rad, motion_prior=args.motion_prior,
+                              localizer=startup.localizer, maps_dir=args.maps_dir)
         config.on_change = service.on_config_change
         bus.serve_config(config)
         bus.queryable("slam/save", service.on_save)
         bus.queryable("slam/reset", service.on_reset)
         bus.subscribe(keys.SCAN, Scan, service.on_scan)
+        bus.subscribe(keys.INITIALPOSE, Pose, service.on_initialpose)
+        autosaver = None
+        if startup.store is not None:
+            autosaver = session.Autosaver(startup.store, service.lock, lambda: (service.slam, service.localizer),
+                                          args.autosave_s, service.bus.bad.warning)
+            autosaver.start()
+        service.publish_status(force=True)
+        log.info("%s; autosave %s", startup.source,
+                 f"every {args.autosave_s:g} s to {startup.store.directory}" if autosaver else "off")
         if service.use_cmd_vel:
             bus.subscribe(keys.CMD_VEL, Twist, service.on_cmd_vel)
         log.info("slam started: matcher %s, resolution %.3f m, initial pose (%.2f, %.2f, %.2f)", options.matcher,
                  options.resolution_m, options.initial_x_m, options.initial_y_m, options.initial_theta_rad)
         service.run()
+        if autosaver is not None:
+            autosaver.stop(final=True)
     log.info("slam stopped: %d scans received, %d processed, %d dropped (stale), %d skipped (unusable)",
              service.received, service.processed, service.dropped, service.skipped)
     return 0

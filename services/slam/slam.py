@@ -33,6 +33,9 @@ from .options import SlamOptions
 from .refine import refine_lm, score_at, warm_up
 
 
+MAX_TRAJECTORY = 2_000_000      # poses kept in ``Slam.trajectory`` (~3 days at 7 Hz)
+
+
 class SlamInputError(ValueError):
     """A scan was unusable (too few valid returns, bad shapes); it was skipped."""
 
@@ -98,6 +101,8 @@ class Slam:
         self.last_score = 1.0
         self._lf = None             # cached likelihood field: (patch, pose, reach, generation, scans)
         self.lf_builds = 0
+        self.frozen = False         # True: the map is fixed (localization); scans are matched, never integrated
+        self.trajectory: list[tuple[float, float, float, float]] = []   # (stamp, x, y, theta) per scan
 
     # --- scan handling -------------------------------------------------------------------
     def _points(self, angles_rad: np.ndarray, ranges_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -147,12 +152,12 @@ class Slam:
         pts, no_ret = self._points(angles_rad, ranges_m)
         stamp = float(stamp)
         prev = self.pose
-        if self.scans == 0:
+        if self.scans == 0 and not self.frozen:
             pose, score, accepted = self.pose, 1.0, True
         else:
             pred = self._predict(stamp, motion_prior)
             pose, score, accepted = self._match(pts, pred)
-        if accepted:
+        if accepted and not self.frozen:
             self._integrate(pose, pts, no_ret)
         self.pose = pose
         if self.scans > 0:
@@ -163,6 +168,9 @@ class Slam:
         self.scans += 1
         self.seq += 1
         self.last_score = score
+        self.last_accepted = accepted
+        if len(self.trajectory) < MAX_TRAJECTORY:
+            self.trajectory.append((stamp, pose[0], pose[1], pose[2]))
         ms = (time.perf_counter() - t0) * 1e3
         return Pose(stamp=stamp, seq=self.seq, x=pose[0], y=pose[1], theta=pose[2], score=float(score), update_ms=ms)
 
@@ -249,6 +257,21 @@ class Slam:
         reach = max(o.range_max_m, o.no_return_free_m) + 1.0
         self.grid.ensure_contains(x - reach, y - reach, x + reach, y + reach)
         self.grid.integrate(x, y, hits, free, o.free_stop_m)
+
+    # --- state for save / resume (services/slam/persistence.py stores the dict) ----------------
+    def export_state(self) -> dict:
+        """Everything needed to continue in the same frame: options, the grid (cropped to the
+        observed cells; arrays are copies), the pose and motion model, the trajectory.
+        The pose graph (back end) adds its own entries to the same dict."""
+        from .persistence import export_slam_state  # noqa: PLC0415 - the logic lives there
+
+        return export_slam_state(self)
+
+    def import_state(self, state: dict) -> None:
+        """Restore a dict from export_state (raises persistence.StateError when it does not fit)."""
+        from .persistence import import_slam_state  # noqa: PLC0415
+
+        import_slam_state(self, state)
 
     # --- outputs -------------------------------------------------------------------------
     def occupancy_grid(self, stamp: float) -> OccupancyGrid:

@@ -1,0 +1,371 @@
+"""Localization on a fixed map, global relocalization, and the tracking state (pure, no zenoh).
+
+:class:`Localizer` wraps one :class:`services.slam.slam.Slam` and decides, per scan, whether the
+pose is known:
+
+- ``tracking``: the Slam matches the scan as usual (fast correlative search + Levenberg-Marquardt
+  around the prediction). In ``localizing`` mode the Slam is frozen (``Slam.frozen``: no map
+  growth, no integration); a scan whose refined score is below ``track_min_score`` is a miss,
+  and ``lost_after`` misses in a row mean the robot is lost (kidnapped, or the map is wrong);
+- ``relocalizing`` / ``lost``: no valid pose. Every scan runs a search on the whole known map with
+  the exact branch-and-bound matcher (:mod:`services.slam.branch_bound`; first around a hint -
+  ``{ns}/initialpose`` or the autosave's pose - when there is one). ``relocalizing`` until the
+  first search fails, ``lost`` after. Consumers must treat anything but ``tracking`` as "no pose".
+
+A fix is accepted only when it passes verification (so a wrong fix is not accepted):
+1. the branch-and-bound score (mean likelihood of the thinned scan, sigma ``sigma_m``) is at
+   least ``global_min_score``;
+2. ambiguity: the best pose *elsewhere* (a second exact search excluding a disc of
+   ``ambiguity_radius_m`` around the first) scores below ``ambiguity_ratio`` x the best;
+3. the Slam's own match + refinement from that pose scores at least ``verify_min_score`` and does
+   not move it by more than ``verify_max_shift_m``.
+
+In ``mapping`` mode the Localizer only matters after a resume (``--load``, autosave) or an
+initial pose: the first scan must be placed on the existing map before mapping continues.
+If no fix comes within ``give_up_scans`` scans, ``mapping`` mode starts a new map at the hint
+(the old one is kept on disk), because a SLAM that never maps is worse than a fresh map.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from schemas import Pose
+
+from .branch_bound import BranchAndBoundMatcher
+from .slam import Slam, voxel_filter, wrap
+
+MODES = ("mapping", "localizing")
+
+
+@dataclass(frozen=True)
+class LocalizerOptions:
+    """Options of :class:`Localizer` (frames: map; units in the names)."""
+
+    sigma_m: float = 0.05               # likelihood field of the global search [m]
+    depth: int = 7                      # branch-and-bound precomputation grids (top block 2^(depth-1) cells)
+    voxel_m: float = 0.10               # scan thinned to voxel centroids for the search [m]
+    global_min_score: float = 0.5       # branch-and-bound score needed for a candidate (0..1)
+    ambiguity_ratio: float = 0.85       # candidates elsewhere scoring >= ratio x best are compared too
+    ambiguity_radius_m: float = 1.0     # "elsewhere": farther than this from every candidate [m]
+    max_candidates: int = 8             # distinct candidates compared at most
+    min_agreement: float = 0.85         # share of beams agreeing with the map at the fix (ray casting)
+    agreement_margin: float = 0.08      # the fix must agree by this much more than any other candidate
+    hint_window_m: float = 1.0          # search around a hint first: +- translation [m]
+    hint_window_rad: float = math.pi    # ... and +- rotation [rad]
+    hint_scans: int = 3                 # scans a hint is tried before the search goes global
+    verify_min_score: float = 0.5       # refined score (Slam's field) needed to accept a fix (0..1)
+    verify_max_shift_m: float = 0.3     # refinement may move the fix at most this far [m]
+    track_min_score: float = 0.35       # localizing: a tracked scan below this is a miss (0..1)
+    lost_after: int = 3                 # misses in a row -> lost, global search
+    give_up_scans: int = 30             # mapping: scans without a fix before starting a new map
+
+    def __post_init__(self) -> None:
+        for name in ("sigma_m", "voxel_m", "ambiguity_radius_m", "hint_window_m", "verify_max_shift_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"localizer option {name}={v!r}: must be > 0")
+        for name in ("global_min_score", "ambiguity_ratio", "verify_min_score", "track_min_score", "min_agreement",
+                     "agreement_margin"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0 <= v <= 1):
+                raise ValueError(f"localizer option {name}={v!r}: must be in [0, 1]")
+        if not 0 <= self.hint_window_rad <= math.pi:
+            raise ValueError(f"localizer option hint_window_rad={self.hint_window_rad!r}: must be in [0, pi]")
+        for name in ("depth", "hint_scans", "lost_after", "give_up_scans", "max_candidates"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"localizer option {name}={getattr(self, name)!r}: must be >= 1")
+
+
+class BeamModel:
+    """Ray casting on the fixed map: the share of a scan's beams whose measured range agrees with
+    the range expected at a pose (the free-space evidence the endpoint likelihood ignores: a
+    wrong pose whose points happen to land on walls still sees through walls somewhere).
+
+    occupied / known: bool[H, W], row 0 = lowest y; cell (0, 0)'s corner at (origin_x, origin_y).
+    """
+
+    def __init__(self, occupied: np.ndarray, known: np.ndarray, resolution_m: float, origin_x_m: float,
+                 origin_y_m: float, range_max_m: float = 8.0) -> None:
+        # codes: 0 free, 1 occupied, 2 unknown; outside the map = unknown
+        code = np.where(occupied, 1, np.where(known, 0, 2)).astype(np.uint8)
+        self.code = np.pad(code, 1, constant_values=2)
+        self.res = float(resolution_m)
+        self.ox = float(origin_x_m) - self.res
+        self.oy = float(origin_y_m) - self.res
+        self.range_max_m = float(range_max_m)
+
+    def expected(self, angles_map_rad: np.ndarray, x: float, y: float) -> tuple[np.ndarray, np.ndarray]:
+        """(range [m] to the first occupied cell along each beam, True where the beam ran into
+        unknown space first or reached range_max without a wall: nothing is expected there)."""
+        step = self.res * 0.5
+        s = np.arange(1, int(self.range_max_m / step) + 2) * step          # (S,)
+        cx = np.cos(angles_map_rad)[:, None] * s[None, :] + (x - self.ox)
+        cy = np.sin(angles_map_rad)[:, None] * s[None, :] + (y - self.oy)
+        h, w = self.code.shape
+        c = np.clip((cx / self.res).astype(np.int64), 0, w - 1)
+        r = np.clip((cy / self.res).astype(np.int64), 0, h - 1)
+        code = self.code[r, c]                                              # (B, S)
+        stop = code > 0
+        first = np.where(stop.any(axis=1), stop.argmax(axis=1), len(s) - 1)
+        hit = code[np.arange(len(first)), first] == 1
+        return s[first], ~hit
+
+    def agreement(self, angles_rad: np.ndarray, ranges_m: np.ndarray, pose: tuple[float, float, float],
+                  max_beams: int = 360) -> float:
+        """Share (0..1) of the valid returns whose range matches the expected one within
+        0.05 m + 2 % (beams that meet unknown space do not count). Robot-frame angles [rad]."""
+        valid = np.isfinite(ranges_m) & (ranges_m > 0) & (ranges_m < self.range_max_m) & np.isfinite(angles_rad)
+        a, r = angles_rad[valid], ranges_m[valid]
+        if len(a) > max_beams:
+            k = np.linspace(0, len(a) - 1, max_beams).astype(np.int64)
+            a, r = a[k], r[k]
+        if len(a) == 0:
+            return 0.0
+        exp, unknown = self.expected(a + pose[2], pose[0], pose[1])
+        tol = 0.05 + 0.02 * r
+        counted = ~unknown
+        good = counted & (np.abs(r - exp) <= tol)
+        n = int(counted.sum())
+        return float(good.sum()) / n if n else 0.0
+
+
+@dataclass(frozen=True)
+class Fix:
+    """An accepted relocalization: pose [m, m, rad, map frame], scores, time spent [s CPU]."""
+
+    x: float
+    y: float
+    theta: float
+    score: float            # branch-and-bound score
+    refined_score: float    # Slam's refined score
+    agreement: float        # share of beams whose range agrees with the map (ray casting)
+    next_agreement: float   # the same for the runner-up candidate (0 = none)
+    candidates: int         # distinct candidates compared
+    cpu_s: float
+    evaluated: int
+
+
+class Localizer:
+    """Tracking state around one Slam. ``update`` replaces ``Slam.update`` for the service."""
+
+    def __init__(self, slam: Slam, mode: str = "mapping", options: LocalizerOptions | None = None, *,
+                 need_fix: bool = False, hint: tuple[float, float, float] | None = None) -> None:
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        self.slam = slam
+        self.mode = mode
+        self.options = options or LocalizerOptions()
+        slam.frozen = mode == "localizing"
+        self.state = "relocalizing" if need_fix else "tracking"
+        self.hint = hint
+        self._hint_left = self.options.hint_scans if hint is not None else 0
+        self.misses = 0
+        self.attempts = 0               # relocalization searches since the last fix
+        self.fixes = 0
+        self.last_fix: Fix | None = None
+        self.message = "waiting for the first scan" if need_fix else ""
+        self._matcher: BranchAndBoundMatcher | None = None
+        self._matcher_key = None
+        self._beam: BeamModel | None = None
+        self._beam_key = None
+        self.gave_up = False
+
+    # --- inputs -------------------------------------------------------------------------------
+    def set_pose(self, x: float, y: float, theta: float) -> None:
+        """A pose by hand (initialpose): verified around it on the next scans, then tracked."""
+        for v in (x, y, theta):
+            if not math.isfinite(v):
+                raise ValueError("initial pose must be finite")
+        if self.mode == "mapping" and self.slam.scans == 0:
+            # nothing mapped yet: the pose simply is the start of the map
+            self.slam.pose = (float(x), float(y), wrap(float(theta)))
+            self.state = "tracking"
+            self.message = "initial pose set"
+            return
+        self.hint = (float(x), float(y), wrap(float(theta)))
+        self._hint_left = self.options.hint_scans
+        self.state = "relocalizing"
+        self.attempts = 0
+        self.message = f"verifying the initial pose ({x:.2f}, {y:.2f}, {theta:.2f})"
+
+    def update(self, angles_rad: np.ndarray, ranges_m: np.ndarray, stamp: float,
+               motion_prior: tuple[float, float, float] | None = None) -> Pose:
+        """One scan -> Pose (map frame) with ``status`` matched / rejected / lost.
+        Raises SlamInputError (nothing changed) for an unusable scan."""
+        if self.state == "tracking":
+            return self._track(angles_rad, ranges_m, stamp, motion_prior)
+        return self._relocalize_scan(angles_rad, ranges_m, stamp)
+
+    # --- tracking -------------------------------------------------------------------------------
+    def _track(self, angles_rad, ranges_m, stamp, motion_prior) -> Pose:
+        pose = self.slam.update(angles_rad, ranges_m, stamp, motion_prior)
+        if self.mode != "localizing":
+            if not getattr(self.slam, "last_accepted", True):
+                pose.status = "rejected"
+            return pose
+        if pose.score >= self.options.track_min_score and getattr(self.slam, "last_accepted", True):
+            self.misses = 0
+            return pose
+        self.misses += 1
+        pose.status = "rejected"
+        if self.misses >= self.options.lost_after:
+            self.state = "lost"
+            self.attempts = 0
+            self.hint = None
+            self._hint_left = 0
+            self.message = (f"lost: {self.misses} scans in a row scored below {self.options.track_min_score:g} "
+                            f"(last {pose.score:.2f}); searching the whole map")
+            pose.status = "lost"
+        return pose
+
+    # --- relocalization ---------------------------------------------------------------------------
+    def matcher(self) -> BranchAndBoundMatcher | None:
+        """The branch-and-bound matcher of the Slam's known map (rebuilt when the map changed)."""
+        g = self.slam.grid
+        key = (id(g), g.generation, g.updates)
+        if self._matcher is not None and key == self._matcher_key:
+            return self._matcher
+        bbox = g.known_bbox()
+        if bbox is None:
+            return None
+        r0, r1, c0, c1 = bbox
+        prob = g.probability(r0, r1, c0, c1)
+        prob[g.known[r0:r1, c0:c1] == 0] = np.nan
+        threshold = 0.5 + 1e-6
+        self._matcher = BranchAndBoundMatcher.from_probability(
+            prob, g.resolution, g.origin_x + c0 * g.resolution, g.origin_y + r0 * g.resolution,
+            occupied_threshold=threshold, sigma_m=self.options.sigma_m, depth=self.options.depth)
+        self._matcher_key = key
+        return self._matcher
+
+    def beam_model(self) -> BeamModel:
+        """Ray caster of the Slam's map (rebuilt when the map changed)."""
+        g = self.slam.grid
+        key = (id(g), g.generation, g.updates)
+        if self._beam is None or self._beam_key != key:
+            occ = g.occupied(0, g.height, 0, g.width) > 0
+            self._beam = BeamModel(occ, g.known > 0, g.resolution, g.origin_x, g.origin_y,
+                                   self.slam.options.range_max_m)
+            self._beam_key = key
+        return self._beam
+
+    def search(self, angles_rad: np.ndarray, ranges_m: np.ndarray, points: np.ndarray,
+               hint: tuple[float, float, float] | None = None) -> tuple[Fix | None, str]:
+        """Verified fix for one scan (robot-frame beams and their valid points (N, 2)) on the
+        known map, or (None, why). Candidates: the exact best pose, then the best outside discs
+        around those found so far, while they score >= ambiguity_ratio x the best; each is
+        checked by ray casting; the fix must agree clearly better than every other candidate."""
+        t0 = time.process_time()
+        o = self.options
+        m = self.matcher()
+        if m is None:
+            return None, "the map is empty"
+        pts = voxel_filter(points, o.voxel_m)
+        if hint is not None:
+            cx, cy, ct = hint
+            win, win_t = o.hint_window_m, o.hint_window_rad
+        else:
+            h, w = m.quantized.shape
+            res = m.resolution_m
+            cx, cy, ct = m.origin_x_m + w * res / 2, m.origin_y_m + h * res / 2, 0.0
+            win, win_t = max(w, h) * res / 2, math.pi
+        best = m.match(pts, cx, cy, ct, win, win_t, o.global_min_score)
+        if best is None:
+            return None, f"no pose scores >= {o.global_min_score:g}"
+        cands = [best]
+        evaluated = best.evaluated
+        discs = [(best.x, best.y, o.ambiguity_radius_m)]
+        while len(cands) < o.max_candidates:
+            c = m.match(pts, cx, cy, ct, win, win_t, o.ambiguity_ratio * best.score, exclude=discs)
+            if c is None:
+                break
+            evaluated += c.evaluated
+            cands.append(c)
+            discs.append((c.x, c.y, o.ambiguity_radius_m))
+        beam = self.beam_model()
+        agree = [beam.agreement(angles_rad, ranges_m, (c.x, c.y, c.theta)) for c in cands]
+        order = np.argsort(agree)[::-1]
+        top = cands[int(order[0])]
+        a_top = agree[int(order[0])]
+        a_next = agree[int(order[1])] if len(cands) > 1 else 0.0
+        if a_top < o.min_agreement:
+            return None, (f"best candidate ({top.x:.2f}, {top.y:.2f}) agrees with only {a_top:.0%} of the beams "
+                          f"(< {o.min_agreement:.0%})")
+        if a_next > a_top - o.agreement_margin:
+            second = cands[int(order[1])]
+            return None, (f"ambiguous: ({top.x:.2f}, {top.y:.2f}) agrees {a_top:.0%}, ({second.x:.2f}, "
+                          f"{second.y:.2f}) {a_next:.0%} ({len(cands)} candidates)")
+        s = self.slam
+        saved = s._rejects_in_row
+        s._rejects_in_row = s.options.max_rejects      # verification: take the match as it is
+        try:
+            (rx, ry, rt), refined, _ = s._match(points, (top.x, top.y, top.theta))
+        finally:
+            s._rejects_in_row = saved
+        if refined < o.verify_min_score:
+            return None, f"refined score {refined:.2f} < {o.verify_min_score:g} at ({top.x:.2f}, {top.y:.2f})"
+        if math.hypot(rx - top.x, ry - top.y) > o.verify_max_shift_m:
+            return None, "refinement moved the fix too far"
+        return Fix(rx, ry, wrap(rt), top.score, refined, a_top, a_next, len(cands),
+                   time.process_time() - t0, evaluated), ""
+
+    def _relocalize_scan(self, angles_rad, ranges_m, stamp) -> Pose:
+        t0 = time.perf_counter()
+        s = self.slam
+        pts, _ = s._points(angles_rad, ranges_m)          # SlamInputError: nothing changed
+        hint = self.hint if self._hint_left > 0 else None
+        if self._hint_left > 0:
+            self._hint_left -= 1
+        fix, why = self.search(np.asarray(angles_rad, np.float64), np.asarray(ranges_m, np.float64), pts, hint)
+        self.attempts += 1
+        stamp = float(stamp)
+        s.seq += 1
+        if fix is None:
+            self.state = "lost"
+            where = "around the hint" if hint is not None else "on the whole map"
+            self.message = f"no fix {where} ({why}); {self.attempts} searches"
+            if self.mode == "mapping" and self.attempts >= self.options.give_up_scans:
+                self._give_up()
+            x, y, t = s.pose
+            return Pose(stamp=stamp, seq=s.seq, x=x, y=y, theta=t, score=0.0,
+                        update_ms=(time.perf_counter() - t0) * 1e3, status="lost")
+        s.pose = (fix.x, fix.y, fix.theta)
+        s._last_delta = (0.0, 0.0, 0.0)
+        s._last_dt = 0.0
+        s._last_stamp = stamp
+        s._lf = None
+        s.scans = max(s.scans, 1)
+        s.last_score = fix.refined_score
+        s.trajectory.append((stamp, fix.x, fix.y, fix.theta))
+        self.state = "tracking"
+        self.misses = 0
+        self.fixes += 1
+        self.last_fix = fix
+        self.hint = None
+        self._hint_left = 0
+        self.message = (f"relocalized at ({fix.x:.2f}, {fix.y:.2f}, {fix.theta:.2f}) score {fix.refined_score:.2f} "
+                        f"after {self.attempts} searches ({fix.cpu_s * 1e3:.0f} ms CPU)")
+        self.attempts = 0
+        return Pose(stamp=stamp, seq=s.seq, x=fix.x, y=fix.y, theta=fix.theta, score=fix.refined_score,
+                    update_ms=(time.perf_counter() - t0) * 1e3, status="matched")
+
+    def _give_up(self) -> None:
+        """mapping: the saved map does not fit the surroundings - start a new map at the hint."""
+        s = self.slam
+        x, y, t = self.hint or s.pose
+        s.options = s.options.with_changes(initial_x_m=x, initial_y_m=y, initial_theta_rad=t)
+        s.reset()
+        self.state = "tracking"
+        self.gave_up = True
+        self.message = (f"no fix on the loaded map after {self.attempts} scans: started a new map at "
+                        f"({x:.2f}, {y:.2f}, {t:.2f})")
+
+    # --- status -----------------------------------------------------------------------------------
+    def status_fields(self) -> dict:
+        """mode, state, message for schemas.SlamStatus."""
+        return {"mode": self.mode, "state": self.state, "message": self.message}
