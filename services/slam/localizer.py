@@ -135,6 +135,13 @@ class BeamModel:
 
 
 @dataclass(frozen=True)
+class _Start:
+    x: float
+    y: float
+    theta: float
+
+
+@dataclass(frozen=True)
 class Fix:
     """An accepted relocalization: pose [m, m, rad, map frame], scores, time spent [s CPU]."""
 
@@ -288,31 +295,47 @@ class Localizer:
             cands.append(c)
             discs.append((c.x, c.y, o.ambiguity_radius_m))
         beam = self.beam_model()
-        agree = [beam.agreement(angles_rad, ranges_m, (c.x, c.y, c.theta)) for c in cands]
+        refined = [self._refine(points, c) for c in cands]            # (pose, score) per candidate
+        agree = [beam.agreement(angles_rad, ranges_m, pose) if score >= o.verify_min_score else 0.0
+                 for pose, score in refined]
         order = np.argsort(agree)[::-1]
-        top = cands[int(order[0])]
-        a_top = agree[int(order[0])]
+        i_top = int(order[0])
+        top, (rpose, rscore), a_top = cands[i_top], refined[i_top], agree[i_top]
         a_next = agree[int(order[1])] if len(cands) > 1 else 0.0
+        if rscore < o.verify_min_score:
+            return None, f"refined score {rscore:.2f} < {o.verify_min_score:g} at ({top.x:.2f}, {top.y:.2f})"
         if a_top < o.min_agreement:
-            return None, (f"best candidate ({top.x:.2f}, {top.y:.2f}) agrees with only {a_top:.0%} of the beams "
+            return None, (f"best candidate ({rpose[0]:.2f}, {rpose[1]:.2f}) agrees with only {a_top:.0%} of the beams "
                           f"(< {o.min_agreement:.0%})")
         if a_next > a_top - o.agreement_margin:
-            second = cands[int(order[1])]
-            return None, (f"ambiguous: ({top.x:.2f}, {top.y:.2f}) agrees {a_top:.0%}, ({second.x:.2f}, "
-                          f"{second.y:.2f}) {a_next:.0%} ({len(cands)} candidates)")
+            second = refined[int(order[1])][0]
+            return None, (f"ambiguous: ({rpose[0]:.2f}, {rpose[1]:.2f}) agrees {a_top:.0%}, ({second[0]:.2f}, "
+                          f"{second[1]:.2f}) {a_next:.0%} ({len(cands)} candidates)")
+        # refinement can stop in a shallow local optimum along a corridor: restart it from a few
+        # nearby poses and keep the best refined score
+        (rx, ry, rt), refined = rpose, rscore
+        step = 2 * self.slam.options.resolution_m
+        for dx, dy in ((step, 0.0), (-step, 0.0), (0.0, step), (0.0, -step)):
+            start = _Start(rpose[0] + dx, rpose[1] + dy, rpose[2])
+            pose, score = self._refine(points, start)
+            if score > refined and math.hypot(pose[0] - rpose[0], pose[1] - rpose[1]) <= o.verify_max_shift_m:
+                (rx, ry, rt), refined = pose, score
+        return Fix(rx, ry, wrap(rt), top.score, refined, a_top, a_next, len(cands),
+                   time.process_time() - t0, evaluated), ""
+
+    def _refine(self, points: np.ndarray, c) -> tuple[tuple[float, float, float], float]:
+        """The Slam's own match + refinement from a candidate: (pose, refined score); score 0 when
+        the refinement ran away (moved more than verify_max_shift_m)."""
         s = self.slam
         saved = s._rejects_in_row
         s._rejects_in_row = s.options.max_rejects      # verification: take the match as it is
         try:
-            (rx, ry, rt), refined, _ = s._match(points, (top.x, top.y, top.theta))
+            pose, score, _ = s._match(points, (c.x, c.y, c.theta))
         finally:
             s._rejects_in_row = saved
-        if refined < o.verify_min_score:
-            return None, f"refined score {refined:.2f} < {o.verify_min_score:g} at ({top.x:.2f}, {top.y:.2f})"
-        if math.hypot(rx - top.x, ry - top.y) > o.verify_max_shift_m:
-            return None, "refinement moved the fix too far"
-        return Fix(rx, ry, wrap(rt), top.score, refined, a_top, a_next, len(cands),
-                   time.process_time() - t0, evaluated), ""
+        if math.hypot(pose[0] - c.x, pose[1] - c.y) > self.options.verify_max_shift_m:
+            return pose, 0.0
+        return pose, float(score)
 
     def _relocalize_scan(self, angles_rad, ranges_m, stamp) -> Pose:
         t0 = time.perf_counter()

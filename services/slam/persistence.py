@@ -284,6 +284,14 @@ def grid_state_from_map(image, options) -> dict:
         value = np.where(occ, options.logodds_clamp, np.where(unk, 0.0, -options.logodds_clamp))
     else:
         value = np.where(occ, 1.0, np.where(unk, 0.5, 0.0))
+    # returns come from an obstacle's surface: place each occupied cell's mean return position on
+    # its edge facing free space (0.5 +- 0.49 cells), so the likelihood field's walls sit where
+    # the lidar sees them, not half a cell inside the obstacle
+    free = np.pad(~occ & ~unk, 1).astype(np.float32)
+    face_x = free[1:-1, 2:] - free[1:-1, :-2]
+    face_y = free[2:, 1:-1] - free[:-2, 1:-1]
+    hit_x = np.where(occ, 0.5 + 0.49 * face_x, 0.5).astype(np.float32)
+    hit_y = np.where(occ, 0.5 + 0.49 * face_y, 0.5).astype(np.float32)
     opts = options.with_changes(resolution_m=float(image.resolution)).to_dict()
     pad = 8 if min(h, w) < 8 else 0
     full_h, full_w = h + 2 * pad, w + 2 * pad
@@ -293,7 +301,7 @@ def grid_state_from_map(image, options) -> dict:
                  "origin_y": float(image.origin_y) - pad * image.resolution, "height": full_h, "width": full_w,
                  "mode": options.grid_update, "grow": options.grow, "bbox": [pad, pad + h, pad, pad + w],
                  "value": value.astype(np.float32), "known": (~unk).astype(np.uint8),
-                 "hit_x": np.full((h, w), 0.5, np.float32), "hit_y": np.full((h, w), 0.5, np.float32),
+                 "hit_x": hit_x, "hit_y": hit_y,
                  "hit_n": np.where(occ, 1, 0).astype(np.uint8), "updates": 0},
         "pose": [0.0, 0.0, 0.0], "seq": 0, "scans": 1, "trajectory": np.zeros((0, 4)),
         "from_image": True,

@@ -223,6 +223,8 @@ class SlamService:
         now = time.monotonic()
         if not force and fields_ == self._status_sent and now - self._last_status_t < 1.0:
             return
+        if self._status_sent is None or fields_[:2] != self._status_sent[:2]:
+            log.info("%s / %s%s", loc.mode, loc.state, f": {loc.message}" if loc.message else "")
         self._status_sent = fields_
         self._last_status_t = now
         graph = getattr(self.slam, "graph", None)

@@ -36,7 +36,7 @@ def truth_at(truths, stamp):
 
 
 def test_pose_follows_truth_map_is_latched_and_saved(services, client, tmp_path):
-    sim, slam, poses, truths = start_pair(services, client)
+    sim, slam, poses, truths = start_pair(services, client, "--maps-dir", str(tmp_path / "maps"))
     first = poses.items[-1]
     assert (first.x, first.y) == pytest.approx((2.0, 2.0), abs=0.03)
     # drive ~1.5 s forward while turning (cmd_vel at 10 Hz)
@@ -69,13 +69,23 @@ def test_pose_follows_truth_map_is_latched_and_saved(services, client, tmp_path)
     # save writes a ROS map_server pair that loads back
     from services.maps.map_io import load_map
 
-    reply = client.bus.query("slam/save", json.dumps({"path": str(tmp_path / "saved")}).encode(), timeout_s=5.0)
+    reply = client.bus.query("slam/save", json.dumps({"name": "saved"}).encode(), timeout_s=5.0)
     assert reply and reply[0].ok, reply
     body = json.loads(reply[0].payload)
+    assert body["yaml"] == str(tmp_path / "maps" / "saved.yaml") and body["state"].endswith("saved.slam")
     img = load_map(body["yaml"])
     assert img.occupied.sum() > 100 and img.resolution == pytest.approx(0.05)
     bad = client.bus.query("slam/save", json.dumps({"nopath": 1}).encode(), timeout_s=5.0)
-    assert bad and not bad[0].ok and b"path" in bad[0].payload
+    assert bad and not bad[0].ok and b"name" in bad[0].payload
+    # a save request names a map, not a path; an existing map is replaced only when asked
+    for unsafe in (str(tmp_path / "abs"), "../up", "sub/dir"):
+        bad = client.bus.query("slam/save", json.dumps({"name": unsafe}).encode(), timeout_s=5.0)
+        assert bad and not bad[0].ok, unsafe
+    assert not (tmp_path / "abs.yaml").exists() and not (tmp_path / "up.yaml").exists()
+    again = client.bus.query("slam/save", json.dumps({"name": "saved"}).encode(), timeout_s=5.0)
+    assert again and not again[0].ok and b"already exists" in again[0].payload
+    again = client.bus.query("slam/save", json.dumps({"name": "saved", "overwrite": True}).encode(), timeout_s=5.0)
+    assert again and again[0].ok
 
     # config is queryable and settable
     cfg = client.bus.query("slam/config", timeout_s=5.0)
