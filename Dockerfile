@@ -11,7 +11,9 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PIP_ROOT_USER_ACTION=ignore
 
 # Non-root user; `dialout` lets it open the lidar's serial device (compose maps it in).
-RUN useradd --create-home --uid 10001 --user-group --groups dialout lasernav
+# /var/lib/lasernav: SLAM's saved maps and autosaves (a compose volume), owned by that user.
+RUN useradd --create-home --uid 10001 --user-group --groups dialout lasernav \
+    && install -d -o lasernav -g lasernav /var/lib/lasernav/maps /var/lib/lasernav/state
 
 WORKDIR /opt/lasernav
 

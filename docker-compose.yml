@@ -5,6 +5,7 @@
 #   docker compose run --rm tui           ... or the TUI in a container
 #   LASERNAV_MAP=maze LASERNAV_START=1.5,1.5,0 docker compose up -d     another bundled map
 #   docker compose --profile lidar up -d --scale sim=0          the real A1M8 instead of the sim
+#   LASERNAV_LOCALIZE=mine docker compose up -d      localize on a map saved with slam/save {"name": "mine"}
 #
 # Every service is the same image; the command is the `lasernav` subcommand. Services reach
 # the router at tcp/router:7447 through LASERNAV_* variables; the router's port 7447 is
@@ -73,6 +74,14 @@ services:
     environment:
       <<: *bus
       LASERNAV_INITIAL_POSE: ${LASERNAV_START:-2.0,2.0,0.0}
+      # slam/save {"name": "mine"} writes /var/lib/lasernav/maps/mine.*; a restarted container resumes
+      # from its autosave; LASERNAV_LOCALIZE=mine: localization only on that saved map (or a .yaml path)
+      LASERNAV_MAPS_DIR: /var/lib/lasernav/maps
+      LASERNAV_STATE_DIR: /var/lib/lasernav/state
+      LASERNAV_LOCALIZE: ${LASERNAV_LOCALIZE:-}
+      LASERNAV_LOAD: ${LASERNAV_LOAD:-}
+    volumes:
+      - slam-data:/var/lib/lasernav
     healthcheck:
       <<: *health
       test: ["CMD", "lasernav", "status", "--check", "slam", "--connect-wait-s", "3"]
@@ -114,3 +123,6 @@ services:
     healthcheck:
       <<: *health
       test: ["CMD", "lasernav", "status", "--check", "a1m8", "--connect-wait-s", "3"]
+
+volumes:
+  slam-data:

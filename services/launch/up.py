@@ -3,6 +3,7 @@
     lasernav up                       # router :7447 + sim + slam + planner, TUI in front
     lasernav up --map maze --headless # no TUI: a live one-line status instead
     lasernav up --port 7450 --speed 2
+    lasernav up --map-file maps/mine.yaml --localize   # navigate on a saved map (localization only)
 
 Starts ``lasernav router`` on ``tcp/127.0.0.1:PORT``, then ``lasernav sim`` and every other
 service module present in this installation (``slam``, ``planner``) as client processes
@@ -53,6 +54,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stop-timeout-s", type=float, default=5.0, help="SIGTERM grace before SIGKILL [s]")
     parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"),
                         help="log level of up and its children")
+    parser.add_argument("--map-file", default=None, metavar="FILE.yaml",
+                        help="a map saved by slam/save (.yaml or .slam): SLAM continues it (--load), or only "
+                             "localizes on it with --localize; the sim drives in it too unless --map is given")
+    parser.add_argument("--localize", action="store_true",
+                        help="with --map-file: localization only on that fixed map (no mapping)")
+    parser.add_argument("--state-dir", default=None,
+                        help="SLAM autosave directory (default: LOG_DIR/state, so a respawned SLAM resumes); "
+                             "give a fixed one to resume across runs")
 
 
 def available_services() -> list[str]:
@@ -221,6 +230,17 @@ def run(args: argparse.Namespace) -> int:
     from services.sim.service import default_start, parse_pose
 
     # Validate everything we can before starting a single process.
+    if args.localize and not args.map_file:
+        log.error("--localize needs --map-file FILE.yaml (the saved map to localize on)")
+        return EXIT_USAGE
+    slam_map = []
+    if args.map_file:
+        if not os.path.exists(args.map_file):
+            log.error("--map-file %s: file not found; give the .yaml (or .slam) written by slam/save", args.map_file)
+            return EXIT_USAGE
+        slam_map = ["--localize" if args.localize else "--load", os.path.abspath(args.map_file)]
+        if args.map == "generic" and os.path.splitext(args.map_file)[1].lower() in (".yaml", ".yml"):
+            args.map = args.map_file      # the sim drives in the saved map unless --map says otherwise
     try:
         map_path = os.path.abspath(resolve_map_argument(args.map))
         map_image = load_map(map_path)
@@ -275,7 +295,10 @@ def run(args: argparse.Namespace) -> int:
         stack.start("sim", ["sim", "--map", map_path, "--start", pose_text, "--kinematics", args.kinematics,
                             "--speed", repr(float(args.speed)), *common])
         for name in services[1:]:
-            extra = ["--initial-pose", pose_text] if name == "slam" else []
+            extra = []
+            if name == "slam":
+                state_dir = os.path.abspath(args.state_dir or os.path.join(log_dir, "state"))
+                extra = ["--initial-pose", pose_text, "--state-dir", state_dir, *slam_map]
             stack.start(name, [name, *extra, *common])
 
         from services.bus import Bus

@@ -167,3 +167,36 @@ def test_localize_finds_the_robot_and_recovers_after_a_teleport(services, client
     assert "initialpose" in slam.log()
     assert slam.stop() == 0
     assert "Traceback" not in slam.log()
+
+
+def test_up_navigates_on_a_saved_map_in_localize_mode(tmp_path):
+    """`lasernav up --map-file FILE.yaml --localize`: SLAM only localizes on the saved map."""
+    import signal
+    import subprocess
+
+    from services.maps.map_io import bundled_map_path
+    from tests.conftest import REPO, Router, _env, lasernav_cmd, open_client_bus
+    from tests.helpers import free_port
+
+    port = free_port()
+    log_path = tmp_path / "up.log"
+    with open(log_path, "wb") as handle:
+        up = subprocess.Popen(lasernav_cmd("up", "--headless", "--port", str(port), "--log-dir", str(tmp_path / "logs"),
+                                           "--map-file", bundled_map_path("maze"), "--localize"),
+                              stdout=handle, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=REPO, env=_env())
+    bus = None
+    try:
+        wait_for(lambda: "all up" in log_path.read_text() or up.poll() is not None, 60.0, what="all up")
+        assert up.poll() is None, log_path.read_text()
+        bus = open_client_bus(Router(port, None))  # type: ignore[arg-type]
+        status = wait_for(lambda: (s := bus.get_latest(keys.SLAM_STATUS, SlamStatus, timeout_s=2.0)) is not None
+                          and s.state == "tracking" and s, 60.0, what="slam/status localizing + tracking")
+        assert status.mode == "localizing"
+        slam_log = next((tmp_path / "logs").glob("slam*.log")).read_text()
+        assert "localizing on" in slam_log and "maze.yaml" in slam_log
+    finally:
+        if bus is not None:
+            bus.close()
+        if up.poll() is None:
+            up.send_signal(signal.SIGTERM)
+            up.wait(20)
