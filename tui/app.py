@@ -25,11 +25,12 @@ from textual.containers import Horizontal
 from textual.message import Message
 from textual.widgets import Footer
 
-from schemas import Goal, Twist, keys
+from schemas import Goal, Pose, Twist, keys
 
 from . import render
 from .bridge import AliveChanged, Bridge, BusData, BusEvent, ServiceInfo, error_text
 from .screens.goal_input import GoalInputScreen
+from .screens.initial_pose import InitialPoseScreen
 from .screens.help import HelpScreen
 from .screens.params import ParamsScreen
 from .screens.save_map import SaveMapScreen
@@ -99,6 +100,7 @@ class LasernavApp(App[int]):
         # goals and tools
         Binding("g", "goal_input", "goal"),
         Binding("X", "cancel_goal", "cancel"),
+        Binding("i", "initial_pose", "set pose"),
         Binding("m", "measure", "measure"),
         Binding("f", "follow", "follow"),
         Binding("t", "toggle('show_truth')", "truth"),
@@ -267,6 +269,24 @@ class LasernavApp(App[int]):
         self.map_view.set_goal(None)
         self.notify("goal canceled", timeout=3)
 
+    def action_initial_pose(self) -> None:
+        """Type the robot's pose (RViz "2D Pose Estimate"): published on {ns}/initialpose."""
+        current = self.ui.pose
+        theta0 = current.theta if current is not None else 0.0
+
+        def done(pose: tuple[float, float, float] | None) -> None:
+            if pose is None:
+                return
+            try:
+                self.bus.publish(keys.INITIALPOSE, Pose(stamp=time.time(), seq=0, x=pose[0], y=pose[1],
+                                                        theta=pose[2]))
+            except Exception as exc:  # noqa: BLE001
+                self.notify(f"initial pose not sent: {exc}", severity="error")
+                return
+            self.notify(f"initial pose → ({pose[0]:.2f}, {pose[1]:.2f}, {math.degrees(pose[2]):.0f}°)", timeout=3)
+
+        self.push_screen(InitialPoseScreen(default_theta_rad=theta0), done)
+
     # --- tools and view ---------------------------------------------------------------
     def action_measure(self) -> None:
         mv = self.map_view
@@ -302,7 +322,7 @@ class LasernavApp(App[int]):
 
     def action_save_map(self) -> None:
         def save(path: str) -> str:
-            replies = self.bus.query(keys.SLAM_SAVE, json.dumps({"path": path}).encode(), timeout_s=10.0)
+            replies = self.bus.query(keys.SLAM_SAVE, json.dumps({"name": path}).encode(), timeout_s=10.0)
             if not replies:
                 raise ValueError("no SLAM service answered on " + self.bus.key(keys.SLAM_SAVE))
             for r in replies:

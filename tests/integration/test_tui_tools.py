@@ -128,11 +128,11 @@ def test_parameters_screen_changes_planner_safety_distance(router, services, cli
 def test_save_map_calls_slam_save(router, services, client, tmp_path):
     need_service("slam")
     _sim(services, client)
-    services.start("slam", "--initial-pose", "2,2,0")
+    services.start("slam", "--initial-pose", "2,2,0", "--maps-dir", str(tmp_path / "maps"))
     wait_for(lambda: client.bus.get_latest(keys.MAP, OccupancyGrid, timeout_s=0.5), 60.0, interval_s=0.3,
              what="a SLAM map")
     tui_bus = open_client_bus(router, name="tui")
-    target = str(tmp_path / "saved")
+    target = str(tmp_path / "maps" / "saved")
 
     async def scenario():
         from tui.screens.save_map import SaveMapScreen
@@ -142,7 +142,7 @@ def test_save_map_calls_slam_save(router, services, client, tmp_path):
             await until(pilot, lambda: app.map_view.map_layer is not None, 10.0, "the SLAM map in the view")
             await pilot.press("ctrl+s")
             assert isinstance(app.screen, SaveMapScreen)
-            app.screen.query_one("#save-path").value = target
+            app.screen.query_one("#save-path").value = "saved"    # a name: SLAM saves it in its --maps-dir
             app.screen.query_one("#save-ok").press()  # as a click would (Pilot clicks wait for an idle CPU)
             await until(pilot, lambda: "saved" in str(app.screen.query_one("#save-result").render()), 15.0,
                         "saved")

@@ -1,4 +1,5 @@
-"""Save the SLAM map: asks for a path (without extension) and calls ``{ns}/slam/save``."""
+"""Save the SLAM map: asks for a map name and calls ``{ns}/slam/save`` (SLAM writes NAME.pgm, .yaml
+and .slam in its maps directory; a name, not a path)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from textual.widgets import Button, Input, Label, Static
 
 
 def default_map_path() -> str:
-    return time.strftime("maps/slam-%Y%m%d-%H%M%S")
+    return time.strftime("slam-%Y%m%d-%H%M%S")
 
 
 class SaveMapScreen(ModalScreen[str | None]):
@@ -28,7 +29,8 @@ class SaveMapScreen(ModalScreen[str | None]):
 
     def compose(self) -> ComposeResult:
         with Vertical(id="save-box", classes="dialog"):
-            yield Static("[b]Save the SLAM map[/b] as PGM + YAML (path without extension)", classes="title")
+            yield Static("[b]Save the SLAM map[/b]: a name (SLAM writes NAME.pgm/.yaml/.slam in its maps directory)",
+                         classes="title")
             yield Input(value=default_map_path(), id="save-path")
             yield Label("", id="save-result", markup=False)
             with Horizontal(classes="buttons"):
@@ -40,7 +42,7 @@ class SaveMapScreen(ModalScreen[str | None]):
     def do_save(self) -> None:
         path = self.query_one("#save-path", Input).value.strip()
         if not path:
-            self._show("type a path", error=True)
+            self._show("type a name", error=True)
             return
         self._show(f"saving to {path} ...")
         self._run(path)
