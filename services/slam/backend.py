@@ -56,6 +56,7 @@ class Backend:
         self.graph = PoseGraph()
         self.frames: list[KeyFrame] = []
         self.closures = 0            # loop edges accepted (before the optimiser's outlier check)
+        self.last_closure_stamp = 0.0  # stamp of the newest key frame that closed a loop [s]
         self.searches = 0
         self.optimisations = 0
         self.rerenders = 0
@@ -189,6 +190,7 @@ class Backend:
                     self.graph.add_edge(c.edge)
                     snap.edges.append(c.edge)
                 self.closures += len(found)
+                self.last_closure_stamp = frames[n].stamp
             self._optimise(snap, poses, frames, n)
         self.cpu_s += time.thread_time() - t0
         if not o.loop_background:

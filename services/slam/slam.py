@@ -43,6 +43,9 @@ from .options import SlamOptions
 from .refine import refine_lm, score_at, warm_up
 
 
+MAX_TRAJECTORY = 2_000_000      # poses kept in ``Slam.trajectory`` (~3 days at 7 Hz)
+
+
 class SlamInputError(ValueError):
     """A scan was unusable (too few valid returns, bad shapes); it was skipped."""
 
@@ -112,6 +115,8 @@ class Slam:
         self.last_score = 1.0
         self._lf = None             # cached likelihood field: (patch, pose, reach, generation, scans)
         self.lf_builds = 0
+        self.frozen = False         # True: the map is fixed (localization); scans are matched, never integrated
+        self.trajectory: list[tuple[float, float, float, float]] = []   # (stamp, x, y, theta) per scan
         self.last_prior_gate = False  # the last match was refused by the prior gate
         self.status = "matched"     # of the last update (Pose.status)
         self.skipped = 0            # scans skipped (SlamInputError)
@@ -244,7 +249,7 @@ class Slam:
         prev = self.pose
         status = "matched"
         try:
-            if self.scans == 0:
+            if self.scans == 0 and not self.frozen:
                 pose, score, accepted = self.pose, 1.0, True
             else:
                 pred, sxy, sth = self._prediction(stamp)
@@ -252,7 +257,7 @@ class Slam:
                 pose, score, accepted = self._match(pts, pred, sxy, sth)
                 if not accepted:
                     status = "lost" if self._rejects_in_row >= o.lost_after_rejects else "rejected"
-            if accepted:
+            if accepted and not self.frozen:
                 self._integrate(pose, pts, no_ret)
         except GridCapError as exc:
             self.skipped += 1
@@ -263,7 +268,7 @@ class Slam:
         self.pose = pose
         if self.backend is not None and self.scans > 0:
             self._accumulate_cov(pose)
-        if accepted and self.backend is not None:
+        if accepted and self.backend is not None and not self.frozen:
             self._maybe_keyframe(pose, stamp, pts, no_ret)
         if self.scans > 0:
             if self._last_stamp is not None:
@@ -273,6 +278,9 @@ class Slam:
         self.scans += 1
         self.seq += 1
         self.last_score = score
+        self.last_accepted = accepted
+        if len(self.trajectory) < MAX_TRAJECTORY:
+            self.trajectory.append((stamp, pose[0], pose[1], pose[2]))
         ms = (time.perf_counter() - t0) * 1e3
         return Pose(stamp=stamp, seq=self.seq, x=pose[0], y=pose[1], theta=pose[2], score=float(score), update_ms=ms,
                     status=status)
@@ -454,6 +462,29 @@ class Slam:
         self.backend.load_dict(state)
         if len(self.backend.graph):
             self._last_kf = tuple(float(v) for v in self.backend.graph.poses[-1])
+
+    # --- state for save / resume (services/slam/persistence.py stores the dict) ----------------
+    def export_state(self) -> dict:
+        """Everything needed to continue in the same frame: options, the grid (cropped to the
+        observed cells; arrays are copies), the pose and motion model, the trajectory.
+        The pose graph (back end) adds its own entries to the same dict."""
+        from .persistence import export_slam_state  # noqa: PLC0415 - the logic lives there
+
+        state = export_slam_state(self)
+        graph = self.graph_state()
+        if graph is not None:
+            state["graph"] = graph          # pose graph + key frames (services/slam/backend.py)
+        return state
+
+    def import_state(self, state: dict) -> None:
+        """Restore a dict from export_state (raises persistence.StateError when it does not fit)."""
+        from .persistence import StateError, import_slam_state  # noqa: PLC0415
+
+        import_slam_state(self, state)
+        try:
+            self.load_graph_state(state.get("graph"))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise StateError(f"slam state: pose graph unreadable ({exc})") from exc
 
     # --- outputs -------------------------------------------------------------------------
     def occupancy_grid(self, stamp: float) -> OccupancyGrid:

@@ -150,3 +150,16 @@ def test_graph_state_round_trip(runs):
     assert np.array_equal(a.poses, b.poses) and a.edges == b.edges and a.stamps == b.stamps
     assert all(np.array_equal(x.points, y.points) for x, y in zip(slam.backend.frames, other.backend.frames))
     assert other.loop_closures == slam.loop_closures
+
+
+def test_export_state_carries_the_pose_graph_through_a_state_file(runs):
+    from services.slam.persistence import decode_state, encode_state
+
+    slam = runs["on"][0]
+    data = encode_state(slam.export_state())
+    other = Slam(SlamOptions(loop_background=False))
+    other.import_state(decode_state(data))
+    assert len(other.backend.graph) == len(slam.backend.graph) > 100
+    assert np.allclose(other.backend.graph.poses, slam.backend.graph.poses)
+    assert [e.kind for e in other.backend.graph.edges].count("loop") == [e.kind for e in slam.backend.graph.edges].count("loop")
+    assert other._last_kf == pytest.approx(tuple(slam.backend.graph.poses[-1]))
