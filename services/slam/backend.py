@@ -182,19 +182,21 @@ class Backend:
             snap.poses = poses
             snap.stamps = self.graph.stamps[:n + 1]
             snap.edges = [e for e in self.graph.edges if max(e.i, e.j) <= n]
-        self.searches += 1
-        found = search(o, poses, frames, snap, n)
-        if found:
-            with self._lock:
-                for c in found:
-                    self.graph.add_edge(c.edge)
-                    snap.edges.append(c.edge)
-                self.closures += len(found)
-                self.last_closure_stamp = frames[n].stamp
-            self._optimise(snap, poses, frames, n)
-        self.cpu_s += time.thread_time() - t0
-        if not o.loop_background:
-            self._busy = False
+        try:
+            self.searches += 1
+            found = search(o, poses, frames, snap, n)
+            if found:
+                with self._lock:
+                    for c in found:
+                        self.graph.add_edge(c.edge)
+                        snap.edges.append(c.edge)
+                    self.closures += len(found)
+                    self.last_closure_stamp = frames[n].stamp
+                self._optimise(snap, poses, frames, n)
+        finally:
+            self.cpu_s += time.thread_time() - t0
+            if not o.loop_background:
+                self._busy = False
 
     def _optimise(self, snap: PoseGraph, poses: np.ndarray, frames: list[KeyFrame], n: int) -> None:
         o = self.options

@@ -66,6 +66,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--odom-drift-deg-per-m", type=float, default=2.0, help="injected heading noise [deg/m] (default 2)")
     g.add_argument("--range-max-m", type=float, default=30.0, help="dataset: usable range [m] (default 30)")
     g.add_argument("--resolution-m", type=float, default=0.05, help="dataset: grid cell [m] (default 0.05)")
+    g.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="dataset / drift tour: override a SlamOptions field (repeatable), e.g. search_linear_m=0.8")
 
 
 # --- tour ----------------------------------------------------------------------------------
@@ -302,6 +304,11 @@ def _run_dataset(args: argparse.Namespace) -> int:
         print("bench slam: --modes takes odom,odom+noise,none and --closures on,off", file=sys.stderr)
         return 2
     lc = [closures[c] for c in lcs]
+    try:
+        overrides = bd.parse_overrides(args.set)
+    except ValueError as exc:
+        print(f"bench slam: {exc}", file=sys.stderr)
+        return 2
     print(f"lasernav bench slam (datasets): {platform.machine()}, {os.cpu_count()} cores, load average "
           f"{os.getloadavg()[0]:.1f}; injected noise {args.odom_noise:g} of each step, {args.odom_drift_deg_per_m:g} deg/m")
     print(bd.HEADER)
@@ -310,7 +317,7 @@ def _run_dataset(args: argparse.Namespace) -> int:
         try:
             rows = bd.dataset_runs(path, modes, lc, range_max_m=args.range_max_m, noise=args.odom_noise,
                                    drift_deg_per_m=args.odom_drift_deg_per_m, seed=args.seed,
-                                   resolution_m=args.resolution_m)
+                                   resolution_m=args.resolution_m, overrides=overrides)
         except CarmenFormatError as exc:
             print(f"bench slam: {exc}", file=sys.stderr)
             return 2
@@ -323,7 +330,7 @@ def _run_dataset(args: argparse.Namespace) -> int:
             print(f"bench slam: unknown map in {args.maps!r} (bundled: {', '.join(BUNDLED_MAPS)})", file=sys.stderr)
             return 2
         rows = bd.drift_tour_runs(maps, args.tour_m or 150.0, lc, noise=args.odom_noise,
-                                  drift_deg_per_m=args.odom_drift_deg_per_m, seed=args.seed)
+                                  drift_deg_per_m=args.odom_drift_deg_per_m, seed=args.seed, overrides=overrides)
         for r in rows:
             print(bd.row_text(r), flush=True)
         results += rows

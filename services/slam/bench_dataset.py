@@ -26,6 +26,30 @@ import time
 import numpy as np
 
 
+def parse_overrides(items: list[str]) -> dict:
+    """["field=value", ...] -> SlamOptions changes (validated); ValueError naming the bad one."""
+    from dataclasses import fields
+
+    from services.slam.options import SlamOptions, SlamOptionsError
+
+    kinds = {f.name: type(getattr(SlamOptions(), f.name)) for f in fields(SlamOptions)}
+    out = {}
+    for item in items:
+        name, sep, raw = item.partition("=")
+        if not sep or name not in kinds:
+            raise ValueError(f"--set {item!r}: expected FIELD=VALUE with a SlamOptions field")
+        kind = kinds[name]
+        try:
+            out[name] = (raw.lower() in ("1", "true", "on", "yes")) if kind is bool else kind(raw)
+        except ValueError as exc:
+            raise ValueError(f"--set {item!r}: {exc}") from exc
+    try:
+        SlamOptions(**out)
+    except SlamOptionsError as exc:
+        raise ValueError(f"--set: {exc}") from exc
+    return out
+
+
 def rss_mb() -> float:
     """Current resident set size [MB] (Linux /proc; ru_maxrss elsewhere)."""
     try:
@@ -145,7 +169,7 @@ def run_sequence(options, scans, priors, truth: np.ndarray) -> dict:
 
 
 def dataset_runs(path: str, modes: list[str], closures: list[bool], *, range_max_m: float, noise: float,
-                 drift_deg_per_m: float, seed: int, resolution_m: float) -> list[dict]:
+                 drift_deg_per_m: float, seed: int, resolution_m: float, overrides: dict | None = None) -> list[dict]:
     from services.logs.carmen import read_carmen
     from services.slam.options import SlamOptions
     from services.slam.slam import relative
@@ -165,7 +189,7 @@ def dataset_runs(path: str, modes: list[str], closures: list[bool], *, range_max
     mount = log.front_laser_offset
     base = SlamOptions(initial_x_m=truth[0, 0], initial_y_m=truth[0, 1], initial_theta_rad=truth[0, 2],
                        range_max_m=mr, resolution_m=resolution_m, lidar_x_m=mount[0], loop_background=False,
-                       initial_size_m=max(40.0, 2 * mr + 4))
+                       initial_size_m=max(40.0, 2 * mr + 4)).with_changes(**(overrides or {}))
     out = []
     for mode in modes:
         priors = {"odom": exact, "odom+noise": noisy, "none": [None] * len(scans)}[mode]
@@ -178,7 +202,7 @@ def dataset_runs(path: str, modes: list[str], closures: list[bool], *, range_max
 
 
 def drift_tour_runs(maps: list[str], tour_m: float, closures: list[bool], *, noise: float, drift_deg_per_m: float,
-                    seed: int) -> list[dict]:
+                    seed: int, overrides: dict | None = None) -> list[dict]:
     from services.maps.map_io import bundled_map_info
     from services.slam.bench import drive_tour
     from services.slam.options import SlamOptions
@@ -188,7 +212,8 @@ def drift_tour_runs(maps: list[str], tour_m: float, closures: list[bool], *, noi
         scans, truths, _m, _col = drive_tour(name, tour_m, seed=seed)
         start = tuple(bundled_map_info(name)["start"])
         priors = noisy_priors(truths, noise, math.radians(drift_deg_per_m), seed)
-        base = SlamOptions(initial_x_m=start[0], initial_y_m=start[1], initial_theta_rad=start[2], loop_background=False)
+        base = SlamOptions(initial_x_m=start[0], initial_y_m=start[1], initial_theta_rad=start[2],
+                           loop_background=False).with_changes(**(overrides or {}))
         for lc in closures:
             r = run_sequence(base.with_changes(loop_closure=lc), scans, priors, truths)
             r.update({"dataset": f"tour:{name}", "mode": "odom+noise", "loop_closure": lc, "tour_m": tour_m})
