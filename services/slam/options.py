@@ -134,8 +134,8 @@ class SlamOptions:
     edge_sigma_xy_m: float = 0.01         # std of a scan-matching edge between consecutive key frames [m] ...
     edge_sigma_xy_frac: float = 0.01      # ... + this fraction of its length
     edge_sigma_theta_rad: float = math.radians(0.1)  # [rad]
-    loop_sigma_xy_m: float = 0.10         # std of a loop-closure edge [m]
-    loop_sigma_theta_rad: float = math.radians(2.0)  # [rad]
+    loop_sigma_xy_m: float = 0.05         # std of a loop-closure edge [m]
+    loop_sigma_theta_rad: float = math.radians(1.0)  # [rad]
     match_sigma_m: float = 0.01           # a match's translation std along well-seen wall normals [m]
     match_sigma_rad: float = math.radians(0.1)  # a match's rotation std [rad]
     match_points_ref: float = 20.0        # search points (10 cm voxels) that count as one independent normal [1]
