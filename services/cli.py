@@ -34,6 +34,7 @@ COMMANDS: dict[str, tuple[str, str, bool]] = {
 BENCHES: dict[str, str] = {
     "sim": "services.sim.bench",
     "slam": "services.slam.bench",
+    "localize": "services.slam.bench_localize",
     "planner": "services.planner.bench",
     "a1m8": "services.a1m8.bench",
     "tui": "tui.bench",

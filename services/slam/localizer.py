@@ -49,16 +49,18 @@ class LocalizerOptions:
     sigma_m: float = 0.05               # likelihood field of the global search [m]
     depth: int = 7                      # branch-and-bound precomputation grids (top block 2^(depth-1) cells)
     voxel_m: float = 0.10               # scan thinned to voxel centroids for the search [m]
-    global_min_score: float = 0.5       # branch-and-bound score needed for a candidate (0..1)
+    global_min_score: float = 0.3       # branch-and-bound score needed for a candidate (0..1)
     ambiguity_ratio: float = 0.85       # candidates elsewhere scoring >= ratio x best are compared too
     ambiguity_radius_m: float = 1.0     # "elsewhere": farther than this from every candidate [m]
     max_candidates: int = 8             # distinct candidates compared at most
-    min_agreement: float = 0.85         # share of beams agreeing with the map at the fix (ray casting)
+    min_agreement: float = 0.9          # share of beams agreeing with the map at the fix (ray casting)
+    max_see_through: float = 0.05       # share of beams seeing past a mapped obstacle at the fix (ray casting)
     agreement_margin: float = 0.08      # the fix must agree by this much more than any other candidate
     hint_window_m: float = 1.0          # search around a hint first: +- translation [m]
     hint_window_rad: float = math.pi    # ... and +- rotation [rad]
     hint_scans: int = 3                 # scans a hint is tried before the search goes global
-    verify_min_score: float = 0.5       # refined score (Slam's field) needed to accept a fix (0..1)
+    verify_min_score: float = 0.3       # refined score (Slam's field, all points) needed to accept a fix (0..1)
+    min_counted: float = 0.5            # share of the beams that must meet mapped space at a fix (ray casting)
     verify_max_shift_m: float = 0.3     # refinement may move the fix at most this far [m]
     track_min_score: float = 0.35       # localizing: a tracked scan below this is a miss (0..1)
     lost_after: int = 3                 # misses in a row -> lost, global search
@@ -70,7 +72,7 @@ class LocalizerOptions:
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"localizer option {name}={v!r}: must be > 0")
         for name in ("global_min_score", "ambiguity_ratio", "verify_min_score", "track_min_score", "min_agreement",
-                     "agreement_margin"):
+                     "agreement_margin", "min_counted", "max_see_through"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0 <= v <= 1):
                 raise ValueError(f"localizer option {name}={v!r}: must be in [0, 1]")
@@ -98,10 +100,11 @@ class BeamModel:
         self.ox = float(origin_x_m) - self.res
         self.oy = float(origin_y_m) - self.res
         self.range_max_m = float(range_max_m)
+        self.max_unknown_m = 0.2   # unknown space a short return may follow before it is not evidence [m]
+        self.last_through = 0.0
 
-    def expected(self, angles_map_rad: np.ndarray, x: float, y: float) -> tuple[np.ndarray, np.ndarray]:
-        """(range [m] to the first occupied cell along each beam, True where the beam ran into
-        unknown space first or reached range_max without a wall: nothing is expected there)."""
+    def _march(self, angles_map_rad: np.ndarray, x: float, y: float):
+        """Cell codes along each beam (B, S) at sample distances s (S,) [m]."""
         step = self.res * 0.5
         s = np.arange(1, int(self.range_max_m / step) + 2) * step          # (S,)
         cx = np.cos(angles_map_rad)[:, None] * s[None, :] + (x - self.ox)
@@ -109,29 +112,54 @@ class BeamModel:
         h, w = self.code.shape
         c = np.clip((cx / self.res).astype(np.int64), 0, w - 1)
         r = np.clip((cy / self.res).astype(np.int64), 0, h - 1)
-        code = self.code[r, c]                                              # (B, S)
-        stop = code > 0
-        first = np.where(stop.any(axis=1), stop.argmax(axis=1), len(s) - 1)
-        hit = code[np.arange(len(first)), first] == 1
+        return self.code[r, c], s, step
+
+    def expected(self, angles_map_rad: np.ndarray, x: float, y: float) -> tuple[np.ndarray, np.ndarray]:
+        """(range [m] to the first occupied cell along each beam, True where no wall lies within
+        range_max_m)."""
+        code, s, _step = self._march(angles_map_rad, x, y)
+        occ = code == 1
+        hit = occ.any(axis=1)
+        first = np.where(hit, occ.argmax(axis=1), len(s) - 1)
         return s[first], ~hit
 
     def agreement(self, angles_rad: np.ndarray, ranges_m: np.ndarray, pose: tuple[float, float, float],
-                  max_beams: int = 360) -> float:
-        """Share (0..1) of the valid returns whose range matches the expected one within
-        0.05 m + 2 % (beams that meet unknown space do not count). Robot-frame angles [rad]."""
+                  max_beams: int = 360) -> tuple[float, float]:
+        """(share of the counted returns whose range matches the expected one within 0.05 m + 2 %,
+        share of the valid returns counted). Robot-frame angles [rad].
+
+        A beam counts when a mapped wall lies along it within range, except when it returned
+        short of that wall after crossing unknown space (something the map never saw may be
+        there). A return past a mapped wall (see-through) always counts, against the pose; its
+        share is :meth:`see_through`."""
         valid = np.isfinite(ranges_m) & (ranges_m > 0) & (ranges_m < self.range_max_m) & np.isfinite(angles_rad)
         a, r = angles_rad[valid], ranges_m[valid]
         if len(a) > max_beams:
             k = np.linspace(0, len(a) - 1, max_beams).astype(np.int64)
             a, r = a[k], r[k]
+        self.last_through = 0.0
         if len(a) == 0:
-            return 0.0
-        exp, unknown = self.expected(a + pose[2], pose[0], pose[1])
+            return 0.0, 0.0
+        code, s, step = self._march(a + pose[2], pose[0], pose[1])
+        occ = code == 1
+        hit = occ.any(axis=1)
+        first = np.where(hit, occ.argmax(axis=1), len(s) - 1)
+        exp = s[first]
         tol = 0.05 + 0.02 * r
-        counted = ~unknown
-        good = counted & (np.abs(r - exp) <= tol)
+        good = hit & (np.abs(r - exp) <= tol)
+        through = hit & (r > exp + tol)
+        short = hit & (r < exp - tol)
+        unk = np.cumsum(code == 2, axis=1)
+        km = np.clip((r / step).astype(np.int64) - 1, 0, len(s) - 1)
+        unknown_before_return = unk[np.arange(len(km)), km] * step > self.max_unknown_m
+        counted = good | through | (short & ~unknown_before_return)
         n = int(counted.sum())
-        return float(good.sum()) / n if n else 0.0
+        self.last_through = float(through.sum()) / n if n else 0.0
+        return (float(good.sum()) / n if n else 0.0), n / len(a)
+
+    def see_through(self) -> float:
+        """Share of the counted beams of the last ``agreement`` call that saw past a mapped obstacle."""
+        return self.last_through
 
 
 @dataclass(frozen=True)
@@ -161,7 +189,8 @@ class Localizer:
     """Tracking state around one Slam. ``update`` replaces ``Slam.update`` for the service."""
 
     def __init__(self, slam: Slam, mode: str = "mapping", options: LocalizerOptions | None = None, *,
-                 need_fix: bool = False, hint: tuple[float, float, float] | None = None) -> None:
+                 need_fix: bool = False, hint: tuple[float, float, float] | None = None,
+                 hint_scans: int | None = None) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         self.slam = slam
@@ -170,7 +199,7 @@ class Localizer:
         slam.frozen = mode == "localizing"
         self.state = "relocalizing" if need_fix else "tracking"
         self.hint = hint
-        self._hint_left = self.options.hint_scans if hint is not None else 0
+        self._hint_left = (self.options.hint_scans if hint_scans is None else hint_scans) if hint is not None else 0
         self.misses = 0
         self.attempts = 0               # relocalization searches since the last fix
         self.fixes = 0
@@ -296,14 +325,25 @@ class Localizer:
             discs.append((c.x, c.y, o.ambiguity_radius_m))
         beam = self.beam_model()
         refined = [self._refine(points, c) for c in cands]            # (pose, score) per candidate
-        agree = [beam.agreement(angles_rad, ranges_m, pose) if score >= o.verify_min_score else 0.0
-                 for pose, score in refined]
+        stats, through = [], []
+        for pose, _score in refined:
+            stats.append(beam.agreement(angles_rad, ranges_m, pose))
+            through.append(beam.see_through())
+        # a candidate counts when the refinement held, and enough of its beams fall on known map
+        agree = [a if (score >= o.verify_min_score and counted >= o.min_counted) else 0.0
+                 for (a, counted), (_pose, score) in zip(stats, refined)]
         order = np.argsort(agree)[::-1]
         i_top = int(order[0])
         top, (rpose, rscore), a_top = cands[i_top], refined[i_top], agree[i_top]
         a_next = agree[int(order[1])] if len(cands) > 1 else 0.0
         if rscore < o.verify_min_score:
             return None, f"refined score {rscore:.2f} < {o.verify_min_score:g} at ({top.x:.2f}, {top.y:.2f})"
+        if through[i_top] > o.max_see_through:
+            return None, (f"best candidate ({rpose[0]:.2f}, {rpose[1]:.2f}): {through[i_top]:.0%} of the beams see "
+                          f"through mapped obstacles (> {o.max_see_through:.0%})")
+        if stats[i_top][1] < o.min_counted:
+            return None, (f"best candidate ({rpose[0]:.2f}, {rpose[1]:.2f}): only {stats[i_top][1]:.0%} of the beams "
+                          f"see mapped space (< {o.min_counted:.0%})")
         if a_top < o.min_agreement:
             return None, (f"best candidate ({rpose[0]:.2f}, {rpose[1]:.2f}) agrees with only {a_top:.0%} of the beams "
                           f"(< {o.min_agreement:.0%})")

@@ -275,11 +275,19 @@ def import_slam_state(slam, state: dict, where: str = "state") -> None:
 
 def grid_state_from_map(image, options) -> dict:
     """A state dict (no pose history) whose grid is a loaded map image (load_map's MapImage):
-    occupied cells at the log-odds clamp (1.0 weighted), free at -clamp (0.0), unknown unknown.
+    obstacle surfaces at the log-odds clamp (1.0 weighted), free at -clamp (0.0), unknown and
+    obstacle interiors unknown.
     Used for ``--localize`` / ``--load`` of a map that has no ``.slam`` file next to it."""
     occ = np.asarray(image.occupied, bool)
     unk = np.asarray(image.unknown, bool)
     h, w = occ.shape
+    # a lidar only ever sees the surface of an obstacle: occupied cells with a free 4-neighbour
+    # stay occupied, the inside of thick walls becomes unknown (else the likelihood field's wall
+    # lines, fitted over 5x5 neighbourhoods, are pulled into the wall)
+    fr = np.pad(~occ & ~unk, 1)
+    surface = occ & (fr[:-2, 1:-1] | fr[2:, 1:-1] | fr[1:-1, :-2] | fr[1:-1, 2:])
+    unk = unk | (occ & ~surface)
+    occ = surface
     if options.grid_update == "logodds":
         value = np.where(occ, options.logodds_clamp, np.where(unk, 0.0, -options.logodds_clamp))
     else:

@@ -123,7 +123,8 @@ def start(args: argparse.Namespace, options: SlamOptions) -> Startup:
                 slam = Slam(merged_options(options, state.get("options", {})))
                 slam.import_state(state)
                 age = time.time() - float(state.get("saved_at", time.time()))
-                loc = Localizer(slam, "mapping", need_fix=True, hint=hint or slam.pose)
+                # the robot has moved since the autosave: one look around the saved pose, then the whole map
+                loc = Localizer(slam, "mapping", need_fix=True, hint=hint or slam.pose, hint_scans=1)
                 return Startup(slam, loc, store, f"resuming from autosave {path} (saved {age:.0f} s ago, "
                                                  f"pose {slam.pose[0]:.2f}, {slam.pose[1]:.2f}, {slam.pose[2]:.2f})")
             except StateError as exc:

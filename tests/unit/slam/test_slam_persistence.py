@@ -207,5 +207,11 @@ def test_a_map_image_becomes_a_fixed_grid():
     r0 = int(round((img.origin_y - g.origin_y) / g.resolution))
     c0 = int(round((img.origin_x - g.origin_x) / g.resolution))
     crop = data[r0:r0 + img.height, c0:c0 + img.width]
-    assert np.array_equal(crop > 50, img.occupied)
-    assert np.array_equal(crop < 0, img.unknown)
+    occ = crop > 50
+    assert not (occ & ~img.occupied).any()                      # only obstacle cells are occupied ...
+    free = ~img.occupied & ~img.unknown
+    near_free = np.zeros_like(free)
+    near_free[1:] |= free[:-1]; near_free[:-1] |= free[1:]; near_free[:, 1:] |= free[:, :-1]; near_free[:, :-1] |= free[:, 1:]
+    assert np.array_equal(occ, img.occupied & near_free)         # ... the ones a lidar can see
+    assert np.array_equal((crop >= 0) & (crop < 50), free)       # free stays free
+    assert not (img.unknown & (crop >= 0)).any()
