@@ -47,6 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--budget-s", type=float, default=5.0, help="CPU budget per relocalization [s]")
     parser.add_argument("--tour-m", type=float, default=None, help="tour length [m] (default 50; quick 15)")
     parser.add_argument("--seed", type=int, default=0, help="random poses and scan noise seed")
+    parser.add_argument("--still", action="store_true",
+                        help="reloc: the robot stands still (default: it drives slowly, 0.3 m/s turning 25 deg/s, "
+                             "until the fix, so look-alike places can be told apart)")
 
 
 # --- maps -------------------------------------------------------------------------------------
@@ -115,7 +118,7 @@ def _any_free(m) -> tuple[float, float, float]:
 
 
 # --- sections -----------------------------------------------------------------------------------
-def reloc_section(name: str, map_path: str, poses: int, budget_s: float, seed: int) -> dict:
+def reloc_section(name: str, map_path: str, poses: int, budget_s: float, seed: int, still: bool = False) -> dict:
     from services.sim.world import World
     from services.slam.slam import SlamInputError
 
@@ -132,6 +135,7 @@ def reloc_section(name: str, map_path: str, poses: int, budget_s: float, seed: i
         c0 = time.process_time()
         n = 0
         fix = None
+        last_pose = world.pose
         while time.process_time() - c0 < budget_s:
             a, r, _q = world.scan()
             n += 1
@@ -142,12 +146,21 @@ def reloc_section(name: str, map_path: str, poses: int, budget_s: float, seed: i
             if p.status == "matched":
                 fix = p
                 break
+            if not still:       # what an operator does with a lost robot: drive it a little
+                world.command(0.3, 0.0, math.radians(25.0))
+                world.step(1.0 / 7.0)
+                if world.pose == last_pose:             # blocked: turn on the spot
+                    world.command(0.0, 0.0, math.radians(60.0))
+                    world.step(1.0 / 7.0)
+                last_pose = world.pose
+        truth = world.pose
         cpu = time.process_time() - c0
         cpus.append(cpu)
         if fix is None:
             why = loc.message.split(" (")[1].split(":")[0] if " (" in loc.message else loc.message
             reasons[why] = reasons.get(why, 0) + 1
             continue
+        pose = truth                      # where the robot is when the fix comes
         e = math.hypot(fix.x - pose[0], fix.y - pose[1])
         dth = abs(math.remainder(fix.theta - pose[2], 2 * math.pi))
         if e <= 0.1 and dth <= math.radians(3.0):
@@ -274,7 +287,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"lasernav bench localize: {machine}; {poses} poses per map, budget {args.budget_s:g} s CPU, "
           f"tours {tour_m:g} m")
     out: dict = {"bench": "localize", "machine": machine, "poses": poses, "budget_s": args.budget_s,
-                 "tour_m": tour_m}
+                 "tour_m": tour_m, "reloc_robot": "still" if args.still else "driving"}
     with tempfile.TemporaryDirectory(prefix="lasernav-bench-loc-") as folder:
         paths = {}
         for m in maps:
@@ -289,12 +302,13 @@ def run(args: argparse.Namespace) -> int:
 
                 paths[m] = bundled_map_path(m)
         if "reloc" in sections:
-            print(f"\nglobal relocalization ({poses} random poses, robot still, scan after scan until a fix or "
+            how = "robot still" if args.still else "robot driving slowly"
+            print(f"\nglobal relocalization ({poses} random poses, {how}, scan after scan until a fix or "
                   f"{args.budget_s:g} s CPU)")
             print(f"{'map':<13} {'found':>6} {'%':>6} {'wrong':>5} {'cpu med s':>9} {'cpu max s':>9} {'scans':>5}  not found")
             rows = []
             for m in maps:
-                res = reloc_section(m, paths[m], poses, args.budget_s, args.seed)
+                res = reloc_section(m, paths[m], poses, args.budget_s, args.seed, args.still)
                 rows.append(res)
                 print(f"{m:<13} {res['found']:>6} {res['found_pct']:>6.1f} {res['wrong']:>5} "
                       f"{res['cpu_median_s'] if res['cpu_median_s'] is not None else '-':>9} "

@@ -37,7 +37,7 @@ import numpy as np
 from schemas import Pose
 
 from .branch_bound import BranchAndBoundMatcher
-from .slam import Slam, voxel_filter, wrap
+from .slam import Slam, SlamInputError, compose, relative, voxel_filter, wrap
 
 MODES = ("mapping", "localizing")
 
@@ -65,6 +65,8 @@ class LocalizerOptions:
     track_min_score: float = 0.35       # localizing: a tracked scan below this is a miss (0..1)
     lost_after: int = 3                 # misses in a row -> lost, global search
     give_up_scans: int = 30             # mapping: scans without a fix before starting a new map
+    history_scans: int = 8              # while lost, the last scans (placed by scan-to-scan tracking) are
+    #                                     matched together: a robot that moves disambiguates look-alike places
 
     def __post_init__(self) -> None:
         for name in ("sigma_m", "voxel_m", "ambiguity_radius_m", "hint_window_m", "verify_max_shift_m"):
@@ -78,7 +80,7 @@ class LocalizerOptions:
                 raise ValueError(f"localizer option {name}={v!r}: must be in [0, 1]")
         if not 0 <= self.hint_window_rad <= math.pi:
             raise ValueError(f"localizer option hint_window_rad={self.hint_window_rad!r}: must be in [0, pi]")
-        for name in ("depth", "hint_scans", "lost_after", "give_up_scans", "max_candidates"):
+        for name in ("depth", "hint_scans", "lost_after", "give_up_scans", "max_candidates", "history_scans"):
             if getattr(self, name) < 1:
                 raise ValueError(f"localizer option {name}={getattr(self, name)!r}: must be >= 1")
 
@@ -100,6 +102,7 @@ class BeamModel:
         self.ox = float(origin_x_m) - self.res
         self.oy = float(origin_y_m) - self.res
         self.range_max_m = float(range_max_m)
+        self.last_valid = 0
         self.max_unknown_m = 0.2   # unknown space a short return may follow before it is not evidence [m]
         self.last_through = 0.0
 
@@ -138,6 +141,7 @@ class BeamModel:
             k = np.linspace(0, len(a) - 1, max_beams).astype(np.int64)
             a, r = a[k], r[k]
         self.last_through = 0.0
+        self.last_valid = len(a)
         if len(a) == 0:
             return 0.0, 0.0
         code, s, step = self._march(a + pose[2], pose[0], pose[1])
@@ -209,6 +213,8 @@ class Localizer:
         self._matcher_key = None
         self._beam: BeamModel | None = None
         self._beam_key = None
+        self._scratch: Slam | None = None    # while lost: a small map of its own, to place the recent scans
+        self._history: list = []             # (angles, ranges, points, scratch pose) of the recent scans
         self.gave_up = False
 
     # --- inputs -------------------------------------------------------------------------------
@@ -227,6 +233,7 @@ class Localizer:
         self._hint_left = self.options.hint_scans
         self.state = "relocalizing"
         self.attempts = 0
+        self._forget_history()
         self.message = f"verifying the initial pose ({x:.2f}, {y:.2f}, {theta:.2f})"
 
     def update(self, angles_rad: np.ndarray, ranges_m: np.ndarray, stamp: float,
@@ -235,7 +242,7 @@ class Localizer:
         Raises SlamInputError (nothing changed) for an unusable scan."""
         if self.state == "tracking":
             return self._track(angles_rad, ranges_m, stamp, motion_prior)
-        return self._relocalize_scan(angles_rad, ranges_m, stamp)
+        return self._relocalize_scan(angles_rad, ranges_m, stamp, motion_prior)
 
     # --- tracking -------------------------------------------------------------------------------
     def _track(self, angles_rad, ranges_m, stamp, motion_prior) -> Pose:
@@ -254,6 +261,7 @@ class Localizer:
             self.attempts = 0
             self.hint = None
             self._hint_left = 0
+            self._forget_history()
             self.message = (f"lost: {self.misses} scans in a row scored below {self.options.track_min_score:g} "
                             f"(last {pose.score:.2f}); searching the whole map")
             pose.status = "lost"
@@ -291,17 +299,26 @@ class Localizer:
         return self._beam
 
     def search(self, angles_rad: np.ndarray, ranges_m: np.ndarray, points: np.ndarray,
-               hint: tuple[float, float, float] | None = None) -> tuple[Fix | None, str]:
+               hint: tuple[float, float, float] | None = None, history=None) -> tuple[Fix | None, str]:
         """Verified fix for one scan (robot-frame beams and their valid points (N, 2)) on the
         known map, or (None, why). Candidates: the exact best pose, then the best outside discs
         around those found so far, while they score >= ambiguity_ratio x the best; each is
-        checked by ray casting; the fix must agree clearly better than every other candidate."""
+        checked by ray casting; the fix must agree clearly better than every other candidate.
+
+        history: earlier scans [(angles, ranges, points, pose relative to the current robot
+        frame)], matched and ray-cast together with this one (their poses follow the candidate's)."""
         t0 = time.process_time()
         o = self.options
         m = self.matcher()
         if m is None:
             return None, "the map is empty"
-        pts = voxel_filter(points, o.voxel_m)
+        scans = [(angles_rad, ranges_m, points, (0.0, 0.0, 0.0))] + list(history or [])
+        clouds = []
+        for _a, _r, p, (dx, dy, dt) in scans:
+            q = voxel_filter(p, o.voxel_m)
+            c, sn = math.cos(dt), math.sin(dt)
+            clouds.append(np.column_stack([c * q[:, 0] - sn * q[:, 1] + dx, sn * q[:, 0] + c * q[:, 1] + dy]))
+        pts = voxel_filter(np.vstack(clouds), o.voxel_m) if len(clouds) > 1 else clouds[0]
         if hint is not None:
             cx, cy, ct = hint
             win, win_t = o.hint_window_m, o.hint_window_rad
@@ -326,9 +343,19 @@ class Localizer:
         beam = self.beam_model()
         refined = [self._refine(points, c) for c in cands]            # (pose, score) per candidate
         stats, through = [], []
+        per_scan = max(60, 360 // len(scans))
         for pose, _score in refined:
-            stats.append(beam.agreement(angles_rad, ranges_m, pose))
-            through.append(beam.see_through())
+            good = counted = through_n = total = 0.0
+            for a_j, r_j, _p, rel in scans:
+                agree_j, counted_j = beam.agreement(a_j, r_j, compose(pose, rel), max_beams=per_scan)
+                n_valid = beam.last_valid
+                n_counted = counted_j * n_valid
+                good += agree_j * n_counted
+                through_n += beam.see_through() * n_counted
+                counted += n_counted
+                total += n_valid
+            stats.append((good / counted if counted else 0.0, counted / total if total else 0.0))
+            through.append(through_n / counted if counted else 0.0)
         # a candidate counts when the refinement held, and enough of its beams fall on known map
         agree = [a if (score >= o.verify_min_score and counted >= o.min_counted) else 0.0
                  for (a, counted), (_pose, score) in zip(stats, refined)]
@@ -377,14 +404,38 @@ class Localizer:
             return pose, 0.0
         return pose, float(score)
 
-    def _relocalize_scan(self, angles_rad, ranges_m, stamp) -> Pose:
+    def _forget_history(self) -> None:
+        self._scratch = None
+        self._history = []
+
+    def _place_in_history(self, angles, ranges, pts, stamp, motion_prior) -> list:
+        """Track this scan on the scratch map (scan-to-scan, its own frame); the earlier scans'
+        poses relative to this one: [(angles, ranges, points, relative pose)]."""
+        if self._scratch is None:
+            o = self.slam.options
+            self._scratch = Slam(o.with_changes(initial_x_m=0.0, initial_y_m=0.0, initial_theta_rad=0.0,
+                                                initial_size_m=max(20.0, 2.5 * o.range_max_m), grow=True))
+        try:
+            self._scratch.update(angles, ranges, stamp, motion_prior)
+        except SlamInputError:
+            return []
+        here = self._scratch.pose
+        out = [(a, r, p, relative(here, pose)) for a, r, p, pose in self._history]
+        self._history.append((angles, ranges, pts, here))
+        del self._history[:-self.options.history_scans]
+        return out[-(self.options.history_scans - 1):] if self.options.history_scans > 1 else []
+
+    def _relocalize_scan(self, angles_rad, ranges_m, stamp, motion_prior=None) -> Pose:
         t0 = time.perf_counter()
         s = self.slam
         pts, _ = s._points(angles_rad, ranges_m)          # SlamInputError: nothing changed
         hint = self.hint if self._hint_left > 0 else None
         if self._hint_left > 0:
             self._hint_left -= 1
-        fix, why = self.search(np.asarray(angles_rad, np.float64), np.asarray(ranges_m, np.float64), pts, hint)
+        angles = np.asarray(angles_rad, np.float64)
+        ranges = np.asarray(ranges_m, np.float64)
+        history = self._place_in_history(angles, ranges, pts, float(stamp), motion_prior)
+        fix, why = self.search(angles, ranges, pts, hint, history)
         self.attempts += 1
         stamp = float(stamp)
         s.seq += 1
@@ -411,6 +462,7 @@ class Localizer:
         self.last_fix = fix
         self.hint = None
         self._hint_left = 0
+        self._forget_history()
         self.message = (f"relocalized at ({fix.x:.2f}, {fix.y:.2f}, {fix.theta:.2f}) score {fix.refined_score:.2f} "
                         f"after {self.attempts} searches ({fix.cpu_s * 1e3:.0f} ms CPU)")
         self.attempts = 0
