@@ -418,6 +418,10 @@ def resolve_map_source(value: str, maps_dir: str) -> tuple[str | None, str | Non
             image = stem + ".yaml"
         if state or image:
             return state, image
+    from services.maps.map_io import BUNDLED_MAPS, bundled_map_path  # noqa: PLC0415
+
+    if text in BUNDLED_MAPS:
+        return None, bundled_map_path(text)
     raise StateError(f"map '{value}': no {STATE_EXT} or .yaml found (looked for {', '.join(candidates)}); "
                      f"give a map name in {maps_dir} or a path to its .yaml/.slam")
 
