@@ -55,6 +55,7 @@ class LocalizerOptions:
     max_candidates: int = 8             # distinct candidates compared at most
     min_agreement: float = 0.9          # share of beams agreeing with the map at the fix (ray casting)
     max_see_through: float = 0.05       # share of beams seeing past a mapped obstacle at the fix (ray casting)
+    beam_occupied_logodds: float = 1.5  # ray casting: a cell stops a ray above this log-odds (~2 net hits)
     agreement_margin: float = 0.08      # the fix must agree by this much more than any other candidate
     hint_window_m: float = 1.0          # search around a hint first: +- translation [m]
     hint_window_rad: float = math.pi    # ... and +- rotation [rad]
@@ -94,10 +95,14 @@ class BeamModel:
     """
 
     def __init__(self, occupied: np.ndarray, known: np.ndarray, resolution_m: float, origin_x_m: float,
-                 origin_y_m: float, range_max_m: float = 8.0) -> None:
+                 origin_y_m: float, range_max_m: float = 8.0, hit_x: np.ndarray | None = None,
+                 hit_y: np.ndarray | None = None) -> None:
         # codes: 0 free, 1 occupied, 2 unknown; outside the map = unknown
         code = np.where(occupied, 1, np.where(known, 0, 2)).astype(np.uint8)
         self.code = np.pad(code, 1, constant_values=2)
+        # where in its cell the wall surface is (mean return position, 0..1 cells; centre without)
+        self.hit_x = np.pad(np.asarray(hit_x, np.float32), 1, constant_values=0.5) if hit_x is not None else None
+        self.hit_y = np.pad(np.asarray(hit_y, np.float32), 1, constant_values=0.5) if hit_y is not None else None
         self.res = float(resolution_m)
         self.ox = float(origin_x_m) - self.res
         self.oy = float(origin_y_m) - self.res
@@ -107,7 +112,7 @@ class BeamModel:
         self.last_through = 0.0
 
     def _march(self, angles_map_rad: np.ndarray, x: float, y: float):
-        """Cell codes along each beam (B, S) at sample distances s (S,) [m]."""
+        """Cell codes along each beam (B, S) at sample distances s (S,) [m], and the cells (r, c)."""
         step = self.res * 0.5
         s = np.arange(1, int(self.range_max_m / step) + 2) * step          # (S,)
         cx = np.cos(angles_map_rad)[:, None] * s[None, :] + (x - self.ox)
@@ -115,7 +120,21 @@ class BeamModel:
         h, w = self.code.shape
         c = np.clip((cx / self.res).astype(np.int64), 0, w - 1)
         r = np.clip((cy / self.res).astype(np.int64), 0, h - 1)
+        self._cells = (r, c)
         return self.code[r, c], s, step
+
+    def _surface_range(self, first: np.ndarray, angles_map_rad: np.ndarray, x: float, y: float,
+                       fallback: np.ndarray) -> np.ndarray:
+        """Range along each beam to the hit cell's wall surface (its mean return position projected
+        on the beam), not to where the ray entered the cell [m]."""
+        if self.hit_x is None:
+            return fallback
+        r, c = self._cells
+        k = np.arange(len(first))
+        rr, cc = r[k, first], c[k, first]
+        px = self.ox + (cc + self.hit_x[rr, cc]) * self.res - x
+        py = self.oy + (rr + self.hit_y[rr, cc]) * self.res - y
+        return px * np.cos(angles_map_rad) + py * np.sin(angles_map_rad)
 
     def expected(self, angles_map_rad: np.ndarray, x: float, y: float) -> tuple[np.ndarray, np.ndarray]:
         """(range [m] to the first occupied cell along each beam, True where no wall lies within
@@ -137,9 +156,23 @@ class BeamModel:
         share is :meth:`see_through`."""
         valid = np.isfinite(ranges_m) & (ranges_m > 0) & (ranges_m < self.range_max_m) & np.isfinite(angles_rad)
         a, r = angles_rad[valid], ranges_m[valid]
+        order = np.argsort(a)
+        a, r = a[order], r[order]
+        # incidence: a beam grazing a wall meets it far from where the map's cell edge is along the
+        # beam, so the range tolerance grows with 1 / sin(angle between beam and surface), the
+        # surface direction taken from the neighbouring returns
+        px, py = r * np.cos(a), r * np.sin(a)
+        if len(a) >= 3:
+            cx = np.roll(px, -1) - np.roll(px, 1)
+            cy = np.roll(py, -1) - np.roll(py, 1)
+            chord = np.hypot(cx, cy)
+            sin_inc = np.abs(np.cos(a) * cy - np.sin(a) * cx) / np.maximum(chord, 1e-9)
+            sin_inc = np.where(chord > 0.5, 1.0, sin_inc)        # a depth jump: no surface there
+        else:
+            sin_inc = np.ones(len(a))
         if len(a) > max_beams:
             k = np.linspace(0, len(a) - 1, max_beams).astype(np.int64)
-            a, r = a[k], r[k]
+            a, r, sin_inc = a[k], r[k], sin_inc[k]
         self.last_through = 0.0
         self.last_valid = len(a)
         if len(a) == 0:
@@ -148,8 +181,8 @@ class BeamModel:
         occ = code == 1
         hit = occ.any(axis=1)
         first = np.where(hit, occ.argmax(axis=1), len(s) - 1)
-        exp = s[first]
-        tol = 0.05 + 0.02 * r
+        exp = self._surface_range(first, a + pose[2], pose[0], pose[1], s[first])
+        tol = (0.05 + 0.02 * r) / np.maximum(sin_inc, 0.25)
         good = hit & (np.abs(r - exp) <= tol)
         through = hit & (r > exp + tol)
         short = hit & (r < exp - tol)
@@ -292,9 +325,12 @@ class Localizer:
         g = self.slam.grid
         key = (id(g), g.generation, g.updates)
         if self._beam is None or self._beam_key != key:
-            occ = g.occupied(0, g.height, 0, g.width) > 0
+            # only cells seen occupied repeatedly stop a ray: a SLAM map's stray single hits (grazing
+            # beams, noise at long range) would otherwise "block" beams the lidar really saw pass
+            thr = self.options.beam_occupied_logodds if g.mode == "logodds" else 0.5 + self.options.beam_occupied_logodds / 10
+            occ = g.value > thr
             self._beam = BeamModel(occ, g.known > 0, g.resolution, g.origin_x, g.origin_y,
-                                   self.slam.options.range_max_m)
+                                   self.slam.options.range_max_m, hit_x=g.hit_x, hit_y=g.hit_y)
             self._beam_key = key
         return self._beam
 
