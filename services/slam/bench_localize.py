@@ -221,7 +221,7 @@ def restart_section(name: str, tour_m: float, seed: int, folder: str) -> dict:
     options = SlamOptions(initial_x_m=start[0], initial_y_m=start[1], initial_theta_rad=start[2])
     store = AutosaveStore(os.path.join(folder, f"state-{name}"))
     slam = Slam(options)
-    kill = len(scans) // 2
+    kill = len(scans) // 2 + 50      # mid-tour, ~7 s after an autosave: the robot moved since
     last_save = -1e9
     for a, r, stamp in scans[:kill]:
         p = slam.update(a, r, stamp)
