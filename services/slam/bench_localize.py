@@ -14,10 +14,10 @@ Sections (each on the simulator's World and A1M8 scan model, seeded):
   loaded back, as ``lasernav slam --localize maps/mine.yaml`` would).
 - ``track``: localize mode along a ``--tour-m`` tour (bench slam's scripted drive), started from
   a global fix; per-scan pose error and thread CPU time of ``Localizer.update``.
-- ``restart``: mapping along the tour with an autosave every 10 s of sim time (real files,
-  ``AutosaveStore``), the SLAM "killed" mid-tour (its memory dropped, no final save), 1 s of
-  scans missed, then a new Slam resumes from the autosave on disk; error of the 3rd scan after the
-  restart vs the error just before the kill. (The real SIGKILL of a process is the integration
+- ``restart``: mapping along the tour with an autosave every 10 s and the pose file every 0.5 s
+  of sim time (real files, ``AutosaveStore``), the SLAM "killed" mid-tour ~7 s after an autosave
+  (its memory dropped, no final save), 1 s of scans missed, then a new Slam resumes from the files
+  on disk; error of the 3rd scan after the restart vs the error just before the kill. (The real SIGKILL of a process is the integration
   test ``tests/integration/test_slam_persistence.py``.)
 
 Prints a table per section, then ONE JSON line with every figure.
@@ -223,11 +223,17 @@ def restart_section(name: str, tour_m: float, seed: int, folder: str) -> dict:
     slam = Slam(options)
     kill = len(scans) // 2 + 50      # mid-tour, ~7 s after an autosave: the robot moved since
     last_save = -1e9
+    last_pose, last_pose_t = None, -1e9
     for a, r, stamp in scans[:kill]:
         p = slam.update(a, r, stamp)
         if stamp - last_save >= 10.0:
             store.save(slam.export_state())
             last_save = stamp
+        if stamp - last_pose_t >= 0.5:
+            store.save_pose(slam.pose, stamp)
+            last_pose_t = stamp
+    lp = store.load_pose()
+    last_pose = (lp["x"], lp["y"], lp["theta"])
     before = math.hypot(p.x - truths[kill - 1][0], p.y - truths[kill - 1][1])
     age = scans[kill - 1][2] - last_save
     del slam                                       # killed: no final save
@@ -236,7 +242,9 @@ def restart_section(name: str, tour_m: float, seed: int, folder: str) -> dict:
     c0 = time.process_time()
     slam = Slam(merged_options(options, state["options"]))
     slam.import_state(state)
-    loc = Localizer(slam, "mapping", need_fix=True, hint=slam.pose, hint_scans=1)   # as session.start
+    # as session.start: the pose file (every 0.5 s) holds the pose of <= 0.5 s before the kill
+    reach = min(10.0, 1.0 + 0.5 * (0.5 + skip / 7.0))
+    loc = Localizer(slam, "mapping", need_fix=True, hint=last_pose, hint_scans=5, hint_window_m=reach)
     errs, statuses = [], []
     for (a, r, stamp), t in zip(scans[kill + skip:kill + skip + 30], truths[kill + skip:kill + skip + 30]):
         p = loc.update(a, r, stamp)

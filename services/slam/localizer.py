@@ -56,7 +56,7 @@ class LocalizerOptions:
     min_agreement: float = 0.9          # share of beams agreeing with the map at the fix (ray casting)
     max_see_through: float = 0.05       # share of beams seeing past a mapped obstacle at the fix (ray casting)
     beam_occupied_logodds: float = 1.5  # ray casting: a cell stops a ray above this log-odds (~2 net hits)
-    agreement_margin: float = 0.08      # the fix must agree by this much more than any other candidate
+    agreement_margin: float = 0.15      # the fix must agree by this much more than any other candidate
     hint_window_m: float = 1.0          # search around a hint first: +- translation [m]
     hint_window_rad: float = math.pi    # ... and +- rotation [rad]
     hint_scans: int = 3                 # scans a hint is tried before the search goes global
@@ -227,7 +227,7 @@ class Localizer:
 
     def __init__(self, slam: Slam, mode: str = "mapping", options: LocalizerOptions | None = None, *,
                  need_fix: bool = False, hint: tuple[float, float, float] | None = None,
-                 hint_scans: int | None = None) -> None:
+                 hint_scans: int | None = None, hint_window_m: float | None = None) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         self.slam = slam
@@ -237,6 +237,7 @@ class Localizer:
         self.state = "relocalizing" if need_fix else "tracking"
         self.hint = hint
         self._hint_left = (self.options.hint_scans if hint_scans is None else hint_scans) if hint is not None else 0
+        self._hint_window_m = self.options.hint_window_m if hint_window_m is None else float(hint_window_m)
         self.misses = 0
         self.attempts = 0               # relocalization searches since the last fix
         self.fixes = 0
@@ -264,6 +265,7 @@ class Localizer:
             return
         self.hint = (float(x), float(y), wrap(float(theta)))
         self._hint_left = self.options.hint_scans
+        self._hint_window_m = self.options.hint_window_m
         self.state = "relocalizing"
         self.attempts = 0
         self._forget_history()
@@ -357,7 +359,7 @@ class Localizer:
         pts = voxel_filter(np.vstack(clouds), o.voxel_m) if len(clouds) > 1 else clouds[0]
         if hint is not None:
             cx, cy, ct = hint
-            win, win_t = o.hint_window_m, o.hint_window_rad
+            win, win_t = self._hint_window_m, o.hint_window_rad
         else:
             h, w = m.quantized.shape
             res = m.resolution_m

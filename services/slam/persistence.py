@@ -502,6 +502,33 @@ class AutosaveStore:
                 problems.append(str(exc))
         return None, None, problems
 
+    @property
+    def pose_path(self) -> str:
+        return os.path.join(self.directory, "pose.json")
+
+    def save_pose(self, pose: tuple[float, float, float], stamp: float) -> None:
+        """The latest pose (map frame) and its scan stamp, written atomically (small, frequent: a
+        resumed SLAM looks for the robot around it rather than around the older autosave's pose)."""
+        import json  # noqa: PLC0415
+
+        os.makedirs(self.directory, exist_ok=True)
+        atomic_write(self.pose_path, json.dumps({"x": pose[0], "y": pose[1], "theta": pose[2], "stamp": stamp,
+                                                 "saved_at": time.time()}).encode())
+
+    def load_pose(self) -> dict | None:
+        """The pose file as a dict (x, y, theta, stamp, saved_at), None when missing or damaged."""
+        import json  # noqa: PLC0415
+
+        try:
+            with open(self.pose_path, "rb") as handle:
+                d = json.loads(handle.read())
+            vals = [float(d[k]) for k in ("x", "y", "theta", "stamp", "saved_at")]
+        except (OSError, ValueError, KeyError, TypeError):
+            return None
+        if not all(math.isfinite(v) for v in vals):
+            return None
+        return dict(zip(("x", "y", "theta", "stamp", "saved_at"), vals))
+
     def set_aside(self) -> str | None:
         """Keep the current autosave as ``autosave.abandoned.slam`` (a map that did not fit the
         surroundings) before a new map's autosaves replace it; returns its new path."""

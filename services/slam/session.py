@@ -29,6 +29,7 @@ from .slam import Slam
 log = logging.getLogger("lasernav.slam")
 DEFAULT_AUTOSAVE_S = 10.0
 DEFAULT_MAPS_DIR = "maps"
+POSE_PERIOD_S = 0.5      # the small pose file is rewritten this often while tracking [s]
 
 
 def add_arguments(g: argparse._ArgumentGroup) -> None:
@@ -123,8 +124,16 @@ def start(args: argparse.Namespace, options: SlamOptions) -> Startup:
                 slam = Slam(merged_options(options, state.get("options", {})))
                 slam.import_state(state)
                 age = time.time() - float(state.get("saved_at", time.time()))
-                # the robot has moved since the autosave: one look around the saved pose, then the whole map
-                loc = Localizer(slam, "mapping", need_fix=True, hint=hint or slam.pose, hint_scans=1)
+                # where the robot was last: the pose file (written every 0.5 s) when it is newer than
+                # the autosave, else the autosave's pose; it may have moved since (0.5 m/s for the
+                # age): search that far around it first, then the whole map
+                last = store.load_pose()
+                guess, since = slam.pose, age
+                if last is not None and last["saved_at"] >= float(state.get("saved_at", 0.0)) - 1.0:
+                    guess, since = (last["x"], last["y"], last["theta"]), time.time() - last["saved_at"]
+                reach = min(10.0, 1.0 + 0.5 * max(since, 0.0))
+                loc = Localizer(slam, "mapping", need_fix=True, hint=hint or guess, hint_scans=5,
+                                hint_window_m=reach)
                 return Startup(slam, loc, store, f"resuming from autosave {path} (saved {age:.0f} s ago, "
                                                  f"pose {slam.pose[0]:.2f}, {slam.pose[1]:.2f}, {slam.pose[2]:.2f})")
             except StateError as exc:
@@ -146,6 +155,7 @@ class Autosaver:
         self.period_s = period_s
         self.warn = warn                # (key, message): the service's rate-limited logger
         self._last = None
+        self._last_pose = None
         self._set_aside = False
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -180,10 +190,28 @@ class Autosaver:
         self._last = self._pending
         return True
 
+    def save_pose_now(self) -> None:
+        """The latest tracked pose to the small pose file (when it changed)."""
+        with self.lock:
+            slam, loc = self.get_slam()
+            if loc.state != "tracking" or slam.scans == 0 or slam.seq == self._last_pose:
+                return
+            pose, seq = slam.pose, slam.seq
+            stamp = slam._last_stamp if slam._last_stamp is not None else 0.0
+        try:
+            self.store.save_pose(pose, stamp)
+            self._last_pose = seq
+        except OSError as exc:
+            self.warn("autosave:error", f"pose file in {self.store.directory} not written: {exc.strerror or exc}")
+
     def _run(self) -> None:
-        while not self._stop.wait(self.period_s):
+        next_state = time.monotonic() + self.period_s
+        while not self._stop.wait(min(POSE_PERIOD_S, self.period_s)):
             try:
-                self.save_now()
+                self.save_pose_now()
+                if time.monotonic() >= next_state:
+                    next_state = time.monotonic() + self.period_s
+                    self.save_now()
             except Exception as exc:  # noqa: BLE001 - one line, keep saving
                 self.warn("autosave:error", f"autosave failed: {type(exc).__name__}: {exc}")
 
@@ -196,4 +224,5 @@ class Autosaver:
         if self._thread is not None:
             self._thread.join(timeout=10.0)
         if final:
+            self.save_pose_now()
             self.save_now()
