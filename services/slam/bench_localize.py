@@ -17,7 +17,8 @@ Sections (each on the simulator's World and A1M8 scan model, seeded):
 - ``restart``: mapping along the tour with an autosave every 10 s and the pose file every 0.5 s
   of sim time (real files, ``AutosaveStore``), the SLAM "killed" mid-tour ~7 s after an autosave
   (its memory dropped, no final save), 1 s of scans missed, then a new Slam resumes from the files
-  on disk; error of the 3rd scan after the restart vs the error just before the kill. (The real SIGKILL of a process is the integration
+  on disk; error of the 3rd scan after the restart vs the error just before the kill, and vs the
+  same SLAM never killed (the map's own error where the robot is then is not the restart's). (The real SIGKILL of a process is the integration
   test ``tests/integration/test_slam_persistence.py``.)
 
 Prints a table per section, then ONE JSON line with every figure.
@@ -47,6 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--budget-s", type=float, default=5.0, help="CPU budget per relocalization [s]")
     parser.add_argument("--tour-m", type=float, default=None, help="tour length [m] (default 50; quick 15)")
     parser.add_argument("--seed", type=int, default=0, help="random poses and scan noise seed")
+    parser.add_argument("--autosave-s", type=float, default=3.0, help="restart: autosave period [s] (slam default)")
     parser.add_argument("--still", action="store_true",
                         help="reloc: the robot stands still (default: it drives slowly, 0.3 m/s turning 25 deg/s, "
                              "until the fix, so look-alike places can be told apart)")
@@ -208,7 +210,7 @@ def track_section(name: str, map_path: str, tour_m: float, seed: int) -> dict:
             "not_matched": lost}
 
 
-def restart_section(name: str, tour_m: float, seed: int, folder: str) -> dict:
+def restart_section(name: str, tour_m: float, seed: int, folder: str, autosave_s: float = 10.0) -> dict:
     from services.maps.map_io import bundled_map_info
     from services.slam.bench import drive_tour
     from services.slam.localizer import Localizer
@@ -221,12 +223,12 @@ def restart_section(name: str, tour_m: float, seed: int, folder: str) -> dict:
     options = SlamOptions(initial_x_m=start[0], initial_y_m=start[1], initial_theta_rad=start[2])
     store = AutosaveStore(os.path.join(folder, f"state-{name}"))
     slam = Slam(options)
-    kill = len(scans) // 2 + 50      # mid-tour, ~7 s after an autosave: the robot moved since
+    kill = len(scans) // 2 + int(0.7 * autosave_s * 7)   # mid-tour, 70 % of a period after an autosave
     last_save = -1e9
     last_pose, last_pose_t = None, -1e9
     for a, r, stamp in scans[:kill]:
         p = slam.update(a, r, stamp)
-        if stamp - last_save >= 10.0:
+        if stamp - last_save >= autosave_s:
             store.save(slam.export_state())
             last_save = stamp
         if stamp - last_pose_t >= 0.5:
@@ -245,14 +247,21 @@ def restart_section(name: str, tour_m: float, seed: int, folder: str) -> dict:
     # as session.start: the pose file (every 0.5 s) holds the pose of <= 0.5 s before the kill
     reach = min(10.0, 1.0 + 0.5 * (0.5 + skip / 7.0))
     loc = Localizer(slam, "mapping", need_fix=True, hint=last_pose, hint_scans=5, hint_window_m=reach)
-    errs, statuses = [], []
+    errs, statuses, resumed = [], [], []
     for (a, r, stamp), t in zip(scans[kill + skip:kill + skip + 30], truths[kill + skip:kill + skip + 30]):
         p = loc.update(a, r, stamp)
         statuses.append(p.status)
+        resumed.append((p.x, p.y))
         errs.append(math.hypot(p.x - t[0], p.y - t[1]))
         if statuses.count("matched") >= 3 and len(errs) >= 3:
             break
     cpu = time.process_time() - c0
+    # reference: the same SLAM never killed (its map's own error is not the restart's fault)
+    ref = Slam(options)
+    ref_poses = [ref.update(a, r, stamp) for a, r, stamp in scans[:kill + skip + 3]]
+    ref3 = ref_poses[kill + skip + 2]
+    ref_err = math.hypot(ref3.x - truths[kill + skip + 2][0], ref3.y - truths[kill + skip + 2][1])
+    vs_ref = math.hypot(resumed[2][0] - ref3.x, resumed[2][1] - ref3.y) if len(resumed) >= 3 else None
     matched = [e for e, st in zip(errs, statuses) if st == "matched"]
     third = errs[2] if len(errs) >= 3 and statuses[2] == "matched" else None
     return {"map": name, "kill_at_scan": kill, "autosave_age_s": round(age, 2), "err_before_kill_m": round(before, 4),
@@ -260,6 +269,8 @@ def restart_section(name: str, tour_m: float, seed: int, folder: str) -> dict:
             "err_3rd_matched_m": round(matched[2], 4) if len(matched) >= 3 else None,
             "scans_to_fix": statuses.index("matched") + 1 if "matched" in statuses else None,
             "first_statuses": statuses[:4], "restart_cpu_s": round(cpu, 3),
+            "uninterrupted_err_3rd_m": round(ref_err, 4),
+            "resumed_vs_uninterrupted_m": round(vs_ref, 4) if vs_ref is not None and statuses[2] == "matched" else None,
             "delta_m": round(abs(third - before), 4) if third is not None else None}
 
 
@@ -339,17 +350,20 @@ def run(args: argparse.Namespace) -> int:
                       f"{res['not_matched']:>9}", flush=True)
             out["track"] = rows
         if "restart" in sections:
-            print("\nrestart: autosave every 10 s, killed mid-tour, 1 s of scans missed, resumed from disk")
+            print(f"\nrestart: autosave every {args.autosave_s:g} s, killed mid-tour, 1 s of scans missed, resumed from disk")
             print(f"{'map':<13} {'save age s':>10} {'err before m':>12} {'err 3rd scan m':>14} {'to fix':>6} "
-                  f"{'3rd matched m':>13} {'cpu s':>6}")
+                  f"{'3rd matched m':>13} {'cpu s':>6} {'never killed m':>14} {'vs never killed m':>17}")
             rows = []
             for m in [m for m in maps if m != "slam-generic"]:
-                res = restart_section(m, tour_m, args.seed, folder)
+                res = restart_section(m, tour_m, args.seed, folder, args.autosave_s)
                 rows.append(res)
                 e3, m3 = res["err_3rd_scan_after_m"], res["err_3rd_matched_m"]
                 print(f"{m:<13} {res['autosave_age_s']:>10.2f} {res['err_before_kill_m']:>12.4f} "
                       f"{e3 if e3 is not None else '-':>14} {res['scans_to_fix'] or '-':>6} "
-                      f"{m3 if m3 is not None else '-':>13} {res['restart_cpu_s']:>6.2f}", flush=True)
+                      f"{m3 if m3 is not None else '-':>13} {res['restart_cpu_s']:>6.2f} "
+                      f"{res['uninterrupted_err_3rd_m']:>14.4f} "
+                      f"{res['resumed_vs_uninterrupted_m'] if res['resumed_vs_uninterrupted_m'] is not None else '-':>17}",
+                      flush=True)
             out["restart"] = rows
     print(json.dumps(out))
     return 0

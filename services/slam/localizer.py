@@ -58,6 +58,8 @@ class LocalizerOptions:
     beam_occupied_logodds: float = 1.5  # ray casting: a cell stops a ray above this log-odds (~2 net hits)
     agreement_margin: float = 0.15      # the fix must agree by this much more than any other candidate
     max_next_agreement: float = 0.8     # ... and no other candidate may agree more than this
+    degenerate_shift_m: float = 0.15    # a fix whose score barely changes when shifted this far in x or y
+    degenerate_ratio: float = 0.97      # (>= ratio x its score) is under-constrained (a corridor): refused
     hint_window_m: float = 1.0          # search around a hint first: +- translation [m]
     hint_window_rad: float = math.pi    # ... and +- rotation [rad]
     hint_scans: int = 3                 # scans a hint is tried before the search goes global
@@ -426,6 +428,13 @@ class Localizer:
             pose, score = self._refine(points, start)
             if score > refined and math.hypot(pose[0] - rpose[0], pose[1] - rpose[1]) <= o.verify_max_shift_m:
                 (rx, ry, rt), refined = pose, score
+        # a corridor: the scan slides along it without losing score - wait for a view that pins it
+        d = o.degenerate_shift_m
+        here = m.score(pts, rx, ry, rt)
+        for dx, dy in ((d, 0.0), (-d, 0.0), (0.0, d), (0.0, -d)):
+            if m.score(pts, rx + dx, ry + dy, rt) >= o.degenerate_ratio * here:
+                return None, (f"under-constrained: ({rx:.2f}, {ry:.2f}) scores as well shifted by "
+                              f"({dx:+.2f}, {dy:+.2f}) m (a corridor?)")
         return Fix(rx, ry, wrap(rt), top.score, refined, a_top, a_next, len(cands),
                    time.process_time() - t0, evaluated), ""
 

@@ -27,7 +27,7 @@ from .persistence import AutosaveStore, StateError, default_state_dir, load_map_
 from .slam import Slam
 
 log = logging.getLogger("lasernav.slam")
-DEFAULT_AUTOSAVE_S = 10.0
+DEFAULT_AUTOSAVE_S = 3.0
 DEFAULT_MAPS_DIR = "maps"
 POSE_PERIOD_S = 0.5      # the small pose file is rewritten this often while tracking [s]
 
