@@ -37,7 +37,7 @@ import numpy as np
 from schemas import Pose
 
 from .branch_bound import BranchAndBoundMatcher
-from .slam import Slam, voxel_filter, wrap
+from .slam import Slam, SlamInputError, compose, relative, voxel_filter, wrap
 
 MODES = ("mapping", "localizing")
 
@@ -49,20 +49,28 @@ class LocalizerOptions:
     sigma_m: float = 0.05               # likelihood field of the global search [m]
     depth: int = 7                      # branch-and-bound precomputation grids (top block 2^(depth-1) cells)
     voxel_m: float = 0.10               # scan thinned to voxel centroids for the search [m]
-    global_min_score: float = 0.5       # branch-and-bound score needed for a candidate (0..1)
+    global_min_score: float = 0.3       # branch-and-bound score needed for a candidate (0..1)
     ambiguity_ratio: float = 0.85       # candidates elsewhere scoring >= ratio x best are compared too
     ambiguity_radius_m: float = 1.0     # "elsewhere": farther than this from every candidate [m]
     max_candidates: int = 8             # distinct candidates compared at most
-    min_agreement: float = 0.85         # share of beams agreeing with the map at the fix (ray casting)
-    agreement_margin: float = 0.08      # the fix must agree by this much more than any other candidate
+    min_agreement: float = 0.9          # share of beams agreeing with the map at the fix (ray casting)
+    max_see_through: float = 0.05       # share of beams seeing past a mapped obstacle at the fix (ray casting)
+    beam_occupied_logodds: float = 1.5  # ray casting: a cell stops a ray above this log-odds (~2 net hits)
+    agreement_margin: float = 0.15      # the fix must agree by this much more than any other candidate
+    max_next_agreement: float = 0.8     # ... and no other candidate may agree more than this
+    degenerate_shift_m: float = 0.15    # a fix whose score barely changes when shifted this far in x or y
+    degenerate_ratio: float = 0.97      # (>= ratio x its score) is under-constrained (a corridor): refused
     hint_window_m: float = 1.0          # search around a hint first: +- translation [m]
     hint_window_rad: float = math.pi    # ... and +- rotation [rad]
     hint_scans: int = 3                 # scans a hint is tried before the search goes global
-    verify_min_score: float = 0.5       # refined score (Slam's field) needed to accept a fix (0..1)
+    verify_min_score: float = 0.3       # refined score (Slam's field, all points) needed to accept a fix (0..1)
+    min_counted: float = 0.5            # share of the beams that must meet mapped space at a fix (ray casting)
     verify_max_shift_m: float = 0.3     # refinement may move the fix at most this far [m]
     track_min_score: float = 0.35       # localizing: a tracked scan below this is a miss (0..1)
     lost_after: int = 3                 # misses in a row -> lost, global search
     give_up_scans: int = 30             # mapping: scans without a fix before starting a new map
+    history_scans: int = 8              # while lost, the last scans (placed by scan-to-scan tracking) are
+    #                                     matched together: a robot that moves disambiguates look-alike places
 
     def __post_init__(self) -> None:
         for name in ("sigma_m", "voxel_m", "ambiguity_radius_m", "hint_window_m", "verify_max_shift_m"):
@@ -70,13 +78,13 @@ class LocalizerOptions:
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"localizer option {name}={v!r}: must be > 0")
         for name in ("global_min_score", "ambiguity_ratio", "verify_min_score", "track_min_score", "min_agreement",
-                     "agreement_margin"):
+                     "agreement_margin", "min_counted", "max_see_through", "max_next_agreement"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0 <= v <= 1):
                 raise ValueError(f"localizer option {name}={v!r}: must be in [0, 1]")
         if not 0 <= self.hint_window_rad <= math.pi:
             raise ValueError(f"localizer option hint_window_rad={self.hint_window_rad!r}: must be in [0, pi]")
-        for name in ("depth", "hint_scans", "lost_after", "give_up_scans", "max_candidates"):
+        for name in ("depth", "hint_scans", "lost_after", "give_up_scans", "max_candidates", "history_scans"):
             if getattr(self, name) < 1:
                 raise ValueError(f"localizer option {name}={getattr(self, name)!r}: must be >= 1")
 
@@ -90,18 +98,24 @@ class BeamModel:
     """
 
     def __init__(self, occupied: np.ndarray, known: np.ndarray, resolution_m: float, origin_x_m: float,
-                 origin_y_m: float, range_max_m: float = 8.0) -> None:
+                 origin_y_m: float, range_max_m: float = 8.0, hit_x: np.ndarray | None = None,
+                 hit_y: np.ndarray | None = None) -> None:
         # codes: 0 free, 1 occupied, 2 unknown; outside the map = unknown
         code = np.where(occupied, 1, np.where(known, 0, 2)).astype(np.uint8)
         self.code = np.pad(code, 1, constant_values=2)
+        # where in its cell the wall surface is (mean return position, 0..1 cells; centre without)
+        self.hit_x = np.pad(np.asarray(hit_x, np.float32), 1, constant_values=0.5) if hit_x is not None else None
+        self.hit_y = np.pad(np.asarray(hit_y, np.float32), 1, constant_values=0.5) if hit_y is not None else None
         self.res = float(resolution_m)
         self.ox = float(origin_x_m) - self.res
         self.oy = float(origin_y_m) - self.res
         self.range_max_m = float(range_max_m)
+        self.last_valid = 0
+        self.max_unknown_m = 0.2   # unknown space a short return may follow before it is not evidence [m]
+        self.last_through = 0.0
 
-    def expected(self, angles_map_rad: np.ndarray, x: float, y: float) -> tuple[np.ndarray, np.ndarray]:
-        """(range [m] to the first occupied cell along each beam, True where the beam ran into
-        unknown space first or reached range_max without a wall: nothing is expected there)."""
+    def _march(self, angles_map_rad: np.ndarray, x: float, y: float):
+        """Cell codes along each beam (B, S) at sample distances s (S,) [m], and the cells (r, c)."""
         step = self.res * 0.5
         s = np.arange(1, int(self.range_max_m / step) + 2) * step          # (S,)
         cx = np.cos(angles_map_rad)[:, None] * s[None, :] + (x - self.ox)
@@ -109,29 +123,83 @@ class BeamModel:
         h, w = self.code.shape
         c = np.clip((cx / self.res).astype(np.int64), 0, w - 1)
         r = np.clip((cy / self.res).astype(np.int64), 0, h - 1)
-        code = self.code[r, c]                                              # (B, S)
-        stop = code > 0
-        first = np.where(stop.any(axis=1), stop.argmax(axis=1), len(s) - 1)
-        hit = code[np.arange(len(first)), first] == 1
+        self._cells = (r, c)
+        return self.code[r, c], s, step
+
+    def _surface_range(self, first: np.ndarray, angles_map_rad: np.ndarray, x: float, y: float,
+                       fallback: np.ndarray) -> np.ndarray:
+        """Range along each beam to the hit cell's wall surface (its mean return position projected
+        on the beam), not to where the ray entered the cell [m]."""
+        if self.hit_x is None:
+            return fallback
+        r, c = self._cells
+        k = np.arange(len(first))
+        rr, cc = r[k, first], c[k, first]
+        px = self.ox + (cc + self.hit_x[rr, cc]) * self.res - x
+        py = self.oy + (rr + self.hit_y[rr, cc]) * self.res - y
+        return px * np.cos(angles_map_rad) + py * np.sin(angles_map_rad)
+
+    def expected(self, angles_map_rad: np.ndarray, x: float, y: float) -> tuple[np.ndarray, np.ndarray]:
+        """(range [m] to the first occupied cell along each beam, True where no wall lies within
+        range_max_m)."""
+        code, s, _step = self._march(angles_map_rad, x, y)
+        occ = code == 1
+        hit = occ.any(axis=1)
+        first = np.where(hit, occ.argmax(axis=1), len(s) - 1)
         return s[first], ~hit
 
     def agreement(self, angles_rad: np.ndarray, ranges_m: np.ndarray, pose: tuple[float, float, float],
-                  max_beams: int = 360) -> float:
-        """Share (0..1) of the valid returns whose range matches the expected one within
-        0.05 m + 2 % (beams that meet unknown space do not count). Robot-frame angles [rad]."""
+                  max_beams: int = 360) -> tuple[float, float]:
+        """(share of the counted returns whose range matches the expected one within 0.05 m + 2 %,
+        share of the valid returns counted). Robot-frame angles [rad].
+
+        A beam counts when a mapped wall lies along it within range, except when it returned
+        short of that wall after crossing unknown space (something the map never saw may be
+        there). A return past a mapped wall (see-through) always counts, against the pose; its
+        share is :meth:`see_through`."""
         valid = np.isfinite(ranges_m) & (ranges_m > 0) & (ranges_m < self.range_max_m) & np.isfinite(angles_rad)
         a, r = angles_rad[valid], ranges_m[valid]
+        order = np.argsort(a)
+        a, r = a[order], r[order]
+        # incidence: a beam grazing a wall meets it far from where the map's cell edge is along the
+        # beam, so the range tolerance grows with 1 / sin(angle between beam and surface), the
+        # surface direction taken from the neighbouring returns
+        px, py = r * np.cos(a), r * np.sin(a)
+        if len(a) >= 3:
+            cx = np.roll(px, -1) - np.roll(px, 1)
+            cy = np.roll(py, -1) - np.roll(py, 1)
+            chord = np.hypot(cx, cy)
+            sin_inc = np.abs(np.cos(a) * cy - np.sin(a) * cx) / np.maximum(chord, 1e-9)
+            sin_inc = np.where(chord > 0.5, 1.0, sin_inc)        # a depth jump: no surface there
+        else:
+            sin_inc = np.ones(len(a))
         if len(a) > max_beams:
             k = np.linspace(0, len(a) - 1, max_beams).astype(np.int64)
-            a, r = a[k], r[k]
+            a, r, sin_inc = a[k], r[k], sin_inc[k]
+        self.last_through = 0.0
+        self.last_valid = len(a)
         if len(a) == 0:
-            return 0.0
-        exp, unknown = self.expected(a + pose[2], pose[0], pose[1])
-        tol = 0.05 + 0.02 * r
-        counted = ~unknown
-        good = counted & (np.abs(r - exp) <= tol)
+            return 0.0, 0.0
+        code, s, step = self._march(a + pose[2], pose[0], pose[1])
+        occ = code == 1
+        hit = occ.any(axis=1)
+        first = np.where(hit, occ.argmax(axis=1), len(s) - 1)
+        exp = self._surface_range(first, a + pose[2], pose[0], pose[1], s[first])
+        tol = (0.05 + 0.02 * r) / np.maximum(sin_inc, 0.25)
+        good = hit & (np.abs(r - exp) <= tol)
+        through = hit & (r > exp + tol)
+        short = hit & (r < exp - tol)
+        unk = np.cumsum(code == 2, axis=1)
+        km = np.clip((r / step).astype(np.int64) - 1, 0, len(s) - 1)
+        unknown_before_return = unk[np.arange(len(km)), km] * step > self.max_unknown_m
+        counted = good | through | (short & ~unknown_before_return)
         n = int(counted.sum())
-        return float(good.sum()) / n if n else 0.0
+        self.last_through = float(through.sum()) / n if n else 0.0
+        return (float(good.sum()) / n if n else 0.0), n / len(a)
+
+    def see_through(self) -> float:
+        """Share of the counted beams of the last ``agreement`` call that saw past a mapped obstacle."""
+        return self.last_through
 
 
 @dataclass(frozen=True)
@@ -161,7 +229,8 @@ class Localizer:
     """Tracking state around one Slam. ``update`` replaces ``Slam.update`` for the service."""
 
     def __init__(self, slam: Slam, mode: str = "mapping", options: LocalizerOptions | None = None, *,
-                 need_fix: bool = False, hint: tuple[float, float, float] | None = None) -> None:
+                 need_fix: bool = False, hint: tuple[float, float, float] | None = None,
+                 hint_scans: int | None = None, hint_window_m: float | None = None) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         self.slam = slam
@@ -170,7 +239,8 @@ class Localizer:
         slam.frozen = mode == "localizing"
         self.state = "relocalizing" if need_fix else "tracking"
         self.hint = hint
-        self._hint_left = self.options.hint_scans if hint is not None else 0
+        self._hint_left = (self.options.hint_scans if hint_scans is None else hint_scans) if hint is not None else 0
+        self._hint_window_m = self.options.hint_window_m if hint_window_m is None else float(hint_window_m)
         self.misses = 0
         self.attempts = 0               # relocalization searches since the last fix
         self.fixes = 0
@@ -180,6 +250,8 @@ class Localizer:
         self._matcher_key = None
         self._beam: BeamModel | None = None
         self._beam_key = None
+        self._scratch: Slam | None = None    # while lost: a small map of its own, to place the recent scans
+        self._history: list = []             # (angles, ranges, points, scratch pose) of the recent scans
         self.gave_up = False
 
     # --- inputs -------------------------------------------------------------------------------
@@ -196,8 +268,10 @@ class Localizer:
             return
         self.hint = (float(x), float(y), wrap(float(theta)))
         self._hint_left = self.options.hint_scans
+        self._hint_window_m = self.options.hint_window_m
         self.state = "relocalizing"
         self.attempts = 0
+        self._forget_history()
         self.message = f"verifying the initial pose ({x:.2f}, {y:.2f}, {theta:.2f})"
 
     def update(self, angles_rad: np.ndarray, ranges_m: np.ndarray, stamp: float,
@@ -207,7 +281,7 @@ class Localizer:
         Raises SlamInputError (nothing changed) for an unusable scan."""
         if self.state == "tracking":
             return self._track(angles_rad, ranges_m, stamp, motion_prior, prior_sigma)
-        return self._relocalize_scan(angles_rad, ranges_m, stamp)
+        return self._relocalize_scan(angles_rad, ranges_m, stamp, motion_prior)
 
     # --- tracking -------------------------------------------------------------------------------
     def _track(self, angles_rad, ranges_m, stamp, motion_prior, prior_sigma=None) -> Pose:
@@ -226,6 +300,7 @@ class Localizer:
             self.attempts = 0
             self.hint = None
             self._hint_left = 0
+            self._forget_history()
             self.message = (f"lost: {self.misses} scans in a row scored below {self.options.track_min_score:g} "
                             f"(last {pose.score:.2f}); searching the whole map")
             pose.status = "lost"
@@ -256,27 +331,39 @@ class Localizer:
         g = self.slam.grid
         key = (id(g), g.generation, g.updates)
         if self._beam is None or self._beam_key != key:
-            occ = g.occupied(0, g.height, 0, g.width) > 0
+            # only cells seen occupied repeatedly stop a ray: a SLAM map's stray single hits (grazing
+            # beams, noise at long range) would otherwise "block" beams the lidar really saw pass
+            thr = self.options.beam_occupied_logodds if g.mode == "logodds" else 0.5 + self.options.beam_occupied_logodds / 10
+            occ = g.value > thr
             self._beam = BeamModel(occ, g.known > 0, g.resolution, g.origin_x, g.origin_y,
-                                   self.slam.options.range_max_m)
+                                   self.slam.options.range_max_m, hit_x=g.hit_x, hit_y=g.hit_y)
             self._beam_key = key
         return self._beam
 
     def search(self, angles_rad: np.ndarray, ranges_m: np.ndarray, points: np.ndarray,
-               hint: tuple[float, float, float] | None = None) -> tuple[Fix | None, str]:
+               hint: tuple[float, float, float] | None = None, history=None) -> tuple[Fix | None, str]:
         """Verified fix for one scan (robot-frame beams and their valid points (N, 2)) on the
         known map, or (None, why). Candidates: the exact best pose, then the best outside discs
         around those found so far, while they score >= ambiguity_ratio x the best; each is
-        checked by ray casting; the fix must agree clearly better than every other candidate."""
+        checked by ray casting; the fix must agree clearly better than every other candidate.
+
+        history: earlier scans [(angles, ranges, points, pose relative to the current robot
+        frame)], matched and ray-cast together with this one (their poses follow the candidate's)."""
         t0 = time.process_time()
         o = self.options
         m = self.matcher()
         if m is None:
             return None, "the map is empty"
-        pts = voxel_filter(points, o.voxel_m)
+        scans = [(angles_rad, ranges_m, points, (0.0, 0.0, 0.0))] + list(history or [])
+        clouds = []
+        for _a, _r, p, (dx, dy, dt) in scans:
+            q = voxel_filter(p, o.voxel_m)
+            c, sn = math.cos(dt), math.sin(dt)
+            clouds.append(np.column_stack([c * q[:, 0] - sn * q[:, 1] + dx, sn * q[:, 0] + c * q[:, 1] + dy]))
+        pts = voxel_filter(np.vstack(clouds), o.voxel_m) if len(clouds) > 1 else clouds[0]
         if hint is not None:
             cx, cy, ct = hint
-            win, win_t = o.hint_window_m, o.hint_window_rad
+            win, win_t = self._hint_window_m, o.hint_window_rad
         else:
             h, w = m.quantized.shape
             res = m.resolution_m
@@ -297,18 +384,39 @@ class Localizer:
             discs.append((c.x, c.y, o.ambiguity_radius_m))
         beam = self.beam_model()
         refined = [self._refine(points, c) for c in cands]            # (pose, score) per candidate
-        agree = [beam.agreement(angles_rad, ranges_m, pose) if score >= o.verify_min_score else 0.0
-                 for pose, score in refined]
+        stats, through = [], []
+        per_scan = max(60, 360 // len(scans))
+        for pose, _score in refined:
+            good = counted = through_n = total = 0.0
+            for a_j, r_j, _p, rel in scans:
+                agree_j, counted_j = beam.agreement(a_j, r_j, compose(pose, rel), max_beams=per_scan)
+                n_valid = beam.last_valid
+                n_counted = counted_j * n_valid
+                good += agree_j * n_counted
+                through_n += beam.see_through() * n_counted
+                counted += n_counted
+                total += n_valid
+            stats.append((good / counted if counted else 0.0, counted / total if total else 0.0))
+            through.append(through_n / counted if counted else 0.0)
+        # a candidate counts when the refinement held, and enough of its beams fall on known map
+        agree = [a if (score >= o.verify_min_score and counted >= o.min_counted) else 0.0
+                 for (a, counted), (_pose, score) in zip(stats, refined)]
         order = np.argsort(agree)[::-1]
         i_top = int(order[0])
         top, (rpose, rscore), a_top = cands[i_top], refined[i_top], agree[i_top]
         a_next = agree[int(order[1])] if len(cands) > 1 else 0.0
         if rscore < o.verify_min_score:
             return None, f"refined score {rscore:.2f} < {o.verify_min_score:g} at ({top.x:.2f}, {top.y:.2f})"
+        if through[i_top] > o.max_see_through:
+            return None, (f"best candidate ({rpose[0]:.2f}, {rpose[1]:.2f}): {through[i_top]:.0%} of the beams see "
+                          f"through mapped obstacles (> {o.max_see_through:.0%})")
+        if stats[i_top][1] < o.min_counted:
+            return None, (f"best candidate ({rpose[0]:.2f}, {rpose[1]:.2f}): only {stats[i_top][1]:.0%} of the beams "
+                          f"see mapped space (< {o.min_counted:.0%})")
         if a_top < o.min_agreement:
             return None, (f"best candidate ({rpose[0]:.2f}, {rpose[1]:.2f}) agrees with only {a_top:.0%} of the beams "
                           f"(< {o.min_agreement:.0%})")
-        if a_next > a_top - o.agreement_margin:
+        if a_next > min(a_top - o.agreement_margin, o.max_next_agreement):
             second = refined[int(order[1])][0]
             return None, (f"ambiguous: ({rpose[0]:.2f}, {rpose[1]:.2f}) agrees {a_top:.0%}, ({second[0]:.2f}, "
                           f"{second[1]:.2f}) {a_next:.0%} ({len(cands)} candidates)")
@@ -321,6 +429,13 @@ class Localizer:
             pose, score = self._refine(points, start)
             if score > refined and math.hypot(pose[0] - rpose[0], pose[1] - rpose[1]) <= o.verify_max_shift_m:
                 (rx, ry, rt), refined = pose, score
+        # a corridor: the scan slides along it without losing score - wait for a view that pins it
+        d = o.degenerate_shift_m
+        here = m.score(pts, rx, ry, rt)
+        for dx, dy in ((d, 0.0), (-d, 0.0), (0.0, d), (0.0, -d)):
+            if m.score(pts, rx + dx, ry + dy, rt) >= o.degenerate_ratio * here:
+                return None, (f"under-constrained: ({rx:.2f}, {ry:.2f}) scores as well shifted by "
+                              f"({dx:+.2f}, {dy:+.2f}) m (a corridor?)")
         return Fix(rx, ry, wrap(rt), top.score, refined, a_top, a_next, len(cands),
                    time.process_time() - t0, evaluated), ""
 
@@ -338,14 +453,38 @@ class Localizer:
             return pose, 0.0
         return pose, float(score)
 
-    def _relocalize_scan(self, angles_rad, ranges_m, stamp) -> Pose:
+    def _forget_history(self) -> None:
+        self._scratch = None
+        self._history = []
+
+    def _place_in_history(self, angles, ranges, pts, stamp, motion_prior) -> list:
+        """Track this scan on the scratch map (scan-to-scan, its own frame); the earlier scans'
+        poses relative to this one: [(angles, ranges, points, relative pose)]."""
+        if self._scratch is None:
+            o = self.slam.options
+            self._scratch = Slam(o.with_changes(initial_x_m=0.0, initial_y_m=0.0, initial_theta_rad=0.0,
+                                                initial_size_m=max(20.0, 2.5 * o.range_max_m), grow=True))
+        try:
+            self._scratch.update(angles, ranges, stamp, motion_prior)
+        except SlamInputError:
+            return []
+        here = self._scratch.pose
+        out = [(a, r, p, relative(here, pose)) for a, r, p, pose in self._history]
+        self._history.append((angles, ranges, pts, here))
+        del self._history[:-self.options.history_scans]
+        return out[-(self.options.history_scans - 1):] if self.options.history_scans > 1 else []
+
+    def _relocalize_scan(self, angles_rad, ranges_m, stamp, motion_prior=None) -> Pose:
         t0 = time.perf_counter()
         s = self.slam
         pts, _ = s._points(angles_rad, ranges_m)          # SlamInputError: nothing changed
         hint = self.hint if self._hint_left > 0 else None
         if self._hint_left > 0:
             self._hint_left -= 1
-        fix, why = self.search(np.asarray(angles_rad, np.float64), np.asarray(ranges_m, np.float64), pts, hint)
+        angles = np.asarray(angles_rad, np.float64)
+        ranges = np.asarray(ranges_m, np.float64)
+        history = self._place_in_history(angles, ranges, pts, float(stamp), motion_prior)
+        fix, why = self.search(angles, ranges, pts, hint, history)
         self.attempts += 1
         stamp = float(stamp)
         s.seq += 1
@@ -372,6 +511,7 @@ class Localizer:
         self.last_fix = fix
         self.hint = None
         self._hint_left = 0
+        self._forget_history()
         self.message = (f"relocalized at ({fix.x:.2f}, {fix.y:.2f}, {fix.theta:.2f}) score {fix.refined_score:.2f} "
                         f"after {self.attempts} searches ({fix.cpu_s * 1e3:.0f} ms CPU)")
         self.attempts = 0

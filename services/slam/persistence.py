@@ -275,11 +275,19 @@ def import_slam_state(slam, state: dict, where: str = "state") -> None:
 
 def grid_state_from_map(image, options) -> dict:
     """A state dict (no pose history) whose grid is a loaded map image (load_map's MapImage):
-    occupied cells at the log-odds clamp (1.0 weighted), free at -clamp (0.0), unknown unknown.
+    obstacle surfaces at the log-odds clamp (1.0 weighted), free at -clamp (0.0), unknown and
+    obstacle interiors unknown.
     Used for ``--localize`` / ``--load`` of a map that has no ``.slam`` file next to it."""
     occ = np.asarray(image.occupied, bool)
     unk = np.asarray(image.unknown, bool)
     h, w = occ.shape
+    # a lidar only ever sees the surface of an obstacle: occupied cells with a free 4-neighbour
+    # stay occupied, the inside of thick walls becomes unknown (else the likelihood field's wall
+    # lines, fitted over 5x5 neighbourhoods, are pulled into the wall)
+    fr = np.pad(~occ & ~unk, 1)
+    surface = occ & (fr[:-2, 1:-1] | fr[2:, 1:-1] | fr[1:-1, :-2] | fr[1:-1, 2:])
+    unk = unk | (occ & ~surface)
+    occ = surface
     if options.grid_update == "logodds":
         value = np.where(occ, options.logodds_clamp, np.where(unk, 0.0, -options.logodds_clamp))
     else:
@@ -410,6 +418,10 @@ def resolve_map_source(value: str, maps_dir: str) -> tuple[str | None, str | Non
             image = stem + ".yaml"
         if state or image:
             return state, image
+    from services.maps.map_io import BUNDLED_MAPS, bundled_map_path  # noqa: PLC0415
+
+    if text in BUNDLED_MAPS:
+        return None, bundled_map_path(text)
     raise StateError(f"map '{value}': no {STATE_EXT} or .yaml found (looked for {', '.join(candidates)}); "
                      f"give a map name in {maps_dir} or a path to its .yaml/.slam")
 
@@ -489,6 +501,33 @@ class AutosaveStore:
             except StateError as exc:
                 problems.append(str(exc))
         return None, None, problems
+
+    @property
+    def pose_path(self) -> str:
+        return os.path.join(self.directory, "pose.json")
+
+    def save_pose(self, pose: tuple[float, float, float], stamp: float) -> None:
+        """The latest pose (map frame) and its scan stamp, written atomically (small, frequent: a
+        resumed SLAM looks for the robot around it rather than around the older autosave's pose)."""
+        import json  # noqa: PLC0415
+
+        os.makedirs(self.directory, exist_ok=True)
+        atomic_write(self.pose_path, json.dumps({"x": pose[0], "y": pose[1], "theta": pose[2], "stamp": stamp,
+                                                 "saved_at": time.time()}).encode())
+
+    def load_pose(self) -> dict | None:
+        """The pose file as a dict (x, y, theta, stamp, saved_at), None when missing or damaged."""
+        import json  # noqa: PLC0415
+
+        try:
+            with open(self.pose_path, "rb") as handle:
+                d = json.loads(handle.read())
+            vals = [float(d[k]) for k in ("x", "y", "theta", "stamp", "saved_at")]
+        except (OSError, ValueError, KeyError, TypeError):
+            return None
+        if not all(math.isfinite(v) for v in vals):
+            return None
+        return dict(zip(("x", "y", "theta", "stamp", "saved_at"), vals))
 
     def set_aside(self) -> str | None:
         """Keep the current autosave as ``autosave.abandoned.slam`` (a map that did not fit the
