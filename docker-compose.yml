@@ -7,6 +7,7 @@
 #   docker compose --profile lidar up -d --scale sim=0          the real A1M8 instead of the sim
 #   docker compose --profile secure run --rm secure-init        once: credentials + ACL in ./secure
 #   LASERNAV_SECURE=/secure docker compose up -d                the same stack, authenticated (docs/security.md)
+#   LASERNAV_LOCALIZE=mine docker compose up -d      localize on a map saved with slam/save {"name": "mine"}
 #
 # Every service is the same image; the command is the `lasernav` subcommand. Services reach
 # the router at tcp/router:7447 through LASERNAV_* variables; the router's port 7447 is
@@ -98,6 +99,14 @@ services:
     environment:
       <<: *bus
       LASERNAV_INITIAL_POSE: ${LASERNAV_START:-2.0,2.0,0.0}
+      # slam/save {"name": "mine"} writes /var/lib/lasernav/maps/mine.*; a restarted container resumes
+      # from its autosave; LASERNAV_LOCALIZE=mine: localization only on that saved map (or a .yaml path)
+      LASERNAV_MAPS_DIR: /var/lib/lasernav/maps
+      LASERNAV_STATE_DIR: /var/lib/lasernav/state
+      LASERNAV_LOCALIZE: ${LASERNAV_LOCALIZE:-}
+      LASERNAV_LOAD: ${LASERNAV_LOAD:-}
+    volumes:
+      - slam-data:/var/lib/lasernav
     healthcheck:
       <<: *health
       test: ["CMD", "lasernav", "status", "--check", "slam", "--connect-wait-s", "3"]
@@ -156,3 +165,6 @@ services:
     command: ["secure", "init", "/secure", "--connect", "tcp/router:7447", "--host", "router"]
     volumes:
       - "${LASERNAV_SECURE_DIR:-./secure}:/secure"
+
+volumes:
+  slam-data:

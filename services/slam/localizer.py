@@ -1,0 +1,535 @@
+"""Localization on a fixed map, global relocalization, and the tracking state (pure, no zenoh).
+
+:class:`Localizer` wraps one :class:`services.slam.slam.Slam` and decides, per scan, whether the
+pose is known:
+
+- ``tracking``: the Slam matches the scan as usual (fast correlative search + Levenberg-Marquardt
+  around the prediction). In ``localizing`` mode the Slam is frozen (``Slam.frozen``: no map
+  growth, no integration); a scan whose refined score is below ``track_min_score`` is a miss,
+  and ``lost_after`` misses in a row mean the robot is lost (kidnapped, or the map is wrong);
+- ``relocalizing`` / ``lost``: no valid pose. Every scan runs a search on the whole known map with
+  the exact branch-and-bound matcher (:mod:`services.slam.branch_bound`; first around a hint -
+  ``{ns}/initialpose`` or the autosave's pose - when there is one). ``relocalizing`` until the
+  first search fails, ``lost`` after. Consumers must treat anything but ``tracking`` as "no pose".
+
+A fix is accepted only when it passes verification (so a wrong fix is not accepted):
+1. the branch-and-bound score (mean likelihood of the thinned scan, sigma ``sigma_m``) is at
+   least ``global_min_score``;
+2. ambiguity: the best pose *elsewhere* (a second exact search excluding a disc of
+   ``ambiguity_radius_m`` around the first) scores below ``ambiguity_ratio`` x the best;
+3. the Slam's own match + refinement from that pose scores at least ``verify_min_score`` and does
+   not move it by more than ``verify_max_shift_m``.
+
+In ``mapping`` mode the Localizer only matters after a resume (``--load``, autosave) or an
+initial pose: the first scan must be placed on the existing map before mapping continues.
+If no fix comes within ``give_up_scans`` scans, ``mapping`` mode starts a new map at the hint
+(the old one is kept on disk), because a SLAM that never maps is worse than a fresh map.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from schemas import Pose
+
+from .branch_bound import BranchAndBoundMatcher
+from .slam import Slam, SlamInputError, compose, relative, voxel_filter, wrap
+
+MODES = ("mapping", "localizing")
+
+
+@dataclass(frozen=True)
+class LocalizerOptions:
+    """Options of :class:`Localizer` (frames: map; units in the names)."""
+
+    sigma_m: float = 0.05               # likelihood field of the global search [m]
+    depth: int = 7                      # branch-and-bound precomputation grids (top block 2^(depth-1) cells)
+    voxel_m: float = 0.10               # scan thinned to voxel centroids for the search [m]
+    global_min_score: float = 0.3       # branch-and-bound score needed for a candidate (0..1)
+    ambiguity_ratio: float = 0.85       # candidates elsewhere scoring >= ratio x best are compared too
+    ambiguity_radius_m: float = 1.0     # "elsewhere": farther than this from every candidate [m]
+    max_candidates: int = 8             # distinct candidates compared at most
+    min_agreement: float = 0.9          # share of beams agreeing with the map at the fix (ray casting)
+    max_see_through: float = 0.05       # share of beams seeing past a mapped obstacle at the fix (ray casting)
+    beam_occupied_logodds: float = 1.5  # ray casting: a cell stops a ray above this log-odds (~2 net hits)
+    agreement_margin: float = 0.15      # the fix must agree by this much more than any other candidate
+    max_next_agreement: float = 0.8     # ... and no other candidate may agree more than this
+    degenerate_shift_m: float = 0.15    # a fix whose score barely changes when shifted this far in x or y
+    degenerate_ratio: float = 0.97      # (>= ratio x its score) is under-constrained (a corridor): refused
+    hint_window_m: float = 1.0          # search around a hint first: +- translation [m]
+    hint_window_rad: float = math.pi    # ... and +- rotation [rad]
+    hint_scans: int = 3                 # scans a hint is tried before the search goes global
+    verify_min_score: float = 0.3       # refined score (Slam's field, all points) needed to accept a fix (0..1)
+    min_counted: float = 0.5            # share of the beams that must meet mapped space at a fix (ray casting)
+    verify_max_shift_m: float = 0.3     # refinement may move the fix at most this far [m]
+    track_min_score: float = 0.35       # localizing: a tracked scan below this is a miss (0..1)
+    lost_after: int = 3                 # misses in a row -> lost, global search
+    give_up_scans: int = 30             # mapping: scans without a fix before starting a new map
+    history_scans: int = 8              # while lost, the last scans (placed by scan-to-scan tracking) are
+    #                                     matched together: a robot that moves disambiguates look-alike places
+
+    def __post_init__(self) -> None:
+        for name in ("sigma_m", "voxel_m", "ambiguity_radius_m", "hint_window_m", "verify_max_shift_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"localizer option {name}={v!r}: must be > 0")
+        for name in ("global_min_score", "ambiguity_ratio", "verify_min_score", "track_min_score", "min_agreement",
+                     "agreement_margin", "min_counted", "max_see_through", "max_next_agreement"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0 <= v <= 1):
+                raise ValueError(f"localizer option {name}={v!r}: must be in [0, 1]")
+        if not 0 <= self.hint_window_rad <= math.pi:
+            raise ValueError(f"localizer option hint_window_rad={self.hint_window_rad!r}: must be in [0, pi]")
+        for name in ("depth", "hint_scans", "lost_after", "give_up_scans", "max_candidates", "history_scans"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"localizer option {name}={getattr(self, name)!r}: must be >= 1")
+
+
+class BeamModel:
+    """Ray casting on the fixed map: the share of a scan's beams whose measured range agrees with
+    the range expected at a pose (the free-space evidence the endpoint likelihood ignores: a
+    wrong pose whose points happen to land on walls still sees through walls somewhere).
+
+    occupied / known: bool[H, W], row 0 = lowest y; cell (0, 0)'s corner at (origin_x, origin_y).
+    """
+
+    def __init__(self, occupied: np.ndarray, known: np.ndarray, resolution_m: float, origin_x_m: float,
+                 origin_y_m: float, range_max_m: float = 8.0, hit_x: np.ndarray | None = None,
+                 hit_y: np.ndarray | None = None) -> None:
+        # codes: 0 free, 1 occupied, 2 unknown; outside the map = unknown
+        code = np.where(occupied, 1, np.where(known, 0, 2)).astype(np.uint8)
+        self.code = np.pad(code, 1, constant_values=2)
+        # where in its cell the wall surface is (mean return position, 0..1 cells; centre without)
+        self.hit_x = np.pad(np.asarray(hit_x, np.float32), 1, constant_values=0.5) if hit_x is not None else None
+        self.hit_y = np.pad(np.asarray(hit_y, np.float32), 1, constant_values=0.5) if hit_y is not None else None
+        self.res = float(resolution_m)
+        self.ox = float(origin_x_m) - self.res
+        self.oy = float(origin_y_m) - self.res
+        self.range_max_m = float(range_max_m)
+        self.last_valid = 0
+        self.max_unknown_m = 0.2   # unknown space a short return may follow before it is not evidence [m]
+        self.last_through = 0.0
+
+    def _march(self, angles_map_rad: np.ndarray, x: float, y: float):
+        """Cell codes along each beam (B, S) at sample distances s (S,) [m], and the cells (r, c)."""
+        step = self.res * 0.5
+        s = np.arange(1, int(self.range_max_m / step) + 2) * step          # (S,)
+        cx = np.cos(angles_map_rad)[:, None] * s[None, :] + (x - self.ox)
+        cy = np.sin(angles_map_rad)[:, None] * s[None, :] + (y - self.oy)
+        h, w = self.code.shape
+        c = np.clip((cx / self.res).astype(np.int64), 0, w - 1)
+        r = np.clip((cy / self.res).astype(np.int64), 0, h - 1)
+        self._cells = (r, c)
+        return self.code[r, c], s, step
+
+    def _surface_range(self, first: np.ndarray, angles_map_rad: np.ndarray, x: float, y: float,
+                       fallback: np.ndarray) -> np.ndarray:
+        """Range along each beam to the hit cell's wall surface (its mean return position projected
+        on the beam), not to where the ray entered the cell [m]."""
+        if self.hit_x is None:
+            return fallback
+        r, c = self._cells
+        k = np.arange(len(first))
+        rr, cc = r[k, first], c[k, first]
+        px = self.ox + (cc + self.hit_x[rr, cc]) * self.res - x
+        py = self.oy + (rr + self.hit_y[rr, cc]) * self.res - y
+        return px * np.cos(angles_map_rad) + py * np.sin(angles_map_rad)
+
+    def expected(self, angles_map_rad: np.ndarray, x: float, y: float) -> tuple[np.ndarray, np.ndarray]:
+        """(range [m] to the first occupied cell along each beam, True where no wall lies within
+        range_max_m)."""
+        code, s, _step = self._march(angles_map_rad, x, y)
+        occ = code == 1
+        hit = occ.any(axis=1)
+        first = np.where(hit, occ.argmax(axis=1), len(s) - 1)
+        return s[first], ~hit
+
+    def agreement(self, angles_rad: np.ndarray, ranges_m: np.ndarray, pose: tuple[float, float, float],
+                  max_beams: int = 360) -> tuple[float, float]:
+        """(share of the counted returns whose range matches the expected one within 0.05 m + 2 %,
+        share of the valid returns counted). Robot-frame angles [rad].
+
+        A beam counts when a mapped wall lies along it within range, except when it returned
+        short of that wall after crossing unknown space (something the map never saw may be
+        there). A return past a mapped wall (see-through) always counts, against the pose; its
+        share is :meth:`see_through`."""
+        valid = np.isfinite(ranges_m) & (ranges_m > 0) & (ranges_m < self.range_max_m) & np.isfinite(angles_rad)
+        a, r = angles_rad[valid], ranges_m[valid]
+        order = np.argsort(a)
+        a, r = a[order], r[order]
+        # incidence: a beam grazing a wall meets it far from where the map's cell edge is along the
+        # beam, so the range tolerance grows with 1 / sin(angle between beam and surface), the
+        # surface direction taken from the neighbouring returns
+        px, py = r * np.cos(a), r * np.sin(a)
+        if len(a) >= 3:
+            cx = np.roll(px, -1) - np.roll(px, 1)
+            cy = np.roll(py, -1) - np.roll(py, 1)
+            chord = np.hypot(cx, cy)
+            sin_inc = np.abs(np.cos(a) * cy - np.sin(a) * cx) / np.maximum(chord, 1e-9)
+            sin_inc = np.where(chord > 0.5, 1.0, sin_inc)        # a depth jump: no surface there
+        else:
+            sin_inc = np.ones(len(a))
+        if len(a) > max_beams:
+            k = np.linspace(0, len(a) - 1, max_beams).astype(np.int64)
+            a, r, sin_inc = a[k], r[k], sin_inc[k]
+        self.last_through = 0.0
+        self.last_valid = len(a)
+        if len(a) == 0:
+            return 0.0, 0.0
+        code, s, step = self._march(a + pose[2], pose[0], pose[1])
+        occ = code == 1
+        hit = occ.any(axis=1)
+        first = np.where(hit, occ.argmax(axis=1), len(s) - 1)
+        exp = self._surface_range(first, a + pose[2], pose[0], pose[1], s[first])
+        tol = (0.05 + 0.02 * r) / np.maximum(sin_inc, 0.25)
+        good = hit & (np.abs(r - exp) <= tol)
+        through = hit & (r > exp + tol)
+        short = hit & (r < exp - tol)
+        unk = np.cumsum(code == 2, axis=1)
+        km = np.clip((r / step).astype(np.int64) - 1, 0, len(s) - 1)
+        unknown_before_return = unk[np.arange(len(km)), km] * step > self.max_unknown_m
+        counted = good | through | (short & ~unknown_before_return)
+        n = int(counted.sum())
+        self.last_through = float(through.sum()) / n if n else 0.0
+        return (float(good.sum()) / n if n else 0.0), n / len(a)
+
+    def see_through(self) -> float:
+        """Share of the counted beams of the last ``agreement`` call that saw past a mapped obstacle."""
+        return self.last_through
+
+
+@dataclass(frozen=True)
+class _Start:
+    x: float
+    y: float
+    theta: float
+
+
+@dataclass(frozen=True)
+class Fix:
+    """An accepted relocalization: pose [m, m, rad, map frame], scores, time spent [s CPU]."""
+
+    x: float
+    y: float
+    theta: float
+    score: float            # branch-and-bound score
+    refined_score: float    # Slam's refined score
+    agreement: float        # share of beams whose range agrees with the map (ray casting)
+    next_agreement: float   # the same for the runner-up candidate (0 = none)
+    candidates: int         # distinct candidates compared
+    cpu_s: float
+    evaluated: int
+
+
+class Localizer:
+    """Tracking state around one Slam. ``update`` replaces ``Slam.update`` for the service."""
+
+    def __init__(self, slam: Slam, mode: str = "mapping", options: LocalizerOptions | None = None, *,
+                 need_fix: bool = False, hint: tuple[float, float, float] | None = None,
+                 hint_scans: int | None = None, hint_window_m: float | None = None) -> None:
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        self.slam = slam
+        self.mode = mode
+        self.options = options or LocalizerOptions()
+        slam.frozen = mode == "localizing"
+        self.state = "relocalizing" if need_fix else "tracking"
+        self.hint = hint
+        self._hint_left = (self.options.hint_scans if hint_scans is None else hint_scans) if hint is not None else 0
+        self._hint_window_m = self.options.hint_window_m if hint_window_m is None else float(hint_window_m)
+        self.misses = 0
+        self.attempts = 0               # relocalization searches since the last fix
+        self.fixes = 0
+        self.last_fix: Fix | None = None
+        self.message = "waiting for the first scan" if need_fix else ""
+        self._matcher: BranchAndBoundMatcher | None = None
+        self._matcher_key = None
+        self._beam: BeamModel | None = None
+        self._beam_key = None
+        self._scratch: Slam | None = None    # while lost: a small map of its own, to place the recent scans
+        self._history: list = []             # (angles, ranges, points, scratch pose) of the recent scans
+        self.gave_up = False
+
+    # --- inputs -------------------------------------------------------------------------------
+    def set_pose(self, x: float, y: float, theta: float) -> None:
+        """A pose by hand (initialpose): verified around it on the next scans, then tracked."""
+        for v in (x, y, theta):
+            if not math.isfinite(v):
+                raise ValueError("initial pose must be finite")
+        if self.mode == "mapping" and self.slam.scans == 0:
+            # nothing mapped yet: the pose simply is the start of the map
+            self.slam.pose = (float(x), float(y), wrap(float(theta)))
+            self.state = "tracking"
+            self.message = "initial pose set"
+            return
+        self.hint = (float(x), float(y), wrap(float(theta)))
+        self._hint_left = self.options.hint_scans
+        self._hint_window_m = self.options.hint_window_m
+        self.state = "relocalizing"
+        self.attempts = 0
+        self._forget_history()
+        self.message = f"verifying the initial pose ({x:.2f}, {y:.2f}, {theta:.2f})"
+
+    def update(self, angles_rad: np.ndarray, ranges_m: np.ndarray, stamp: float,
+               motion_prior: tuple[float, float, float] | None = None,
+               prior_sigma: tuple[float, float] | None = None) -> Pose:
+        """One scan -> Pose (map frame) with ``status`` matched / rejected / lost.
+        Raises SlamInputError (nothing changed) for an unusable scan."""
+        if self.state == "tracking":
+            return self._track(angles_rad, ranges_m, stamp, motion_prior, prior_sigma)
+        return self._relocalize_scan(angles_rad, ranges_m, stamp, motion_prior)
+
+    # --- tracking -------------------------------------------------------------------------------
+    def _track(self, angles_rad, ranges_m, stamp, motion_prior, prior_sigma=None) -> Pose:
+        pose = self.slam.update(angles_rad, ranges_m, stamp, motion_prior, prior_sigma)
+        if self.mode != "localizing":
+            if not getattr(self.slam, "last_accepted", True) and pose.status == "matched":
+                pose.status = "rejected"
+            return pose
+        if pose.score >= self.options.track_min_score and getattr(self.slam, "last_accepted", True):
+            self.misses = 0
+            return pose
+        self.misses += 1
+        pose.status = "rejected"
+        if self.misses >= self.options.lost_after:
+            self.state = "lost"
+            self.attempts = 0
+            self.hint = None
+            self._hint_left = 0
+            self._forget_history()
+            self.message = (f"lost: {self.misses} scans in a row scored below {self.options.track_min_score:g} "
+                            f"(last {pose.score:.2f}); searching the whole map")
+            pose.status = "lost"
+        return pose
+
+    # --- relocalization ---------------------------------------------------------------------------
+    def matcher(self) -> BranchAndBoundMatcher | None:
+        """The branch-and-bound matcher of the Slam's known map (rebuilt when the map changed)."""
+        g = self.slam.grid
+        key = (id(g), g.generation, g.updates)
+        if self._matcher is not None and key == self._matcher_key:
+            return self._matcher
+        bbox = g.known_bbox()
+        if bbox is None:
+            return None
+        r0, r1, c0, c1 = bbox
+        prob = g.probability(r0, r1, c0, c1)
+        prob[g.known[r0:r1, c0:c1] == 0] = np.nan
+        threshold = 0.5 + 1e-6
+        self._matcher = BranchAndBoundMatcher.from_probability(
+            prob, g.resolution, g.origin_x + c0 * g.resolution, g.origin_y + r0 * g.resolution,
+            occupied_threshold=threshold, sigma_m=self.options.sigma_m, depth=self.options.depth)
+        self._matcher_key = key
+        return self._matcher
+
+    def beam_model(self) -> BeamModel:
+        """Ray caster of the Slam's map (rebuilt when the map changed)."""
+        g = self.slam.grid
+        key = (id(g), g.generation, g.updates)
+        if self._beam is None or self._beam_key != key:
+            # only cells seen occupied repeatedly stop a ray: a SLAM map's stray single hits (grazing
+            # beams, noise at long range) would otherwise "block" beams the lidar really saw pass
+            thr = self.options.beam_occupied_logodds if g.mode == "logodds" else 0.5 + self.options.beam_occupied_logodds / 10
+            occ = g.value > thr
+            self._beam = BeamModel(occ, g.known > 0, g.resolution, g.origin_x, g.origin_y,
+                                   self.slam.options.range_max_m, hit_x=g.hit_x, hit_y=g.hit_y)
+            self._beam_key = key
+        return self._beam
+
+    def search(self, angles_rad: np.ndarray, ranges_m: np.ndarray, points: np.ndarray,
+               hint: tuple[float, float, float] | None = None, history=None) -> tuple[Fix | None, str]:
+        """Verified fix for one scan (robot-frame beams and their valid points (N, 2)) on the
+        known map, or (None, why). Candidates: the exact best pose, then the best outside discs
+        around those found so far, while they score >= ambiguity_ratio x the best; each is
+        checked by ray casting; the fix must agree clearly better than every other candidate.
+
+        history: earlier scans [(angles, ranges, points, pose relative to the current robot
+        frame)], matched and ray-cast together with this one (their poses follow the candidate's)."""
+        t0 = time.process_time()
+        o = self.options
+        m = self.matcher()
+        if m is None:
+            return None, "the map is empty"
+        scans = [(angles_rad, ranges_m, points, (0.0, 0.0, 0.0))] + list(history or [])
+        clouds = []
+        for _a, _r, p, (dx, dy, dt) in scans:
+            q = voxel_filter(p, o.voxel_m)
+            c, sn = math.cos(dt), math.sin(dt)
+            clouds.append(np.column_stack([c * q[:, 0] - sn * q[:, 1] + dx, sn * q[:, 0] + c * q[:, 1] + dy]))
+        pts = voxel_filter(np.vstack(clouds), o.voxel_m) if len(clouds) > 1 else clouds[0]
+        if hint is not None:
+            cx, cy, ct = hint
+            win, win_t = self._hint_window_m, o.hint_window_rad
+        else:
+            h, w = m.quantized.shape
+            res = m.resolution_m
+            cx, cy, ct = m.origin_x_m + w * res / 2, m.origin_y_m + h * res / 2, 0.0
+            win, win_t = max(w, h) * res / 2, math.pi
+        best = m.match(pts, cx, cy, ct, win, win_t, o.global_min_score)
+        if best is None:
+            return None, f"no pose scores >= {o.global_min_score:g}"
+        cands = [best]
+        evaluated = best.evaluated
+        discs = [(best.x, best.y, o.ambiguity_radius_m)]
+        while len(cands) < o.max_candidates:
+            c = m.match(pts, cx, cy, ct, win, win_t, o.ambiguity_ratio * best.score, exclude=discs)
+            if c is None:
+                break
+            evaluated += c.evaluated
+            cands.append(c)
+            discs.append((c.x, c.y, o.ambiguity_radius_m))
+        beam = self.beam_model()
+        refined = [self._refine(points, c) for c in cands]            # (pose, score) per candidate
+        stats, through = [], []
+        per_scan = max(60, 360 // len(scans))
+        for pose, _score in refined:
+            good = counted = through_n = total = 0.0
+            for a_j, r_j, _p, rel in scans:
+                agree_j, counted_j = beam.agreement(a_j, r_j, compose(pose, rel), max_beams=per_scan)
+                n_valid = beam.last_valid
+                n_counted = counted_j * n_valid
+                good += agree_j * n_counted
+                through_n += beam.see_through() * n_counted
+                counted += n_counted
+                total += n_valid
+            stats.append((good / counted if counted else 0.0, counted / total if total else 0.0))
+            through.append(through_n / counted if counted else 0.0)
+        # a candidate counts when the refinement held, and enough of its beams fall on known map
+        agree = [a if (score >= o.verify_min_score and counted >= o.min_counted) else 0.0
+                 for (a, counted), (_pose, score) in zip(stats, refined)]
+        order = np.argsort(agree)[::-1]
+        i_top = int(order[0])
+        top, (rpose, rscore), a_top = cands[i_top], refined[i_top], agree[i_top]
+        a_next = agree[int(order[1])] if len(cands) > 1 else 0.0
+        if rscore < o.verify_min_score:
+            return None, f"refined score {rscore:.2f} < {o.verify_min_score:g} at ({top.x:.2f}, {top.y:.2f})"
+        if through[i_top] > o.max_see_through:
+            return None, (f"best candidate ({rpose[0]:.2f}, {rpose[1]:.2f}): {through[i_top]:.0%} of the beams see "
+                          f"through mapped obstacles (> {o.max_see_through:.0%})")
+        if stats[i_top][1] < o.min_counted:
+            return None, (f"best candidate ({rpose[0]:.2f}, {rpose[1]:.2f}): only {stats[i_top][1]:.0%} of the beams "
+                          f"see mapped space (< {o.min_counted:.0%})")
+        if a_top < o.min_agreement:
+            return None, (f"best candidate ({rpose[0]:.2f}, {rpose[1]:.2f}) agrees with only {a_top:.0%} of the beams "
+                          f"(< {o.min_agreement:.0%})")
+        if a_next > min(a_top - o.agreement_margin, o.max_next_agreement):
+            second = refined[int(order[1])][0]
+            return None, (f"ambiguous: ({rpose[0]:.2f}, {rpose[1]:.2f}) agrees {a_top:.0%}, ({second[0]:.2f}, "
+                          f"{second[1]:.2f}) {a_next:.0%} ({len(cands)} candidates)")
+        # refinement can stop in a shallow local optimum along a corridor: restart it from a few
+        # nearby poses and keep the best refined score
+        (rx, ry, rt), refined = rpose, rscore
+        step = 2 * self.slam.options.resolution_m
+        for dx, dy in ((step, 0.0), (-step, 0.0), (0.0, step), (0.0, -step)):
+            start = _Start(rpose[0] + dx, rpose[1] + dy, rpose[2])
+            pose, score = self._refine(points, start)
+            if score > refined and math.hypot(pose[0] - rpose[0], pose[1] - rpose[1]) <= o.verify_max_shift_m:
+                (rx, ry, rt), refined = pose, score
+        # a corridor: the scan slides along it without losing score - wait for a view that pins it
+        d = o.degenerate_shift_m
+        here = m.score(pts, rx, ry, rt)
+        for dx, dy in ((d, 0.0), (-d, 0.0), (0.0, d), (0.0, -d)):
+            if m.score(pts, rx + dx, ry + dy, rt) >= o.degenerate_ratio * here:
+                return None, (f"under-constrained: ({rx:.2f}, {ry:.2f}) scores as well shifted by "
+                              f"({dx:+.2f}, {dy:+.2f}) m (a corridor?)")
+        return Fix(rx, ry, wrap(rt), top.score, refined, a_top, a_next, len(cands),
+                   time.process_time() - t0, evaluated), ""
+
+    def _refine(self, points: np.ndarray, c) -> tuple[tuple[float, float, float], float]:
+        """The Slam's own match + refinement from a candidate: (pose, refined score); score 0 when
+        the refinement ran away (moved more than verify_max_shift_m)."""
+        s = self.slam
+        saved = s._rejects_in_row
+        s._rejects_in_row = s.options.max_rejects      # verification: take the match as it is
+        try:
+            pose, score, _ = s._match(points, (c.x, c.y, c.theta))
+        finally:
+            s._rejects_in_row = saved
+        if math.hypot(pose[0] - c.x, pose[1] - c.y) > self.options.verify_max_shift_m:
+            return pose, 0.0
+        return pose, float(score)
+
+    def _forget_history(self) -> None:
+        self._scratch = None
+        self._history = []
+
+    def _place_in_history(self, angles, ranges, pts, stamp, motion_prior) -> list:
+        """Track this scan on the scratch map (scan-to-scan, its own frame); the earlier scans'
+        poses relative to this one: [(angles, ranges, points, relative pose)]."""
+        if self._scratch is None:
+            o = self.slam.options
+            self._scratch = Slam(o.with_changes(initial_x_m=0.0, initial_y_m=0.0, initial_theta_rad=0.0,
+                                                initial_size_m=max(20.0, 2.5 * o.range_max_m), grow=True))
+        try:
+            self._scratch.update(angles, ranges, stamp, motion_prior)
+        except SlamInputError:
+            return []
+        here = self._scratch.pose
+        out = [(a, r, p, relative(here, pose)) for a, r, p, pose in self._history]
+        self._history.append((angles, ranges, pts, here))
+        del self._history[:-self.options.history_scans]
+        return out[-(self.options.history_scans - 1):] if self.options.history_scans > 1 else []
+
+    def _relocalize_scan(self, angles_rad, ranges_m, stamp, motion_prior=None) -> Pose:
+        t0 = time.perf_counter()
+        s = self.slam
+        pts, _ = s._points(angles_rad, ranges_m)          # SlamInputError: nothing changed
+        hint = self.hint if self._hint_left > 0 else None
+        if self._hint_left > 0:
+            self._hint_left -= 1
+        angles = np.asarray(angles_rad, np.float64)
+        ranges = np.asarray(ranges_m, np.float64)
+        history = self._place_in_history(angles, ranges, pts, float(stamp), motion_prior)
+        fix, why = self.search(angles, ranges, pts, hint, history)
+        self.attempts += 1
+        stamp = float(stamp)
+        s.seq += 1
+        if fix is None:
+            self.state = "lost"
+            where = "around the hint" if hint is not None else "on the whole map"
+            self.message = f"no fix {where} ({why}); {self.attempts} searches"
+            if self.mode == "mapping" and self.attempts >= self.options.give_up_scans:
+                self._give_up()
+            x, y, t = s.pose
+            return Pose(stamp=stamp, seq=s.seq, x=x, y=y, theta=t, score=0.0,
+                        update_ms=(time.perf_counter() - t0) * 1e3, status="lost")
+        s.pose = (fix.x, fix.y, fix.theta)
+        s._last_delta = (0.0, 0.0, 0.0)
+        s._last_dt = 0.0
+        s._last_stamp = stamp
+        s._lf = None
+        s.scans = max(s.scans, 1)
+        s.last_score = fix.refined_score
+        s.trajectory.append((stamp, fix.x, fix.y, fix.theta))
+        self.state = "tracking"
+        self.misses = 0
+        self.fixes += 1
+        self.last_fix = fix
+        self.hint = None
+        self._hint_left = 0
+        self._forget_history()
+        self.message = (f"relocalized at ({fix.x:.2f}, {fix.y:.2f}, {fix.theta:.2f}) score {fix.refined_score:.2f} "
+                        f"after {self.attempts} searches ({fix.cpu_s * 1e3:.0f} ms CPU)")
+        self.attempts = 0
+        return Pose(stamp=stamp, seq=s.seq, x=fix.x, y=fix.y, theta=fix.theta, score=fix.refined_score,
+                    update_ms=(time.perf_counter() - t0) * 1e3, status="matched")
+
+    def _give_up(self) -> None:
+        """mapping: the saved map does not fit the surroundings - start a new map at the hint."""
+        s = self.slam
+        x, y, t = self.hint or s.pose
+        s.options = s.options.with_changes(initial_x_m=x, initial_y_m=y, initial_theta_rad=t)
+        s.reset()
+        self.state = "tracking"
+        self.gave_up = True
+        self.message = (f"no fix on the loaded map after {self.attempts} scans: started a new map at "
+                        f"({x:.2f}, {y:.2f}, {t:.2f})")
+
+    # --- status -----------------------------------------------------------------------------------
+    def status_fields(self) -> dict:
+        """mode, state, message for schemas.SlamStatus."""
+        return {"mode": self.mode, "state": self.state, "message": self.message}
