@@ -19,7 +19,7 @@ import math
 from dataclasses import replace
 
 from services.config import Param
-from services.slam.options import GRID_UPDATES, MATCHERS, REFINES
+from services.slam.options import GRID_UPDATES, MATCHERS, REFINES, ROBUST_KERNELS
 
 _PI = math.pi
 
@@ -86,6 +86,68 @@ FIELDS: dict[str, Param] = {
     "initial_x_m": Param(0.0, float, min=-10000.0, max=10000.0, unit="m", help="initial pose x, map frame"),
     "initial_y_m": Param(0.0, float, min=-10000.0, max=10000.0, unit="m", help="initial pose y, map frame"),
     "initial_theta_rad": Param(0.0, float, min=-2 * _PI, max=2 * _PI, unit="rad", help="initial pose theta"),
+    # --- sensor, memory (issue 10) ---------------------------------------------------------
+    "max_grid_cells": Param(36_000_000, int, min=10_000, max=400_000_000, unit="cells",
+                            help="the grid may not grow beyond this (about 13 B per cell)"),
+    "lidar_x_m": Param(0.0, float, min=-2.0, max=2.0, unit="m", help="lidar position ahead of the robot centre"),
+    "lidar_y_m": Param(0.0, float, min=-2.0, max=2.0, unit="m", help="lidar position left of the robot centre"),
+    "lidar_yaw_rad": Param(0.0, float, min=-_PI, max=_PI, unit="rad", help="lidar front vs robot +x, CCW"),
+    "fov_center_rad": Param(0.0, float, min=-_PI, max=_PI, unit="rad", help="usable field of view: centre"),
+    "fov_width_rad": Param(2 * _PI, float, min=0.1, max=2 * _PI, unit="rad", help="usable field of view: width"),
+    "refine_kernel": Param("auto", str, choices=("auto", "numba", "numpy"), help="LM evaluation kernel"),
+    "lost_after_rejects": Param(3, int, min=1, max=1000, unit="scans", help="rejects in a row: pose status lost"),
+    # --- the motion prior and its weight ----------------------------------------------------
+    "prior_sigma_xy_m": Param(0.03, float, min=0.001, max=5.0, unit="m", help="prior translation std"),
+    "prior_sigma_xy_frac": Param(0.10, float, min=0.0, max=2.0, unit="1", help="... + fraction of the distance moved"),
+    "prior_sigma_theta_rad": Param(math.radians(1.5), float, min=0.0001, max=_PI, unit="rad",
+                                   help="prior rotation std"),
+    "prior_sigma_theta_frac": Param(0.10, float, min=0.0, max=2.0, unit="1", help="... + fraction of the angle turned"),
+    "prior_sigma_theta_per_m_rad": Param(math.radians(2.0), float, min=0.0, max=1.0, unit="rad/m",
+                                         help="... + this per metre moved"),
+    "cv_sigma_xy_m": Param(0.25, float, min=0.001, max=5.0, unit="m", help="constant-velocity prior: translation std"),
+    "cv_sigma_theta_rad": Param(math.radians(15.0), float, min=0.0001, max=_PI, unit="rad",
+                                help="constant-velocity prior: rotation std"),
+    "translation_delta_cost_weight": Param(0.5, float, min=0.0, max=100.0, unit="1",
+                                           help="search cost of moving away from the prior (0 = none)"),
+    "rotation_delta_cost_weight": Param(0.5, float, min=0.0, max=100.0, unit="1",
+                                        help="search cost of turning away from the prior (0 = none)"),
+    "refine_prior_weight": Param(0.01, float, min=0.0, max=10.0, unit="1", help="LM prior residual weight per point"),
+    "prior_gate_sigma": Param(3.0, float, min=0.5, max=100.0, unit="std", help="corrections beyond need a margin"),
+    "prior_override_margin": Param(0.08, float, min=0.0, max=1.0, unit="1",
+                                   help="score margin a large correction needs"),
+    "search_window_sigma": Param(3.0, float, min=0.0, max=20.0, unit="std", help="search half-width in prior stds"),
+    "search_linear_max_m": Param(1.5, float, min=0.0, max=3.0, unit="m", help="... at most"),
+    "search_angular_max_rad": Param(math.radians(30.0), float, min=0.0, max=math.radians(45.0), unit="rad",
+                                    help="... and at most"),
+    # --- pose graph and loop closure --------------------------------------------------------
+    "loop_closure": Param(True, bool, help="build the pose graph and close loops (gtsam)"),
+    "loop_background": Param(True, bool, help="loop search + optimisation in a worker thread"),
+    "keyframe_distance_m": Param(0.3, float, min=0.01, max=20.0, unit="m", help="a new key frame after moving"),
+    "keyframe_angle_rad": Param(math.radians(15.0), float, min=0.001, max=_PI, unit="rad", help="... or turning"),
+    "loop_min_travel_m": Param(8.0, float, min=0.0, max=10000.0, unit="m", help="candidates this far back the path"),
+    "loop_search_radius_m": Param(1.0, float, min=0.0, max=20.0, unit="m", help="loop search radius, base"),
+    "loop_search_growth": Param(0.03, float, min=0.0, max=1.0, unit="1", help="... + fraction of the path since"),
+    "loop_search_max_m": Param(4.0, float, min=0.0, max=50.0, unit="m", help="... capped"),
+    "loop_search_angular_rad": Param(math.radians(20.0), float, min=0.0, max=_PI, unit="rad",
+                                     help="loop search +- rotation"),
+    "loop_matcher": Param("bnb", str, choices=("bnb", "correlative"), help="loop search matcher"),
+    "loop_ambiguity_ratio": Param(0.9, float, min=0.0, max=1.0, unit="1", help="refuse ambiguous closures"),
+    "loop_min_score": Param(0.55, float, min=0.0, max=1.0, unit="1", help="closure candidate minimum score"),
+    "loop_chi2_gate": Param(16.3, float, min=0.0, max=10000.0, unit="chi2", help="closure vs chain uncertainty"),
+    "loop_submap_keyframes": Param(10, int, min=1, max=1000, unit="key frames", help="either side in a submap"),
+    "loop_every_keyframes": Param(2, int, min=1, max=1000, unit="key frames", help="search from every n-th"),
+    "loop_max_candidates": Param(3, int, min=1, max=100, unit="submaps", help="candidates tried per search"),
+    "edge_sigma_xy_m": Param(0.01, float, min=0.0001, max=5.0, unit="m", help="odometry edge translation std"),
+    "edge_sigma_xy_frac": Param(0.01, float, min=0.0, max=2.0, unit="1", help="... + fraction of its length"),
+    "edge_sigma_theta_rad": Param(math.radians(0.1), float, min=0.00001, max=_PI, unit="rad",
+                                  help="odometry edge rotation std"),
+    "loop_sigma_xy_m": Param(0.05, float, min=0.0001, max=5.0, unit="m", help="loop edge translation std"),
+    "loop_sigma_theta_rad": Param(math.radians(1.0), float, min=0.00001, max=_PI, unit="rad",
+                                  help="loop edge rotation std"),
+    "match_sigma_m": Param(0.01, float, min=0.0001, max=5.0, unit="m", help="match std along wall normals"),
+    "match_sigma_rad": Param(math.radians(0.1), float, min=0.00001, max=_PI, unit="rad", help="match rotation std"),
+    "match_points_ref": Param(20.0, float, min=1.0, max=10000.0, unit="points", help="points per independent normal"),
+    "loop_robust_kernel": Param("gnc", str, choices=ROBUST_KERNELS, help="loop edges' robust kernel"),
 }
 
 OPTIONS: dict[str, Param] = {
@@ -99,7 +161,13 @@ OPTIONS: dict[str, Param] = {
     "map_size_m": FIELDS["initial_size_m"],
     "map_rate_hz": Param(2.0, float, min=0.01, max=2.0, unit="Hz", help="map publishing rate"),
     "motion_prior": Param("none", str, choices=("none", "cmd_vel"), help="prior for the match"),
-    "lidar_yaw_rad": Param(0.0, float, min=-_PI, max=_PI, unit="rad", help="lidar front vs robot +x, CCW"),
+    "lidar_yaw_rad": FIELDS["lidar_yaw_rad"],
+    "lidar_x_m": FIELDS["lidar_x_m"],
+    "lidar_y_m": FIELDS["lidar_y_m"],
+    "fov_center_deg": _deg(FIELDS["fov_center_rad"]),
+    "fov_width_deg": _deg(FIELDS["fov_width_rad"]),
+    "max_grid_cells": FIELDS["max_grid_cells"],
+    "autosave_s": Param(3.0, float, min=0.0, max=86400.0, unit="s", help="autosave period while mapping (0 = off)"),
     # slam --replay (services/logs/replay.py)
     "replay_prior": Param("auto", str, choices=("auto", "none", "odom", "cmd_vel"), help="--replay motion prior"),
     "replay_max_scans": Param(0, int, min=0, max=10_000_000, unit="scans", help="--replay: only the first N (0 = all)"),
