@@ -35,16 +35,25 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import astar as astar_mod
+from .costmap_planner import CostmapPlanner, CostmapPlannerOptions, NoPath
 from .decomposition import OCCUPIED, Decomposition, DecompositionOptions, decompose, mark_points
 from .follower import FollowerOptions, follow, point_at, project_on_path
 
 TERMINAL = ("reached", "no_path", "blocked", "canceled")
+PLANNERS = ("costmap", "cells")
+SLAM_STOP_STATES = ("lost",)  # SlamStatus states that stop the robot until SLAM tracks again
 
 
 @dataclass(frozen=True)
 class NavigatorOptions:
-    """Navigation parameters (decomposition and follower options nested)."""
+    """Navigation parameters (costmap planner, decomposition and follower options nested).
 
+    planner: ``costmap`` (default: costmap at the map's resolution, exact A*, smoothing) or
+    ``cells`` (the thesis's cell decomposition + A* on cells).
+    """
+
+    planner: str = "costmap"
+    costmap: CostmapPlannerOptions = field(default_factory=CostmapPlannerOptions)
     decomposition: DecompositionOptions = field(default_factory=DecompositionOptions)
     follower: FollowerOptions = field(default_factory=FollowerOptions)
     heuristic: str = "octile"  # manhattan | euclidean | octile
@@ -61,7 +70,8 @@ class NavigatorOptions:
     backoff_s: float = 1.0  # recovery back-off duration [s]
     recovery_wz_radps: float = 0.8  # recovery rotation speed [rad/s]
     recovery_rotate_s: float = 2.0  # recovery rotation duration [s]
-    unknown_margin_m: float = 20.0  # goals farther than this outside the map are "outside the map" [m]
+    unknown_margin_m: float = 50.0  # goals farther than this outside the map are refused [m] (closer
+    #                                 ones are planned through unknown space while unknown = free)
     grid_margin_m: float = 1.0  # unknown (free) margin kept around robot and goal [m]
     map_margin_m: float = 2.0  # unknown (free) margin planned in around the map [m] (SLAM maps
     #                            grow as the robot explores; 0 for a fixed, walled map)
@@ -69,14 +79,26 @@ class NavigatorOptions:
     goal_search_m: float = 0.5  # a goal too close to a wall moves to a free cell this near [m]
     no_path_patience: int = 3  # consecutive failed replans before no_path
     scan_timeout_s: float = 1.0  # older scans are not used for the obstacle stop [s]
-    pose_timeout_s: float = 1.5  # no pose for this long (SLAM gone): stop and wait, never drive blind [s]
+    pose_timeout_s: float = 0.25  # no pose for this long (SLAM stalled or gone): stop and wait [s]
+    yaw_tolerance_rad: float = 0.10  # a goal with a heading: reached when within this of it [rad]
     max_grid_px: int = 25_000_000  # planning area (map + robot + goal + margins) larger than this many
     #                                map pixels is refused (a pose or map far off would exhaust memory)
 
     def __post_init__(self) -> None:
+        if self.planner not in PLANNERS:
+            raise ValueError(f"planner must be one of {', '.join(PLANNERS)}, got {self.planner!r}")
         astar_mod.heuristic_code(self.heuristic)
         if self.connectivity not in astar_mod.CONNECTIVITIES:
             raise ValueError(f"connectivity must be 4 or 8, got {self.connectivity}")
+        if not (math.isfinite(self.pose_timeout_s) and self.pose_timeout_s > 0):
+            raise ValueError(f"pose_timeout_s must be > 0, got {self.pose_timeout_s}")
+
+    @property
+    def robot_radius_m(self) -> float:
+        """The robot disc radius of the active planner [m]."""
+        if self.planner == "costmap":
+            return self.costmap.costmap.robot_radius_m
+        return self.decomposition.robot_radius_m
 
 
 @dataclass(frozen=True)
@@ -103,10 +125,7 @@ class NavOutput:
     status_changed: bool = False
 
 
-class _NoPath(Exception):
-    def __init__(self, message: str, terminal: bool):
-        super().__init__(message)
-        self.terminal = terminal
+_NoPath = NoPath
 
 
 class Navigator:
@@ -117,6 +136,7 @@ class Navigator:
         self.state = "idle"
         self.message = "no goal"
         self.goal: tuple[float, float] | None = None
+        self.goal_theta: float | None = None  # requested final heading [rad], or None
         self.remaining_m = 0.0
         self.replans = 0
         self.obstacle_stops = 0
@@ -125,6 +145,7 @@ class Navigator:
         self.plan: Plan | None = None
         self.decomposition: Decomposition | None = None
         self.plan_times_ms: list[float] = []
+        self.build_times_ms: list[float] = []  # costmap (re)builds [ms]
         self._pose: tuple[float, float, float] | None = None
         self._pose_time = -math.inf
         self._pose_seq = 0
@@ -144,12 +165,18 @@ class Navigator:
         self._target: tuple[float, float] | None = None
         self._checkpoint: tuple[float, float] | None = None
         self._force_replan = False
+        self._costmap_planner = CostmapPlanner(self.options.costmap)
+        self._slam_state = "tracking"
+        self._aligning = False
 
     # ----------------------------------------------------------------------------- inputs
     def set_options(self, options: NavigatorOptions) -> None:
         """New parameters (config change); the decomposition and path are recomputed."""
         self.options = options
         self._decomp_key = None
+        self._costmap_planner = CostmapPlanner(options.costmap)
+        if self._map is not None:
+            self._costmap_planner.set_map(*self._map, self._memory_points())
         self._force_replan = True
 
     def set_pose(self, x: float, y: float, theta: float, now: float) -> None:
@@ -162,6 +189,16 @@ class Navigator:
         """Latest occupancy grid (i1[H, W], row 0 = lowest y, -1 unknown, 0..100)."""
         self._map = (np.asarray(data), float(resolution), float(origin_x), float(origin_y))
         self._map_seq += 1
+        self._costmap_planner.set_map(*self._map, self._memory_points())
+
+    def set_slam_state(self, state: str, now: float) -> None:
+        """SLAM's state (SlamStatus.state): ``lost`` stops the robot until it tracks again."""
+        self._slam_state = str(state)
+
+    def _memory_points(self) -> np.ndarray | None:
+        if not self._memory:
+            return None
+        return np.concatenate([p for _, p in self._memory])
 
     def set_scan(self, angles_rad: np.ndarray, ranges_m: np.ndarray, now: float) -> None:
         """Latest scan, robot frame (CCW rad, m; invalid returns already dropped)."""
@@ -171,11 +208,28 @@ class Navigator:
         self._scan_xy = np.stack([r[ok] * np.cos(a[ok]), r[ok] * np.sin(a[ok])], axis=1)
         self._scan_time = float(now)
 
-    def set_goal(self, x: float, y: float, now: float) -> None:
-        """Start navigating to (x, y) [m, map frame]; replaces any current goal."""
-        if not (math.isfinite(x) and math.isfinite(y)):
-            raise ValueError("goal must be finite")
-        self.goal = (float(x), float(y))
+    def set_goal(self, x: float, y: float, now: float, theta: float | None = None) -> None:
+        """Start navigating to (x, y) [m, map frame], optionally ending at heading ``theta`` [rad].
+
+        Replaces any current goal. A non-finite goal is refused: state ``no_path`` with the
+        reason (the robot stops); a goal absurdly far outside the map is refused by the first
+        update, once the map is known.
+        """
+        try:
+            x, y = float(x), float(y)
+            theta = None if theta is None else float(theta)
+        except (TypeError, ValueError):
+            x = y = math.nan
+        if not (math.isfinite(x) and math.isfinite(y) and (theta is None or math.isfinite(theta))):
+            self.goal = None
+            self.plan = None
+            self._target = None
+            self._finish("no_path", f"goal refused: coordinates must be finite numbers (got x={x!r}, y={y!r}"
+                         + ("" if theta is None else f", theta={theta!r}") + ")")
+            return
+        self.goal = (x, y)
+        self.goal_theta = theta
+        self._aligning = False
         self._target = self.goal
         self.plan = None
         self.replans = 0
@@ -247,17 +301,31 @@ class Navigator:
             self._set_state("navigating", "waiting for " + ("pose" if self._pose is None else "map"))
             return self._stop()
         if now - self._pose_time > o.pose_timeout_s:
-            self._set_state("navigating", f"waiting for pose (none for over {o.pose_timeout_s:g} s): stopped")
+            self._set_state("navigating", f"waiting for pose (stale: none for over {o.pose_timeout_s:g} s): stopped")
             self._progress_time = now  # the wait is not "no progress"
             return self._stop()
+        if self._slam_state in SLAM_STOP_STATES:
+            self._set_state("navigating", f"SLAM {self._slam_state}: stopped until it tracks again")
+            self._progress_time = now
+            self._force_replan = True
+            return self._stop()
         x, y, theta = self._pose
+        if self.message.startswith(("waiting for pose", "SLAM ")):
+            self._set_state("navigating", f"navigating to ({self.goal[0]:.2f}, {self.goal[1]:.2f})")
+
+        # absurd goal: far outside the map (checked once the map is known)
+        out = self._outside_distance(*self.goal)
+        if not out <= o.unknown_margin_m:
+            self.plan = None
+            self._finish("no_path", f"goal refused: ({self.goal[0]:.4g}, {self.goal[1]:.4g}) is {out:.4g} m outside "
+                         f"the map (more than {o.unknown_margin_m:g} m beyond its edge)")
+            return self._stop()
 
         # 1. reached (before any replanning: no oscillation at the goal)
         tx, ty = self._target if self._target is not None else self.goal
-        if math.hypot(tx - x, ty - y) <= o.follower.goal_tolerance_m:
+        if self._aligning or math.hypot(tx - x, ty - y) <= o.follower.goal_tolerance_m:
             self.remaining_m = math.hypot(tx - x, ty - y)
-            self._finish("reached", f"reached ({self.goal[0]:.2f}, {self.goal[1]:.2f})")
-            return self._stop()
+            return self._arrive(theta)
 
         # recovery in progress: play it, replan when done
         if self._recovery:
@@ -275,8 +343,12 @@ class Navigator:
         self._expire_memory(now)
         if self._force_replan or self._pose_seq != self._planned_pose_seq or self.plan is None:
             try:
-                new_decomp = self._decompose()
-                new_plan = self._plan(self.decomposition)
+                if o.planner == "cells":
+                    new_decomp = self._decompose()
+                    new_plan = self._plan(self.decomposition)
+                else:
+                    new_decomp = self._ensure_costmap()
+                    new_plan = self._plan_costmap()
             except _NoPath as exc:
                 self._fails += 1
                 if exc.terminal or self._fails >= o.no_path_patience:
@@ -296,11 +368,14 @@ class Navigator:
                 if self.message.startswith(("replanning", "obstacle", "waiting", "recover")):
                     self._set_state("navigating", f"navigating to ({self.goal[0]:.2f}, {self.goal[1]:.2f})")
         plan = self.plan
-        decomp = self.decomposition
+        decomp = self.decomposition if o.planner == "cells" else self._costmap_planner.costmap
 
         # 4. follower command (computed first: the obstacle check looks along its motion)
-        radius = o.decomposition.robot_radius_m
-        need = radius + o.shortcut_margin_m
+        radius = o.robot_radius_m
+        if o.planner == "costmap":  # the path keeps its own clearance; shortcuts keep out of lethal space
+            need = o.costmap.costmap.lethal_m + 0.01
+        else:
+            need = radius + o.shortcut_margin_m
 
         def segment_ok(x0, y0, x1, y1):
             return decomp.segment_clear(x0, y0, x1, y1, need)
@@ -308,8 +383,8 @@ class Navigator:
         cmd = follow((x, y, theta), plan.points, o.follower, segment_ok if radius > 0 else None)
         self.remaining_m = cmd.remaining_m
         if cmd.at_goal:
-            self._finish("reached", f"reached ({self.goal[0]:.2f}, {self.goal[1]:.2f})")
-            return self._stop(new_plan, new_decomp)
+            out = self._arrive(theta)
+            return NavOutput(out.cmd, new_plan, new_decomp)
 
         # 3. obstacle stop on the latest scan
         if self._scan_xy is not None and now - self._scan_time <= o.scan_timeout_s and radius > 0:
@@ -327,6 +402,20 @@ class Navigator:
         return NavOutput((cmd.vx, cmd.vy, cmd.wz), new_plan, new_decomp)
 
     # ----------------------------------------------------------------------------- helpers
+    def _arrive(self, theta: float) -> NavOutput:
+        """At the goal position: turn in place to the requested heading, then latch ``reached``."""
+        o = self.options
+        if self.goal_theta is not None:
+            err = math.atan2(math.sin(self.goal_theta - theta), math.cos(self.goal_theta - theta))
+            if abs(err) > o.yaw_tolerance_rad:
+                self._aligning = True
+                self._set_state("navigating", f"turning to the goal heading {self.goal_theta:.2f} rad")
+                wz = max(0.15, min(o.follower.max_wz_radps, 1.5 * abs(err)))
+                return NavOutput((0.0, 0.0, math.copysign(wz, err)))
+        heading = "" if self.goal_theta is None else f", heading {self.goal_theta:.2f} rad"
+        self._finish("reached", f"reached ({self.goal[0]:.2f}, {self.goal[1]:.2f}{heading})")
+        return self._stop()
+
     def _watch_progress(self, now: float) -> bool:
         """Track progress; start a recovery or give up. True when the caller must stop.
 
@@ -367,7 +456,7 @@ class Navigator:
             # only back off if nothing else is right behind
             along = pts @ np.array([ax, ay])
             lateral = np.abs(pts @ np.array([-ay, ax]))
-            radius = o.decomposition.robot_radius_m
+            radius = o.robot_radius_m
             room = not np.any((along > 0) & (along < radius + o.backoff_speed_mps * o.backoff_s + 0.05)
                               & (lateral < radius))
             if room:
@@ -382,6 +471,8 @@ class Navigator:
         if len(keep) != len(self._memory):
             self._memory = keep
             self._memory_seq += 1
+            if self._map is not None:
+                self._costmap_planner.set_map(*self._map, self._memory_points())
 
     def _remember_scan(self, pose, now: float) -> None:
         x, y, theta = pose
@@ -391,6 +482,8 @@ class Navigator:
         world = np.stack([x + c * near[:, 0] - s * near[:, 1], y + s * near[:, 0] + c * near[:, 1]], axis=1)
         self._memory.append((now, world))
         self._memory_seq += 1
+        if self._map is not None:
+            self._costmap_planner.set_map(*self._map, self._memory_points())
 
     def _obstacle_ahead(self, pose, target, path_points) -> bool:
         """A scan point within radius + margin of the motion ahead (robot -> target, path) ?"""
@@ -412,7 +505,7 @@ class Navigator:
         if not np.any(ahead):
             return False
         cand = world[ahead]
-        need = o.decomposition.robot_radius_m + o.obstacle_margin_m
+        need = o.robot_radius_m + o.obstacle_margin_m
         # motion: the straight segment to the look-ahead target, clipped to stop_distance_m
         reach = min(n, o.stop_distance_m)
         segs = [((x, y), (x + ux * reach, y + uy * reach))]
@@ -422,6 +515,28 @@ class Navigator:
             if _min_dist_to_segment(cand, ax, ay, bx, by) < need:
                 return True
         return False
+
+    def _ensure_costmap(self):
+        """The costmap planner's costmap when it was rebuilt now (to publish), else None."""
+        x, y, _ = self._pose
+        try:
+            rebuilt = self._costmap_planner.ensure_costmap((x, y), self.goal)
+        except NoPath as exc:
+            raise NoPath(f"no path: {exc}", exc.terminal) from None
+        if rebuilt:
+            self.build_times_ms.append(self._costmap_planner.build_ms)
+            return self._costmap_planner.costmap
+        return None
+
+    def _plan_costmap(self) -> Plan:
+        x, y, _ = self._pose
+        try:
+            res = self._costmap_planner.plan((x, y), self.goal)
+        except NoPath as exc:
+            raise NoPath(f"no path: {exc}", exc.terminal) from None
+        self._target = res.target
+        return Plan(points=res.points, cells=res.cells, length_m=res.length_m, cost_cells=res.cost,
+                    plan_ms=res.plan_ms, expanded=res.expanded, heuristic="octile", start_moved=res.start_moved)
 
     def _decompose(self) -> Decomposition | None:
         """Recompute the decomposition when the map, memory, goal or extent changed."""

@@ -7,6 +7,8 @@ import math
 import numpy as np
 import pytest
 
+from services.planner.costmap import CostmapOptions
+from services.planner.costmap_planner import CostmapPlannerOptions
 from services.planner.follower import FollowerOptions
 from services.planner.navigator import Navigator, NavigatorOptions
 from services.maps.map_io import MapImage
@@ -127,16 +129,22 @@ def test_cancel_by_request_sends_stop_twists():
 def test_pose_far_outside_or_absurd_resolution_gives_no_path_not_memory_error(pose, res):
     nav = Navigator()
     nav.set_map(np.zeros((80, 120), np.int8), res, 0.0, 0.0, 0.0)
-    nav.set_pose(*pose, 0.0)
     nav.set_goal(2.0, 2.0, 0.0)
-    cmds = [nav.update(0.1 * i).cmd for i in range(1, 6)]
+    cmds = []
+    for i in range(1, 6):
+        nav.set_pose(*pose, 0.1 * i)  # fresh poses: the refusal is about the area, not a stale pose
+        cmds.append(nav.update(0.1 * i).cmd)
     assert nav.state == "no_path" and "too large" in nav.message, nav.message
     assert all(c == (0.0, 0.0, 0.0) for c in cmds)
 
 
-def test_start_cell_blocked_plans_from_nearest_free_cell():
-    world = World(room(), (2.68, 1.0, 0.0))  # 0.22 m from the inner wall: its cell is not traversable
-    nav = Navigator()
+@pytest.mark.parametrize("planner", ["cells", "costmap"])
+def test_start_cell_blocked_plans_from_nearest_free_cell(planner):
+    # 0.22 m from the inner wall: its cell is not traversable (cells), its pixel lethal (costmap,
+    # with a lethal margin of 0.06 m: lethal below 0.26 m)
+    world = World(room(), (2.68, 1.0, 0.0))
+    costmap = CostmapPlannerOptions(costmap=CostmapOptions(lethal_margin_m=0.06))
+    nav = Navigator(NavigatorOptions(planner=planner, costmap=costmap))
     nav.set_goal(1.0, 1.0, 0.0)
     m = world.map.to_occupancy_grid()
     nav.set_map(m.data, m.resolution, m.origin_x, m.origin_y, 0.0)
@@ -196,11 +204,41 @@ def test_stuck_robot_recovers_then_reports_blocked():
 
 def test_bad_goal_and_options():
     nav = Navigator()
-    with pytest.raises(ValueError):
-        nav.set_goal(float("nan"), 0.0, 0.0)
+    version = nav.status_version
+    nav.set_goal(float("nan"), 0.0, 0.0)  # refused with a status, not an exception
+    assert nav.state == "no_path" and "goal refused" in nav.message and "finite" in nav.message
+    assert nav.status_version > version and nav.goal is None
+    assert nav.update(0.0).cmd == (0.0, 0.0, 0.0)  # it stops
+    nav.set_goal(1e308, 1.0, 0.0, theta=float("inf"))
+    assert nav.state == "no_path" and "finite" in nav.message
     with pytest.raises(ValueError):
         NavigatorOptions(heuristic="dijkstra")
-    assert nav.update(0.0).cmd is None and nav.state == "idle"
+    with pytest.raises(ValueError):
+        NavigatorOptions(planner="rrt")
+    fresh = Navigator()
+    assert fresh.update(0.0).cmd is None and fresh.state == "idle"
+
+
+def test_absurd_goal_far_outside_the_map_is_refused_every_step_publishes():
+    nav = Navigator()
+    m = room().to_occupancy_grid()
+    nav.set_map(m.data, m.resolution, m.origin_x, m.origin_y, 0.0)
+    nav.set_pose(1.0, 1.0, 0.0, 0.0)
+    nav.set_goal(1e308, 1.0, 0.0)  # finite, absurd: once raised OverflowError in every step
+    out = nav.update(0.0)
+    assert out.cmd == (0.0, 0.0, 0.0) and out.status_changed
+    assert nav.state == "no_path" and "goal refused" in nav.message and "outside the map" in nav.message
+    # 20 m beyond the mapped area is not absurd: planned through unknown space (a door in the
+    # right outer wall, y 1.5..2.5 m, leads out of the mapped room)
+    occ = room().occupied.copy()
+    occ[30:50, -4:] = False
+    m = MapImage(occ, np.zeros_like(occ), RES).to_occupancy_grid()
+    nav.set_map(m.data, m.resolution, m.origin_x, m.origin_y, 0.1)
+    nav.set_goal(26.0, 2.0, 0.1)
+    nav.set_pose(1.0, 1.0, 0.0, 0.1)
+    out = nav.update(0.1)
+    assert nav.state == "navigating", nav.message
+    assert out.plan is not None and out.plan.points[-1][0] == pytest.approx(26.0)
 
 
 def test_stale_pose_stops_the_robot_until_a_new_one_arrives():

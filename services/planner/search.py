@@ -1,0 +1,359 @@
+"""Exact, resumable A* on a costmap (8-connected, octile, no corner cutting), numba-compiled.
+
+Move cost between pixels u and v (step L = 1 or sqrt 2 pixel sides):
+``L * (1 + (cell_cost[u] + cell_cost[v]) / 2)`` -- length plus weight x inflation (costmap.py).
+The cost is symmetric and >= L, so the octile distance is an admissible and *consistent*
+heuristic: every node is expanded at most once (closed set) and the result is optimal for
+that cost (tested against Dijkstra on random costmaps).
+
+Replanning reuses the previous search (the idea of "Repeated A*" with a moving start, as in
+Koenig & Likhachev's adaptive/fringe-retrieving variants, kept simple): the search runs
+BACKWARD, from the goal towards the robot. While the costmap and goal stay the same, the
+g-values of closed pixels are exact cost-to-goal; a replan from a new robot pixel that is
+already closed is a walk along parent pointers (microseconds), and one that is not resumes
+the search after re-keying the open list with the heuristic towards the new pixel
+(consistent heuristics keep the result exact). A changed costmap or goal starts afresh.
+Unreachable goals are answered before searching, from the costmap's connected components.
+
+No Python loop over pixels outside the kernel; without numba the same kernel runs as
+Python (slow; the Raspberry Pi never plans).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from services.jit import compile_kernel, numba_error
+
+SQRT2 = math.sqrt(2.0)
+# neighbour order: N E S W (row-1, col+1, row+1, col-1), then NW NE SE SW
+D_ROW = np.array([-1, 0, 1, 0, -1, -1, 1, 1], dtype=np.int64)
+D_COL = np.array([0, 1, 0, -1, -1, 1, 1, -1], dtype=np.int64)
+
+FOUND, UNREACHABLE, HEAP_FULL = 1, 0, -2
+
+
+def _search_kernel(free, cost, wp, target, tr, tc, g, parent, seen, closed, hf, hg, hn, size, sid, rekey, offsets):
+    """Run (or resume) the search until ``target`` is closed.
+
+    free: u1[n] padded grid (1 = traversable; a blocked 1-pixel frame, no bounds checks);
+    cost: f8[n] cell_cost; wp: padded width; target: flat index of the pixel to reach, (tr, tc)
+    its padded row/col; g f8[n] and parent i4[n] (valid where seen i4[n] == sid: no reset
+    between searches), closed i4[n] (== sid when closed in this search), hf/hg/hn: heap of (f, g, node), ``size`` entries used; rekey: recompute f for the
+    new target and heapify first. Returns (status, size, expanded): status FOUND (1),
+    UNREACHABLE (0, open list exhausted) or HEAP_FULL (-2: grow the heap and call again,
+    nothing was lost).
+    """
+    cap = hf.shape[0]
+    s2m1 = math.sqrt(2.0) - 1.0
+    sq2 = math.sqrt(2.0)
+    if closed[target] == sid:
+        return 1, size, 0
+    if rekey:
+        m = 0
+        for i in range(size):
+            v = hn[i]
+            if closed[v] == sid or hg[i] > g[v]:  # closed or stale (v was seen when pushed)
+                continue
+            r = v // wp
+            dr = abs(r - tr)
+            dc = abs(v - r * wp - tc)
+            if dr > dc:
+                hv = dr + s2m1 * dc
+            else:
+                hv = dc + s2m1 * dr
+            hf[m] = hg[i] + hv
+            hg[m] = hg[i]
+            hn[m] = v
+            m += 1
+        size = m
+        # heapify (Floyd)
+        for start in range(size // 2 - 1, -1, -1):
+            i = start
+            lf = hf[i]; lg = hg[i]; ln = hn[i]
+            while True:
+                c = 2 * i + 1
+                if c >= size:
+                    break
+                c2 = c + 1
+                if c2 < size and (hf[c2] < hf[c] or (hf[c2] == hf[c] and hg[c2] > hg[c])):
+                    c = c2
+                if hf[c] < lf or (hf[c] == lf and hg[c] > lg):
+                    hf[i] = hf[c]; hg[i] = hg[c]; hn[i] = hn[c]; i = c
+                else:
+                    break
+            hf[i] = lf; hg[i] = lg; hn[i] = ln
+    expanded = 0
+    while size > 0:
+        if size + 8 > cap:
+            return -2, size, expanded
+        u = hn[0]
+        gu = hg[0]
+        if u == target and gu <= g[u] and closed[u] != sid:
+            return 1, size, expanded  # left on the heap unexpanded: a resumed search expands it
+        size -= 1
+        if size > 0:
+            lf = hf[size]; lg = hg[size]; ln = hn[size]
+            i = 0
+            while True:
+                c = 2 * i + 1
+                if c >= size:
+                    break
+                c2 = c + 1
+                if c2 < size and (hf[c2] < hf[c] or (hf[c2] == hf[c] and hg[c2] > hg[c])):
+                    c = c2
+                if hf[c] < lf or (hf[c] == lf and hg[c] > lg):
+                    hf[i] = hf[c]; hg[i] = hg[c]; hn[i] = hn[c]; i = c
+                else:
+                    break
+            hf[i] = lf; hg[i] = lg; hn[i] = ln
+        if closed[u] == sid or gu > g[u]:
+            continue
+        closed[u] = sid
+        expanded += 1
+        cu = cost[u]
+        o0 = free[u + offsets[0]] != 0
+        o1 = free[u + offsets[1]] != 0
+        o2 = free[u + offsets[2]] != 0
+        o3 = free[u + offsets[3]] != 0
+        for k in range(8):
+            if k == 0:
+                ok = o0
+            elif k == 1:
+                ok = o1
+            elif k == 2:
+                ok = o2
+            elif k == 3:
+                ok = o3
+            elif k == 4:
+                ok = o0 and o3
+            elif k == 5:
+                ok = o0 and o1
+            elif k == 6:
+                ok = o2 and o1
+            else:
+                ok = o2 and o3
+            if not ok:
+                continue
+            v = u + offsets[k]
+            if k >= 4 and free[v] == 0:
+                continue
+            if closed[v] == sid:
+                continue
+            step = 1.0 if k < 4 else sq2
+            ng = gu + step * (1.0 + 0.5 * (cu + cost[v]))
+            if seen[v] != sid or ng < g[v]:
+                seen[v] = sid
+                g[v] = ng
+                parent[v] = u
+                r = v // wp
+                dr = abs(r - tr)
+                dc = abs(v - r * wp - tc)
+                if dr > dc:
+                    hv = dr + s2m1 * dc
+                else:
+                    hv = dc + s2m1 * dr
+                fv = ng + hv
+                i = size
+                size += 1
+                while i > 0:
+                    p = (i - 1) // 2
+                    if fv < hf[p] or (fv == hf[p] and ng > hg[p]):
+                        hf[i] = hf[p]; hg[i] = hg[p]; hn[i] = hn[p]; i = p
+                    else:
+                        break
+                hf[i] = fv; hg[i] = ng; hn[i] = v
+    return 0, size, expanded
+
+
+def _walk_kernel(parent, start, root):
+    """Flat indices from ``start`` along parent pointers to ``root`` inclusive."""
+    m = 1
+    u = start
+    while u != root:
+        u = parent[u]
+        m += 1
+    out = np.empty(m, dtype=np.int64)
+    u = start
+    for j in range(m):
+        out[j] = u
+        u = parent[u]
+    return out
+
+
+_kernels = None
+
+
+def kernels():
+    """(search, walk) compiled with numba, or the plain Python functions without it."""
+    global _kernels
+    if _kernels is None:
+        s = compile_kernel(_search_kernel)
+        w = compile_kernel(_walk_kernel)
+        _kernels = (s, w) if s is not None and w is not None else (_search_kernel, _walk_kernel)
+    return _kernels
+
+
+def compiled() -> bool:
+    """True when the numba kernels are in use."""
+    return kernels()[0] is not _search_kernel
+
+
+class PaddedGrid:
+    """A traversability/cost grid in the kernels' layout, built once per costmap.
+
+    free: bool[H, W] traversable; cell_cost: f8[H, W] >= 0 (ignored where not free).
+    """
+
+    def __init__(self, free: np.ndarray, cell_cost: np.ndarray | None = None):
+        free = np.asarray(free)
+        if free.ndim != 2:
+            raise ValueError(f"free must be a 2-D grid, got shape {free.shape}")
+        h, w = free.shape
+        self.shape = (h, w)
+        self.wp = w + 2
+        fp = np.zeros((h + 2, self.wp), dtype=np.uint8)
+        fp[1:-1, 1:-1] = free
+        cp = np.zeros((h + 2, self.wp), dtype=np.float64)
+        if cell_cost is not None:
+            cell_cost = np.asarray(cell_cost, dtype=np.float64)
+            if cell_cost.shape != free.shape:
+                raise ValueError("free and cell_cost must have the same shape")
+            if not np.all(np.isfinite(cell_cost[free.astype(bool)])) or np.any(cell_cost < 0):
+                raise ValueError("cell_cost must be finite and >= 0 on free cells")
+            cp[1:-1, 1:-1] = cell_cost
+        self.free = fp.ravel()
+        self.cost = cp.ravel()
+        self.offsets = D_ROW * self.wp + D_COL
+
+    @property
+    def size(self) -> int:
+        return int(self.free.shape[0])
+
+    def flat(self, row: int, col: int) -> int:
+        return (row + 1) * self.wp + col + 1
+
+    def is_free(self, row: int, col: int) -> bool:
+        h, w = self.shape
+        return 0 <= row < h and 0 <= col < w and bool(self.free[self.flat(row, col)])
+
+
+class Workspace:
+    """Search arrays reused across searches of one grid size (no per-search reset: stamps)."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self.g = np.empty(n)
+        self.parent = np.empty(n, dtype=np.int32)
+        self.seen = np.zeros(n, dtype=np.int32)
+        self.closed = np.zeros(n, dtype=np.int32)
+        cap = max(1024, min(n, 1 << 16))
+        self.hf = np.empty(cap)
+        self.hg = np.empty(cap)
+        self.hn = np.empty(cap, dtype=np.int32)
+        self.sid = 0
+        self.owner = None
+
+    def grow_heap(self) -> None:
+        cap = self.hf.shape[0] * 2
+        for name in ("hf", "hg", "hn"):
+            old = getattr(self, name)
+            new = np.empty(cap, dtype=old.dtype)
+            new[:old.shape[0]] = old
+            setattr(self, name, new)
+
+    def claim(self, owner) -> int:
+        """A fresh search id for ``owner`` (any earlier owner's search is void)."""
+        self.sid += 1
+        if self.sid >= 2**31 - 1:
+            self.seen[:] = 0
+            self.closed[:] = 0
+            self.sid = 1
+        self.owner = owner
+        return self.sid
+
+
+class GoalSearch:
+    """A backward search rooted at one goal pixel over one PaddedGrid.
+
+    ``path_from(start)`` returns (cells i4[N, 2] start..goal, cost) or None; later calls reuse
+    the search. Make a new GoalSearch when the grid or the goal changes; a Workspace passed in
+    is reused (its previous owner becomes void).
+    """
+
+    def __init__(self, grid: PaddedGrid, goal: tuple[int, int], workspace: Workspace | None = None):
+        self.grid = grid
+        if workspace is None or workspace.n != grid.size:
+            workspace = Workspace(grid.size)
+        self.ws = workspace
+        self.sid = workspace.claim(self)
+        self.goal = (int(goal[0]), int(goal[1]))
+        self.valid = grid.is_free(*self.goal)
+        self._root = grid.flat(*self.goal)
+        self._size = 0
+        self._target = -1
+        if self.valid:
+            ws = self.ws
+            ws.g[self._root] = 0.0
+            ws.parent[self._root] = self._root
+            ws.seen[self._root] = self.sid
+            ws.hf[0] = 0.0
+            ws.hg[0] = 0.0
+            ws.hn[0] = self._root
+            self._size = 1
+        self.expanded = 0  # total nodes expanded over all calls
+        self.last_expanded = 0  # by the last path_from
+
+    def path_from(self, start: tuple[int, int]) -> tuple[np.ndarray, float] | None:
+        """Optimal path from ``start`` (row, col) to the goal, or None (blocked or unreachable)."""
+        if self.ws.owner is not self:
+            raise RuntimeError("this search's workspace was reused by another search")
+        sr, sc = int(start[0]), int(start[1])
+        if not self.valid or not self.grid.is_free(sr, sc):
+            return None
+        gr = self.grid
+        ws = self.ws
+        t = gr.flat(sr, sc)
+        search, walk = kernels()
+        rekey = t != self._target
+        self._target = t
+        self.last_expanded = 0
+        while True:
+            status, self._size, exp = search(gr.free, gr.cost, gr.wp, t, sr + 1, sc + 1, ws.g, ws.parent, ws.seen,
+                                             ws.closed, ws.hf, ws.hg, ws.hn, self._size, self.sid, rekey,
+                                             gr.offsets)
+            self.last_expanded += int(exp)
+            rekey = False
+            if status != HEAP_FULL:
+                break
+            ws.grow_heap()
+        self.expanded += self.last_expanded
+        if status != FOUND:
+            return None
+        idx = walk(ws.parent, t, self._root)
+        cells = np.stack([idx // gr.wp - 1, idx % gr.wp - 1], axis=1).astype(np.int32)
+        return cells, float(ws.g[t])
+
+
+def warm_up() -> None:
+    """Compile / load the kernels now (the first call otherwise pays the compile)."""
+    GoalSearch(PaddedGrid(np.ones((3, 3), bool), np.zeros((3, 3))), (2, 2)).path_from((0, 0))
+
+
+def kernel_error() -> str | None:
+    """Why the numba kernels are not used (None when they are)."""
+    kernels()
+    return numba_error()
+
+
+def path_cost(cells: np.ndarray, cell_cost: np.ndarray) -> float:
+    """Cost of a cell path under the move cost above (for tests and benches)."""
+    c = np.asarray(cells, dtype=np.int64)
+    if len(c) < 2:
+        return 0.0
+    d = np.abs(np.diff(c, axis=0))
+    step = np.where((d[:, 0] == 1) & (d[:, 1] == 1), SQRT2, 1.0)
+    cc = np.asarray(cell_cost, dtype=np.float64)[c[:, 0], c[:, 1]]
+    return float(np.sum(step * (1.0 + 0.5 * (cc[:-1] + cc[1:]))))
