@@ -4,6 +4,7 @@
 #   lasernav tui --mode client --connect tcp/localhost:7447     drive it from the host
 #   docker compose run --rm tui           ... or the TUI in a container
 #   LASERNAV_MAP=maze LASERNAV_START=1.5,1.5,0 docker compose up -d     another bundled map
+#   LASERNAV_KINEMATICS=diff docker compose up -d                     a differential base (sim + planner)
 #   docker compose --profile lidar up -d --scale sim=0          the real A1M8 instead of the sim
 #
 # Every service is the same image; the command is the `lasernav` subcommand. Services reach
@@ -61,6 +62,7 @@ services:
       # start pose X,Y,THETA in the map frame [m, m, rad]; SLAM starts from the same pose so its
       # map, the true map and goals share one frame (generic: 2,2,0; maze and complex: 1.5,1.5,0)
       LASERNAV_START: ${LASERNAV_START:-2.0,2.0,0.0}
+      LASERNAV_KINEMATICS: ${LASERNAV_KINEMATICS:-omni}  # omni | diff; the planner gets the same
     volumes:
       - ./maps:/opt/lasernav/maps:ro
     healthcheck:
@@ -82,6 +84,7 @@ services:
     command: ["planner"]
     environment:
       <<: *bus
+      LASERNAV_KINEMATICS: ${LASERNAV_KINEMATICS:-omni}  # must match the sim's (or the real base's)
     healthcheck:
       <<: *health
       test: ["CMD", "lasernav", "status", "--check", "planner", "--connect-wait-s", "3"]

@@ -44,7 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", type=int, default=7447, help="router TCP port on 127.0.0.1")
     parser.add_argument("--headless", action="store_true", help="no TUI: print a live one-line status")
     parser.add_argument("--start", default=None, metavar="X,Y[,THETA]", help="sim start pose [m, m, rad]")
-    parser.add_argument("--kinematics", choices=("omni", "diff"), default="omni", help="sim base kinematics")
+    parser.add_argument("--kinematics", choices=("omni", "diff"), default="omni",
+                        help="base kinematics of the sim and the planner's follower")
     parser.add_argument("--speed", type=float, default=1.0, help="sim time / wall time")
     parser.add_argument("--namespace", default="robot", help="key prefix of every service")
     parser.add_argument("--log-dir", default=None, help="directory for the children's logs; unset = a new temp dir")
@@ -276,6 +277,8 @@ def run(args: argparse.Namespace) -> int:
                             "--speed", repr(float(args.speed)), *common])
         for name in services[1:]:
             extra = ["--initial-pose", pose_text] if name == "slam" else []
+            if name == "planner":
+                extra = ["--kinematics", args.kinematics]  # the follower must match the base
             stack.start(name, [name, *extra, *common])
 
         from services.bus import Bus

@@ -191,6 +191,12 @@ class Navigator:
         self._map_seq += 1
         self._costmap_planner.set_map(*self._map, self._memory_points())
 
+    def pose_deadline(self) -> float:
+        """When the latest pose goes stale (``now`` clock) [s]; inf when not navigating."""
+        if self.state != "navigating" or self._pose is None:
+            return math.inf
+        return self._pose_time + self.options.pose_timeout_s
+
     def set_slam_state(self, state: str, now: float) -> None:
         """SLAM's state (SlamStatus.state): ``lost`` stops the robot until it tracks again."""
         self._slam_state = str(state)

@@ -1,18 +1,24 @@
 """``lasernav planner``: goals in, velocity commands out (wiring only; the core is navigator.py).
 
-    lasernav planner                                  # omni base, octile A*, SLAM's map and pose
-    lasernav planner --kinematics diff --heuristic euclidean --safety-distance-m 0.25
+    lasernav planner                                  # omni base, costmap planner, SLAM's map and pose
+    lasernav planner --kinematics diff                # regulated pure pursuit for a differential base
+    lasernav planner --planner cells --heuristic euclidean --safety-distance-m 0.25   # the thesis's cells
     lasernav planner --map-key sim/map --pose-key sim/truth   # plan on the simulator's true map
 
 - subscribes ``{ns}/pose`` (Pose; or ``--pose-key sim/truth``: the simulator's Truth),
   ``{ns}/map`` (OccupancyGrid, latched: fetched with a get at start), ``{ns}/scan`` (for the
-  obstacle stop), ``{ns}/goal`` (Goal as msgpack or a JSON object ``{"x": 2, "y": 1.5}``),
+  obstacle stop), ``{ns}/slam/status`` (SlamStatus: state ``lost`` stops the robot until it
+  tracks again), ``{ns}/goal`` (Goal as msgpack or a JSON object ``{"x": 2, "y": 1.5}``; an
+  optional ``theta`` is the final heading),
   ``{ns}/goal/cancel`` (any payload) and ``{ns}/cmd_vel`` (a Twist whose source is
   ``teleop`` cancels navigation: "manual override");
 - publishes ``{ns}/cmd_vel`` (Twist, source ``planner``) at ``--rate-hz`` while navigating
   (and a few zero Twists when navigation ends, except on a teleop override), latched
   ``{ns}/path`` (per replan; empty when there is none), latched ``{ns}/nav/status`` (on change and at 1 Hz), latched
-  ``{ns}/planner/cells`` (the CellGrid, per map update);
+  ``{ns}/planner/cells`` (the CellGrid, per map update: the costmap's lethal / free / unknown
+  pixels, or the cells of ``--planner cells``);
+- no pose for ``--pose-timeout-s`` (0.25 s; a Pose with status ``lost`` does not count): the
+  robot is stopped at that moment (the loop wakes up for it) and nav/status says so;
 - queryable ``{ns}/planner/config``: safety_distance_m, perc_occupancy, heuristic,
   connectivity, robot_radius_m, speeds, tolerances, ... settable at run time.
 """
@@ -39,9 +45,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from services.planner.astar import HEURISTICS
     from services.planner.follower import KINEMATICS
 
+    from services.planner.costmap import UNKNOWN_MODES
+    from services.planner.navigator import PLANNERS
+
     g = parser.add_argument_group("planner options")
     g.add_argument("--kinematics", choices=KINEMATICS, default="omni",
-                   help="omni: velocity towards a look-ahead point (the thesis's base); diff: pure pursuit")
+                   help="omni: velocity towards a look-ahead point (the thesis's base); diff: regulated pure "
+                        "pursuit, turning in place when needed")
+    g.add_argument("--planner", choices=PLANNERS, default="costmap",
+                   help="costmap: A* on a costmap at the map's resolution (default); cells: the thesis's cell "
+                        "decomposition")
+    g.add_argument("--unknown", choices=UNKNOWN_MODES, default="free",
+                   help="costmap: unknown space is free (the thesis; goals beyond the mapped area are accepted) "
+                        "or lethal")
+    g.add_argument("--inflation-radius-m", type=float, default=0.70,
+                   help="costmap: inflation cost reaches 0 at this distance from obstacles [m]")
+    g.add_argument("--cost-scaling-factor", type=float, default=6.0,
+                   help="costmap: exponential decay of the inflation cost [1/m]")
+    g.add_argument("--cost-weight", type=float, default=3.0,
+                   help="costmap: weight of the inflation cost against path length (0 = shortest)")
+    g.add_argument("--lethal-margin-m", type=float, default=0.02,
+                   help="costmap: lethal clearance on top of the robot radius [m]")
+    g.add_argument("--pose-timeout-s", type=float, default=0.25,
+                   help="no pose for this long stops the robot until one arrives [s]")
     g.add_argument("--heuristic", choices=HEURISTICS, default="octile",
                    help="A* heuristic (manhattan is not admissible on 8-connected grids)")
     g.add_argument("--connectivity", type=int, choices=(4, 8), default=8,
@@ -70,7 +96,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def build_config(args):
     from services.config import Param, ServiceConfig
     from services.planner.astar import HEURISTICS
+    from services.planner.costmap import UNKNOWN_MODES
     from services.planner.follower import KINEMATICS
+    from services.planner.navigator import PLANNERS
 
     p = {
         "safety_distance_m": Param(args.safety_distance_m, float, min=0.01, max=5.0, help="cell side [m]"),
@@ -89,12 +117,22 @@ def build_config(args):
         "blocked_timeout_s": Param(args.blocked_timeout_s, float, min=0.5, max=600.0,
                                    help="no-progress time before recovery [s]"),
         "max_recoveries": Param(2, int, min=0, max=20, help="recoveries before blocked"),
+        "planner": Param(args.planner, str, choices=PLANNERS, help="costmap or cells"),
+        "unknown": Param(args.unknown, str, choices=UNKNOWN_MODES, help="costmap: unknown space free or lethal"),
+        "inflation_radius_m": Param(args.inflation_radius_m, float, min=0.0, max=10.0, help="inflation radius [m]"),
+        "cost_scaling_factor": Param(args.cost_scaling_factor, float, min=0.0, max=100.0,
+                                     help="inflation decay [1/m]"),
+        "cost_weight": Param(args.cost_weight, float, min=0.0, max=100.0, help="inflation cost weight"),
+        "lethal_margin_m": Param(args.lethal_margin_m, float, min=0.0, max=1.0, help="lethal margin [m]"),
+        "pose_timeout_s": Param(args.pose_timeout_s, float, min=0.05, max=10.0, help="stale pose stop [s]"),
     }
     return ServiceConfig(p)
 
 
 def options_from_config(values: dict):
     """NavigatorOptions from config values (ValueError when the combination is invalid)."""
+    from services.planner.costmap import CostmapOptions
+    from services.planner.costmap_planner import CostmapPlannerOptions
     from services.planner.decomposition import DecompositionOptions
     from services.planner.follower import FollowerOptions
     from services.planner.navigator import NavigatorOptions
@@ -105,7 +143,13 @@ def options_from_config(values: dict):
                           min_speed_mps=min(0.06, values["max_speed_mps"]), max_wz_radps=values["max_wz_radps"],
                           lookahead_m=values["lookahead_m"], goal_tolerance_m=values["goal_tolerance_m"],
                           slow_down_m=values["slow_down_m"])
-    return NavigatorOptions(decomposition=dec, follower=fol, heuristic=values["heuristic"],
+    cm = CostmapOptions(robot_radius_m=values["robot_radius_m"], lethal_margin_m=values["lethal_margin_m"],
+                        inflation_radius_m=values["inflation_radius_m"],
+                        cost_scaling_factor=values["cost_scaling_factor"], cost_weight=values["cost_weight"],
+                        unknown=values["unknown"])
+    return NavigatorOptions(planner=values["planner"], costmap=CostmapPlannerOptions(costmap=cm),
+                            pose_timeout_s=values["pose_timeout_s"],
+                            decomposition=dec, follower=fol, heuristic=values["heuristic"],
                             connectivity=values["connectivity"], stop_distance_m=values["stop_distance_m"],
                             blocked_timeout_s=values["blocked_timeout_s"], max_recoveries=values["max_recoveries"])
 
@@ -138,6 +182,8 @@ class PlannerService:
         if not all(math.isfinite(v) for v in (msg.x, msg.y, msg.theta)):
             self.bus.bad.warning("pose:nonfinite", "ignored a pose with non-finite values")
             return
+        if getattr(msg, "status", "matched") == "lost":  # no fix: not a pose (the timeout stops the robot)
+            return
         with self.lock:
             self.nav.set_pose(msg.x, msg.y, msg.theta, time.monotonic())
 
@@ -158,15 +204,19 @@ class PlannerService:
         with self.lock:
             self.nav.set_scan(angles, ranges, time.monotonic())
 
+    def on_slam_status(self, msg) -> None:
+        with self.lock:
+            self.nav.set_slam_state(msg.state, time.monotonic())
+
     def on_goal(self, goal) -> None:
         with self.lock:
-            try:
-                self.nav.set_goal(goal.x, goal.y, time.monotonic())
-            except ValueError as exc:
-                self.bus.bad.warning("goal:bad", f"ignored goal: {exc}")
-                return
+            self.nav.set_goal(goal.x, goal.y, time.monotonic(), getattr(goal, "theta", None))
             self._goal_stamp = getattr(goal, "stamp", None)  # sender's clock [s], or None
-        log.info("goal (%.2f, %.2f) received", goal.x, goal.y)
+            state, message = self.nav.state, self.nav.message
+        if state == "no_path":  # refused (non-finite): the next step publishes the status
+            log.warning("goal refused: %s", message)
+            return
+        log.info("goal (%.4g, %.4g) received", goal.x, goal.y)
 
     def on_cancel(self, _payload: bytes) -> None:
         with self.lock:
@@ -265,24 +315,40 @@ class PlannerService:
                 if not self._map_seen and time.monotonic() >= next_map_try:
                     next_map_try = time.monotonic() + MAP_RETRY_S
                     self.fetch_map()
-                self.step()
             except Exception as exc:  # a bug must not kill the control loop: one line, stop the robot, go on
-                self.bus.bad.warning("step:error", f"control step failed: {type(exc).__name__}: {exc}")
-                if self._moving:  # once: repeated zeros would fight teleop if the failure persists
-                    self.stop_robot()
+                self.bus.bad.warning("step:error", f"map fetch failed: {type(exc).__name__}: {exc}")
+            self._safe_step()
             next_t += self.period_s
-            delay = next_t - time.monotonic()
-            if delay < -1.0:  # fell far behind (a slow replan): do not try to catch up
+            if next_t - time.monotonic() < -1.0:  # fell far behind (a slow replan): do not try to catch up
                 next_t = time.monotonic()
-                delay = 0.0
-            self.stop.wait(max(0.0, delay))
+            self._wait_until(next_t)
+
+    def _safe_step(self) -> None:
+        try:
+            self.step()
+        except Exception as exc:  # a bug must not kill the control loop: one line, stop the robot, go on
+            self.bus.bad.warning("step:error", f"control step failed: {type(exc).__name__}: {exc}")
+            if self._moving:  # once: repeated zeros would fight teleop if the failure persists
+                self.stop_robot()
+
+    def _wait_until(self, next_t: float) -> None:
+        """Sleep until the next tick, waking up earlier (and stepping) when the pose goes stale
+        while the robot moves: the stop then comes ``pose_timeout_s`` after the last pose, not
+        up to a control period later."""
+        while not self.stop.is_set():
+            with self.lock:
+                deadline = self.nav.pose_deadline() if self._moving else math.inf
+            wake = min(next_t, deadline + 0.002)
+            if self.stop.wait(max(0.0, wake - time.monotonic())) or wake >= next_t:
+                return
+            self._safe_step()
 
 
 def run(args: argparse.Namespace) -> int:
-    from schemas import Goal, OccupancyGrid, Pose, Scan, Truth, Twist, keys
+    from schemas import Goal, OccupancyGrid, Pose, Scan, SlamStatus, Truth, Twist, keys
     from services.bus import Bus
     from services.config import ConfigError
-    from services.planner import astar
+    from services.planner import astar, search, smooth
     from services.planner.navigator import Navigator
     from services.runtime import stop_event
 
@@ -302,7 +368,9 @@ def run(args: argparse.Namespace) -> int:
 
     stop = stop_event()  # before the warm-up: a SIGTERM during it still ends in a clean exit 0
     t0 = time.perf_counter()
-    astar.warm_up()  # compile / load the A* kernel before announcing ourselves
+    astar.warm_up()  # compile / load the A* kernels before announcing ourselves
+    search.warm_up()
+    smooth.warm_up()
     log.info("A* kernel '%s' ready in %.2f s", astar.default_kernel(), time.perf_counter() - t0)
     with Bus.open(args, "planner", stop) as bus:
         service = PlannerService(nav, bus, args, stop)
@@ -312,13 +380,19 @@ def run(args: argparse.Namespace) -> int:
         bus.subscribe(args.map_key, OccupancyGrid, service.on_map)
         bus.subscribe(keys.SCAN, Scan, service.on_scan)
         bus.subscribe(keys.GOAL, Goal, service.on_goal)
+        bus.subscribe(keys.SLAM_STATUS, SlamStatus, service.on_slam_status)
         bus.subscribe_raw(keys.GOAL_CANCEL, service.on_cancel)
         bus.subscribe(keys.CMD_VEL, Twist, service.on_cmd_vel)
         bus.serve_config(config)
         o = nav.options
-        log.info("planner up: %s base, %s A* (%d-connected), cells %.2f m, robot radius %.2f m, map '%s', pose '%s'",
-                 o.follower.kinematics, o.heuristic, o.connectivity, o.decomposition.safety_distance_m,
-                 o.decomposition.robot_radius_m, args.map_key, args.pose_key)
+        if o.planner == "costmap":
+            log.info("planner up: %s base, costmap planner (unknown %s, inflation %.2f m), robot radius %.2f m, "
+                     "map '%s', pose '%s'", o.follower.kinematics, o.costmap.costmap.unknown,
+                     o.costmap.costmap.inflation_radius_m, o.robot_radius_m, args.map_key, args.pose_key)
+        else:
+            log.info("planner up: %s base, %s A* (%d-connected), cells %.2f m, robot radius %.2f m, map '%s', "
+                     "pose '%s'", o.follower.kinematics, o.heuristic, o.connectivity,
+                     o.decomposition.safety_distance_m, o.robot_radius_m, args.map_key, args.pose_key)
         service.run()
     log.info("planner stopped (%d replans, %d cmd_vel published)", nav.replans, service.commands)
     return 0

@@ -83,3 +83,8 @@ def smooth_cells(cells: np.ndarray, clearance_m: np.ndarray, target_m: float, ma
     idx = _get_kernel()(cells, np.ascontiguousarray(clearance_m, dtype=np.float32), np.float32(target_m),
                         int(max_segment_px))
     return cells[idx]
+
+
+def warm_up() -> None:
+    """Compile / load the kernel now."""
+    smooth_cells(np.array([[0, 0], [1, 1], [2, 2]]), np.ones((3, 3), np.float32), 0.5)

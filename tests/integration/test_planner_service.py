@@ -57,7 +57,9 @@ def test_maze_goal_reached_without_collision(services, client):
     p = paths.wait(1)[-1]
     assert p.cells > 0 and p.heuristic == "octile"
     cells = client.bus.get_latest(keys.PLANNER_CELLS, CellGrid)
-    assert cells is not None and cells.resolution == pytest.approx(0.2)
+    # the costmap planner's view: lethal / free / unknown at the map's own resolution
+    grid = client.bus.get_latest(keys.MAP, OccupancyGrid)
+    assert cells is not None and cells.resolution == pytest.approx(grid.resolution)
     planner_cmds = [c for c in cmds.items if c.source == "planner"]
     assert len(planner_cmds) > 50
     assert planner.alive()
@@ -84,7 +86,7 @@ def test_json_goal_no_path_teleop_cancel_and_garbage(services, client):
     # an unreachable goal (far outside the map): no_path with a reason, the robot stops
     client.bus.publish(keys.GOAL, json.dumps({"x": 80.0, "y": -60.0}).encode())
     st = wait_for(lambda: state_is(status, "no_path"), 10.0, what="no_path")
-    assert "outside the map" in st.message
+    assert "outside the map" in st.message and "goal refused" in st.message
     wait_for(lambda: math.hypot(truth.last.vx, truth.last.vy) < 1e-3, 5.0, what="robot stopped after no_path")
     n = len(cmds.items)
     time.sleep(0.5)  # an observation window, not synchronisation: no motion command may appear in it

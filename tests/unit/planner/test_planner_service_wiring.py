@@ -100,11 +100,14 @@ def test_cancel_between_steps_publishes_canceled_at_once_and_clears_the_path():
 
 
 class RecordingNav:
+    state = "navigating"
+    message = ""
+
     def __init__(self) -> None:
         self.overrides = 0
         self.goals = []
 
-    def set_goal(self, x: float, y: float, now: float) -> None:
+    def set_goal(self, x: float, y: float, now: float, theta: float | None = None) -> None:
         self.goals.append((x, y))
 
     def teleop_override(self, now: float) -> bool:
