@@ -296,6 +296,44 @@ def _reconstruct(parent, s: int, t: int, w_: int) -> np.ndarray:
     return np.stack([idx // w_, idx % w_], axis=1).astype(np.int32)
 
 
+def check_grid(free) -> np.ndarray:
+    """``free`` as a 2-D bool array; ValueError naming the problem for anything else.
+
+    Only dtype bool is accepted: 0/1 integer grids would be guesses (is 1 free or occupied?),
+    and float grids may hold inf / nan / -1, which once planned straight through walls.
+    """
+    arr = np.asarray(free)
+    if arr.dtype != np.bool_:
+        raise ValueError(f"free must be a boolean grid (True = traversable), got dtype {arr.dtype}; "
+                         "convert explicitly, e.g. grid == 0 or occupancy < 50")
+    if arr.ndim != 2:
+        raise ValueError(f"free must be a 2-D grid, got shape {arr.shape}")
+    return arr
+
+
+def check_cell(cell, name: str) -> tuple[int, int]:
+    """(row, col) of integers (Python or numpy ints, or integral floats); ValueError otherwise."""
+    try:
+        seq = tuple(cell)
+    except TypeError:
+        raise ValueError(f"{name} must be a (row, col) pair of integers, got {cell!r}") from None
+    if len(seq) != 2:
+        raise ValueError(f"{name} must be a (row, col) pair of integers, got {cell!r}")
+    out = []
+    for v in seq:
+        if isinstance(v, (bool, np.bool_)):
+            raise ValueError(f"{name} must be a (row, col) pair of integers, got {cell!r}")
+        if isinstance(v, (int, np.integer)):
+            out.append(int(v))
+            continue
+        if isinstance(v, (float, np.floating)) and math.isfinite(v) and float(v).is_integer():
+            out.append(int(v))
+            continue
+        raise ValueError(f"{name} cells must be integers (row, col), got {cell!r}: a float is not truncated "
+                         "silently; convert world coordinates with floor() first")
+    return out[0], out[1]
+
+
 def astar(
     free: np.ndarray,
     start: tuple[int, int],
@@ -307,19 +345,17 @@ def astar(
 ) -> AStarResult | None:
     """Shortest path between two cells of ``free`` (bool[H, W], True = traversable).
 
-    start, goal: (row, col). Returns None when either cell is outside the grid or
+    start, goal: (row, col) integers. Returns None when either cell is outside the grid or
     blocked, or when no path exists. Raises ValueError for a bad connectivity,
-    heuristic or kernel name.
+    heuristic or kernel name, a grid that is not 2-D boolean, or cells that are not integers.
     """
     if connectivity not in CONNECTIVITIES:
         raise ValueError(f"connectivity must be 4 or 8, got {connectivity!r}")
     hcode = heuristic_code(heuristic)
-    free = np.asarray(free)
-    if free.ndim != 2:
-        raise ValueError(f"free must be a 2-D grid, got shape {free.shape}")
+    free = check_grid(free)
     h_, w_ = free.shape
-    sr, sc = int(start[0]), int(start[1])
-    tr, tc = int(goal[0]), int(goal[1])
+    sr, sc = check_cell(start, "start")
+    tr, tc = check_cell(goal, "goal")
     for r, c in ((sr, sc), (tr, tc)):
         if not (0 <= r < h_ and 0 <= c < w_) or not free[r, c]:
             return None

@@ -60,6 +60,7 @@ class NavigatorOptions:
     connectivity: int = 8  # 4 | 8
     stop_distance_m: float = 0.35  # obstacle look-ahead along the motion [m]
     obstacle_margin_m: float = 0.03  # a scan point closer than radius + this to the motion stops [m]
+    explained_m: float = 0.10  # costmap planner: scan points this near a mapped obstacle are the map's [m]
     shortcut_margin_m: float = 0.05  # follower shortcuts keep radius + this from mapped walls [m]
     obstacle_memory_s: float = 4.0  # how long stop-triggering scan points stay occupied [s]
     obstacle_mark_radius_m: float = 1.5  # scan points within this of the robot are remembered [m]
@@ -486,10 +487,22 @@ class Navigator:
         near = pts[np.hypot(pts[:, 0], pts[:, 1]) <= self.options.obstacle_mark_radius_m]
         c, s = math.cos(theta), math.sin(theta)
         world = np.stack([x + c * near[:, 0] - s * near[:, 1], y + s * near[:, 0] + c * near[:, 1]], axis=1)
+        world = self._unexplained(world)
+        if len(world) == 0:
+            return
         self._memory.append((now, world))
         self._memory_seq += 1
         if self._map is not None:
             self._costmap_planner.set_map(*self._map, self._memory_points())
+
+    def _unexplained(self, world: np.ndarray) -> np.ndarray:
+        """Costmap planner: the scan points (map frame) the map does not explain, i.e. farther than
+        ``explained_m`` from every mapped obstacle. Mapped walls are already kept at the robot's
+        clearance by the costmap; stopping for them would refuse every narrow passage."""
+        cm = self._costmap_planner.costmap if self.options.planner == "costmap" else None
+        if cm is None or len(world) == 0:
+            return world
+        return world[cm.clearance_at(world[:, 0], world[:, 1]) > self.options.explained_m]
 
     def _obstacle_ahead(self, pose, target, path_points) -> bool:
         """A scan point within radius + margin of the motion ahead (robot -> target, path) ?"""
@@ -499,7 +512,10 @@ class Navigator:
         if pts is None or len(pts) == 0:
             return False
         c, s = math.cos(theta), math.sin(theta)
-        world = np.stack([x + c * pts[:, 0] - s * pts[:, 1], y + s * pts[:, 0] + c * pts[:, 1]], axis=1)
+        world = self._unexplained(
+            np.stack([x + c * pts[:, 0] - s * pts[:, 1], y + s * pts[:, 0] + c * pts[:, 1]], axis=1))
+        if len(world) == 0:
+            return False
         tx, ty = target
         ux, uy = tx - x, ty - y
         n = math.hypot(ux, uy)

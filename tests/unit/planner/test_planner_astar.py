@@ -149,3 +149,25 @@ def test_bad_arguments():
         astar(free, (0, 0), (1, 1), kernel="cuda")
     with pytest.raises(ValueError):
         astar(np.ones(3, dtype=bool), (0, 0), (1, 1))
+
+
+@pytest.mark.parametrize("grid", [np.ones((4, 4), dtype=np.int64), np.full((4, 4), np.inf),
+                                  np.full((4, 4), np.nan), -np.ones((4, 4)), np.ones((4, 4), dtype=np.uint8)])
+def test_non_boolean_grids_are_refused_with_a_clear_error(grid):
+    with pytest.raises(ValueError, match="boolean grid"):
+        astar(grid, (0, 0), (3, 3))
+
+
+@pytest.mark.parametrize("cell", [(0.5, 1), (1.2, 0.0), (float("nan"), 0), (float("inf"), 0), ("1", 2), (1,),
+                                  (True, 1), 3])
+def test_non_integer_cells_are_refused_with_a_clear_error(cell):
+    free = np.ones((4, 4), dtype=bool)
+    with pytest.raises(ValueError, match="integers"):
+        astar(free, cell, (3, 3))
+    with pytest.raises(ValueError, match="integers"):
+        astar(free, (0, 0), cell)
+
+
+def test_integral_numpy_and_float_cells_are_accepted():
+    free = np.ones((4, 4), dtype=bool)
+    assert astar(free, (np.int64(0), np.int32(0)), (3.0, 3.0)).cost == pytest.approx(3 * math.sqrt(2))

@@ -1,0 +1,112 @@
+"""Costmap A* (search.py): exact against Dijkstra on random costmaps, also when the search is reused."""
+
+from __future__ import annotations
+
+import heapq
+import math
+
+import numpy as np
+import pytest
+
+from services.planner.astar import astar
+from services.planner.search import GoalSearch, PaddedGrid, Workspace, path_cost
+
+SQRT2 = math.sqrt(2.0)
+MOVES = [(-1, 0), (0, 1), (1, 0), (0, -1), (-1, -1), (-1, 1), (1, 1), (1, -1)]
+
+
+def dijkstra(free: np.ndarray, cost: np.ndarray, source: tuple[int, int]) -> np.ndarray:
+    """Independent reference: cost-to-source of every pixel (8-connected, no corner cutting,
+    move cost L * (1 + (c_u + c_v) / 2))."""
+    h, w = free.shape
+    dist = np.full((h, w), np.inf)
+    dist[source] = 0.0
+    heap = [(0.0, source)]
+    while heap:
+        d, (r, c) = heapq.heappop(heap)
+        if d > dist[r, c]:
+            continue
+        for dr, dc in MOVES:
+            vr, vc = r + dr, c + dc
+            if not (0 <= vr < h and 0 <= vc < w) or not free[vr, vc]:
+                continue
+            diagonal = dr != 0 and dc != 0
+            if diagonal and not (free[r + dr, c] and free[r, c + dc]):
+                continue
+            nd = d + (SQRT2 if diagonal else 1.0) * (1.0 + 0.5 * (cost[r, c] + cost[vr, vc]))
+            if nd < dist[vr, vc]:
+                dist[vr, vc] = nd
+                heapq.heappush(heap, (nd, (vr, vc)))
+    return dist
+
+
+def _valid_path(cells: np.ndarray, free: np.ndarray) -> bool:
+    d = np.abs(np.diff(cells.astype(int), axis=0))
+    if not (np.all(d <= 1) and np.all(d.sum(axis=1) >= 1)):
+        return False
+    if not np.all(free[cells[:, 0], cells[:, 1]]):
+        return False
+    for (r, c), (r2, c2) in zip(cells[:-1], cells[1:]):
+        if r != r2 and c != c2 and not (free[r2, c] and free[r, c2]):
+            return False  # corner cut
+    return True
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_exact_against_dijkstra_on_random_costmaps_with_reuse(seed):
+    rng = np.random.default_rng(seed)
+    h, w = (int(v) for v in rng.integers(4, 40, 2))
+    free = rng.random((h, w)) > rng.uniform(0.1, 0.45)
+    cost = rng.random((h, w)) * rng.choice([0.0, 1.0, 5.0, 20.0])
+    if rng.random() < 0.3:
+        cost = np.round(cost)  # many exact ties
+    cells = np.argwhere(free)
+    if len(cells) < 2:
+        pytest.skip("degenerate grid")
+    goal = tuple(cells[rng.integers(len(cells))])
+    ref = dijkstra(free, cost, goal)
+    search = GoalSearch(PaddedGrid(free, cost), goal)
+    for _ in range(8):  # one search, many starts: resumed and re-keyed, must stay exact
+        start = tuple(cells[rng.integers(len(cells))])
+        found = search.path_from(start)
+        if not np.isfinite(ref[start]):
+            assert found is None
+            continue
+        assert found is not None
+        path, c = found
+        assert c == pytest.approx(ref[start], abs=1e-9)
+        assert tuple(path[0]) == start and tuple(path[-1]) == goal
+        assert _valid_path(path, free)
+        assert path_cost(path, cost) == pytest.approx(c, abs=1e-9)
+
+
+def test_zero_cost_equals_plain_astar_and_blocked_cells_are_refused():
+    rng = np.random.default_rng(7)
+    free = rng.random((60, 70)) > 0.3
+    cells = np.argwhere(free)
+    for _ in range(10):
+        s, g = (tuple(int(v) for v in cells[rng.integers(len(cells))]) for _ in range(2))
+        plain = astar(free, s, g)
+        found = GoalSearch(PaddedGrid(free), g).path_from(s)
+        assert (plain is None) == (found is None)
+        if plain is not None:
+            assert found[1] == pytest.approx(plain.cost, abs=1e-9)
+    blocked = tuple(int(v) for v in np.argwhere(~free)[0])
+    assert GoalSearch(PaddedGrid(free), blocked).path_from(tuple(cells[0])) is None
+    assert GoalSearch(PaddedGrid(free), tuple(cells[0])).path_from(blocked) is None
+    assert GoalSearch(PaddedGrid(free), tuple(cells[0])).path_from((-1, 5)) is None
+
+
+def test_workspace_reuse_voids_the_previous_search_and_bad_costs_are_refused():
+    free = np.ones((10, 10), bool)
+    ws = Workspace(PaddedGrid(free).size)
+    a = GoalSearch(PaddedGrid(free), (9, 9), ws)
+    assert a.path_from((0, 0))[1] == pytest.approx(9 * SQRT2)
+    b = GoalSearch(PaddedGrid(free), (0, 9), ws)
+    assert b.path_from((0, 0))[1] == pytest.approx(9.0)
+    with pytest.raises(RuntimeError):
+        a.path_from((1, 1))
+    with pytest.raises(ValueError):
+        PaddedGrid(free, np.full((10, 10), np.nan))
+    with pytest.raises(ValueError):
+        PaddedGrid(free, -np.ones((10, 10)))
