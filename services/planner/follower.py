@@ -8,10 +8,13 @@ shortcuts never cut a corner into a wall.
 
 - omni (the thesis's robot): velocity straight towards the look-ahead point in the
   robot frame (vx, vy); heading held (wz = 0), which suits a 360-degree lidar.
-- diff: pure pursuit (Coulter, "Implementation of the Pure Pursuit Path Tracking
-  Algorithm", CMU-RI-TR-92-01, 1992): curvature 2*y_L / L^2 towards the look-ahead
-  point, wz = v * curvature; rotation in place when the point is more than
-  ``rotate_in_place_rad`` off the heading.
+- diff: regulated pure pursuit (Coulter, "Implementation of the Pure Pursuit Path Tracking
+  Algorithm", CMU-RI-TR-92-01, 1992; Macenski et al., "Regulated Pure Pursuit for Robot
+  Path Tracking", 2023, Nav2's controller): curvature 2*y_L / L^2 towards the look-ahead
+  point, wz = v * curvature; the speed is regulated down on tight arcs (radius below
+  ``regulated_min_radius_m``: v scales with radius / that) and never lets wz exceed its
+  limit; rotation in place when the point is more than ``rotate_in_place_rad`` off the
+  heading (a diff base cannot move sideways: it turns first, then drives).
 
 Speed: ``max_speed_mps``, scaled down linearly within ``slow_down_m`` of the goal
 (never below ``min_speed_mps``), and zero inside ``goal_tolerance_m`` (``at_goal``), so
@@ -42,6 +45,7 @@ class FollowerOptions:
     goal_tolerance_m: float = 0.10  # distance to the goal that counts as reached [m]
     slow_down_m: float = 0.60  # ramp speed down within this distance of the goal [m]
     rotate_in_place_rad: float = 0.9  # diff: turn in place above this heading error [rad]
+    regulated_min_radius_m: float = 0.9  # diff: arcs tighter than this slow down proportionally [m]
 
     def __post_init__(self) -> None:
         if self.kinematics not in KINEMATICS:
@@ -150,6 +154,9 @@ def follow(
         return FollowCommand(0.0, 0.0, wz, target, remaining, False)
     curvature = 2.0 * ly / max(dist * dist, 1e-9)
     v = speed
+    radius = 1.0 / abs(curvature) if abs(curvature) > 1e-9 else math.inf
+    if radius < options.regulated_min_radius_m:  # regulated: slower on tight arcs
+        v = max(options.min_speed_mps, v * radius / options.regulated_min_radius_m)
     wz = v * curvature
     if abs(wz) > options.max_wz_radps:  # keep the arc: slow down instead of saturating
         v *= options.max_wz_radps / abs(wz)

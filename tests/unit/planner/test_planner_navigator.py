@@ -258,3 +258,62 @@ def test_stale_pose_stops_the_robot_until_a_new_one_arrives():
     nav.set_pose(*world.pose, later + 5.1)  # it is back
     out = nav.update(later + 5.1)
     assert out.cmd is not None and out.cmd != (0.0, 0.0, 0.0) and "waiting" not in nav.message
+
+
+def test_slam_lost_stops_the_robot_and_it_resumes_when_tracking_again():
+    world = World(room(), (1.0, 1.0, 0.0))
+    nav = Navigator()
+    nav.set_goal(5.0, 1.0, 0.0)
+    t, _ = run(nav, world, t_max=1.0)
+    nav.set_pose(*world.pose, t)
+    assert nav.update(t).cmd != (0.0, 0.0, 0.0)
+    nav.set_slam_state("lost", t)
+    for k in range(20):  # poses keep coming (dead reckoning), but SLAM says lost: stay stopped
+        nav.set_pose(*world.pose, t + 0.1 * k)
+        out = nav.update(t + 0.1 * k)
+        assert out.cmd == (0.0, 0.0, 0.0)
+        assert nav.state == "navigating" and "SLAM lost" in nav.message
+    nav.set_slam_state("tracking", t + 2.0)
+    nav.set_pose(*world.pose, t + 2.0)
+    out = nav.update(t + 2.0)
+    assert out.cmd is not None and out.cmd != (0.0, 0.0, 0.0) and "SLAM" not in nav.message
+    now = t + 2.0
+    while nav.state == "navigating" and now < t + 80.0:  # the clock goes on from here
+        nav.set_pose(*world.pose, now)
+        out = nav.update(now)
+        if out.cmd is not None:
+            world.command(*out.cmd, now)
+        world.step(1 / 15)
+        now += 1 / 15
+    assert nav.state == "reached" and world.collisions == 0
+
+
+def test_pose_deadline_is_the_stale_time_while_navigating():
+    nav = Navigator()
+    assert nav.pose_deadline() == math.inf  # idle
+    nav.set_goal(2.0, 1.0, 0.0)
+    nav.set_pose(1.0, 1.0, 0.0, 10.0)
+    assert nav.pose_deadline() == pytest.approx(10.0 + nav.options.pose_timeout_s)
+    assert nav.options.pose_timeout_s <= 0.3
+
+
+@pytest.mark.parametrize("kinematics", ["omni", "diff"])
+def test_goal_with_a_heading_turns_in_place_at_the_end(kinematics):
+    world = World(room(), (1.0, 1.0, 0.0), SimOptions(kinematics=kinematics))
+    nav = Navigator(NavigatorOptions(follower=FollowerOptions(kinematics=kinematics)))
+    nav.set_goal(5.0, 2.0, 0.0, theta=-math.pi / 2)
+    run(nav, world)
+    assert nav.state == "reached", nav.message
+    x, y, th = world.pose
+    assert math.hypot(x - 5.0, y - 2.0) <= 0.12 and world.collisions == 0
+    assert abs(math.atan2(math.sin(th + math.pi / 2), math.cos(th + math.pi / 2))) <= nav.options.yaw_tolerance_rad + 0.05
+    assert "heading" in nav.message
+
+
+def test_cells_planner_still_reaches_the_goal():
+    world = World(room(), (1.0, 1.0, 0.0))
+    nav = Navigator(NavigatorOptions(planner="cells"))
+    nav.set_goal(5.0, 1.0, 0.0)
+    run(nav, world)
+    assert nav.state == "reached" and world.collisions == 0
+    assert nav.decomposition is not None and nav.decomposition.cell_m == pytest.approx(0.2)

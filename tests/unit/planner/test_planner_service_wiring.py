@@ -130,3 +130,47 @@ def test_teleop_twist_stamped_just_before_the_goal_does_not_cancel_it():
     assert nav.overrides == 2
     service.on_cmd_vel(Twist(100.5, 0.3, source="planner"))  # not teleop: never an override
     assert nav.overrides == 2
+
+
+def test_stale_pose_stop_comes_at_the_deadline_not_at_the_next_tick():
+    import time
+
+    import numpy as np
+
+    from services.planner.navigator import Navigator
+    from tests.helpers import wait_for
+
+    bus = RecordingBus()
+    stop = threading.Event()
+    service = PlannerService(Navigator(), bus, argparse.Namespace(rate_hz=15.0, map_key="map", lidar_yaw_rad=0.0),
+                             stop)
+    service.on_map(type("G", (), {"width": 100, "height": 80, "data": np.zeros((80, 100), np.int8),
+                                  "resolution": 0.05, "origin_x": 0.0, "origin_y": 0.0})())
+    service.on_pose(type("P", (), {"x": 1.0, "y": 1.0, "theta": 0.0})())
+    service.on_goal(type("Goal", (), {"x": 4.0, "y": 3.0})())
+    service.step()
+    assert service._moving  # driving
+    n = len(bus.published)
+    # the next control tick is 60 s away: only the stale-pose wake-up can send the stop
+    waiter = threading.Thread(target=service._wait_until, args=(time.monotonic() + 60.0,), daemon=True)
+    waiter.start()
+    wait_for(lambda: len(bus.published) > n, 20.0, what="stop Twist after the pose went stale")
+    name, twist = bus.published[n]
+    assert name == keys.CMD_VEL and (twist.vx, twist.vy, twist.wz) == (0.0, 0.0, 0.0)
+    assert "stale" in bus.latches[keys.NAV_STATUS][-1].message  # and nav/status says why
+    stop.set()
+    waiter.join(5.0)
+    assert not waiter.is_alive()
+
+
+def test_slam_status_lost_reaches_the_navigator():
+    from schemas import SlamStatus
+    from services.planner.navigator import Navigator
+
+    nav = Navigator()
+    service = PlannerService(nav, FakeBus(), argparse.Namespace(rate_hz=15.0, map_key="map", lidar_yaw_rad=0.0),
+                             threading.Event())
+    service.on_slam_status(SlamStatus(stamp=1.0, mode="mapping", state="lost"))
+    assert nav._slam_state == "lost"
+    service.on_slam_status(SlamStatus(stamp=2.0, mode="mapping", state="tracking"))
+    assert nav._slam_state == "tracking"
