@@ -16,8 +16,11 @@ def numba_error() -> str | None:
     return _error
 
 
-def compile_kernel(fn: Callable) -> Callable | None:
-    """``numba.njit(cache=True, nogil=True)(fn)``, or None when numba is not importable.
+def compile_kernel(fn: Callable, **options) -> Callable | None:
+    """``numba.njit(cache=True, nogil=True, **options)(fn)``, or None when numba is not importable.
+
+    options: extra njit options, e.g. ``error_model="numpy"`` (no ZeroDivisionError checks on
+    integer division: faster index arithmetic in search loops).
 
     The machine code is cached next to the module (or in numba's user cache dir); where no
     cache location is writable it is compiled once per process instead.
@@ -29,6 +32,6 @@ def compile_kernel(fn: Callable) -> Callable | None:
         _error = f"numba not importable ({exc})"
         return None
     try:
-        return numba.njit(cache=True, nogil=True)(fn)
+        return numba.njit(cache=True, nogil=True, **options)(fn)
     except RuntimeError:  # no writable cache location
-        return numba.njit(cache=False, nogil=True)(fn)
+        return numba.njit(cache=False, nogil=True, **options)(fn)

@@ -55,7 +55,23 @@ SUITE_SCAN_HZ = 2.0  # random suite on the true map: scans only feed the obstacl
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="CI-sized run: one map, one heuristic, few queries")
-    parser.add_argument("--maps", default="generic,maze,complex", help="comma-separated bundled maps")
+    parser.add_argument("--maps", default="generic,maze,complex",
+                        help="comma-separated bundled maps or map .yaml/.pgm/.png paths")
+    parser.add_argument("--map", action="append", default=[], metavar="FILE.yaml",
+                        help="a map_server map to run the costmap suite on (repeatable); with it, only the "
+                             "costmap suite runs unless --parts says otherwise")
+    parser.add_argument("--start", default=None, metavar="X,Y[,THETA]",
+                        help="start pose on --map maps [m, m, rad]; default a seeded random free pose")
+    parser.add_argument("--parts", default="",
+                        help="comma-separated parts to run: table,speed,suite,costmap,corridors,floorplans,scale "
+                             "(default: all; with --map: costmap)")
+    parser.add_argument("--costmap-goals", type=int, default=10, help="costmap suite: random goals per map")
+    parser.add_argument("--floorplans", type=int, default=3, help="floor plans in the floor-plan suite")
+    parser.add_argument("--corridors", type=int, default=10, help="corridor sweep: corridors per width")
+    parser.add_argument("--corridor-res", default="0.05,0.025",
+                        help="corridor sweep map resolutions [m/px], comma-separated")
+    parser.add_argument("--no-slam", action="store_true", help="costmap / floor-plan suites on the true map + pose")
+    parser.add_argument("--scale-px", type=int, default=2000, help="scale part: costmap side [px]")
     parser.add_argument("--kinematics", choices=("omni", "diff"), default="omni", help="robot base")
     parser.add_argument("--queries", type=int, default=20, help="raw speed: queries per grid")
     parser.add_argument("--suite-goals", type=int, default=50, help="random suite: goals per map")
@@ -112,18 +128,28 @@ def optimal_path(decomp, start_xy, goal_xy):
 
 def closed_loop(map_name: str, heuristic: str = "octile", *, goal=None, start=None, use_slam: bool = True,
                 kinematics: str = "omni", max_time_s: float = 300.0, seed: int = 0, map_image=None,
-                scan_hz: float = SCAN_HZ, connectivity: int = 8) -> RunResult:
-    """Simulator core + (SLAM core) + navigator, in sim time; deterministic for a seed."""
+                scan_hz: float = SCAN_HZ, connectivity: int = 8, planner: str = "cells") -> RunResult:
+    """Simulator core + (SLAM core) + navigator, in sim time; deterministic for a seed.
+
+    planner: ``cells`` (the thesis's, table 4.2) or ``costmap``; the optimum is measured on the
+    true map with the planner's own clearance (cells: octile A* on the decomposition; costmap:
+    the shortest path keeping the lethal clearance, string-pulled, see bench_costmap).
+    """
     from services.maps.map_io import bundled_map_info, bundled_map_path, load_map
     from services.sim.world import SimOptions, World
 
     if map_image is None:
         map_image = load_map(bundled_map_path(map_name))
-    info = bundled_map_info(map_name)
-    start = start or info["start"]
-    goal = goal or info["goal"]
-    opts = NavigatorOptions(heuristic=heuristic, connectivity=connectivity,
-                            follower=FollowerOptions(kinematics=kinematics), map_margin_m=2.0 if use_slam else 0.0)
+    if start is None or goal is None:
+        info = bundled_map_info(map_name)
+        start = start or info["start"]
+        goal = goal or info["goal"]
+    margin = 2.0 if use_slam else 0.0
+    from .costmap_planner import CostmapPlannerOptions
+
+    opts = NavigatorOptions(planner=planner, heuristic=heuristic, connectivity=connectivity,
+                            follower=FollowerOptions(kinematics=kinematics), map_margin_m=margin,
+                            costmap=CostmapPlannerOptions(map_margin_m=margin))
     world = World(map_image, start, SimOptions(kinematics=kinematics), seed=seed)
     nav = Navigator(opts)
     truth_map = map_image.to_occupancy_grid()
@@ -136,7 +162,12 @@ def closed_loop(map_name: str, heuristic: str = "octile", *, goal=None, start=No
     else:
         nav.set_map(truth_map.data, truth_map.resolution, truth_map.origin_x, truth_map.origin_y, 0.0)
     decomp = true_decomposition(map_image, opts.decomposition)
-    opt_cells, opt_m = optimal_path(decomp, start[:2], goal)
+    if planner == "cells":
+        opt_cells, opt_m = optimal_path(decomp, start[:2], goal)
+    else:
+        from .bench_costmap import optimum_with_clearance
+
+        opt_cells, opt_m = optimum_with_clearance(map_image, start[:2], goal, opts.costmap.costmap)
     nav.set_goal(goal[0], goal[1], 0.0)
     t, dt = 0.0, 1.0 / CONTROL_HZ
     next_scan, next_map = 0.0, 0.0
@@ -458,31 +489,99 @@ def machine() -> str:
     return f"{platform.machine()} {os.cpu_count()} cpu(s), {platform.python_implementation()} {platform.python_version()}"
 
 
+PARTS = ("table", "speed", "suite", "costmap", "corridors", "floorplans", "scale")
+CORRIDOR_FACTORS = (1.1, 1.25, 1.5, 2.0, 3.0)
+
+
+def _load_maps(names):
+    """name -> (MapImage, start or None): bundled names or map files (one-line errors)."""
+    import os
+
+    from services.maps.map_io import BUNDLED_MAPS, MapError, bundled_map_info, bundled_map_path, load_map
+
+    out = {}
+    for m in names:
+        if m in BUNDLED_MAPS and not os.path.exists(m):
+            out[m] = (load_map(bundled_map_path(m)), bundled_map_info(m)["start"])
+        else:
+            try:
+                out[os.path.basename(m)] = (load_map(m), None)
+            except MapError as exc:
+                raise ValueError(str(exc)) from exc
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
-    from services.maps.map_io import bundled_map_path, load_map
+    from services.maps.map_io import BUNDLED_MAPS, bundled_map_path, load_map
 
     maps = [m.strip() for m in args.maps.split(",") if m.strip()]
     skip = {s.strip() for s in args.skip.split(",") if s.strip()}
+    parts = {p.strip() for p in args.parts.split(",") if p.strip()} or (
+        {"costmap"} if args.map else set(PARTS))
+    bad = (parts | skip) - set(PARTS)
+    if bad:
+        print(f"bench planner: unknown part(s) {', '.join(sorted(bad))}; use {', '.join(PARTS)}")
+        return 2
+    skip |= set(PARTS) - parts
+    try:
+        loaded = _load_maps(maps)
+        extra = _load_maps(args.map)
+        if args.start is not None:
+            start = tuple(float(v) for v in args.start.split(","))
+            if len(start) == 2:
+                start = (*start, 0.0)
+            if len(start) != 3 or not all(math.isfinite(v) for v in start):
+                raise ValueError(f"--start must be X,Y[,THETA] finite numbers, got {args.start!r}")
+            extra = {k: (img, start) for k, (img, _s) in extra.items()}
+        corridor_res = [float(v) for v in args.corridor_res.split(",") if v.strip()]
+    except ValueError as exc:
+        print(f"bench planner: {exc}")
+        return 2
+    bundled = [m for m in maps if m in BUNDLED_MAPS]
     heuristics = HEURISTIC_ROWS
     queries, slow, goals = args.queries, max(3, args.queries // 4), args.suite_goals
     if args.quick:
         maps, heuristics, queries, slow, goals = ["generic"], ("octile",), 5, 2, 3
+        bundled = ["generic"]
     t0 = time.perf_counter()
     warm_up()
+    from . import search, smooth
+
+    search.warm_up()
+    smooth.warm_up()
     print(f"lasernav bench planner on {machine()}; A* kernels: {', '.join(available_kernels())}"
           f" (warm-up {time.perf_counter() - t0:.2f} s)")
     report: dict = {"bench": "planner", "machine": machine(), "quick": bool(args.quick)}
-    if "table" not in skip:
-        report["table_4_2"] = table_42(maps, heuristics, args.kinematics, quick=args.quick)
+    if "table" not in skip and bundled:
+        report["table_4_2"] = table_42(bundled, heuristics, args.kinematics, quick=args.quick)
     if "speed" not in skip:
         grids = {}
-        for m in maps:
+        for m in bundled:
             img = load_map(bundled_map_path(m))
             grids[f"{m} cells"] = true_decomposition(img, DecompositionOptions()).traversable
         grids["maze 512" if not args.quick else "maze 128"] = maze_grid(128 if args.quick else 512, seed=args.seed)
         report["raw_speed"] = raw_speed(grids, queries, args.seed, slow)
-    if "suite" not in skip:
-        report["random_suite"] = random_suite(maps, goals, args.seed, args.suite_slam, args.kinematics)
+    if "suite" not in skip and bundled:
+        report["random_suite"] = random_suite(bundled, goals, args.seed, args.suite_slam, args.kinematics)
+    from . import bench_costmap as bc
+
+    n_cm = 2 if args.quick else args.costmap_goals
+    if "costmap" not in skip:
+        chosen = dict(extra) if args.map else {}
+        if not args.map:
+            chosen.update({k: v for k, v in loaded.items() if not args.quick or k == "generic"})
+        report["costmap_suite"] = bc.map_suite(chosen, n_cm, args.seed, not args.no_slam, args.kinematics)
+    if "corridors" not in skip:
+        factors = (1.25,) if args.quick else CORRIDOR_FACTORS
+        report["corridor_sweep"] = {f"{r:g}": bc.corridor_sweep(factors, 3 if args.quick else args.corridors,
+                                                                 args.seed, args.kinematics, r)
+                                    for r in corridor_res}
+    if "floorplans" not in skip:
+        report["floorplan_suite"] = bc.floorplan_suite(1 if args.quick else args.floorplans, n_cm, args.seed,
+                                                       not args.no_slam, args.kinematics)
+    if "scale" not in skip:
+        report["scale"] = bc.scale(400 if args.quick else args.scale_px, args.seed,
+                                   steps=30 if args.quick else 120)
     report["wall_s"] = time.perf_counter() - t0
     print(json.dumps(report, default=_json_default, allow_nan=True))
     return 0

@@ -81,6 +81,7 @@ class CostmapPlanner:
         self._search: GoalSearch | None = None
         self._ws: Workspace | None = None
         self.builds = 0
+        self.kept = 0  # rebuilds after which the search was kept (exact rule, see _keep_search)
 
     def set_map(self, data: np.ndarray, resolution: float, origin_x: float, origin_y: float,
                 marked_points: np.ndarray | None = None) -> None:
@@ -118,14 +119,48 @@ class CostmapPlanner:
         if self._points is not None:
             data = mark_points(data, res, ox, oy, self._points)
         t0 = time.perf_counter()
+        old = self.costmap
         self.costmap = build_costmap(data, res, ox, oy, o.costmap, area=area)
-        self._grid = PaddedGrid(~self.costmap.lethal, self.costmap.cell_cost)
-        if self._ws is None or self._ws.n != self._grid.size:
-            self._ws = Workspace(self._grid.size)
-        self._search = None
+        if not self._keep_search(old, self.costmap):
+            self._grid = PaddedGrid(~self.costmap.lethal, self.costmap.cell_cost)
+            if self._ws is None or self._ws.n != self._grid.size:
+                self._ws = Workspace(self._grid.size)
+            self._search = None
         self.build_ms = (time.perf_counter() - t0) * 1e3
         self._dirty = False
         self.builds += 1
+        return True
+
+    def _keep_search(self, old: Costmap | None, new: Costmap) -> bool:
+        """Can the current search survive the new costmap? (Then the grid is updated in place.)
+
+        Exact rule: same area, and every changed pixel got MORE expensive (or lethal) and was
+        never reached by the search. The closed pixels' cost-to-goal then stays optimal (their
+        optimal paths run through closed pixels only, whose costs did not change; every other
+        path only got dearer) and the open list stays valid. Unknown space becoming known free
+        changes nothing in the costmap (unknown = free), so SLAM's growing map keeps the search.
+        """
+        search = self._search
+        if old is None or search is None or self._grid is None:
+            return False
+        if (old.lethal.shape != new.lethal.shape or old.origin_x != new.origin_x or old.origin_y != new.origin_y
+                or old.resolution != new.resolution):
+            return False
+        changed = (old.lethal != new.lethal) | (old.cell_cost != new.cell_cost)
+        if not changed.any():
+            self.kept += 1
+            return True
+        rows, cols = np.nonzero(changed)
+        if np.any(old.lethal[rows, cols] & ~new.lethal[rows, cols]):
+            return False  # a pixel freed: cheaper paths may exist
+        both = ~new.lethal[rows, cols]
+        if np.any(new.cell_cost[rows, cols][both] < old.cell_cost[rows, cols][both]):
+            return False
+        flat = self._grid.flat_many(rows, cols)
+        if search.touched(flat).any():
+            return False
+        self._grid.update(rows, cols, ~new.lethal[rows, cols], new.cell_cost[rows, cols])
+        self.kept += 1
         return True
 
     def plan(self, robot_xy: tuple[float, float], goal_xy: tuple[float, float]) -> CostmapPlan:

@@ -235,6 +235,15 @@ class PaddedGrid:
     def flat(self, row: int, col: int) -> int:
         return (row + 1) * self.wp + col + 1
 
+    def flat_many(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        return (np.asarray(rows, dtype=np.int64) + 1) * self.wp + np.asarray(cols, dtype=np.int64) + 1
+
+    def update(self, rows: np.ndarray, cols: np.ndarray, free: np.ndarray, cost: np.ndarray) -> None:
+        """Change some pixels in place (only safe for pixels no live search has touched)."""
+        idx = self.flat_many(rows, cols)
+        self.free[idx] = np.asarray(free, dtype=np.uint8)
+        self.cost[idx] = np.where(np.asarray(free, bool), np.asarray(cost, dtype=np.float64), 0.0)
+
     def is_free(self, row: int, col: int) -> bool:
         h, w = self.shape
         return 0 <= row < h and 0 <= col < w and bool(self.free[self.flat(row, col)])
@@ -305,6 +314,10 @@ class GoalSearch:
             self._size = 1
         self.expanded = 0  # total nodes expanded over all calls
         self.last_expanded = 0  # by the last path_from
+
+    def touched(self, flat: np.ndarray) -> np.ndarray:
+        """bool per padded flat index: reached (seen or closed) by this search."""
+        return self.ws.seen[flat] == self.sid
 
     def path_from(self, start: tuple[int, int]) -> tuple[np.ndarray, float] | None:
         """Optimal path from ``start`` (row, col) to the goal, or None (blocked or unreachable)."""

@@ -110,3 +110,35 @@ def test_workspace_reuse_voids_the_previous_search_and_bad_costs_are_refused():
         PaddedGrid(free, np.full((10, 10), np.nan))
     with pytest.raises(ValueError):
         PaddedGrid(free, -np.ones((10, 10)))
+
+
+@pytest.mark.parametrize("seed", range(15))
+def test_search_kept_after_costs_rise_where_it_never_reached_stays_exact(seed):
+    """The rule CostmapPlanner._keep_search relies on: raising the cost of (or blocking) pixels the
+    search has not touched, in place, keeps every later answer optimal for the new costs."""
+    rng = np.random.default_rng(100 + seed)
+    h, w = 30, 40
+    free = rng.random((h, w)) > 0.2
+    cost = rng.random((h, w)) * 4.0
+    cells = np.argwhere(free)
+    goal = tuple(int(v) for v in cells[rng.integers(len(cells))])
+    grid = PaddedGrid(free, cost)
+    search = GoalSearch(grid, goal)
+    search.path_from(tuple(int(v) for v in cells[rng.integers(len(cells))]))
+    rows, cols = np.nonzero(free)
+    untouched = ~search.touched(grid.flat_many(rows, cols))
+    pick = rng.random(len(rows)) < 0.3
+    rr, cc = rows[untouched & pick], cols[untouched & pick]
+    new_free, new_cost = free.copy(), cost.copy()
+    block = rng.random(len(rr)) < 0.3
+    new_free[rr[block], cc[block]] = False
+    new_cost[rr, cc] += rng.random(len(rr)) * 5.0
+    grid.update(rr, cc, new_free[rr, cc], new_cost[rr, cc])
+    ref = dijkstra(new_free, np.where(new_free, new_cost, 0.0), goal)
+    for _ in range(10):
+        start = tuple(int(v) for v in cells[rng.integers(len(cells))])
+        found = search.path_from(start)
+        if not np.isfinite(ref[start]):
+            assert found is None
+        else:
+            assert found is not None and found[1] == pytest.approx(ref[start], abs=1e-9)
