@@ -279,10 +279,12 @@ def default_kernel() -> str:
 
 
 def warm_up(kernel: str = "auto") -> None:
-    """Compile/load the numba kernel now (first call otherwise pays ~1-3 s, or ~0.1 s cached)."""
+    """Compile/load the numba kernels now (first call otherwise pays ~1-3 s, or ~0.1 s cached)."""
     grid = np.ones((3, 3), dtype=bool)
     for conn in CONNECTIVITIES:
         astar(grid, (0, 0), (2, 2), connectivity=conn, kernel=kernel)
+    if kernel in ("auto", "numba") and _get_numba_kernel() is not None:
+        astar(grid, (0, 0), (2, 2), connectivity=8, heuristic="manhattan")  # the plain numba kernel too
 
 
 def _reconstruct(parent, s: int, t: int, w_: int) -> np.ndarray:
@@ -365,6 +367,10 @@ def astar(
         return AStarResult(np.array([[sr, sc]], dtype=np.int32), 0.0, 0)
     if kernel == "auto":
         kernel = default_kernel()
+        if kernel == "numba" and connectivity == 8 and hcode != 0 and _jps_available():
+            kernel = "jps"
+    if kernel == "jps":
+        return _astar_jps(free, sr, sc, tr, tc, hcode, connectivity)
     if kernel == "numba":
         fn = _get_numba_kernel()
         if fn is None:
@@ -387,12 +393,43 @@ def astar(
         cells = np.stack([path // wp - 1, path % wp - 1], axis=1).astype(np.int32)
         return AStarResult(cells, float(cost), int(expanded))
     if kernel != "python":
-        raise ValueError(f"kernel {kernel!r} unknown; use auto, python or numba")
+        raise ValueError(f"kernel {kernel!r} unknown; use auto, python, numba or jps")
     found = _astar_python(free.astype(bool, copy=False), (sr, sc), (tr, tc), connectivity, hcode)
     if found is None:
         return None
     parent, cost, expanded = found
     return AStarResult(_reconstruct(parent, s, t, w_), float(cost), int(expanded))
+
+
+def _jps_available() -> bool:
+    from . import jps
+
+    return jps.kernel() is not None
+
+
+def _astar_jps(free, sr, sc, tr, tc, hcode, connectivity) -> AStarResult | None:
+    """Jump point search (jps.py): same optimal cost, 8-connected only, octile/euclidean."""
+    from . import jps
+
+    if connectivity != 8 or hcode == 0:
+        raise ValueError("kernel 'jps' needs connectivity 8 and an admissible heuristic (octile or euclidean)")
+    fn = jps.kernel()
+    if fn is None:
+        raise ValueError(f"kernel 'jps' unavailable: {numba_error()}")
+    h_, w_ = free.shape
+    wp = w_ + 2
+    pad = np.zeros((h_ + 2, wp), dtype=np.uint8)
+    pad[1:-1, 1:-1] = free
+    cap = max(4096, h_ * w_ // 4)
+    while True:
+        pts, cost, expanded = fn(pad.ravel(), wp, (sr + 1) * wp + sc + 1, (tr + 1) * wp + tc + 1, hcode, cap)
+        if cost != -2.0:
+            break
+        cap *= 4
+    if cost < 0:
+        return None
+    cells = jps.fill_cells(pts // wp - 1, pts % wp - 1)
+    return AStarResult(cells, path_cost(cells), int(expanded))
 
 
 def path_cost(cells: np.ndarray) -> float:

@@ -171,3 +171,32 @@ def test_non_integer_cells_are_refused_with_a_clear_error(cell):
 def test_integral_numpy_and_float_cells_are_accepted():
     free = np.ones((4, 4), dtype=bool)
     assert astar(free, (np.int64(0), np.int32(0)), (3.0, 3.0)).cost == pytest.approx(3 * math.sqrt(2))
+
+
+@pytest.mark.skipif("numba" not in available_kernels(), reason="jump point search needs numba")
+@pytest.mark.parametrize("heuristic", ["octile", "euclidean"])
+def test_jump_point_search_is_exact_and_never_cuts_corners(heuristic):
+    rng = np.random.default_rng(21)
+    for _ in range(150):
+        h, w = (int(v) for v in rng.integers(3, 40, 2))
+        free = rng.random((h, w)) > rng.uniform(0.05, 0.5)
+        cells = np.argwhere(free)
+        if len(cells) < 2:
+            continue
+        for _ in range(3):
+            s, g = (tuple(int(v) for v in cells[rng.integers(len(cells))]) for _ in range(2))
+            a = astar(free, s, g, heuristic=heuristic, kernel="numba")
+            b = astar(free, s, g, heuristic=heuristic, kernel="jps")
+            assert (a is None) == (b is None)
+            if b is None:
+                continue
+            assert b.cost == pytest.approx(a.cost, abs=1e-9)
+            c = b.cells.astype(int)
+            assert tuple(c[0]) == s and tuple(c[-1]) == g and free[c[:, 0], c[:, 1]].all()
+            assert path_cost(c) == pytest.approx(b.cost)
+            for (r, cc), (r2, c2) in zip(c[:-1], c[1:]):
+                assert max(abs(r2 - r), abs(c2 - cc)) == 1
+                if r != r2 and cc != c2:
+                    assert free[r2, cc] and free[r, c2]
+    with pytest.raises(ValueError):
+        astar(np.ones((3, 3), bool), (0, 0), (2, 2), connectivity=4, kernel="jps")
