@@ -342,6 +342,9 @@ def _time(fn, repeat: int = 1) -> tuple[float, object]:
     return best * 1e3, out
 
 
+COLUMNS = ["ours jps", "ours numba", "ours python", "pathfinding", "networkx", "pyastar2d"]
+
+
 def raw_speed(grids: dict[str, np.ndarray], queries: int, seed: int, slow_queries: int) -> dict:
     """Per-query median ms of each implementation on each grid; ratios; cost checks."""
     peers = {}
@@ -366,11 +369,13 @@ def raw_speed(grids: dict[str, np.ndarray], queries: int, seed: int, slow_querie
     except ImportError:
         print("pyastar2d: not installed, skipped (pip install -r requirements-bench.txt)")
     kernels = available_kernels()
+    if "numba" in kernels:
+        kernels = ("jps", *kernels)
     if "numba" not in kernels:
         print("numba: not installed, our compiled kernel skipped")
     print("\n== Raw A* speed: 8-connected, octile, no corner cutting (pyastar2d: corner cutting, diagonal 1) ==")
-    print(f"{'grid':14} {'size':>9} {'q':>3} " + " ".join(f"{n:>12}" for n in
-          ["ours numba", "ours python", "pathfinding", "networkx", "pyastar2d"]) + "   ratios (peer / ours numba)")
+    print(f"{'grid':14} {'size':>9} {'q':>3} " + " ".join(f"{n:>12}" for n in COLUMNS)
+          + "   ratios (peer / ours jps; > 1: ours faster)")
     results = {}
     for name, free in grids.items():
         h, w = free.shape
@@ -380,10 +385,10 @@ def raw_speed(grids: dict[str, np.ndarray], queries: int, seed: int, slow_querie
         costs: dict[str, list[float]] = {}
         for kern in kernels:
             label = f"ours {kern}"
-            use = qs if kern == "numba" else qs[:n_slow]
+            use = qs if kern in ("numba", "jps") else qs[:n_slow]
             for s, g in use:
                 ms, res = _time(lambda: astar(free, s, g, connectivity=8, heuristic="octile", kernel=kern),
-                                repeat=3 if kern == "numba" else 1)
+                                repeat=3 if kern in ("numba", "jps") else 1)
                 times.setdefault(label, []).append(ms)
                 costs.setdefault(label, []).append(res.cost)
         if "pathfinding" in peers:
@@ -409,10 +414,10 @@ def raw_speed(grids: dict[str, np.ndarray], queries: int, seed: int, slow_querie
                 ms, _path = _time(lambda: pyastar2d.astar_path(weights, s, g, allow_diagonal=True), repeat=3)
                 times.setdefault("pyastar2d", []).append(ms)
         med = {k: statistics.median(v) for k, v in times.items()}
-        base = "ours numba" if "ours numba" in med else "ours python"
+        base = "ours jps" if "ours jps" in med else "ours python"
         # cost check: ours == networkx / pathfinding on the common queries (all exactly optimal)
         exact = True
-        for peer in ("networkx", "pathfinding", "ours python"):
+        for peer in ("networkx", "pathfinding", "ours python", "ours numba"):
             if peer in costs and peer != base:
                 k = len(costs[peer])
                 exact &= bool(np.allclose(costs[base][:k], costs[peer], atol=1e-6))
@@ -421,8 +426,7 @@ def raw_speed(grids: dict[str, np.ndarray], queries: int, seed: int, slow_querie
                   for k, v in times.items() if k != base}
         results[name] = {"shape": [h, w], "queries": len(qs), "slow_queries": n_slow, "median_ms": med,
                          "ratio_vs_ours": ratios, "costs_equal_to_optimal_peers": exact}
-        cols = " ".join(f"{med[n]:12.3f}" if n in med else f"{'-':>12}" for n in
-                        ["ours numba", "ours python", "pathfinding", "networkx", "pyastar2d"])
+        cols = " ".join(f"{med[n]:12.3f}" if n in med else f"{'-':>12}" for n in COLUMNS)
         rat = ", ".join(f"{k} {v:.1f}x" for k, v in ratios.items())
         print(f"{name:14} {h:4d}x{w:<4d} {len(qs):3d} {cols}   {rat}; costs exact: {exact}")
     return results

@@ -26,3 +26,24 @@ def test_maze_grid_is_connected_and_deterministic():
     from services.planner.astar import astar
 
     assert all(astar(a, s, g) is not None for s, g in qs)
+
+
+def test_bench_on_a_map_file_runs_and_ends_with_one_json_line(capsys, tmp_path):
+    import argparse
+    import json
+
+    from services.maps.map_io import bundled_map_path
+
+    parser = argparse.ArgumentParser()
+    bench.add_arguments(parser)
+    args = parser.parse_args(["--map", bundled_map_path("generic"), "--costmap-goals", "1", "--no-slam",
+                              "--maps", bundled_map_path("maze")])  # a path in --maps once crashed
+    assert bench.run(args) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    report = json.loads(out[-1])
+    suite = report["costmap_suite"]
+    assert list(suite) == ["generic.yaml"] and suite["generic.yaml"]["goals"] == 1
+    assert suite["generic.yaml"]["reached"] == 1 and suite["generic.yaml"]["collisions"] == 0
+    bad = parser.parse_args(["--map", str(tmp_path / "missing.yaml")])
+    assert bench.run(bad) == 2
+    assert "missing.yaml" in capsys.readouterr().out
