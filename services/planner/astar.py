@@ -366,9 +366,7 @@ def astar(
     if s == t:
         return AStarResult(np.array([[sr, sc]], dtype=np.int32), 0.0, 0)
     if kernel == "auto":
-        kernel = default_kernel()
-        if kernel == "numba" and connectivity == 8 and hcode != 0 and _jps_available():
-            kernel = "jps"
+        kernel = default_kernel()  # not jps: faster in mazes, slower in open rooms (docs/planner.md)
     if kernel == "jps":
         return _astar_jps(free, sr, sc, tr, tc, hcode, connectivity)
     if kernel == "numba":
