@@ -17,7 +17,12 @@ planning area (robot, goal, margins; the added area is unknown):
   ``L * (1 + cost_weight * (inflation[u] + inflation[v]) / 2)``: length plus weight x
   inflation; this keeps paths in the middle of corridors when there is room.
 - **labels** i4[H, W]: 4-connected components of the non-lethal pixels (an 8-connected path
-  without corner cutting is also 4-connected), so an unreachable goal is answered at once.
+  without corner cutting is also 4-connected), so an unreachable goal is answered at once;
+  computed on first use after a change.
+
+Clearance is stored up to ``max_clearance_m`` (values beyond are clipped: nothing uses them),
+so a local map change only changes the costmap within that distance: ``update_costmap``
+recomputes just a window around the changed pixels (the result equals a full build).
 
 Unknown pixels (``unknown == "free"``, the thesis's choice) are free and cost nothing: goals in
 the unexplored part of the building are planned through and approached as the map grows.
@@ -45,6 +50,7 @@ class CostmapOptions:
     cost_weight: float = 3.0  # weight of the inflation cost against length (0 = shortest path)
     occupied_threshold: int = 65  # occupancy >= this [0..100] is an obstacle (ROS occupied_thresh 0.65)
     unknown: str = "free"  # free (the thesis: unknown = free) | lethal
+    max_clearance_m: float = 1.0  # clearance is clipped here [m] (>= inflation radius; local updates)
 
     def __post_init__(self) -> None:
         for name in ("robot_radius_m", "lethal_margin_m", "inflation_radius_m", "cost_scaling_factor",
@@ -56,6 +62,8 @@ class CostmapOptions:
             raise ValueError(f"occupied_threshold must be within 1..100, got {self.occupied_threshold}")
         if self.unknown not in UNKNOWN_MODES:
             raise ValueError(f"unknown must be one of {', '.join(UNKNOWN_MODES)}, got {self.unknown!r}")
+        if not self.max_clearance_m >= max(self.inflation_radius_m, self.lethal_m + 0.3):
+            raise ValueError("max_clearance_m must be >= inflation_radius_m and >= the lethal clearance + 0.3 m")
 
     @property
     def lethal_m(self) -> float:
@@ -63,25 +71,35 @@ class CostmapOptions:
         return self.robot_radius_m + self.lethal_margin_m
 
 
-@dataclass(frozen=True)
+@dataclass
 class Costmap:
     """A costmap over the map frame (row 0 = lowest y); see the module docstring.
 
     resolution [m/px]; origin_x, origin_y: map-frame corner of pixel (0, 0) [m];
     cell_cost f8[H, W]: ``cost_weight * inflation`` (0 on lethal pixels, never used there);
-    known bool[H, W]: pixel observed in the map (not unknown, not padding).
+    known bool[H, W]: pixel observed in the map (not unknown, not padding); occupied bool[H, W].
+    Arrays are updated in place by ``update_costmap``.
     """
 
     lethal: np.ndarray
     inflation: np.ndarray
     cell_cost: np.ndarray
     clearance_m: np.ndarray
-    labels: np.ndarray
     known: np.ndarray
+    occupied: np.ndarray
     resolution: float
     origin_x: float
     origin_y: float
     options: CostmapOptions
+    _labels: np.ndarray | None = None
+
+    @property
+    def labels(self) -> np.ndarray:
+        """i4[H, W] 4-connected components of non-lethal pixels (0 = lethal); computed on demand."""
+        if self._labels is None:
+            _n, self._labels = cv2.connectedComponents((~self.lethal).astype(np.uint8), connectivity=4,
+                                                       ltype=cv2.CV_32S)
+        return self._labels
 
     @property
     def height(self) -> int:
@@ -178,22 +196,10 @@ def planning_area(data_shape: tuple[int, int], resolution: float, origin_x: floa
     return r0, c0, r1 - r0, c1 - c0
 
 
-def build_costmap(data: np.ndarray, resolution: float, origin_x: float, origin_y: float,
-                  options: CostmapOptions = CostmapOptions(), *,
-                  area: tuple[int, int, int, int] | None = None) -> Costmap:
-    """Costmap of an occupancy grid (see the module docstring).
-
-    area: (r0, c0, H, W) map-pixel box to build over (``planning_area``); default the map.
-    Vectorised: one distance transform, one exp, one connected-components pass.
-    """
-    data = np.asarray(data)
-    if data.ndim != 2 or not (math.isfinite(resolution) and resolution > 0):
-        raise ValueError("data must be a 2-D occupancy grid with resolution > 0")
+def _masks(data: np.ndarray, area, threshold: int):
+    """(occupied, known) bool[H, W] of the planning area (padding = unknown)."""
     h_px, w_px = data.shape
-    r0, c0, H, W = area if area is not None else (0, 0, h_px, w_px)
-    if H <= 0 or W <= 0:
-        raise ValueError("planning area is empty")
-    # occupied / unknown masks on the planning area (padding = unknown)
+    r0, c0, H, W = area
     occ = np.zeros((H, W), dtype=bool)
     known = np.zeros((H, W), dtype=bool)
     rs, cs = max(0, -r0), max(0, -c0)  # area pixel where map pixel (r0+rs) lands
@@ -201,23 +207,95 @@ def build_costmap(data: np.ndarray, resolution: float, origin_x: float, origin_y
     mr1, mc1 = min(h_px, r0 + H), min(w_px, c0 + W)
     if mr1 > mr0 and mc1 > mc0:
         tile = data[mr0:mr1, mc0:mc1]
-        occ[rs:rs + (mr1 - mr0), cs:cs + (mc1 - mc0)] = tile >= options.occupied_threshold
+        occ[rs:rs + (mr1 - mr0), cs:cs + (mc1 - mc0)] = tile >= threshold
         known[rs:rs + (mr1 - mr0), cs:cs + (mc1 - mc0)] = tile >= 0
-    src = np.where(occ, 0, 1).astype(np.uint8)
+    return occ, known
+
+
+def _layers(occ: np.ndarray, known: np.ndarray, resolution: float, options: CostmapOptions):
+    """(clearance, lethal, inflation, cell_cost) of an occupied mask (any window of it)."""
+    clip = np.float32(options.max_clearance_m)
     if occ.any():
-        dist_px = cv2.distanceTransform(src, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        dist_px = cv2.distanceTransform(np.where(occ, 0, 1).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        # the exact distance is sqrt(integer): snap to it, so a window and a full build agree bit for bit
+        dist_px = np.sqrt(np.rint(np.square(dist_px, dtype=np.float64)))
+        clearance = np.minimum(np.maximum(dist_px - 0.5, 0.0) * resolution, clip).astype(np.float32)
     else:
-        dist_px = np.full((H, W), float(H + W), dtype=np.float32)
-    clearance = np.maximum(dist_px - np.float32(0.5), np.float32(0.0)) * np.float32(resolution)
+        clearance = np.full(occ.shape, clip, dtype=np.float32)
     lethal_m = options.lethal_m
     lethal = clearance < lethal_m
     if options.unknown == "lethal":
         lethal |= ~known & ~occ
-    infl = np.exp(-np.float32(options.cost_scaling_factor) * (clearance - np.float32(lethal_m)))
-    infl = np.where((clearance < options.inflation_radius_m) & ~lethal, np.minimum(infl, 1.0), 0.0)
-    infl = infl.astype(np.float32)
-    cell_cost = (infl.astype(np.float64) * options.cost_weight)
-    _n, labels = cv2.connectedComponents((~lethal).astype(np.uint8), connectivity=4, ltype=cv2.CV_32S)
-    return Costmap(lethal=lethal, inflation=infl, cell_cost=cell_cost, clearance_m=clearance, labels=labels,
-                   known=known, resolution=float(resolution), origin_x=origin_x + c0 * resolution,
+    near = (clearance < options.inflation_radius_m) & ~lethal
+    infl = np.zeros(occ.shape, dtype=np.float32)
+    infl[near] = np.minimum(np.exp(-np.float32(options.cost_scaling_factor) * (clearance[near] - np.float32(lethal_m))),
+                            np.float32(1.0))
+    cell_cost = infl.astype(np.float64) * options.cost_weight
+    return clearance, lethal, infl, cell_cost
+
+
+def build_costmap(data: np.ndarray, resolution: float, origin_x: float, origin_y: float,
+                  options: CostmapOptions = CostmapOptions(), *,
+                  area: tuple[int, int, int, int] | None = None) -> Costmap:
+    """Costmap of an occupancy grid (see the module docstring).
+
+    area: (r0, c0, H, W) map-pixel box to build over (``planning_area``); default the map.
+    Vectorised: one distance transform, one exp (connected components on first use).
+    """
+    data = np.asarray(data)
+    if data.ndim != 2 or not (math.isfinite(resolution) and resolution > 0):
+        raise ValueError("data must be a 2-D occupancy grid with resolution > 0")
+    h_px, w_px = data.shape
+    area = area if area is not None else (0, 0, h_px, w_px)
+    r0, c0, H, W = area
+    if H <= 0 or W <= 0:
+        raise ValueError("planning area is empty")
+    occ, known = _masks(data, area, options.occupied_threshold)
+    clearance, lethal, infl, cell_cost = _layers(occ, known, resolution, options)
+    return Costmap(lethal=lethal, inflation=infl, cell_cost=cell_cost, clearance_m=clearance, known=known,
+                   occupied=occ, resolution=float(resolution), origin_x=origin_x + c0 * resolution,
                    origin_y=origin_y + r0 * resolution, options=options)
+
+
+def update_costmap(cm: Costmap, data: np.ndarray, area: tuple[int, int, int, int],
+                   max_window_share: float = 0.25):
+    """Bring ``cm`` (built over the same ``area`` with the same options) up to date with ``data``
+    in place, recomputing only a window around the pixels whose occupancy changed.
+
+    Returns (rows, cols, old_lethal, old_cell_cost) of the pixels whose lethal flag or cost
+    changed (possibly empty), or None when a local update does not apply (unknown = lethal,
+    or a change so spread out that a full build is as cheap): the caller builds afresh.
+    The result equals ``build_costmap`` (the clearance clip bounds every change's reach).
+    """
+    o = cm.options
+    if o.unknown != "free":
+        return None
+    occ, known = _masks(np.asarray(data), area, o.occupied_threshold)
+    cm.known[...] = known
+    diff = occ != cm.occupied
+    if not diff.any():
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, bool), np.zeros(0)
+    rows, cols = np.nonzero(diff)
+    H, W = occ.shape
+    reach = int(math.ceil(o.max_clearance_m / cm.resolution)) + 2
+    w0, w1 = max(0, rows.min() - reach), min(H, rows.max() + reach + 1)  # output window
+    v0, v1 = max(0, cols.min() - reach), min(W, cols.max() + reach + 1)
+    if (w1 - w0) * (v1 - v0) > max_window_share * H * W:
+        return None
+    i0, i1 = max(0, w0 - reach), min(H, w1 + reach)  # input window
+    j0, j1 = max(0, v0 - reach), min(W, v1 + reach)
+    clearance, lethal, infl, cost = _layers(occ[i0:i1, j0:j1], known[i0:i1, j0:j1], cm.resolution, o)
+    out = (slice(w0 - i0, w1 - i0), slice(v0 - j0, v1 - j0))
+    win = (slice(w0, w1), slice(v0, v1))
+    changed = (cm.lethal[win] != lethal[out]) | (cm.cell_cost[win] != cost[out])
+    cr, cc = np.nonzero(changed)
+    old_lethal = cm.lethal[win][cr, cc].copy()
+    old_cost = cm.cell_cost[win][cr, cc].copy()
+    cm.occupied[...] = occ
+    cm.clearance_m[win] = clearance[out]
+    cm.lethal[win] = lethal[out]
+    cm.inflation[win] = infl[out]
+    cm.cell_cost[win] = cost[out]
+    if len(cr):
+        cm._labels = None
+    return cr + w0, cc + v0, old_lethal, old_cost

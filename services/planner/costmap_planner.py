@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .costmap import Costmap, CostmapOptions, build_costmap, planning_area
+from .costmap import Costmap, CostmapOptions, build_costmap, planning_area, update_costmap
 from .decomposition import mark_points
 from .search import GoalSearch, PaddedGrid, Workspace
 from .smooth import smooth_cells
@@ -82,6 +82,7 @@ class CostmapPlanner:
         self._ws: Workspace | None = None
         self.builds = 0
         self.kept = 0  # rebuilds after which the search was kept (exact rule, see _keep_search)
+        self.full_builds = 0
 
     def set_map(self, data: np.ndarray, resolution: float, origin_x: float, origin_y: float,
                 marked_points: np.ndarray | None = None) -> None:
@@ -119,47 +120,52 @@ class CostmapPlanner:
         if self._points is not None:
             data = mark_points(data, res, ox, oy, self._points)
         t0 = time.perf_counter()
-        old = self.costmap
-        self.costmap = build_costmap(data, res, ox, oy, o.costmap, area=area)
-        if not self._keep_search(old, self.costmap):
+        changes = None
+        if self.costmap is not None and area == self._area and self._grid is not None:
+            changes = update_costmap(self.costmap, data, area)
+        if changes is None:  # first, moved or widely changed: full build
+            self.costmap = build_costmap(data, res, ox, oy, o.costmap, area=area)
             self._grid = PaddedGrid(~self.costmap.lethal, self.costmap.cell_cost)
             if self._ws is None or self._ws.n != self._grid.size:
                 self._ws = Workspace(self._grid.size)
             self._search = None
+            self.full_builds += 1
+        else:
+            rows, cols, _old_lethal, _old_cost = changes
+            if not self._keep_search(*changes):
+                self._search = None
+            if len(rows):
+                self._grid.update(rows, cols, ~self.costmap.lethal[rows, cols], self.costmap.cell_cost[rows, cols])
+        self._area = area
         self.build_ms = (time.perf_counter() - t0) * 1e3
         self._dirty = False
         self.builds += 1
         return True
 
-    def _keep_search(self, old: Costmap | None, new: Costmap) -> bool:
-        """Can the current search survive the new costmap? (Then the grid is updated in place.)
+    def _keep_search(self, rows: np.ndarray, cols: np.ndarray, old_lethal: np.ndarray,
+                     old_cost: np.ndarray) -> bool:
+        """Can the current search survive these changed pixels (new values in self.costmap)?
 
-        Exact rule: same area, and every changed pixel got MORE expensive (or lethal) and was
-        never reached by the search. The closed pixels' cost-to-goal then stays optimal (their
-        optimal paths run through closed pixels only, whose costs did not change; every other
-        path only got dearer) and the open list stays valid. Unknown space becoming known free
-        changes nothing in the costmap (unknown = free), so SLAM's growing map keeps the search.
+        Exact rule: every changed pixel got MORE expensive (or lethal) and was never reached by
+        the search. The closed pixels' cost-to-goal then stays optimal (their optimal paths run
+        through closed pixels only, whose costs did not change; every other path only got
+        dearer) and the open list stays valid. Unknown space becoming known free changes
+        nothing in the costmap (unknown = free), so SLAM's growing map keeps the search.
         """
         search = self._search
-        if old is None or search is None or self._grid is None:
+        if search is None:
             return False
-        if (old.lethal.shape != new.lethal.shape or old.origin_x != new.origin_x or old.origin_y != new.origin_y
-                or old.resolution != new.resolution):
-            return False
-        changed = (old.lethal != new.lethal) | (old.cell_cost != new.cell_cost)
-        if not changed.any():
+        if len(rows) == 0:
             self.kept += 1
             return True
-        rows, cols = np.nonzero(changed)
-        if np.any(old.lethal[rows, cols] & ~new.lethal[rows, cols]):
+        new_lethal = self.costmap.lethal[rows, cols]
+        if np.any(old_lethal & ~new_lethal):
             return False  # a pixel freed: cheaper paths may exist
-        both = ~new.lethal[rows, cols]
-        if np.any(new.cell_cost[rows, cols][both] < old.cell_cost[rows, cols][both]):
+        both = ~new_lethal & ~old_lethal
+        if np.any(self.costmap.cell_cost[rows, cols][both] < old_cost[both]):
             return False
-        flat = self._grid.flat_many(rows, cols)
-        if search.touched(flat).any():
+        if search.touched(self._grid.flat_many(rows, cols)).any():
             return False
-        self._grid.update(rows, cols, ~new.lethal[rows, cols], new.cell_cost[rows, cols])
         self.kept += 1
         return True
 
