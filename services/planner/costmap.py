@@ -133,9 +133,9 @@ class Costmap:
         return out
 
     def segment_clear(self, x0: float, y0: float, x1: float, y1: float, clearance_m: float) -> bool:
-        """True when every point of the segment (sampled every half pixel) keeps ``clearance_m``."""
+        """True when every point of the segment (sampled every 0.2 pixel) keeps ``clearance_m``."""
         length = math.hypot(x1 - x0, y1 - y0)
-        n = max(2, int(math.ceil(length / (0.5 * self.resolution))) + 1)
+        n = max(2, int(math.ceil(length / (0.2 * self.resolution))) + 1)
         t = np.linspace(0.0, 1.0, n)
         return bool(np.all(self.clearance_at(x0 + t * (x1 - x0), y0 + t * (y1 - y0)) >= clearance_m))
 

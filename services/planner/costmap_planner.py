@@ -215,7 +215,6 @@ class CostmapPlanner:
         plan_ms = (time.perf_counter() - t0) * 1e3
         px, py = cm.cell_to_world(way[:, 0], way[:, 1])
         points = np.stack([px, py], axis=1).astype(float)
-        points[0] = (x, y) if not start_moved else points[0]
         # end exactly at the goal when the last stretch keeps the lethal clearance
         if target == (float(gx), float(gy)) and cm.segment_clear(points[-1, 0], points[-1, 1], gx, gy,
                                                                     o.costmap.lethal_m):

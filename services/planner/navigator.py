@@ -155,6 +155,7 @@ class Navigator:
         self._map_seq = 0
         self._decomp_key: tuple | None = None
         self._scan_xy: np.ndarray | None = None  # robot frame points
+        self._scan_pose: tuple[float, float, float] | None = None
         self._scan_time = -math.inf
         self._memory: list[tuple[float, np.ndarray]] = []  # (stamp, map-frame points)
         self._memory_seq = 0
@@ -167,6 +168,7 @@ class Navigator:
         self._checkpoint: tuple[float, float] | None = None
         self._force_replan = False
         self._costmap_planner = CostmapPlanner(self.options.costmap)
+        self._cmd_log: list[tuple[float, tuple[float, float, float]]] = []  # commands since the pose
         self._slam_state = "tracking"
         self._aligning = False
 
@@ -185,6 +187,7 @@ class Navigator:
         self._pose = (float(x), float(y), float(theta))
         self._pose_time = float(now)
         self._pose_seq += 1
+        self._cmd_log = [(float(now), self._cmd_log[-1][1])] if self._cmd_log else []
 
     def set_map(self, data: np.ndarray, resolution: float, origin_x: float, origin_y: float, now: float) -> None:
         """Latest occupancy grid (i1[H, W], row 0 = lowest y, -1 unknown, 0..100)."""
@@ -213,6 +216,7 @@ class Navigator:
         r = np.asarray(ranges_m, dtype=float)
         ok = np.isfinite(a) & np.isfinite(r) & (r > 0)
         self._scan_xy = np.stack([r[ok] * np.cos(a[ok]), r[ok] * np.sin(a[ok])], axis=1)
+        self._scan_pose = self._pose  # where the robot was (latest pose) when the scan was taken
         self._scan_time = float(now)
 
     def set_goal(self, x: float, y: float, now: float, theta: float | None = None) -> None:
@@ -290,6 +294,8 @@ class Navigator:
         """One control step at time ``now`` [s]."""
         version = self.status_version
         out = self._update(now)
+        if out.cmd is not None:
+            self._cmd_log.append((float(now), out.cmd))
         if self.status_version != version:
             out = NavOutput(out.cmd, out.plan, out.decomposition, True)
         return out
@@ -316,7 +322,7 @@ class Navigator:
             self._progress_time = now
             self._force_replan = True
             return self._stop()
-        x, y, theta = self._pose
+        x, y, theta = self._predicted_pose(now)
         if self.message.startswith(("waiting for pose", "SLAM ")):
             self._set_state("navigating", f"navigating to ({self.goal[0]:.2f}, {self.goal[1]:.2f})")
 
@@ -409,6 +415,22 @@ class Navigator:
         return NavOutput((cmd.vx, cmd.vy, cmd.wz), new_plan, new_decomp)
 
     # ----------------------------------------------------------------------------- helpers
+    def _predicted_pose(self, now: float) -> tuple[float, float, float]:
+        """The latest pose moved on by the commands sent since (poses come at the scan rate,
+        commands at the control rate: between two poses the robot is where it was told to go)."""
+        x, y, th = self._pose
+        log = self._cmd_log
+        for k, (t0, (vx, vy, wz)) in enumerate(log):
+            t1 = log[k + 1][0] if k + 1 < len(log) else now
+            dt = min(t1, now) - max(t0, self._pose_time)
+            if dt <= 0:
+                continue
+            c, s = math.cos(th), math.sin(th)
+            x += (c * vx - s * vy) * dt
+            y += (s * vx + c * vy) * dt
+            th = math.atan2(math.sin(th + wz * dt), math.cos(th + wz * dt))
+        return x, y, th
+
     def _arrive(self, theta: float) -> NavOutput:
         """At the goal position: turn in place to the requested heading, then latch ``reached``."""
         o = self.options
@@ -482,7 +504,7 @@ class Navigator:
                 self._costmap_planner.set_map(*self._map, self._memory_points())
 
     def _remember_scan(self, pose, now: float) -> None:
-        x, y, theta = pose
+        x, y, theta = self._scan_pose or pose  # the scan's own pose: points stay where they were seen
         pts = self._scan_xy
         near = pts[np.hypot(pts[:, 0], pts[:, 1]) <= self.options.obstacle_mark_radius_m]
         c, s = math.cos(theta), math.sin(theta)
@@ -511,9 +533,10 @@ class Navigator:
         pts = self._scan_xy
         if pts is None or len(pts) == 0:
             return False
-        c, s = math.cos(theta), math.sin(theta)
+        sx, sy, sth = self._scan_pose or pose  # map-frame points from the pose the scan was taken at
+        c, s = math.cos(sth), math.sin(sth)
         world = self._unexplained(
-            np.stack([x + c * pts[:, 0] - s * pts[:, 1], y + s * pts[:, 0] + c * pts[:, 1]], axis=1))
+            np.stack([sx + c * pts[:, 0] - s * pts[:, 1], sy + s * pts[:, 0] + c * pts[:, 1]], axis=1))
         if len(world) == 0:
             return False
         tx, ty = target

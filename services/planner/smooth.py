@@ -1,7 +1,8 @@
 """Path smoothing within clearance: greedy string pulling on the costmap's clearance field.
 
 The A* path (pixel centres, 8-connected) zig-zags; from each kept waypoint the next one is
-the farthest later path pixel whose straight segment keeps, at every sample (half a pixel
+the farthest later path pixel whose straight segment (and its copies 0.3 px to either side)
+keeps, at every sample (a fifth of a pixel
 apart), a clearance of at least ``min(target_m, the smallest clearance of the path pixels it
 replaces)``. So the smoothed path never runs closer to a wall than the A* path did at that
 stretch, and where there is room it keeps ``target_m``; segments are capped at
@@ -42,14 +43,19 @@ def _smooth_kernel(cells, clearance, target, max_seg):
             dr = cells[j, 0] - cells[i, 0]
             dc = cells[j, 1] - cells[i, 1]
             length = math.sqrt(dr * dr + dc * dc)
-            k = int(math.ceil(length * 2.0)) + 1
+            k = int(math.ceil(length * 5.0)) + 1  # every 0.2 px: no pixel corner is skipped unseen
+            nr = -dc / length * 0.3  # 0.3 px to either side: a segment grazing a pixel corner
+            nc = dr / length * 0.3  # counts the pixels on both sides (a robot never tracks it exactly)
             ok = True
             for s in range(1, k):
                 f = s / k
-                r = int(math.floor(r0 + f * dr))
-                c = int(math.floor(c0 + f * dc))
-                if r < 0 or r >= h or c < 0 or c >= w or clearance[r, c] < need:
-                    ok = False
+                for side in (-1.0, 0.0, 1.0):
+                    r = int(math.floor(r0 + f * dr + side * nr))
+                    c = int(math.floor(c0 + f * dc + side * nc))
+                    if r < 0 or r >= h or c < 0 or c >= w or clearance[r, c] < need:
+                        ok = False
+                        break
+                if not ok:
                     break
             if not ok:
                 break
