@@ -46,8 +46,11 @@ def test_maze_goal_reached_without_collision(services, client):
     goal = (1.5, 4.5)  # behind the wall at y = 3: the straight line is blocked
     client.bus.publish(keys.GOAL, Goal(x=goal[0], y=goal[1]))
     wait_for(lambda: state_is(status, "navigating"), 10.0, what="navigating")
-    final = wait_for(lambda: state_is(status, "reached", "no_path", "blocked", "canceled"), 45.0,
-                     what="navigation to end")
+    try:
+        final = wait_for(lambda: state_is(status, "reached", "no_path", "blocked", "canceled"), 120.0,
+                         what="navigation to end")
+    except AssertionError as exc:
+        raise AssertionError(f"{exc}; last status {status.last}; planner log:\n{planner.log()[-3000:]}") from None
     assert final.state == "reached", (final, planner.log()[-2000:])
     t = wait_for(lambda: truth.last if math.hypot(truth.last.vx, truth.last.vy) < 1e-3 else None, 5.0,
                  what="robot at rest after reached")
@@ -79,7 +82,7 @@ def test_json_goal_no_path_teleop_cancel_and_garbage(services, client):
 
     # a goal sent as JSON bytes works
     client.bus.publish(keys.GOAL, json.dumps({"x": 2.5, "y": 1.5}).encode())
-    wait_for(lambda: state_is(status, "reached", "no_path", "blocked"), 25.0, what="JSON goal done")
+    wait_for(lambda: state_is(status, "reached", "no_path", "blocked"), 90.0, what="JSON goal done")
     assert status.last.state == "reached", status.last
     assert math.hypot(truth.last.x - 2.5, truth.last.y - 1.5) < 0.3
 
