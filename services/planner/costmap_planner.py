@@ -43,6 +43,8 @@ class CostmapPlannerOptions:
 
     costmap: CostmapOptions = field(default_factory=CostmapOptions)
     smooth_clearance_m: float = 0.15  # smoothing keeps radius + this where there is room [m]
+    smooth_horizon_m: float = 12.0  # smooth this much of the path ahead; beyond it, the A* pixels [m]
+    #                                 (replanned at every pose, so the near part is always fresh)
     grid_margin_m: float = 1.0  # unknown (free) margin kept around robot and goal [m]
     map_margin_m: float = 2.0  # unknown margin planned in around the map [m] (0: fixed, walled map)
     start_search_m: float = 1.0  # a robot pixel reading lethal plans from the nearest free pixel this near [m]
@@ -211,7 +213,10 @@ class CostmapPlanner:
             raise NoPath(f"no free route to goal ({gx:.2f}, {gy:.2f}) (path not found)", terminal=False)
         cells, cost = found
         need = o.costmap.robot_radius_m + o.smooth_clearance_m
-        way = smooth_cells(cells, cm.clearance_m, need)
+        horizon = max(2, int(o.smooth_horizon_m / cm.resolution))
+        way = smooth_cells(cells[:horizon + 1], cm.clearance_m, need)
+        if len(cells) > horizon + 1:  # the far part: the A* pixels themselves
+            way = np.concatenate([way, cells[horizon + 1:]])
         plan_ms = (time.perf_counter() - t0) * 1e3
         px, py = cm.cell_to_world(way[:, 0], way[:, 1])
         points = np.stack([px, py], axis=1).astype(float)
