@@ -85,6 +85,7 @@ class CostmapPlanner:
         self.builds = 0
         self.kept = 0  # rebuilds after which the search was kept (exact rule, see _keep_search)
         self.full_builds = 0
+        self.repaired = 0  # rebuilds after which the search was repaired (reset where it depended on change)
 
     def set_map(self, data: np.ndarray, resolution: float, origin_x: float, origin_y: float,
                 marked_points: np.ndarray | None = None) -> None:
@@ -134,10 +135,10 @@ class CostmapPlanner:
             self.full_builds += 1
         else:
             rows, cols, _old_lethal, _old_cost = changes
-            if not self._keep_search(*changes):
-                self._search = None
             if len(rows):
                 self._grid.update(rows, cols, ~self.costmap.lethal[rows, cols], self.costmap.cell_cost[rows, cols])
+            if not self._keep_search(*changes):
+                self._search = None
         self._area = area
         self.build_ms = (time.perf_counter() - t0) * 1e3
         self._dirty = False
@@ -148,11 +149,13 @@ class CostmapPlanner:
                      old_cost: np.ndarray) -> bool:
         """Can the current search survive these changed pixels (new values in self.costmap)?
 
-        Exact rule: every changed pixel got MORE expensive (or lethal) and was never reached by
-        the search. The closed pixels' cost-to-goal then stays optimal (their optimal paths run
-        through closed pixels only, whose costs did not change; every other path only got
-        dearer) and the open list stays valid. Unknown space becoming known free changes
-        nothing in the costmap (unknown = free), so SLAM's growing map keeps the search.
+        Exact rule: every changed pixel got MORE expensive (or lethal). Pixels the search never
+        reached: kept as is (the closed pixels' optimal paths run through closed pixels only,
+        whose costs did not change; every other path only got dearer). Reached ones: the search
+        is repaired (GoalSearch.repair: everything whose parent chain runs through them is
+        reset, the rest kept). Any pixel that got cheaper (or freed): start afresh. Unknown
+        space becoming known free changes nothing in the costmap (unknown = free), so SLAM's
+        growing map keeps the search.
         """
         search = self._search
         if search is None:
@@ -166,8 +169,13 @@ class CostmapPlanner:
         both = ~new_lethal & ~old_lethal
         if np.any(self.costmap.cell_cost[rows, cols][both] < old_cost[both]):
             return False
-        if search.touched(self._grid.flat_many(rows, cols)).any():
-            return False
+        flat = self._grid.flat_many(rows, cols)
+        touched = search.touched(flat)
+        if touched.any():  # repair: reset what depended on the dearer pixels, keep the rest (exact)
+            if not search.repair(flat[touched]):
+                return False
+            self.repaired += 1
+            return True
         self.kept += 1
         return True
 

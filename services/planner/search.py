@@ -35,14 +35,16 @@ D_COL = np.array([0, 1, 0, -1, -1, 1, 1, -1], dtype=np.int64)
 FOUND, UNREACHABLE, HEAP_FULL = 1, 0, -2
 
 
-def _search_kernel(free, cost, wp, target, tr, tc, g, parent, seen, closed, hf, hg, hn, size, sid, rekey, offsets):
+def _search_kernel(free, cost, wp, target, tr, tc, g, parent, seen, closed, hf, hg, hn, size, sid, rekey, offsets,
+                   order, n_order):
     """Run (or resume) the search until ``target`` is closed.
 
     free: u1[n] padded grid (1 = traversable; a blocked 1-pixel frame, no bounds checks);
     cost: f8[n] cell_cost; wp: padded width; target: flat index of the pixel to reach, (tr, tc)
     its padded row/col; g f8[n] and parent i4[n] (valid where seen i4[n] == sid: no reset
     between searches), closed i4[n] (== sid when closed in this search), hf/hg/hn: heap of (f, g, node), ``size`` entries used; rekey: recompute f for the
-    new target and heapify first. Returns (status, size, expanded): status FOUND (1),
+    new target and heapify first; order i4[n]: expanded nodes in expansion order (parents before
+    children), ``n_order`` used. Returns (status, size, expanded, n_order): status FOUND (1),
     UNREACHABLE (0, open list exhausted) or HEAP_FULL (-2: grow the heap and call again,
     nothing was lost).
     """
@@ -50,12 +52,12 @@ def _search_kernel(free, cost, wp, target, tr, tc, g, parent, seen, closed, hf, 
     s2m1 = math.sqrt(2.0) - 1.0
     sq2 = math.sqrt(2.0)
     if closed[target] == sid:
-        return 1, size, 0
+        return 1, size, 0, n_order
     if rekey:
         m = 0
         for i in range(size):
             v = hn[i]
-            if closed[v] == sid or hg[i] > g[v]:  # closed or stale (v was seen when pushed)
+            if closed[v] == sid or seen[v] != sid or hg[i] > g[v]:  # closed, reset by a repair, or stale
                 continue
             r = v // wp
             dr = abs(r - tr)
@@ -88,11 +90,11 @@ def _search_kernel(free, cost, wp, target, tr, tc, g, parent, seen, closed, hf, 
     expanded = 0
     while size > 0:
         if size + 8 > cap:
-            return -2, size, expanded
+            return -2, size, expanded, n_order
         u = hn[0]
         gu = hg[0]
         if u == target and gu <= g[u] and closed[u] != sid:
-            return 1, size, expanded  # left on the heap unexpanded: a resumed search expands it
+            return 1, size, expanded, n_order  # left on the heap unexpanded: a resumed search expands it
         size -= 1
         if size > 0:
             lf = hf[size]; lg = hg[size]; ln = hn[size]
@@ -112,6 +114,8 @@ def _search_kernel(free, cost, wp, target, tr, tc, g, parent, seen, closed, hf, 
         if closed[u] == sid or gu > g[u]:
             continue
         closed[u] = sid
+        order[n_order] = u
+        n_order += 1
         expanded += 1
         cu = cost[u]
         o0 = free[u + offsets[0]] != 0
@@ -165,7 +169,66 @@ def _search_kernel(free, cost, wp, target, tr, tc, g, parent, seen, closed, hf, 
                     else:
                         break
                 hf[i] = fv; hg[i] = ng; hn[i] = v
-    return 0, size, expanded
+    return 0, size, expanded, n_order
+
+
+def _repair_kernel(free, offsets, g, parent, seen, closed, hf, hg, hn, size, order, n_order, changed, sid, root):
+    """Repair a search after some pixels got dearer (``changed`` u1[n] = 1 there).
+
+    Every node whose parent chain (towards the goal) runs through a changed pixel is reset
+    (unseen); valid closed nodes next to a reset one are reopened (pushed with their g); heap
+    entries of reset nodes are dropped (the re-keying filter). Valid nodes keep exact g: their
+    optimal paths did not change and every other path only got dearer. Returns
+    (size, n_order, n_reset), or n_reset = -1 when the goal itself changed (start afresh).
+    """
+    if changed[root] != 0:
+        return size, n_order, -1
+    n = g.shape[0]
+    inv = np.zeros(n, dtype=np.uint8)
+    n_reset = 0
+    for k in range(n_order):  # parents were expanded before their children
+        u = order[k]
+        if changed[u] != 0 or inv[parent[u]] != 0:
+            inv[u] = 1
+    for i in range(size):  # open nodes
+        v = hn[i]
+        if seen[v] == sid and closed[v] != sid and (changed[v] != 0 or inv[parent[v]] != 0):
+            inv[v] = 1
+    for k in range(n_order):
+        u = order[k]
+        if inv[u] != 0:
+            seen[u] = sid - 1
+            closed[u] = sid - 1
+            n_reset += 1
+    for i in range(size):
+        v = hn[i]
+        if inv[v] != 0 and seen[v] == sid:
+            seen[v] = sid - 1
+            n_reset += 1
+    m = 0
+    cap = hf.shape[0]
+    for k in range(n_order):
+        u = order[k]
+        if inv[u] != 0:
+            continue
+        boundary = False
+        for j in range(8):
+            if inv[u + offsets[j]] != 0:
+                boundary = True
+                break
+        if boundary:
+            closed[u] = sid - 1  # reopened: expanded again, towards the reset region
+            if size < cap:
+                hf[size] = g[u]  # re-keyed before use
+                hg[size] = g[u]
+                hn[size] = u
+                size += 1
+            else:
+                return size, n_order, -1
+        else:
+            order[m] = u
+            m += 1
+    return size, m, n_reset
 
 
 def _walk_kernel(parent, start, root):
@@ -192,7 +255,8 @@ def kernels():
     if _kernels is None:
         s = compile_kernel(_search_kernel)
         w = compile_kernel(_walk_kernel)
-        _kernels = (s, w) if s is not None and w is not None else (_search_kernel, _walk_kernel)
+        r = compile_kernel(_repair_kernel)
+        _kernels = (s, w, r) if s is not None else (_search_kernel, _walk_kernel, _repair_kernel)
     return _kernels
 
 
@@ -258,6 +322,8 @@ class Workspace:
         self.parent = np.empty(n, dtype=np.int32)
         self.seen = np.zeros(n, dtype=np.int32)
         self.closed = np.zeros(n, dtype=np.int32)
+        self.order = np.empty(n, dtype=np.int32)  # expansion order of the owner's search
+        self.mark = np.zeros(n, dtype=np.uint8)  # scratch: changed pixels for a repair
         cap = max(1024, min(n, 1 << 16))
         self.hf = np.empty(cap)
         self.hg = np.empty(cap)
@@ -302,6 +368,7 @@ class GoalSearch:
         self.valid = grid.is_free(*self.goal)
         self._root = grid.flat(*self.goal)
         self._size = 0
+        self._n_order = 0
         self._target = -1
         if self.valid:
             ws = self.ws
@@ -314,6 +381,34 @@ class GoalSearch:
             self._size = 1
         self.expanded = 0  # total nodes expanded over all calls
         self.last_expanded = 0  # by the last path_from
+
+    def repair(self, flat: np.ndarray) -> bool:
+        """After the pixels at padded flat indices ``flat`` got dearer or blocked (grid already
+        updated): reset what depended on them and keep the rest (exact). False: start afresh.
+
+        A blocked pixel also marks its 8 neighbours: it may be the side cell of a diagonal move
+        between two of them, which is no longer allowed."""
+        if self.ws.owner is not self or not self.valid:
+            return False
+        _s, _w, repair = kernels()
+        ws = self.ws
+        flat = np.asarray(flat, dtype=np.int64)
+        blocked = flat[self.grid.free[flat] == 0]
+        if len(blocked):
+            flat = np.unique(np.concatenate([flat, (blocked[:, None] + self.grid.offsets[None, :]).ravel()]))
+        ws.mark[flat] = 1
+        try:
+            size, n_order, n_reset = repair(self.grid.free, self.grid.offsets, ws.g, ws.parent, ws.seen, ws.closed,
+                                            ws.hf, ws.hg, ws.hn, self._size, ws.order, self._n_order, ws.mark,
+                                            self.sid, self._root)
+        finally:
+            ws.mark[flat] = 0
+        if n_reset < 0:
+            return False
+        self._size, self._n_order = int(size), int(n_order)
+        self._target = -1  # re-key on the next query
+        self.last_reset = int(n_reset)
+        return True
 
     def touched(self, flat: np.ndarray) -> np.ndarray:
         """bool per padded flat index: reached (seen or closed) by this search."""
@@ -329,14 +424,14 @@ class GoalSearch:
         gr = self.grid
         ws = self.ws
         t = gr.flat(sr, sc)
-        search, walk = kernels()
+        search, walk, _repair = kernels()
         rekey = t != self._target
         self._target = t
         self.last_expanded = 0
         while True:
-            status, self._size, exp = search(gr.free, gr.cost, gr.wp, t, sr + 1, sc + 1, ws.g, ws.parent, ws.seen,
-                                             ws.closed, ws.hf, ws.hg, ws.hn, self._size, self.sid, rekey,
-                                             gr.offsets)
+            status, self._size, exp, self._n_order = search(
+                gr.free, gr.cost, gr.wp, t, sr + 1, sc + 1, ws.g, ws.parent, ws.seen, ws.closed, ws.hf, ws.hg,
+                ws.hn, self._size, self.sid, rekey, gr.offsets, ws.order, self._n_order)
             self.last_expanded += int(exp)
             rekey = False
             if status != HEAP_FULL:

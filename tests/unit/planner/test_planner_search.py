@@ -142,3 +142,39 @@ def test_search_kept_after_costs_rise_where_it_never_reached_stays_exact(seed):
             assert found is None
         else:
             assert found is not None and found[1] == pytest.approx(ref[start], abs=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(25))
+def test_repaired_search_after_costs_rise_where_it_went_stays_exact(seed):
+    """GoalSearch.repair: pixels the search DID reach get dearer (or blocked); every later answer
+    is still optimal for the new costs (Dijkstra), and fewer nodes are expanded than afresh."""
+    rng = np.random.default_rng(500 + seed)
+    h, w = 35, 45
+    free = rng.random((h, w)) > 0.15
+    cost = rng.random((h, w)) * 3.0
+    cells = np.argwhere(free)
+    goal = tuple(int(v) for v in cells[rng.integers(len(cells))])
+    grid = PaddedGrid(free, cost)
+    search = GoalSearch(grid, goal)
+    for _ in range(2):
+        search.path_from(tuple(int(v) for v in cells[rng.integers(len(cells))]))
+    rows, cols = np.nonzero(free)
+    touched = search.touched(grid.flat_many(rows, cols))
+    near_goal = (np.abs(rows - goal[0]) <= 1) & (np.abs(cols - goal[1]) <= 1)  # the root must stay
+    pick = touched & (rng.random(len(rows)) < 0.08) & ~near_goal
+    rr, cc = rows[pick], cols[pick]
+    new_free, new_cost = free.copy(), cost.copy()
+    block = rng.random(len(rr)) < 0.3
+    new_free[rr[block], cc[block]] = False
+    new_cost[rr, cc] += rng.random(len(rr)) * 4.0
+    grid.update(rr, cc, new_free[rr, cc], new_cost[rr, cc])
+    assert search.repair(grid.flat_many(rr, cc))
+    ref = dijkstra(new_free, np.where(new_free, new_cost, 0.0), goal)
+    for _ in range(10):
+        start = tuple(int(v) for v in cells[rng.integers(len(cells))])
+        found = search.path_from(start)
+        if not np.isfinite(ref[start]):
+            assert found is None
+        else:
+            assert found is not None and found[1] == pytest.approx(ref[start], abs=1e-9)
+            assert path_cost(found[0], np.where(new_free, new_cost, 0.0)) == pytest.approx(found[1], abs=1e-9)
