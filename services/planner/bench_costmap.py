@@ -190,10 +190,22 @@ def big_building(size_px: int = 2000, resolution_m: float = 0.05, seed: int = 0)
 
 
 def scale(size_px: int = 2000, seed: int = 0, steps: int = 120, map_every: int = 4) -> dict:
-    """Costmap planner on a size_px^2 building: build, first plan, replans while driving, unreachable."""
+    """Costmap planner on a size_px^2 building: build, first plan, replans while driving, unreachable.
+
+    Two drives: obstacles that APPEAR (points accumulate, as walls do in a growing map: pixels
+    only get dearer, the search is repaired) and obstacles that MOVE (the previous points are
+    gone: cheaper pixels, the search starts afresh)."""
+    out = {}
+    for mode in ("appear", "move"):
+        out[mode] = _scale_drive(size_px, seed, steps, map_every, mode)
+    return out
+
+
+def _scale_drive(size_px: int, seed: int, steps: int, map_every: int, mode: str) -> dict:
     from .costmap_planner import CostmapPlanner, CostmapPlannerOptions, NoPath
 
-    print(f"\n== Scale: {size_px} x {size_px} costmap ({size_px * 0.05:g} m x {size_px * 0.05:g} m at 5 cm) ==")
+    print(f"\n== Scale: {size_px} x {size_px} costmap ({size_px * 0.05:g} m x {size_px * 0.05:g} m at 5 cm), "
+          f"obstacles that {mode} ==")
     t0 = time.perf_counter()
     plan = big_building(size_px, seed=seed)
     gen_s = time.perf_counter() - t0
@@ -217,6 +229,7 @@ def scale(size_px: int = 2000, seed: int = 0, steps: int = 120, map_every: int =
     replan_ms, rebuild_ms, pose_only_ms, with_map_ms = [], [], [], []
     rng = np.random.default_rng(seed)
     s = 0.0
+    blobs = []
     for k in range(steps):
         s = min(cum[-1], s + 0.4 / 7.0)
         x = float(np.interp(s, cum, pts[:, 0]))
@@ -226,7 +239,8 @@ def scale(size_px: int = 2000, seed: int = 0, steps: int = 120, map_every: int =
         if changed:
             ang = rng.uniform(0, 2 * math.pi)
             blob = np.array([x + 1.5 * math.cos(ang), y + 1.5 * math.sin(ang)]) + rng.normal(0, 0.05, (8, 2))
-            cp.set_map(grid.data, grid.resolution, grid.origin_x, grid.origin_y, blob)
+            blobs = [*blobs, blob] if mode == "appear" else [blob]
+            cp.set_map(grid.data, grid.resolution, grid.origin_x, grid.origin_y, np.concatenate(blobs))
         try:
             p = cp.plan((x, y), goal)
         except NoPath:
@@ -259,7 +273,7 @@ def scale(size_px: int = 2000, seed: int = 0, steps: int = 120, map_every: int =
     except NoPath:
         pass
     unreachable_cached_ms = (time.perf_counter() - t1) * 1e3
-    out = {"size_px": size_px, "generate_s": gen_s, "path_m": float(first.length_m), "build_ms": build_ms,
+    out = {"mode": mode, "repaired": cp.repaired, "kept": cp.kept, "size_px": size_px, "generate_s": gen_s, "path_m": float(first.length_m), "build_ms": build_ms,
            "first_plan_ms": first_ms, "first_expanded": int(first.expanded), "steps": len(all_ms),
            "replan_search_median_ms": statistics.median(replan_ms) if replan_ms else math.nan,
            "replan_total_median_ms": statistics.median(all_ms) if all_ms else math.nan,
@@ -271,6 +285,7 @@ def scale(size_px: int = 2000, seed: int = 0, steps: int = 120, map_every: int =
            "unreachable_message": unreachable_msg}
     print(f"building generated in {gen_s:.1f} s; path {first.length_m:.1f} m; costmap build {build_ms:.1f} ms; "
           f"first plan {first_ms:.1f} ms ({first.expanded} nodes)")
+    print(f"searches repaired {cp.repaired}, kept {cp.kept}, full costmap builds {cp.full_builds}")
     print(f"replans while driving ({len(all_ms)}: map change every {map_every} poses): median {out['replan_total_median_ms']:.3f} ms, "
           f"p90 {out['replan_total_p90_ms']:.1f} ms, max {out['replan_total_max_ms']:.1f} ms; pose only median "
           f"{out['pose_only_median_ms']:.3f} ms; with a map change median {out['with_map_change_median_ms']:.1f} ms "

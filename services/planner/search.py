@@ -12,7 +12,9 @@ BACKWARD, from the goal towards the robot. While the costmap and goal stay the s
 g-values of closed pixels are exact cost-to-goal; a replan from a new robot pixel that is
 already closed is a walk along parent pointers (microseconds), and one that is not resumes
 the search after re-keying the open list with the heuristic towards the new pixel
-(consistent heuristics keep the result exact). A changed costmap or goal starts afresh.
+(consistent heuristics keep the result exact). A costmap change where pixels only got dearer
+is repaired (``GoalSearch.repair``: the nodes whose parent chain runs through them are reset,
+their valid neighbours reopened); a cheaper pixel or a new goal starts afresh.
 Unreachable goals are answered before searching, from the costmap's connected components.
 
 No Python loop over pixels outside the kernel; without numba the same kernel runs as
@@ -186,14 +188,23 @@ def _repair_kernel(free, offsets, g, parent, seen, closed, hf, hg, hn, size, ord
     n = g.shape[0]
     inv = np.zeros(n, dtype=np.uint8)
     n_reset = 0
-    for k in range(n_order):  # parents were expanded before their children
-        u = order[k]
-        if changed[u] != 0 or inv[parent[u]] != 0:
-            inv[u] = 1
-    for i in range(size):  # open nodes
-        v = hn[i]
-        if seen[v] == sid and closed[v] != sid and (changed[v] != 0 or inv[parent[v]] != 0):
-            inv[v] = 1
+    # mark every node whose parent chain runs through a changed pixel. One pass in expansion
+    # order covers closed chains; parents reopened by an earlier repair sit in the heap, so
+    # both passes repeat until nothing changes (a missed one would keep a stale g, or let a
+    # reset node take its own descendant as parent)
+    again = True
+    while again:
+        again = False
+        for k in range(n_order):
+            u = order[k]
+            if inv[u] == 0 and (changed[u] != 0 or inv[parent[u]] != 0):
+                inv[u] = 1
+                again = True
+        for i in range(size):  # open nodes
+            v = hn[i]
+            if inv[v] == 0 and seen[v] == sid and closed[v] != sid and (changed[v] != 0 or inv[parent[v]] != 0):
+                inv[v] = 1
+                again = True
     for k in range(n_order):
         u = order[k]
         if inv[u] != 0:
@@ -238,6 +249,8 @@ def _walk_kernel(parent, start, root):
     while u != root:
         u = parent[u]
         m += 1
+        if m > parent.shape[0]:
+            raise RuntimeError("parent pointers form a cycle")
     out = np.empty(m, dtype=np.int64)
     u = start
     for j in range(m):

@@ -146,8 +146,9 @@ def test_search_kept_after_costs_rise_where_it_never_reached_stays_exact(seed):
 
 @pytest.mark.parametrize("seed", range(25))
 def test_repaired_search_after_costs_rise_where_it_went_stays_exact(seed):
-    """GoalSearch.repair: pixels the search DID reach get dearer (or blocked); every later answer
-    is still optimal for the new costs (Dijkstra), and fewer nodes are expanded than afresh."""
+    """GoalSearch.repair: pixels the search DID reach get dearer (or blocked), three times with
+    searches in between (nodes reopened by one repair depend on the next); every later answer
+    is still optimal for the new costs (Dijkstra)."""
     rng = np.random.default_rng(500 + seed)
     h, w = 35, 45
     free = rng.random((h, w)) > 0.15
@@ -158,17 +159,19 @@ def test_repaired_search_after_costs_rise_where_it_went_stays_exact(seed):
     search = GoalSearch(grid, goal)
     for _ in range(2):
         search.path_from(tuple(int(v) for v in cells[rng.integers(len(cells))]))
-    rows, cols = np.nonzero(free)
-    touched = search.touched(grid.flat_many(rows, cols))
-    near_goal = (np.abs(rows - goal[0]) <= 1) & (np.abs(cols - goal[1]) <= 1)  # the root must stay
-    pick = touched & (rng.random(len(rows)) < 0.08) & ~near_goal
-    rr, cc = rows[pick], cols[pick]
     new_free, new_cost = free.copy(), cost.copy()
-    block = rng.random(len(rr)) < 0.3
-    new_free[rr[block], cc[block]] = False
-    new_cost[rr, cc] += rng.random(len(rr)) * 4.0
-    grid.update(rr, cc, new_free[rr, cc], new_cost[rr, cc])
-    assert search.repair(grid.flat_many(rr, cc))
+    for _round in range(3):
+        rows, cols = np.nonzero(new_free)
+        touched = search.touched(grid.flat_many(rows, cols))
+        near_goal = (np.abs(rows - goal[0]) <= 1) & (np.abs(cols - goal[1]) <= 1)  # the root must stay
+        pick = touched & (rng.random(len(rows)) < 0.05) & ~near_goal
+        rr, cc = rows[pick], cols[pick]
+        block = rng.random(len(rr)) < 0.3
+        new_free[rr[block], cc[block]] = False
+        new_cost[rr, cc] += rng.random(len(rr)) * 4.0
+        grid.update(rr, cc, new_free[rr, cc], new_cost[rr, cc])
+        assert search.repair(grid.flat_many(rr, cc))
+        search.path_from(tuple(int(v) for v in cells[rng.integers(len(cells))]))  # partly re-expands
     ref = dijkstra(new_free, np.where(new_free, new_cost, 0.0), goal)
     for _ in range(10):
         start = tuple(int(v) for v in cells[rng.integers(len(cells))])
