@@ -52,7 +52,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", type=int, default=7447, help="router TCP port on 127.0.0.1")
     parser.add_argument("--headless", action="store_true", help="no TUI: print a live one-line status")
     parser.add_argument("--start", default=None, metavar="X,Y[,THETA]", help="sim start pose [m, m, rad]")
-    parser.add_argument("--kinematics", choices=("omni", "diff"), default="omni", help="sim base kinematics")
+    parser.add_argument("--kinematics", choices=("omni", "diff"), default="omni",
+                        help="base kinematics of the sim and the planner's follower")
     parser.add_argument("--speed", type=float, default=1.0, help="sim time / wall time")
     parser.add_argument("--namespace", default="robot", help="key prefix of every service")
     parser.add_argument("--secure", default=None, metavar="DIR",
@@ -389,6 +390,8 @@ def run(args: argparse.Namespace) -> int:
             if name == "slam":
                 state_dir = os.path.abspath(args.state_dir or os.path.join(log_dir, "state"))
                 extra = ["--initial-pose", pose_text, "--state-dir", state_dir, *slam_map]
+            if name == "planner":
+                extra = ["--kinematics", args.kinematics]  # the follower must match the base
             stack.start(name, [name, *extra, *common, *secure[name]])
 
         from services.bus import Bus

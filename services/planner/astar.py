@@ -279,10 +279,12 @@ def default_kernel() -> str:
 
 
 def warm_up(kernel: str = "auto") -> None:
-    """Compile/load the numba kernel now (first call otherwise pays ~1-3 s, or ~0.1 s cached)."""
+    """Compile/load the numba kernels now (first call otherwise pays ~1-3 s, or ~0.1 s cached)."""
     grid = np.ones((3, 3), dtype=bool)
     for conn in CONNECTIVITIES:
         astar(grid, (0, 0), (2, 2), connectivity=conn, kernel=kernel)
+    if kernel in ("auto", "numba") and _get_numba_kernel() is not None:
+        astar(grid, (0, 0), (2, 2), connectivity=8, heuristic="manhattan")  # the plain numba kernel too
 
 
 def _reconstruct(parent, s: int, t: int, w_: int) -> np.ndarray:
@@ -296,6 +298,44 @@ def _reconstruct(parent, s: int, t: int, w_: int) -> np.ndarray:
     return np.stack([idx // w_, idx % w_], axis=1).astype(np.int32)
 
 
+def check_grid(free) -> np.ndarray:
+    """``free`` as a 2-D bool array; ValueError naming the problem for anything else.
+
+    Only dtype bool is accepted: 0/1 integer grids would be guesses (is 1 free or occupied?),
+    and float grids may hold inf / nan / -1, which once planned straight through walls.
+    """
+    arr = np.asarray(free)
+    if arr.dtype != np.bool_:
+        raise ValueError(f"free must be a boolean grid (True = traversable), got dtype {arr.dtype}; "
+                         "convert explicitly, e.g. grid == 0 or occupancy < 50")
+    if arr.ndim != 2:
+        raise ValueError(f"free must be a 2-D grid, got shape {arr.shape}")
+    return arr
+
+
+def check_cell(cell, name: str) -> tuple[int, int]:
+    """(row, col) of integers (Python or numpy ints, or integral floats); ValueError otherwise."""
+    try:
+        seq = tuple(cell)
+    except TypeError:
+        raise ValueError(f"{name} must be a (row, col) pair of integers, got {cell!r}") from None
+    if len(seq) != 2:
+        raise ValueError(f"{name} must be a (row, col) pair of integers, got {cell!r}")
+    out = []
+    for v in seq:
+        if isinstance(v, (bool, np.bool_)):
+            raise ValueError(f"{name} must be a (row, col) pair of integers, got {cell!r}")
+        if isinstance(v, (int, np.integer)):
+            out.append(int(v))
+            continue
+        if isinstance(v, (float, np.floating)) and math.isfinite(v) and float(v).is_integer():
+            out.append(int(v))
+            continue
+        raise ValueError(f"{name} cells must be integers (row, col), got {cell!r}: a float is not truncated "
+                         "silently; convert world coordinates with floor() first")
+    return out[0], out[1]
+
+
 def astar(
     free: np.ndarray,
     start: tuple[int, int],
@@ -307,19 +347,17 @@ def astar(
 ) -> AStarResult | None:
     """Shortest path between two cells of ``free`` (bool[H, W], True = traversable).
 
-    start, goal: (row, col). Returns None when either cell is outside the grid or
+    start, goal: (row, col) integers. Returns None when either cell is outside the grid or
     blocked, or when no path exists. Raises ValueError for a bad connectivity,
-    heuristic or kernel name.
+    heuristic or kernel name, a grid that is not 2-D boolean, or cells that are not integers.
     """
     if connectivity not in CONNECTIVITIES:
         raise ValueError(f"connectivity must be 4 or 8, got {connectivity!r}")
     hcode = heuristic_code(heuristic)
-    free = np.asarray(free)
-    if free.ndim != 2:
-        raise ValueError(f"free must be a 2-D grid, got shape {free.shape}")
+    free = check_grid(free)
     h_, w_ = free.shape
-    sr, sc = int(start[0]), int(start[1])
-    tr, tc = int(goal[0]), int(goal[1])
+    sr, sc = check_cell(start, "start")
+    tr, tc = check_cell(goal, "goal")
     for r, c in ((sr, sc), (tr, tc)):
         if not (0 <= r < h_ and 0 <= c < w_) or not free[r, c]:
             return None
@@ -328,7 +366,9 @@ def astar(
     if s == t:
         return AStarResult(np.array([[sr, sc]], dtype=np.int32), 0.0, 0)
     if kernel == "auto":
-        kernel = default_kernel()
+        kernel = default_kernel()  # not jps: faster in mazes, slower in open rooms (docs/planner.md)
+    if kernel == "jps":
+        return _astar_jps(free, sr, sc, tr, tc, hcode, connectivity)
     if kernel == "numba":
         fn = _get_numba_kernel()
         if fn is None:
@@ -351,12 +391,43 @@ def astar(
         cells = np.stack([path // wp - 1, path % wp - 1], axis=1).astype(np.int32)
         return AStarResult(cells, float(cost), int(expanded))
     if kernel != "python":
-        raise ValueError(f"kernel {kernel!r} unknown; use auto, python or numba")
+        raise ValueError(f"kernel {kernel!r} unknown; use auto, python, numba or jps")
     found = _astar_python(free.astype(bool, copy=False), (sr, sc), (tr, tc), connectivity, hcode)
     if found is None:
         return None
     parent, cost, expanded = found
     return AStarResult(_reconstruct(parent, s, t, w_), float(cost), int(expanded))
+
+
+def _jps_available() -> bool:
+    from . import jps
+
+    return jps.kernel() is not None
+
+
+def _astar_jps(free, sr, sc, tr, tc, hcode, connectivity) -> AStarResult | None:
+    """Jump point search (jps.py): same optimal cost, 8-connected only, octile/euclidean."""
+    from . import jps
+
+    if connectivity != 8 or hcode == 0:
+        raise ValueError("kernel 'jps' needs connectivity 8 and an admissible heuristic (octile or euclidean)")
+    fn = jps.kernel()
+    if fn is None:
+        raise ValueError(f"kernel 'jps' unavailable: {numba_error()}")
+    h_, w_ = free.shape
+    wp = w_ + 2
+    pad = np.zeros((h_ + 2, wp), dtype=np.uint8)
+    pad[1:-1, 1:-1] = free
+    cap = max(4096, h_ * w_ // 4)
+    while True:
+        pts, cost, expanded = fn(pad.ravel(), wp, (sr + 1) * wp + sc + 1, (tr + 1) * wp + tc + 1, hcode, cap)
+        if cost != -2.0:
+            break
+        cap *= 4
+    if cost < 0:
+        return None
+    cells = jps.fill_cells(pts // wp - 1, pts % wp - 1)
+    return AStarResult(cells, path_cost(cells), int(expanded))
 
 
 def path_cost(cells: np.ndarray) -> float:

@@ -29,11 +29,19 @@ OPTIONS: dict[str, Param] = {
                              help="obstacle stop look-ahead (0 = off: lasernav safety alone stops for obstacles)"),
     "blocked_timeout_s": Param(6.0, float, min=0.5, max=600.0, unit="s", help="no-progress time before recovery"),
     "max_recoveries": Param(2, int, min=0, max=20, help="recoveries before blocked"),
+    "planner": Param("costmap", str, choices=("costmap", "cells"), help="costmap (default) or the thesis's cells"),
+    "unknown": Param("free", str, choices=("free", "lethal"), help="costmap: unknown space free or lethal"),
+    "inflation_radius_m": Param(0.70, float, min=0.0, max=5.0, unit="m", help="inflation radius"),
+    "cost_scaling_factor": Param(6.0, float, min=0.0, max=100.0, unit="1/m", help="inflation decay"),
+    "cost_weight": Param(3.0, float, min=0.0, max=100.0, unit="1", help="inflation cost weight"),
+    "lethal_margin_m": Param(0.02, float, min=0.0, max=0.5, unit="m", help="lethal beyond robot radius + this"),
+    "pose_timeout_s": Param(0.25, float, min=0.05, max=5.0, unit="s", read_only=True, help="stale pose stop"),
     "rate_hz": Param(15.0, float, min=1.0, max=100.0, unit="Hz", help="control loop / cmd_vel rate"),
     "lidar_yaw_rad": Param(0.0, float, min=-math.pi, max=math.pi, unit="rad", help="lidar front vs robot +x, CCW"),
 }
 
 LIVE = ("safety_distance_m", "perc_occupancy", "heuristic", "connectivity", "robot_radius_m", "kinematics",
         "max_speed_mps", "max_wz_radps", "lookahead_m", "goal_tolerance_m", "slow_down_m", "stop_distance_m",
-        "blocked_timeout_s", "max_recoveries")
+        "blocked_timeout_s", "max_recoveries", "planner", "unknown", "inflation_radius_m", "cost_scaling_factor",
+        "cost_weight", "lethal_margin_m", "pose_timeout_s")
 """Options settable at run time over ``{ns}/planner/config``."""

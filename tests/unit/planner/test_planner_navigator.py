@@ -7,6 +7,8 @@ import math
 import numpy as np
 import pytest
 
+from services.planner.costmap import CostmapOptions
+from services.planner.costmap_planner import CostmapPlannerOptions
 from services.planner.follower import FollowerOptions
 from services.planner.navigator import Navigator, NavigatorOptions
 from services.maps.map_io import MapImage
@@ -127,16 +129,22 @@ def test_cancel_by_request_sends_stop_twists():
 def test_pose_far_outside_or_absurd_resolution_gives_no_path_not_memory_error(pose, res):
     nav = Navigator()
     nav.set_map(np.zeros((80, 120), np.int8), res, 0.0, 0.0, 0.0)
-    nav.set_pose(*pose, 0.0)
     nav.set_goal(2.0, 2.0, 0.0)
-    cmds = [nav.update(0.1 * i).cmd for i in range(1, 6)]
+    cmds = []
+    for i in range(1, 6):
+        nav.set_pose(*pose, 0.1 * i)  # fresh poses: the refusal is about the area, not a stale pose
+        cmds.append(nav.update(0.1 * i).cmd)
     assert nav.state == "no_path" and "too large" in nav.message, nav.message
     assert all(c == (0.0, 0.0, 0.0) for c in cmds)
 
 
-def test_start_cell_blocked_plans_from_nearest_free_cell():
-    world = World(room(), (2.68, 1.0, 0.0))  # 0.22 m from the inner wall: its cell is not traversable
-    nav = Navigator()
+@pytest.mark.parametrize("planner", ["cells", "costmap"])
+def test_start_cell_blocked_plans_from_nearest_free_cell(planner):
+    # 0.22 m from the inner wall: its cell is not traversable (cells), its pixel lethal (costmap,
+    # with a lethal margin of 0.06 m: lethal below 0.26 m)
+    world = World(room(), (2.68, 1.0, 0.0))
+    costmap = CostmapPlannerOptions(costmap=CostmapOptions(lethal_margin_m=0.06))
+    nav = Navigator(NavigatorOptions(planner=planner, costmap=costmap))
     nav.set_goal(1.0, 1.0, 0.0)
     m = world.map.to_occupancy_grid()
     nav.set_map(m.data, m.resolution, m.origin_x, m.origin_y, 0.0)
@@ -196,11 +204,41 @@ def test_stuck_robot_recovers_then_reports_blocked():
 
 def test_bad_goal_and_options():
     nav = Navigator()
-    with pytest.raises(ValueError):
-        nav.set_goal(float("nan"), 0.0, 0.0)
+    version = nav.status_version
+    nav.set_goal(float("nan"), 0.0, 0.0)  # refused with a status, not an exception
+    assert nav.state == "no_path" and "goal refused" in nav.message and "finite" in nav.message
+    assert nav.status_version > version and nav.goal is None
+    assert nav.update(0.0).cmd == (0.0, 0.0, 0.0)  # it stops
+    nav.set_goal(1e308, 1.0, 0.0, theta=float("inf"))
+    assert nav.state == "no_path" and "finite" in nav.message
     with pytest.raises(ValueError):
         NavigatorOptions(heuristic="dijkstra")
-    assert nav.update(0.0).cmd is None and nav.state == "idle"
+    with pytest.raises(ValueError):
+        NavigatorOptions(planner="rrt")
+    fresh = Navigator()
+    assert fresh.update(0.0).cmd is None and fresh.state == "idle"
+
+
+def test_absurd_goal_far_outside_the_map_is_refused_every_step_publishes():
+    nav = Navigator()
+    m = room().to_occupancy_grid()
+    nav.set_map(m.data, m.resolution, m.origin_x, m.origin_y, 0.0)
+    nav.set_pose(1.0, 1.0, 0.0, 0.0)
+    nav.set_goal(1e308, 1.0, 0.0)  # finite, absurd: once raised OverflowError in every step
+    out = nav.update(0.0)
+    assert out.cmd == (0.0, 0.0, 0.0) and out.status_changed
+    assert nav.state == "no_path" and "goal refused" in nav.message and "outside the map" in nav.message
+    # 20 m beyond the mapped area is not absurd: planned through unknown space (a door in the
+    # right outer wall, y 1.5..2.5 m, leads out of the mapped room)
+    occ = room().occupied.copy()
+    occ[30:50, -4:] = False
+    m = MapImage(occ, np.zeros_like(occ), RES).to_occupancy_grid()
+    nav.set_map(m.data, m.resolution, m.origin_x, m.origin_y, 0.1)
+    nav.set_goal(26.0, 2.0, 0.1)
+    nav.set_pose(1.0, 1.0, 0.0, 0.1)
+    out = nav.update(0.1)
+    assert nav.state == "navigating", nav.message
+    assert out.plan is not None and out.plan.points[-1][0] == pytest.approx(26.0)
 
 
 def test_stale_pose_stops_the_robot_until_a_new_one_arrives():
@@ -220,3 +258,62 @@ def test_stale_pose_stops_the_robot_until_a_new_one_arrives():
     nav.set_pose(*world.pose, later + 5.1)  # it is back
     out = nav.update(later + 5.1)
     assert out.cmd is not None and out.cmd != (0.0, 0.0, 0.0) and "waiting" not in nav.message
+
+
+def test_slam_lost_stops_the_robot_and_it_resumes_when_tracking_again():
+    world = World(room(), (1.0, 1.0, 0.0))
+    nav = Navigator()
+    nav.set_goal(5.0, 1.0, 0.0)
+    t, _ = run(nav, world, t_max=1.0)
+    nav.set_pose(*world.pose, t)
+    assert nav.update(t).cmd != (0.0, 0.0, 0.0)
+    nav.set_slam_state("lost", t)
+    for k in range(20):  # poses keep coming (dead reckoning), but SLAM says lost: stay stopped
+        nav.set_pose(*world.pose, t + 0.1 * k)
+        out = nav.update(t + 0.1 * k)
+        assert out.cmd == (0.0, 0.0, 0.0)
+        assert nav.state == "navigating" and "SLAM lost" in nav.message
+    nav.set_slam_state("tracking", t + 2.0)
+    nav.set_pose(*world.pose, t + 2.0)
+    out = nav.update(t + 2.0)
+    assert out.cmd is not None and out.cmd != (0.0, 0.0, 0.0) and "SLAM" not in nav.message
+    now = t + 2.0
+    while nav.state == "navigating" and now < t + 80.0:  # the clock goes on from here
+        nav.set_pose(*world.pose, now)
+        out = nav.update(now)
+        if out.cmd is not None:
+            world.command(*out.cmd, now)
+        world.step(1 / 15)
+        now += 1 / 15
+    assert nav.state == "reached" and world.collisions == 0
+
+
+def test_pose_deadline_is_the_stale_time_while_navigating():
+    nav = Navigator()
+    assert nav.pose_deadline() == math.inf  # idle
+    nav.set_goal(2.0, 1.0, 0.0)
+    nav.set_pose(1.0, 1.0, 0.0, 10.0)
+    assert nav.pose_deadline() == pytest.approx(10.0 + nav.options.pose_timeout_s)
+    assert nav.options.pose_timeout_s <= 0.3
+
+
+@pytest.mark.parametrize("kinematics", ["omni", "diff"])
+def test_goal_with_a_heading_turns_in_place_at_the_end(kinematics):
+    world = World(room(), (1.0, 1.0, 0.0), SimOptions(kinematics=kinematics))
+    nav = Navigator(NavigatorOptions(follower=FollowerOptions(kinematics=kinematics)))
+    nav.set_goal(5.0, 2.0, 0.0, theta=-math.pi / 2)
+    run(nav, world)
+    assert nav.state == "reached", nav.message
+    x, y, th = world.pose
+    assert math.hypot(x - 5.0, y - 2.0) <= 0.12 and world.collisions == 0
+    assert abs(math.atan2(math.sin(th + math.pi / 2), math.cos(th + math.pi / 2))) <= nav.options.yaw_tolerance_rad + 0.05
+    assert "heading" in nav.message
+
+
+def test_cells_planner_still_reaches_the_goal():
+    world = World(room(), (1.0, 1.0, 0.0))
+    nav = Navigator(NavigatorOptions(planner="cells"))
+    nav.set_goal(5.0, 1.0, 0.0)
+    run(nav, world)
+    assert nav.state == "reached" and world.collisions == 0
+    assert nav.decomposition is not None and nav.decomposition.cell_m == pytest.approx(0.2)
