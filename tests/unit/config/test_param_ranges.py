@@ -118,7 +118,7 @@ def test_bus_patch_of_a_safety_limit_needs_allow_limit_changes():
 
 @pytest.mark.parametrize("module_name,limits", [
     ("services.sim.params", {"max_vx_mps", "max_vy_mps", "max_wz_radps", "deadman_s", "robot_radius_m"}),
-    ("services.planner.params", {"max_speed_mps", "max_wz_radps", "robot_radius_m", "stop_distance_m"})])
+    ("services.planner.params", {"max_speed_mps", "max_wz_radps", "robot_radius_m", "stop_distance_m", "pose_timeout_s"})])
 def test_safety_limits_are_read_only(module_name, limits):
     import importlib
 

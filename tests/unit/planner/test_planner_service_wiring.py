@@ -145,7 +145,8 @@ def test_stale_pose_stop_comes_at_the_deadline_not_at_the_next_tick():
 
     bus = RecordingBus()
     stop = threading.Event()
-    service = PlannerService(Navigator(), bus, argparse.Namespace(rate_hz=15.0, map_key="map", lidar_yaw_rad=0.0),
+    service = PlannerService(Navigator(), bus, argparse.Namespace(rate_hz=15.0, map_key="map", lidar_yaw_rad=0.0,
+                                                                   cmd_vel_key="cmd_vel/planner"),
                              stop)
     service.on_map(type("G", (), {"width": 100, "height": 80, "data": np.zeros((80, 100), np.int8),
                                   "resolution": 0.05, "origin_x": 0.0, "origin_y": 0.0})())
@@ -159,7 +160,7 @@ def test_stale_pose_stop_comes_at_the_deadline_not_at_the_next_tick():
     waiter.start()
     wait_for(lambda: len(bus.published) > n, 20.0, what="stop Twist after the pose went stale")
     name, twist = bus.published[n]
-    assert name == keys.CMD_VEL and (twist.vx, twist.vy, twist.wz) == (0.0, 0.0, 0.0)
+    assert name == keys.cmd_vel_source_key("planner") and (twist.vx, twist.vy, twist.wz) == (0.0, 0.0, 0.0)
     assert "stale" in bus.latches[keys.NAV_STATUS][-1].message  # and nav/status says why
     stop.set()
     waiter.join(5.0)
@@ -171,7 +172,8 @@ def test_slam_status_lost_reaches_the_navigator():
     from services.planner.navigator import Navigator
 
     nav = Navigator()
-    service = PlannerService(nav, FakeBus(), argparse.Namespace(rate_hz=15.0, map_key="map", lidar_yaw_rad=0.0),
+    service = PlannerService(nav, FakeBus(), argparse.Namespace(rate_hz=15.0, map_key="map", lidar_yaw_rad=0.0,
+                                                               cmd_vel_key="cmd_vel/planner"),
                              threading.Event())
     service.on_slam_status(SlamStatus(stamp=1.0, mode="mapping", state="lost"))
     assert nav._slam_state == "lost"
