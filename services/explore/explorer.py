@@ -1,0 +1,449 @@
+"""Frontier exploration: which frontier to visit next, and when to give one up (pure core).
+
+No bus and no clock: the caller passes ``now`` [s] and feeds the live SLAM map, the pose and
+the planner's NavStatus for the goal it sent; ``update(now)`` says what to do (a new goal,
+a cancel, the exploration finished). The service (service.py) and the benchmark (bench.py)
+drive it the same way.
+
+Selecting the next frontier (``strategy="cost"``, ours): every candidate frontier gets a goal
+- the reachable, traversable cell nearest its middle (within ``goal_search_m``) - and a
+path distance ``d`` [m] along the grid from the robot (one Dijkstra, costmap.py). The
+chosen one minimises
+
+    cost = d  -  gain_weight * min(gain, gain_cap_m2)  +  turn_weight_m * |turn|
+
+``gain`` is the unknown area [m^2] around the frontier (its expected information gain,
+frontiers.py), ``turn`` the angle [rad] between the direction the robot travelled to its
+last goal and the direction to the new one (keeps it sweeping on instead of zig-zagging).
+``strategy="nearest"`` is Yamauchi's (1997) nearest-frontier rule: ``cost = d``, and the
+robot drives to its frontier until it arrives (``switch_on_vanish`` off), the baseline of
+``lasernav bench explore``.
+
+Giving a frontier up: the target is *done* when the planner reports ``reached``, the robot
+comes within ``reach_m`` of the goal, or (``switch_on_vanish``) the frontier disappeared from
+the map - observed on the way, no need to drive there. It is *blacklisted* when the planner
+reports ``no_path`` or ``blocked``, when the robot did not move ``stall_progress_m`` for
+``stall_timeout_s`` (pushing against glass it cannot see), or when the goal takes longer
+than ``goal_timeout_s``. A frontier whose goal or middle lies within ``visited_radius_m``
+of a done or blacklisted goal is never selected again: no oscillation between frontiers.
+
+Stopping: when ``done_confirm_maps`` fresh maps in a row leave no selectable frontier the
+exploration ends (``done``), after driving back to the start first with
+``return_to_start``. An ``area`` (x0, y0, x1, y1) [m] bounds it: frontiers outside are ignored.
+A ``canceled`` NavStatus for our goal (a teleop override) stops the exploration.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .costmap import Costmap, CostmapOptions
+from .frontiers import Frontier, FrontierOptions, find_frontiers
+
+STRATEGIES = ("cost", "nearest")
+ACTIVE = ("exploring", "returning")
+
+
+@dataclass(frozen=True)
+class ExplorerOptions:
+    """Frontier selection and give-up rules (see the module docstring)."""
+
+    costmap: CostmapOptions = field(default_factory=CostmapOptions)
+    frontiers: FrontierOptions = field(default_factory=FrontierOptions)
+    strategy: str = "cost"  # "cost" (path distance vs gain) | "nearest" (Yamauchi baseline)
+    gain_weight: float = 0.5  # metres of path one m^2 of expected gain is worth [m / m^2]
+    gain_cap_m2: float = 4.0  # gain above this counts as this [m^2]
+    turn_weight_m: float = 1.0  # metres of path one radian of turning away is worth [m / rad]
+    switch_on_vanish: bool = True  # a target frontier that disappeared from the map is done
+    goal_search_m: float = 0.8  # goal = reachable cell nearest the frontier's middle, at most this far [m]
+    visited_radius_m: float = 0.8  # frontiers this close to a done / blacklisted goal are never selected [m]
+    vanish_radius_m: float = 0.5  # the target is gone when no frontier cell lies this close to its middle [m]
+    reach_m: float = 0.35  # the robot this close to the goal: done [m]
+    min_goal_m: float = 0.3  # a frontier whose goal is this close to the robot is done at once [m]
+    stall_timeout_s: float = 15.0  # no stall_progress_m of motion for this long: blacklist [s]
+    stall_progress_m: float = 0.25  # [m]
+    goal_timeout_base_s: float = 30.0  # a goal may take base + path / speed ... [s]
+    goal_timeout_speed_mps: float = 0.1  # ... at this (pessimistic) average speed [m/s]
+    done_confirm_maps: int = 2  # fresh maps in a row without a frontier before done
+    return_to_start: bool = False  # drive back to the start pose when done
+    area: tuple[float, float, float, float] | None = None  # (x0, y0, x1, y1) map frame [m]; None = anywhere
+    max_pose_jump_m: float = 1.0  # pose steps larger than this do not count as distance driven [m]
+
+    def __post_init__(self) -> None:
+        if self.strategy not in STRATEGIES:
+            raise ValueError(f"explore: strategy must be one of {', '.join(STRATEGIES)}, got {self.strategy!r}")
+        for name in ("gain_weight", "gain_cap_m2", "turn_weight_m", "goal_search_m", "visited_radius_m",
+                     "vanish_radius_m", "reach_m", "min_goal_m", "stall_timeout_s", "stall_progress_m",
+                     "goal_timeout_base_s", "goal_timeout_speed_mps", "max_pose_jump_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"explore: {name} must be a finite number >= 0, got {value!r}")
+        if self.goal_timeout_speed_mps <= 0:
+            raise ValueError("explore: goal_timeout_speed_mps must be > 0")
+        if self.done_confirm_maps < 1:
+            raise ValueError("explore: done_confirm_maps must be >= 1")
+        if self.area is not None:
+            x0, y0, x1, y1 = (float(v) for v in self.area)
+            if not (all(math.isfinite(v) for v in (x0, y0, x1, y1)) and x0 < x1 and y0 < y1):
+                raise ValueError(f"explore: area must be (x0, y0, x1, y1) with x0 < x1, y0 < y1, got {self.area!r}")
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A selectable frontier with its goal and cost terms."""
+
+    frontier: Frontier
+    goal: tuple[float, float]  # map frame [m]
+    path_m: float  # grid path distance robot -> goal [m]
+    cost: float
+
+
+@dataclass(frozen=True)
+class ExplorerOutput:
+    """What one update asks for: a goal to send, a cancel, and whether it just finished."""
+
+    goal: tuple[float, float] | None = None  # send this Goal (map frame, m)
+    cancel: bool = False  # cancel the planner's goal (send goal/cancel)
+    finished: bool = False  # the exploration just ended with "done" (save the map now)
+    status_changed: bool = False
+
+
+@dataclass
+class Event:
+    """One decision, for benchmarks and logs: kind in selected | done | blacklisted."""
+
+    time_s: float
+    kind: str
+    goal: tuple[float, float]
+    middle: tuple[float, float]
+    reason: str = ""
+
+
+class Explorer:
+    """One robot's exploration; not thread-safe (the service serialises calls)."""
+
+    def __init__(self, options: ExplorerOptions | None = None) -> None:
+        self.options = options or ExplorerOptions()
+        self.state = "idle"
+        self.message = "not started"
+        self.status_version = 0
+        self.events: list[Event] = []
+        self.distance_m = 0.0
+        self.explored_m2 = 0.0
+        self.frontiers_left = 0
+        self.costmap: Costmap | None = None
+        self.candidates: list[Candidate] = []
+        self._last_frontiers: list[Frontier] = []
+        self.target: Candidate | None = None
+        self.start_pose: tuple[float, float, float] | None = None
+        self._pose: tuple[float, float, float] | None = None
+        self._last_xy: tuple[float, float] | None = None
+        self._map = None
+        self._map_seq = 0
+        self._evaluated_seq = -1
+        self._empty_maps = 0
+        self._excluded: list[tuple[float, float]] = []  # goals and middles of done / blacklisted frontiers
+        self._target_since = 0.0
+        self._checkpoint: tuple[float, float] | None = None
+        self._checkpoint_t = 0.0
+        self._travel_dir: float | None = None  # heading of the last goal-to-goal travel [rad]
+        self._leg_start: tuple[float, float] | None = None
+        self._nav: str | None = None  # the planner's state for our current goal
+        self._return_goal: tuple[float, float] | None = None
+
+    # ----------------------------------------------------------------------------- inputs
+    def set_map(self, data: np.ndarray, resolution_m: float, origin_x_m: float, origin_y_m: float,
+                now: float) -> None:
+        """Latest SLAM occupancy grid (i1[H, W], row 0 = lowest y, -1 unknown, 0..100)."""
+        self._map = (np.asarray(data), float(resolution_m), float(origin_x_m), float(origin_y_m))
+        self._map_seq += 1
+
+    def set_pose(self, x: float, y: float, theta: float, now: float) -> None:
+        """Latest robot pose (map frame) [m, m, rad]; accumulates the distance driven while active."""
+        if not all(math.isfinite(v) for v in (x, y, theta)):
+            return
+        if self.state in ACTIVE and self._last_xy is not None:
+            step = math.hypot(x - self._last_xy[0], y - self._last_xy[1])
+            if step <= self.options.max_pose_jump_m:
+                self.distance_m += step
+        self._last_xy = (float(x), float(y))
+        self._pose = (float(x), float(y), float(theta))
+
+    def set_nav_status(self, state: str, goal: tuple[float, float] | None, now: float) -> None:
+        """The planner's NavStatus; only one about our current goal (within 1 cm) counts."""
+        current = self.target.goal if self.target is not None else self._return_goal
+        if current is None or goal is None:
+            return
+        if math.hypot(goal[0] - current[0], goal[1] - current[1]) > 0.01:
+            return
+        self._nav = state
+
+    def start(self, now: float) -> bool:
+        """Begin (or restart) exploring from the current pose. False while already active."""
+        if self.state in ACTIVE:
+            return False
+        self.target = None
+        self._return_goal = None
+        self._nav = None
+        self._excluded = []
+        self.events = []
+        self.distance_m = 0.0
+        self._empty_maps = 0
+        self._evaluated_seq = -1
+        self._travel_dir = None
+        self.start_pose = self._pose
+        self._set_state("exploring", "exploring: waiting for map and pose")
+        return True
+
+    def stop(self, now: float, message: str = "stopped by request") -> bool:
+        """Stop exploring (state stopped); the caller cancels the planner's goal. False if not active."""
+        if self.state not in ACTIVE:
+            return False
+        self.target = None
+        self._return_goal = None
+        self._set_state("stopped", message)
+        return True
+
+    # ----------------------------------------------------------------------------- status
+    def status(self) -> dict:
+        """Fields of an ExploreStatus (without stamp)."""
+        return {"state": self.state, "frontiers": int(self.frontiers_left), "explored_m2": float(self.explored_m2),
+                "distance_m": float(self.distance_m), "message": self.message}
+
+    def _set_state(self, state: str, message: str) -> None:
+        if state != self.state or message != self.message:
+            self.state = state
+            self.message = message
+            self.status_version += 1
+
+    # ----------------------------------------------------------------------------- update
+    def update(self, now: float) -> ExplorerOutput:
+        """One decision step at time ``now`` [s]."""
+        version = self.status_version
+        out = self._update(now)
+        if self.status_version != version:
+            out = ExplorerOutput(out.goal, out.cancel, out.finished, True)
+        return out
+
+    def _update(self, now: float) -> ExplorerOutput:
+        if self.state not in ACTIVE:
+            return ExplorerOutput()
+        if self._map is None or self._pose is None:
+            self._set_state(self.state, "waiting for " + ("map" if self._map is None else "pose"))
+            return ExplorerOutput()
+        if self.start_pose is None:
+            self.start_pose = self._pose
+        if self.state == "returning":
+            return self._update_return(now)
+        fresh = self._map_seq != self._evaluated_seq
+        if fresh or self.target is None:
+            self._evaluate()
+        dropped = False
+        if self.target is not None:
+            verdict = self._judge_target(now)
+            if verdict is None:
+                return ExplorerOutput()
+            kind, reason = verdict
+            self._drop_target(now, kind, reason)
+            if kind == "canceled":
+                return ExplorerOutput()
+            dropped = True
+            self._evaluate()
+        # no target: pick one (a new goal replaces the planner's old one; no cancel, which could
+        # arrive after the new goal on the bus)
+        if self.candidates:
+            self._empty_maps = 0
+            self._select(self.candidates[0], now)
+            if self.target is not None:
+                return ExplorerOutput(goal=self.target.goal)
+        if fresh:
+            self._empty_maps += 1
+        if self._empty_maps >= self.options.done_confirm_maps:
+            return self._finish(now, dropped)
+        self._set_state("exploring", "exploring: looking for frontiers")
+        return ExplorerOutput(cancel=dropped)
+
+    def _finish(self, now: float, cancel: bool) -> ExplorerOutput:
+        unreachable = len(self._last_frontiers) - len(self.candidates)
+        note = f" ({unreachable} unreachable or excluded frontier(s) left)" if unreachable > 0 else ""
+        if self.options.return_to_start and self.start_pose is not None:
+            sx, sy = self.start_pose[0], self.start_pose[1]
+            x, y, _ = self._pose
+            if math.hypot(sx - x, sy - y) > self.options.reach_m:
+                self._return_goal = (sx, sy)
+                self._nav = None
+                self._target_since = now
+                self._checkpoint, self._checkpoint_t = (x, y), now
+                self._set_state("returning", f"no frontier left{note}: returning to the start")
+                return ExplorerOutput(goal=self._return_goal)
+        self._set_state("done", f"done: no reachable frontier left{note}")
+        return ExplorerOutput(cancel=cancel, finished=True)
+
+    def _update_return(self, now: float) -> ExplorerOutput:
+        x, y, _ = self._pose
+        gx, gy = self._return_goal
+        near = math.hypot(gx - x, gy - y) <= self.options.reach_m
+        if near or self._nav == "reached":
+            self._return_goal = None
+            self._set_state("done", "done: explored and back at the start")
+            return ExplorerOutput(finished=True)
+        if self._nav in ("no_path", "blocked") or self._stalled(now):
+            self._return_goal = None
+            self._set_state("done", f"done: explored; could not return to the start ({self._nav or 'stalled'})")
+            return ExplorerOutput(cancel=True, finished=True)
+        if self._nav == "canceled":
+            self._return_goal = None
+            self._set_state("stopped", "stopped: the return to the start was canceled (manual override?)")
+            return ExplorerOutput()
+        return ExplorerOutput()
+
+    # ----------------------------------------------------------------------------- frontiers
+    def _evaluate(self) -> None:
+        """Recompute the costmap, frontiers and ranked candidates from the latest map."""
+        o = self.options
+        data, res, ox, oy = self._map
+        cm = Costmap.from_grid(data, res, ox, oy, o.costmap)
+        self.costmap = cm
+        self._evaluated_seq = self._map_seq
+        self.explored_m2 = cm.known_free_area_m2()
+        x, y, theta = self._pose
+        frontiers = find_frontiers(cm, o.frontiers)
+        if o.area is not None:
+            ax0, ay0, ax1, ay1 = o.area
+            frontiers = [f for f in frontiers if ax0 <= f.middle[0] <= ax1 and ay0 <= f.middle[1] <= ay1]
+        self._last_frontiers = frontiers
+        dist = cm.distances_from(x, y)
+        cands: list[Candidate] = []
+        if dist is not None and frontiers:
+            reach = np.isfinite(dist)
+            nearest = _nearest_index(reach)
+            k = max(1, int(math.ceil(o.goal_search_m / res)))
+            for f in frontiers:
+                goal_cell = _nearest_reachable(nearest, reach, f.middle_cell, k)
+                if goal_cell is None:
+                    continue
+                gx, gy = cm.cell_to_world(*goal_cell)
+                if self._is_excluded((gx, gy)) or self._is_excluded(f.middle):
+                    continue
+                path_m = float(dist[goal_cell])
+                cands.append(Candidate(f, (gx, gy), path_m, self._cost(f, (gx, gy), path_m, (x, y))))
+        cands.sort(key=lambda c: c.cost)
+        self.candidates = cands
+        self.frontiers_left = len(cands)
+
+    def _cost(self, f: Frontier, goal: tuple[float, float], path_m: float, robot_xy) -> float:
+        o = self.options
+        if o.strategy == "nearest":
+            return path_m
+        cost = path_m - o.gain_weight * min(f.gain_m2, o.gain_cap_m2)
+        if self._travel_dir is not None and o.turn_weight_m > 0:
+            d = math.atan2(goal[1] - robot_xy[1], goal[0] - robot_xy[0])
+            turn = abs(math.atan2(math.sin(d - self._travel_dir), math.cos(d - self._travel_dir)))
+            cost += o.turn_weight_m * turn
+        return cost
+
+    def _is_excluded(self, xy: tuple[float, float]) -> bool:
+        r2 = self.options.visited_radius_m ** 2
+        return any((xy[0] - ex) ** 2 + (xy[1] - ey) ** 2 <= r2 for ex, ey in self._excluded)
+
+    # ----------------------------------------------------------------------------- target
+    def _select(self, cand: Candidate, now: float) -> None:
+        x, y, _ = self._pose
+        if math.hypot(cand.goal[0] - x, cand.goal[1] - y) <= self.options.min_goal_m:
+            # standing at it and it is still a frontier: nothing more to see by driving there
+            self.target = cand
+            self._drop_target(now, "done", "at the goal already")
+            self._evaluate()
+            if self.candidates:
+                return self._select(self.candidates[0], now)
+            self.target = None
+            return None
+        self.target = cand
+        self._nav = None
+        self._target_since = now
+        self._checkpoint, self._checkpoint_t = (x, y), now
+        self._leg_start = (x, y)
+        self.events.append(Event(now, "selected", cand.goal, cand.frontier.middle))
+        self._set_state("exploring", f"exploring: frontier at ({cand.goal[0]:.2f}, {cand.goal[1]:.2f}), "
+                                     f"{cand.path_m:.1f} m away, {self.frontiers_left} left")
+        return None
+
+    def _stalled(self, now: float) -> bool:
+        x, y, _ = self._pose
+        o = self.options
+        if self._checkpoint is None or math.hypot(x - self._checkpoint[0], y - self._checkpoint[1]) >= o.stall_progress_m:
+            self._checkpoint, self._checkpoint_t = (x, y), now
+            return False
+        return now - self._checkpoint_t >= o.stall_timeout_s
+
+    def _judge_target(self, now: float) -> tuple[str, str] | None:
+        """(kind, reason) when the current target must be dropped, else None."""
+        o = self.options
+        t = self.target
+        x, y, _ = self._pose
+        if self._nav == "reached" or math.hypot(t.goal[0] - x, t.goal[1] - y) <= o.reach_m:
+            return "done", "reached"
+        if self._nav in ("no_path", "blocked"):
+            return "blacklisted", f"planner: {self._nav}"
+        if self._nav == "canceled":
+            return "canceled", "canceled outside exploration"
+        if self._stalled(now):
+            return "blacklisted", f"no progress for {o.stall_timeout_s:g} s"
+        if now - self._target_since > o.goal_timeout_base_s + t.path_m / o.goal_timeout_speed_mps:
+            return "blacklisted", "goal timeout"
+        if o.switch_on_vanish and self.costmap is not None and not self._frontier_still_there(t):
+            return "done", "observed on the way"
+        return None
+
+    def _frontier_still_there(self, t: Candidate) -> bool:
+        frontiers = self._last_frontiers
+        r2 = self.options.vanish_radius_m ** 2
+        mx, my = t.frontier.middle
+        cm = self.costmap
+        for f in frontiers:
+            fx, fy = cm.cell_to_world(f.cells[:, 0], f.cells[:, 1])
+            if np.any((fx - mx) ** 2 + (fy - my) ** 2 <= r2):
+                return True
+        return False
+
+    def _drop_target(self, now: float, kind: str, reason: str) -> None:
+        t = self.target
+        self.target = None
+        if kind == "canceled":
+            self._set_state("stopped", "stopped: the planner's goal was canceled (manual override?)")
+            return
+        self._excluded.append(t.goal)
+        self._excluded.append(t.frontier.middle)
+        self.events.append(Event(now, kind, t.goal, t.frontier.middle, reason))
+        if self._leg_start is not None and self._pose is not None:
+            dx, dy = self._pose[0] - self._leg_start[0], self._pose[1] - self._leg_start[1]
+            if math.hypot(dx, dy) > 0.2:
+                self._travel_dir = math.atan2(dy, dx)
+
+
+def _nearest_index(mask: np.ndarray) -> np.ndarray:
+    """i8[H, W]: flat index of the nearest True cell of ``mask`` for every cell (-1 if none)."""
+    import cv2
+
+    if not mask.any():
+        return np.full(mask.shape, -1, dtype=np.int64)
+    src = (~mask).astype(np.uint8)  # zero pixels = the cells we want the nearest of
+    _dist, labels = cv2.distanceTransformWithLabels(src, cv2.DIST_L2, cv2.DIST_MASK_5,
+                                                    labelType=cv2.DIST_LABEL_PIXEL)
+    flat = np.flatnonzero(src.ravel() == 0)  # label k (1-based) = k-th zero pixel in raster order
+    return flat[labels.astype(np.int64) - 1]
+
+
+def _nearest_reachable(nearest: np.ndarray, reach: np.ndarray, cell: tuple[int, int], k: int):
+    """The reachable cell nearest ``cell`` if within ``k`` cells, else None."""
+    idx = int(nearest[cell])
+    if idx < 0:
+        return None
+    w = reach.shape[1]
+    r, c = divmod(idx, w)
+    if (r - cell[0]) ** 2 + (c - cell[1]) ** 2 > k * k:
+        return None
+    return r, c

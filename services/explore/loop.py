@@ -1,0 +1,213 @@
+"""Closed-loop exploration without the bus: simulator core + SLAM core + planner core + explorer.
+
+``explore_closed_loop(map_image, start, ...)`` runs the pieces the way the services do, in
+SIM time (deterministic for a seed, faster than real time): the simulator's scans go to the
+SLAM core; SLAM's pose and (at ``map_hz``) its map go to the planner's ``Navigator`` and to
+the ``Explorer``; the explorer's goals and cancels go to the navigator (as over
+``{ns}/goal`` and ``{ns}/goal/cancel``), the navigator's status back to the explorer (as
+``{ns}/nav/status``), its velocity commands to the simulated base. The planner is used
+only through its public core API (``Navigator``: set_pose / set_map / set_scan / set_goal /
+cancel / update / status).
+
+``glass``: a bool[H, W] mask of the map's pixels that the lidar sees through but the robot
+collides with (a glass wall): the simulator collides with ``map | glass`` while its scan
+model casts against ``map`` alone.
+
+Figures come from ground truth: the true trajectory's length, the simulator's collision
+count, the share of the robot-reachable free space (``floorplan.reachable_free``) that the
+final SLAM map knows as free, and the wall recall (true wall pixels bordering that space with
+an occupied SLAM cell within ``wall_tolerance_m``). No zenoh, no printing.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import cv2
+import numpy as np
+
+from services.maps.floorplan import reachable_free
+from services.maps.map_io import MapImage
+
+from .explorer import Event, Explorer, ExplorerOptions
+
+CONTROL_HZ = 10.0
+SCAN_HZ = 5.0
+MAP_HZ = 1.0
+
+
+@dataclass
+class LoopResult:
+    """One exploration run, measured against the true map."""
+
+    state: str
+    message: str
+    sim_time_s: float
+    wall_time_s: float
+    distance_m: float  # true trajectory length [m]
+    collisions: int
+    coverage: float  # share of the reachable free space known free in the final SLAM map (0..1)
+    wall_recall: float  # share of the true walls bordering it that SLAM mapped as occupied (0..1)
+    goals: int  # frontiers selected
+    blacklisted: int
+    reselected: int  # selections within visited_radius_m of an earlier done / blacklisted goal
+    explored_m2: float
+    events: list[Event] = field(default_factory=list)
+    slam_max_error_m: float = 0.0
+    final_grid: object = None
+
+    def figures(self) -> dict:
+        return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in self.__dict__.items()
+                if k not in ("events", "final_grid", "message")}
+
+
+def make_navigator(kinematics: str, robot_radius_m: float):
+    """The planner core with its defaults, for an omni or diff base (one place to adapt)."""
+    from services.planner.follower import FollowerOptions
+    from services.planner.navigator import Navigator, NavigatorOptions
+
+    opts = NavigatorOptions(follower=FollowerOptions(kinematics=kinematics))
+    dec = getattr(opts, "decomposition", None)
+    if dec is not None and hasattr(dec, "robot_radius_m"):
+        opts = replace(opts, decomposition=replace(dec, robot_radius_m=robot_radius_m))
+    return Navigator(opts)
+
+
+def slam_grid_on(map_image: MapImage, grid) -> np.ndarray:
+    """i2[H, W]: the SLAM grid's value at every true-map pixel centre (-1 outside the grid)."""
+    h, w = map_image.height, map_image.width
+    xs, ys = map_image.pixel_to_world(np.arange(h)[:, None].repeat(w, 1), np.arange(w)[None, :].repeat(h, 0))
+    data = np.asarray(grid.data).reshape(grid.height, grid.width).astype(np.int16)
+    c = np.floor((xs - grid.origin_x) / grid.resolution).astype(np.int64)
+    r = np.floor((ys - grid.origin_y) / grid.resolution).astype(np.int64)
+    inside = (r >= 0) & (r < grid.height) & (c >= 0) & (c < grid.width)
+    out = np.full((h, w), -1, dtype=np.int16)
+    out[inside] = data[r[inside], c[inside]]
+    return out
+
+
+def map_figures(map_image: MapImage, grid, reachable: np.ndarray, wall_tolerance_m: float = 0.10,
+                free_below: int = 50, occupied_from: int = 65) -> tuple[float, float]:
+    """(coverage, wall_recall) of a SLAM grid against the true map (see the module docstring)."""
+    on = slam_grid_on(map_image, grid)
+    known_free = (on >= 0) & (on < free_below)
+    # a pixel within one cell of a wall is free in the truth but may read as wall or unknown in a
+    # map built from noisy scans: coverage counts reachable pixels known free OR next to a mapped wall
+    occupied = on >= occupied_from
+    near_wall = cv2.dilate(occupied.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    covered = reachable & (known_free | near_wall)
+    coverage = float(covered.sum()) / max(1, int(reachable.sum()))
+    grown = cv2.dilate(reachable.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    walls = map_image.occupied & grown
+    k = 2 * int(math.ceil(wall_tolerance_m / map_image.resolution)) + 1
+    occ_near = cv2.dilate(occupied.astype(np.uint8), np.ones((k, k), np.uint8)).astype(bool)
+    recall = float((walls & occ_near).sum()) / max(1, int(walls.sum()))
+    return coverage, recall
+
+
+def count_reselected(events: list[Event], radius_m: float) -> int:
+    """Selections whose goal or middle lies within ``radius_m`` of an EARLIER done / blacklisted one."""
+    closed: list[tuple[float, float]] = []
+    bad = 0
+    for e in events:
+        if e.kind == "selected":
+            if any(math.hypot(p[0] - q[0], p[1] - q[1]) <= radius_m - 1e-9 for p in (e.goal, e.middle)
+                   for q in closed):
+                bad += 1
+        else:
+            closed.extend([e.goal, e.middle])
+    return bad
+
+
+def explore_closed_loop(map_image: MapImage, start: tuple[float, float, float], *,
+                        options: ExplorerOptions | None = None, kinematics: str = "omni", seed: int = 0,
+                        max_time_s: float = 900.0, glass: np.ndarray | None = None, robot_radius_m: float = 0.2,
+                        scan_hz: float = SCAN_HZ, map_hz: float = MAP_HZ, control_hz: float = CONTROL_HZ,
+                        stop_at_s: float | None = None) -> LoopResult:
+    """Explore ``map_image`` from ``start`` until the explorer ends (or ``max_time_s`` of sim time).
+
+    ``stop_at_s``: ask the explorer to stop at this sim time (what ``{ns}/explore/stop`` does).
+    """
+    from services.sim.scan_model import ScanModel, ScanModelOptions
+    from services.sim.world import SimOptions, World
+    from services.slam.options import SlamOptions
+    from services.slam.slam import Slam
+
+    t_wall = time.perf_counter()
+    o = options or ExplorerOptions()
+    collide_map = map_image
+    if glass is not None:
+        collide_map = replace(map_image, occupied=map_image.occupied | glass)
+    world = World(collide_map, start, SimOptions(kinematics=kinematics, robot_radius_m=robot_radius_m), seed=seed)
+    if glass is not None:
+        world.scan_model = ScanModel(map_image, ScanModelOptions(), seed=seed)  # sees through the glass
+    slam = Slam(SlamOptions(initial_x_m=start[0], initial_y_m=start[1], initial_theta_rad=start[2]))
+    nav = make_navigator(kinematics, robot_radius_m)
+    ex = Explorer(o)
+    reachable = reachable_free(collide_map, start[:2], robot_radius_m)
+    t, dt = 0.0, 1.0 / control_hz
+    next_scan, next_map = 0.0, 0.0
+    nav_goal: tuple[float, float] | None = None
+    last_xy = world.pose[:2]
+    travelled = 0.0
+    slam_err = 0.0
+    started = False
+    grid = None
+    while t < max_time_s:
+        if t >= next_scan - 1e-9:
+            angles, ranges, _q = world.scan()
+            ok = ranges > 0
+            try:
+                p = slam.update(angles, ranges, t)
+            except ValueError:
+                p = None
+            if p is not None:
+                slam_err = max(slam_err, math.hypot(p.x - world.pose[0], p.y - world.pose[1]))
+                nav.set_pose(p.x, p.y, p.theta, t)
+                ex.set_pose(p.x, p.y, p.theta, t)
+            nav.set_scan(angles[ok], ranges[ok], t)
+            if t >= next_map - 1e-9:
+                grid = slam.occupancy_grid(t)
+                nav.set_map(grid.data, grid.resolution, grid.origin_x, grid.origin_y, t)
+                ex.set_map(grid.data, grid.resolution, grid.origin_x, grid.origin_y, t)
+                next_map += 1.0 / map_hz
+            next_scan += 1.0 / scan_hz
+        if not started:
+            ex.start(t)
+            started = True
+        if stop_at_s is not None and t >= stop_at_s and ex.state in ("exploring", "returning"):
+            ex.stop(t)
+            nav.cancel(t)
+        status = nav.status()
+        if status["goal"] is not None:
+            ex.set_nav_status(status["state"], (status["goal"]["x"], status["goal"]["y"]), t)
+        out = ex.update(t)
+        if out.goal is not None:
+            nav.set_goal(out.goal[0], out.goal[1], t)
+            nav_goal = out.goal
+        elif out.cancel:
+            nav.cancel(t)
+        if ex.state not in ("exploring", "returning") and nav.state != "navigating":
+            if stop_at_s is None or t >= stop_at_s + 2.0:
+                break
+        cmd = nav.update(t).cmd
+        if cmd is not None:
+            world.command(*cmd, t)
+        world.step(dt)
+        t += dt
+        xy = world.pose[:2]
+        travelled += math.hypot(xy[0] - last_xy[0], xy[1] - last_xy[1])
+        last_xy = xy
+    if grid is None or ex.state in ("exploring", "returning"):
+        grid = slam.occupancy_grid(t)
+    coverage, recall = map_figures(map_image, slam.occupancy_grid(t), reachable)
+    events = list(ex.events)
+    state = ex.state if ex.state not in ("exploring", "returning") else "timeout"
+    return LoopResult(state=state, message=ex.message, sim_time_s=t, wall_time_s=time.perf_counter() - t_wall,
+                      distance_m=travelled, collisions=world.collisions, coverage=coverage, wall_recall=recall,
+                      goals=sum(e.kind == "selected" for e in events),
+                      blacklisted=sum(e.kind == "blacklisted" for e in events),
+                      reselected=count_reselected(events, o.visited_radius_m), explored_m2=ex.explored_m2,
+                      events=events, slam_max_error_m=slam_err, final_grid=slam.occupancy_grid(t))
