@@ -21,6 +21,8 @@ COMMANDS: dict[str, tuple[str, str, bool]] = {
     "sim": ("services.sim.service", "simulate an omnidirectional/differential robot with an A1M8 on a map", True),
     "slam": ("services.slam.service", "lidar-only SLAM: scans in, pose and occupancy map out", True),
     "planner": ("services.planner.service", "cell decomposition + A* + path following to a goal", True),
+    "explore": ("services.explore.service", "autonomous mapping: frontier exploration (verbs: start, stop, status)",
+                True),
     "tui": ("tui.app", "terminal UI: map, teleop with the arrow keys, goals", True),
     "a1m8": ("services.a1m8.service", "driver for a real Slamtec RPLIDAR A1M8 on a serial port", True),
     "a1m8-emulator": ("services.a1m8.emulator", "emulate an A1M8 on a pseudo-terminal or TCP port", False),
@@ -36,6 +38,7 @@ BENCHES: dict[str, str] = {
     "slam": "services.slam.bench",
     "planner": "services.planner.bench",
     "a1m8": "services.a1m8.bench",
+    "explore": "services.explore.bench",
     "tui": "tui.bench",
 }
 

@@ -99,6 +99,7 @@ class LasernavApp(App[int]):
         # goals and tools
         Binding("g", "goal_input", "goal"),
         Binding("X", "cancel_goal", "cancel"),
+        Binding("E", "explore", "explore"),
         Binding("m", "measure", "measure"),
         Binding("f", "follow", "follow"),
         Binding("t", "toggle('show_truth')", "truth"),
@@ -267,6 +268,29 @@ class LasernavApp(App[int]):
         self.map_view.set_goal(None)
         self.notify("goal canceled", timeout=3)
 
+    def action_explore(self) -> None:
+        """Start exploring (or stop it while it runs) via {ns}/explore/start|stop, off the UI thread."""
+        ex = self.ui.explore
+        verb = "stop" if ex is not None and ex.state in ("exploring", "returning") else "start"
+        key = keys.EXPLORE_STOP if verb == "stop" else keys.EXPLORE_START
+
+        def ask() -> None:
+            try:
+                replies = self.bus.query(key, b"{}", timeout_s=3.0)
+            except Exception as exc:  # noqa: BLE001 - session closing
+                replies, error = [], str(exc)
+            else:
+                error = "" if replies else f"no explore service answered on {self.bus.key(key)}"
+            if replies and not replies[0].ok:
+                error = error_text(replies[0].payload)
+            if error:
+                self.call_from_thread(self.notify, f"explore {verb}: {error}", severity="error")
+            else:
+                self.call_from_thread(self.notify, f"exploration {'stopped' if verb == 'stop' else 'started'}",
+                                      timeout=3)
+
+        self.run_worker(ask, thread=True, exclusive=False, group="explore")
+
     # --- tools and view ---------------------------------------------------------------
     def action_measure(self) -> None:
         mv = self.map_view
@@ -356,6 +380,13 @@ class LasernavApp(App[int]):
                 self.notify(f"A1M8 {msg.state}: {msg.message}", severity="warning")
         elif event.key == keys.GOAL:
             self.map_view.set_goal((msg.x, msg.y))
+        elif event.key == keys.EXPLORE_STATUS:
+            old = self.ui.explore
+            self.ui.explore = msg
+            if msg.state in ("done", "failed") and (old is None or old.state != msg.state):
+                self.notify(msg.message or msg.state, title="exploration",
+                            severity="information" if msg.state == "done" else "error", timeout=8)
+            self._refresh_panel()
 
     def _nav_status(self, msg) -> None:
         self.ui.nav = msg

@@ -23,8 +23,8 @@ from typing import Any, Callable
 
 from textual.message import Message
 
-from schemas import (CellGrid, DeviceStatus, Goal, NavStatus, OccupancyGrid, Path, Pose, Scan, Truth, Twist,
-                     keys)
+from schemas import (CellGrid, DeviceStatus, ExploreStatus, Goal, NavStatus, OccupancyGrid, Path, Pose, Scan, Truth,
+                     Twist, keys)
 
 from . import render
 
@@ -35,10 +35,11 @@ COALESCED: dict[str, type] = {
     keys.SCAN: Scan, keys.POSE: Pose, keys.SIM_TRUTH: Truth, keys.PATH: Path, keys.CMD_VEL: Twist,
     keys.MAP: OccupancyGrid, keys.PLANNER_CELLS: CellGrid,
 }
-EVENTS: dict[str, type] = {keys.NAV_STATUS: NavStatus, keys.A1M8_STATUS: DeviceStatus, keys.GOAL: Goal}
+EVENTS: dict[str, type] = {keys.NAV_STATUS: NavStatus, keys.A1M8_STATUS: DeviceStatus, keys.GOAL: Goal,
+                           keys.EXPLORE_STATUS: ExploreStatus}
 HEAVY = (keys.MAP, keys.PLANNER_CELLS)  # processed on the worker thread
 LATE_JOIN = (keys.MAP, keys.PLANNER_CELLS, keys.PATH, keys.NAV_STATUS, keys.A1M8_STATUS, keys.POSE,
-             keys.SIM_TRUTH)
+             keys.SIM_TRUTH, keys.EXPLORE_STATUS)
 STATS_KEYS = (keys.SCAN, keys.POSE, keys.MAP, keys.SIM_TRUTH, keys.CMD_VEL, keys.PATH, keys.NAV_STATUS,
               keys.PLANNER_CELLS, keys.A1M8_STATUS)
 TRUE_MAP_KEY = "sim/map"  # optional: a simulator answering a get with its true OccupancyGrid

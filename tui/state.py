@@ -14,6 +14,7 @@ class UiState:
     truth: Any = None  # schemas.Truth (simulator)
     nav: Any = None  # schemas.NavStatus
     device: Any = None  # schemas.DeviceStatus
+    explore: Any = None  # schemas.ExploreStatus
     path: Any = None  # schemas.Path
     cmd: Any = None  # last schemas.Twist seen on cmd_vel (anyone's)
     teleop_cmd: tuple[float, float, float] = (0.0, 0.0, 0.0)  # our last command (vx, vy, wz)

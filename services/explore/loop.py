@@ -211,3 +211,26 @@ def explore_closed_loop(map_image: MapImage, start: tuple[float, float, float], 
                       blacklisted=sum(e.kind == "blacklisted" for e in events),
                       reselected=count_reselected(events, o.visited_radius_m), explored_m2=ex.explored_m2,
                       events=events, slam_max_error_m=slam_err, final_grid=slam.occupancy_grid(t))
+
+
+def glass_world(resolution_m: float = 0.05) -> tuple[MapImage, np.ndarray, tuple[float, float, float]]:
+    """A 9 x 6 m walled room cut by a glass wall at x = 5.5 m (lidar-transparent, solid for the
+    robot), with two boxes behind the glass that leave lidar shadows: frontiers the robot can
+    see but never reach. Returns (map without the glass, glass mask, start pose)."""
+    w, h = int(round(9.0 / resolution_m)), int(round(6.0 / resolution_m))
+    occ = np.zeros((h, w), dtype=bool)
+    t = 3
+    occ[:t, :] = occ[-t:, :] = True
+    occ[:, :t] = occ[:, -t:] = True
+
+    def box(x0, y0, x1, y1):
+        occ[int(y0 / resolution_m):int(y1 / resolution_m), int(x0 / resolution_m):int(x1 / resolution_m)] = True
+
+    box(6.8, 1.2, 7.6, 2.0)  # behind the glass: shadows
+    box(6.6, 3.8, 7.2, 4.8)
+    box(2.0, 4.0, 2.6, 4.6)  # in front: something to map
+    glass = np.zeros_like(occ)
+    gc = int(5.5 / resolution_m)
+    glass[:, gc:gc + 2] = True
+    m = MapImage(occupied=occ, unknown=np.zeros_like(occ), resolution=resolution_m, name="glass")
+    return m, glass, (1.5, 3.0, 0.0)

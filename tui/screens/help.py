@@ -20,6 +20,7 @@ HELP_ROWS: tuple[tuple[str, str], ...] = (
     ("click", "send a goal there (distance tool: place a point)"),
     ("g", "type a goal: x y [θ°]"),
     ("X", "cancel the goal"),
+    ("E", "start / stop autonomous exploration (lasernav explore)"),
     ("m", "distance tool on/off (two clicks -> metres)"),
     ("+ / -, wheel", "zoom in / out"),
     ("H J K L, drag", "pan (vim directions), mouse drag"),

@@ -20,6 +20,8 @@ KEY_LABELS = {
 EXPECTED_SERVICES = ("sim", "slam", "planner")
 NAV_STYLE = {"idle": "dim", "navigating": "bold cyan", "reached": "bold green", "no_path": "bold red",
              "blocked": "bold yellow", "canceled": "yellow"}
+EXPLORE_STYLE = {"idle": "dim", "exploring": "bold cyan", "returning": "cyan", "done": "bold green",
+                 "stopped": "yellow", "failed": "bold red"}
 
 
 def _deg(theta: float) -> float:
@@ -83,6 +85,14 @@ def format_state(state, stats: dict[str, KeyStats], now_s: float) -> Text:
     if state.path is not None and len(state.path.points):
         pa = state.path
         t.append(f" path {pa.length_m:.2f} m {len(pa.points)} pts {pa.plan_ms:.0f} ms\n", style="#2f8fff")
+
+    if state.explore is not None:
+        ex = state.explore
+        t.append("EXPLORE ", style=hs)
+        t.append(f"{ex.state}\n", style=EXPLORE_STYLE.get(ex.state, ""))
+        t.append(f" {ex.frontiers} frontiers {ex.explored_m2:.1f} m²\n driven {ex.distance_m:.1f} m\n")
+        if ex.message:
+            t.append(f" {ex.message[:80]}\n", style="italic")
 
     if state.device is not None:
         d = state.device

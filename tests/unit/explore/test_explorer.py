@@ -1,0 +1,162 @@
+"""The explorer core on hand-made maps, with the planner's verdicts fed by hand (clock passed in)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.explore.explorer import Explorer, ExplorerOptions
+from services.explore.loop import count_reselected
+
+RES = 0.05
+
+
+def two_pockets(left_unknown=True, right_unknown=True):
+    """6 x 3 m walled room, known free in the middle; unknown pockets at both ends."""
+    d = np.zeros((60, 120), dtype=np.int8)
+    d[:2, :] = d[-2:, :] = 100
+    d[:, :2] = d[:, -2:] = 100
+    if left_unknown:
+        d[2:-2, 2:12] = -1
+    if right_unknown:
+        d[2:-2, 100:118] = -1
+    return d
+
+
+def started(options=None, pose=(2.0, 1.5, 0.0), grid=None):
+    ex = Explorer(options or ExplorerOptions())
+    ex.set_pose(*pose, 0.0)
+    ex.set_map(two_pockets() if grid is None else grid, RES, 0.0, 0.0, 0.0)
+    assert ex.start(0.0)
+    return ex
+
+
+def test_nearest_picks_the_closer_frontier_and_reached_is_never_reselected():
+    ex = started(ExplorerOptions(strategy="nearest", switch_on_vanish=False))
+    out = ex.update(0.1)
+    assert out.goal is not None and out.goal[0] < 1.0  # left pocket edge (x = 0.6), 1.4 m away
+    assert ex.state == "exploring" and ex.frontiers_left == 2
+    ex.set_nav_status("reached", out.goal, 5.0)
+    ex.set_pose(out.goal[0], out.goal[1], 0.0, 5.0)
+    ex.set_map(two_pockets(), RES, 0.0, 0.0, 5.0)  # left pocket still unknown (say, not observable)
+    out2 = ex.update(5.1)
+    assert out2.goal is not None and out2.goal[0] > 4.5  # the right one; left one excluded for good
+    assert ex.frontiers_left == 1
+    kinds = [e.kind for e in ex.events]
+    assert kinds == ["selected", "done", "selected"]
+    assert count_reselected(ex.events, ex.options.visited_radius_m) == 0
+
+
+def test_planner_failure_blacklists_and_exploration_ends():
+    ex = started()
+    first = ex.update(0.1).goal
+    ex.set_nav_status("no_path", first, 1.0)
+    second = ex.update(1.1).goal
+    assert second is not None and abs(second[0] - first[0]) > 2.0
+    ex.set_nav_status("blocked", second, 2.0)
+    out = ex.update(2.1)
+    assert out.goal is None and out.cancel
+    assert ex.state == "exploring"  # confirms over fresh maps before giving up
+    finished = []
+    for k in range(3):
+        ex.set_map(two_pockets(), RES, 0.0, 0.0, 3.0 + k)
+        finished.append(ex.update(3.1 + k).finished)
+    assert ex.state == "done" and finished == [False, True, False]  # ends on the 2nd fresh empty map, once
+    assert "2 unreachable or excluded" in ex.message
+    assert [e.kind for e in ex.events].count("blacklisted") == 2
+
+
+def test_status_of_another_goal_is_ignored():
+    ex = started()
+    goal = ex.update(0.1).goal
+    ex.set_nav_status("no_path", (goal[0] + 1.0, goal[1]), 1.0)  # an old goal's verdict
+    assert ex.update(1.1).goal is None and ex.target is not None
+
+
+def test_stall_blacklists_and_cancels():
+    ex = started(ExplorerOptions(stall_timeout_s=5.0))
+    goal = ex.update(0.1).goal
+    t = 0.1
+    while t < 4.5:
+        t += 0.5
+        ex.set_pose(2.0, 1.5, 0.0, t)  # pushing against glass: no motion
+        out = ex.update(t)
+        assert out.goal is None
+    t += 1.0
+    out = ex.update(t)
+    assert ex.events[1].kind == "blacklisted" and "no progress" in ex.events[1].reason
+    assert out.goal is not None and out.goal != goal
+
+
+def test_vanished_frontier_is_done_on_the_way():
+    ex = started(ExplorerOptions(strategy="nearest", switch_on_vanish=True))
+    goal = ex.update(0.1).goal
+    ex.set_map(two_pockets(left_unknown=False), RES, 0.0, 0.0, 1.0)  # left pocket observed from afar
+    out = ex.update(1.1)
+    assert ex.events[1].kind == "done" and ex.events[1].reason == "observed on the way"
+    assert out.goal is not None and out.goal[0] > 4.5
+
+
+def test_cost_strategy_trades_distance_for_gain():
+    grid = two_pockets()
+    grid[2:-2, 2:10] = 0  # left pocket only 2 cells wide: little unknown around it
+    grid[2:-2, 12:14] = -1
+    near_small = ExplorerOptions(strategy="nearest", switch_on_vanish=False)
+    ex = started(near_small, pose=(2.4, 1.5, 0.0), grid=grid)
+    assert ex.update(0.1).goal[0] < 1.0
+    ex = started(ExplorerOptions(gain_weight=2.0, turn_weight_m=0.0), pose=(2.4, 1.5, 0.0), grid=grid)
+    assert ex.update(0.1).goal[0] > 4.5
+
+
+def test_area_bound_ignores_outside_frontiers():
+    ex = started(ExplorerOptions(area=(1.0, 0.0, 6.0, 3.0)))
+    out = ex.update(0.1)
+    assert out.goal[0] > 4.5 and ex.frontiers_left == 1
+
+
+def test_stop_and_restart():
+    ex = started()
+    assert ex.update(0.1).goal is not None
+    assert ex.stop(1.0) and ex.state == "stopped"
+    assert ex.update(1.1) == type(ex.update(1.1))()  # nothing to do
+    assert not ex.stop(1.2)
+    assert ex.start(2.0) and ex.state == "exploring"
+    assert ex.update(2.1).goal is not None
+
+
+def test_manual_override_stops_exploring():
+    ex = started()
+    goal = ex.update(0.1).goal
+    ex.set_nav_status("canceled", goal, 1.0)
+    ex.update(1.1)
+    assert ex.state == "stopped" and "canceled" in ex.message
+
+
+def test_return_to_start_then_done():
+    grid = two_pockets(left_unknown=False, right_unknown=False)
+    ex = started(ExplorerOptions(return_to_start=True, done_confirm_maps=1), pose=(3.0, 1.5, 0.0), grid=grid)
+    ex.start_pose = (2.0, 1.5, 0.0)
+    out = ex.update(0.1)
+    assert ex.state == "returning" and out.goal == (2.0, 1.5)
+    ex.set_nav_status("reached", (2.0, 1.5), 4.0)
+    out = ex.update(4.1)
+    assert ex.state == "done" and out.finished
+
+
+def test_distance_driven_counts_while_active_only():
+    ex = Explorer()
+    ex.set_pose(0.0, 0.0, 0.0, 0.0)
+    ex.set_pose(1.0, 0.0, 0.0, 1.0)
+    assert ex.distance_m == 0.0
+    ex.set_map(two_pockets(), RES, 0.0, 0.0, 1.0)
+    ex.start(1.0)
+    ex.set_pose(1.0, 1.0, 0.0, 2.0)
+    ex.set_pose(9.0, 1.0, 0.0, 3.0)  # a jump (relocalisation) is not driving
+    assert ex.distance_m == pytest.approx(1.0)
+
+
+def test_bad_options():
+    with pytest.raises(ValueError, match="strategy"):
+        ExplorerOptions(strategy="random")
+    with pytest.raises(ValueError, match="area"):
+        ExplorerOptions(area=(1.0, 0.0, 0.0, 1.0))
