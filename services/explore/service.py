@@ -58,7 +58,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from services.explore.explorer import STRATEGIES, ExplorerOptions
 
     d = ExplorerOptions()
-    parser.add_argument("verb", nargs="?", choices=VERBS, default="run",
+    # no argparse choices: the CLI re-parses with every default suppressed (see services/cli.py)
+    parser.add_argument("verb", nargs="?", default="run", metavar="{" + ",".join(VERBS) + "}",
                         help="run: the service (default); start / stop / status: ask a running service")
     g = parser.add_argument_group("explore options")
     g.add_argument("--name", default="", help="save the map under this path (e.g. maps/lab) when done; "
@@ -321,6 +322,8 @@ def run(args: argparse.Namespace) -> int:
     from services.runtime import stop_event
 
     try:
+        if args.verb not in VERBS:
+            raise ValueError(f"lasernav explore: unknown verb {args.verb!r}; use one of {', '.join(VERBS)}")
         area = parse_area(args.area)
         if args.verb != "run":
             return run_verb(args)
