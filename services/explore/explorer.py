@@ -19,13 +19,17 @@ last goal and the direction to the new one (keeps it sweeping on instead of zig-
 robot drives to its frontier until it arrives (``switch_on_vanish`` off), the baseline of
 ``lasernav bench explore``.
 
-Giving a frontier up: the target is *done* when the planner reports ``reached``, the robot
-comes within ``reach_m`` of the goal, or (``switch_on_vanish``) the frontier disappeared from
-the map - observed on the way, no need to drive there. It is *blacklisted* when the planner
-reports ``no_path`` or ``blocked``, when the robot did not move ``stall_progress_m`` for
+Giving a frontier up: the target is *reached* when the planner reports ``reached`` or the
+robot comes within ``reach_m`` of the goal; it is *observed* (``switch_on_vanish``) when the
+frontier disappeared from the map - seen on the way, no need to drive there. It is
+*deferred* when the planner reports ``no_path`` (a SLAM map still being built can close a
+door for a moment): it is not selected for ``retry_after_s``, and the exploration does not end
+while one waits; the ``max_no_path``-th no_path blacklists it. It is *blacklisted* when the
+planner reports ``blocked``, when the robot did not move ``stall_progress_m`` for
 ``stall_timeout_s`` (pushing against glass it cannot see), or when the goal takes longer
 than ``goal_timeout_s``. A frontier whose goal or middle lies within ``visited_radius_m``
-of a done or blacklisted goal is never selected again: no oscillation between frontiers.
+of a reached or blacklisted goal is never selected again: no oscillation between frontiers
+(an observed frontier is gone; new frontiers near it are new unknown space, not the same one).
 
 Stopping: when ``done_confirm_maps`` fresh maps in a row leave no selectable frontier the
 exploration ends (``done``), after driving back to the start first with
@@ -45,6 +49,7 @@ from .frontiers import Frontier, FrontierOptions, find_frontiers
 
 STRATEGIES = ("cost", "nearest")
 ACTIVE = ("exploring", "returning")
+CLOSING = ("reached", "blacklisted")  # event kinds after which a frontier is never selected again
 
 
 @dataclass(frozen=True)
@@ -56,10 +61,11 @@ class ExplorerOptions:
     strategy: str = "cost"  # "cost" (path distance vs gain) | "nearest" (Yamauchi baseline)
     gain_weight: float = 0.5  # metres of path one m^2 of expected gain is worth [m / m^2]
     gain_cap_m2: float = 4.0  # gain above this counts as this [m^2]
-    turn_weight_m: float = 1.0  # metres of path one radian of turning away is worth [m / rad]
+    turn_weight_m: float = 0.0  # metres of path one radian of turning away is worth [m / rad] (off:
+    #                             it lengthened the complex map's tour in lasernav bench explore)
     switch_on_vanish: bool = True  # a target frontier that disappeared from the map is done
     goal_search_m: float = 0.8  # goal = reachable cell nearest the frontier's middle, at most this far [m]
-    visited_radius_m: float = 0.8  # frontiers this close to a done / blacklisted goal are never selected [m]
+    visited_radius_m: float = 0.8  # frontiers this close to a reached / blacklisted goal are never selected [m]
     vanish_radius_m: float = 0.5  # the target is gone when no frontier cell lies this close to its middle [m]
     reach_m: float = 0.35  # the robot this close to the goal: done [m]
     min_goal_m: float = 0.3  # a frontier whose goal is this close to the robot is done at once [m]
@@ -68,6 +74,9 @@ class ExplorerOptions:
     goal_timeout_base_s: float = 30.0  # a goal may take base + path / speed ... [s]
     goal_timeout_speed_mps: float = 0.1  # ... at this (pessimistic) average speed [m/s]
     done_confirm_maps: int = 2  # fresh maps in a row without a frontier before done
+    max_no_path: int = 2  # planner no_path verdicts on one frontier before it is blacklisted
+    retry_after_s: float = 30.0  # wait before retrying a frontier after a no_path verdict [s]
+    status_grace_s: float = 1.0  # a terminal NavStatus this soon after a goal, before "navigating", is stale [s]
     return_to_start: bool = False  # drive back to the start pose when done
     area: tuple[float, float, float, float] | None = None  # (x0, y0, x1, y1) map frame [m]; None = anywhere
     max_pose_jump_m: float = 1.0  # pose steps larger than this do not count as distance driven [m]
@@ -77,7 +86,8 @@ class ExplorerOptions:
             raise ValueError(f"explore: strategy must be one of {', '.join(STRATEGIES)}, got {self.strategy!r}")
         for name in ("gain_weight", "gain_cap_m2", "turn_weight_m", "goal_search_m", "visited_radius_m",
                      "vanish_radius_m", "reach_m", "min_goal_m", "stall_timeout_s", "stall_progress_m",
-                     "goal_timeout_base_s", "goal_timeout_speed_mps", "max_pose_jump_m"):
+                     "goal_timeout_base_s", "goal_timeout_speed_mps", "max_pose_jump_m", "retry_after_s",
+                     "status_grace_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"explore: {name} must be a finite number >= 0, got {value!r}")
@@ -113,7 +123,7 @@ class ExplorerOutput:
 
 @dataclass
 class Event:
-    """One decision, for benchmarks and logs: kind in selected | done | blacklisted."""
+    """One decision, for benchmarks and logs: kind in selected | reached | observed | deferred | blacklisted."""
 
     time_s: float
     kind: str
@@ -145,13 +155,17 @@ class Explorer:
         self._map_seq = 0
         self._evaluated_seq = -1
         self._empty_maps = 0
-        self._excluded: list[tuple[float, float]] = []  # goals and middles of done / blacklisted frontiers
+        self._excluded: list[tuple[float, float]] = []  # goals and middles of reached / blacklisted frontiers
+        # goals the planner found no path to: (x, y, retry_after_time, tries, settled)
+        self._deferred: list[tuple[float, float, float, int, bool]] = []
+        self._evaluated_t = -math.inf
         self._target_since = 0.0
         self._checkpoint: tuple[float, float] | None = None
         self._checkpoint_t = 0.0
         self._travel_dir: float | None = None  # heading of the last goal-to-goal travel [rad]
         self._leg_start: tuple[float, float] | None = None
         self._nav: str | None = None  # the planner's state for our current goal
+        self._nav_seen = False  # the planner said "navigating" for it
         self._return_goal: tuple[float, float] | None = None
 
     # ----------------------------------------------------------------------------- inputs
@@ -179,6 +193,10 @@ class Explorer:
             return
         if math.hypot(goal[0] - current[0], goal[1] - current[1]) > 0.01:
             return
+        if state == "navigating":
+            self._nav_seen = True
+        elif not self._nav_seen and now - self._target_since < self.options.status_grace_s:
+            return  # a verdict published before our (re-sent) goal reached the planner
         self._nav = state
 
     def start(self, now: float) -> bool:
@@ -189,6 +207,7 @@ class Explorer:
         self._return_goal = None
         self._nav = None
         self._excluded = []
+        self._deferred = []
         self.events = []
         self.distance_m = 0.0
         self._empty_maps = 0
@@ -239,8 +258,9 @@ class Explorer:
         if self.state == "returning":
             return self._update_return(now)
         fresh = self._map_seq != self._evaluated_seq
-        if fresh or self.target is None:
-            self._evaluate()
+        expired = any(self._evaluated_t < until <= now and not done for _x, _y, until, _n, done in self._deferred)
+        if fresh or expired:
+            self._evaluate(now)
         dropped = False
         if self.target is not None:
             verdict = self._judge_target(now)
@@ -251,7 +271,7 @@ class Explorer:
             if kind == "canceled":
                 return ExplorerOutput()
             dropped = True
-            self._evaluate()
+            self._evaluate(now)
         # no target: pick one (a new goal replaces the planner's old one; no cancel, which could
         # arrive after the new goal on the bus)
         if self.candidates:
@@ -261,6 +281,11 @@ class Explorer:
                 return ExplorerOutput(goal=self.target.goal)
         if fresh:
             self._empty_maps += 1
+        waiting = [until for _x, _y, until, _n, done in self._deferred if not done and until > now]
+        if waiting:
+            self._set_state("exploring", f"exploring: {len(waiting)} frontier(s) the planner found no path to; "
+                                         f"retrying in {min(waiting) - now:.0f} s")
+            return ExplorerOutput(cancel=dropped)
         if self._empty_maps >= self.options.done_confirm_maps:
             return self._finish(now, dropped)
         self._set_state("exploring", "exploring: looking for frontiers")
@@ -275,6 +300,7 @@ class Explorer:
             if math.hypot(sx - x, sy - y) > self.options.reach_m:
                 self._return_goal = (sx, sy)
                 self._nav = None
+                self._nav_seen = False
                 self._target_since = now
                 self._checkpoint, self._checkpoint_t = (x, y), now
                 self._set_state("returning", f"no frontier left{note}: returning to the start")
@@ -301,9 +327,10 @@ class Explorer:
         return ExplorerOutput()
 
     # ----------------------------------------------------------------------------- frontiers
-    def _evaluate(self) -> None:
+    def _evaluate(self, now: float = 0.0) -> None:
         """Recompute the costmap, frontiers and ranked candidates from the latest map."""
         o = self.options
+        self._evaluated_t = now
         data, res, ox, oy = self._map
         cm = Costmap.from_grid(data, res, ox, oy, o.costmap)
         self.costmap = cm
@@ -328,6 +355,8 @@ class Explorer:
                 gx, gy = cm.cell_to_world(*goal_cell)
                 if self._is_excluded((gx, gy)) or self._is_excluded(f.middle):
                     continue
+                if self._is_deferred((gx, gy), now) or self._is_deferred(f.middle, now):
+                    continue
                 path_m = float(dist[goal_cell])
                 cands.append(Candidate(f, (gx, gy), path_m, self._cost(f, (gx, gy), path_m, (x, y))))
         cands.sort(key=lambda c: c.cost)
@@ -345,6 +374,17 @@ class Explorer:
             cost += o.turn_weight_m * turn
         return cost
 
+    def _deferral(self, xy: tuple[float, float]) -> int | None:
+        r2 = self.options.visited_radius_m ** 2
+        for i, (dx, dy, _until, _n, _done) in enumerate(self._deferred):
+            if (xy[0] - dx) ** 2 + (xy[1] - dy) ** 2 <= r2:
+                return i
+        return None
+
+    def _is_deferred(self, xy: tuple[float, float], now: float) -> bool:
+        i = self._deferral(xy)
+        return i is not None and self._deferred[i][2] > now
+
     def _is_excluded(self, xy: tuple[float, float]) -> bool:
         r2 = self.options.visited_radius_m ** 2
         return any((xy[0] - ex) ** 2 + (xy[1] - ey) ** 2 <= r2 for ex, ey in self._excluded)
@@ -355,14 +395,15 @@ class Explorer:
         if math.hypot(cand.goal[0] - x, cand.goal[1] - y) <= self.options.min_goal_m:
             # standing at it and it is still a frontier: nothing more to see by driving there
             self.target = cand
-            self._drop_target(now, "done", "at the goal already")
-            self._evaluate()
+            self._drop_target(now, "reached", "at the goal already")
+            self._evaluate(now)
             if self.candidates:
                 return self._select(self.candidates[0], now)
             self.target = None
             return None
         self.target = cand
         self._nav = None
+        self._nav_seen = False
         self._target_since = now
         self._checkpoint, self._checkpoint_t = (x, y), now
         self._leg_start = (x, y)
@@ -385,7 +426,13 @@ class Explorer:
         t = self.target
         x, y, _ = self._pose
         if self._nav == "reached" or math.hypot(t.goal[0] - x, t.goal[1] - y) <= o.reach_m:
-            return "done", "reached"
+            return "reached", "reached"
+        if self._nav == "no_path" and o.max_no_path > 1:
+            i = self._deferral(t.goal)
+            tries = 1 if i is None else self._deferred[i][3] + 1
+            if tries < o.max_no_path:  # a map still being built may close a door for a moment
+                return "deferred", f"planner: no_path ({tries}/{o.max_no_path}); retry in {o.retry_after_s:g} s"
+            return "blacklisted", f"planner: no_path ({tries}/{o.max_no_path})"
         if self._nav in ("no_path", "blocked"):
             return "blacklisted", f"planner: {self._nav}"
         if self._nav == "canceled":
@@ -395,7 +442,7 @@ class Explorer:
         if now - self._target_since > o.goal_timeout_base_s + t.path_m / o.goal_timeout_speed_mps:
             return "blacklisted", "goal timeout"
         if o.switch_on_vanish and self.costmap is not None and not self._frontier_still_there(t):
-            return "done", "observed on the way"
+            return "observed", "observed on the way"
         return None
 
     def _frontier_still_there(self, t: Candidate) -> bool:
@@ -415,8 +462,20 @@ class Explorer:
         if kind == "canceled":
             self._set_state("stopped", "stopped: the planner's goal was canceled (manual override?)")
             return
-        self._excluded.append(t.goal)
-        self._excluded.append(t.frontier.middle)
+        if kind in CLOSING:  # an observed (vanished) frontier is gone: nothing to exclude
+            self._excluded.append(t.goal)
+            self._excluded.append(t.frontier.middle)
+        i = self._deferral(t.goal)
+        if kind == "deferred":
+            n = 1 if i is None else self._deferred[i][3] + 1
+            record = (t.goal[0], t.goal[1], now + self.options.retry_after_s, n, False)
+            if i is None:
+                self._deferred.append(record)
+            else:
+                self._deferred[i] = record
+        elif i is not None:  # settled: no longer waiting for a retry
+            gx, gy, until, n, _done = self._deferred[i]
+            self._deferred[i] = (gx, gy, until, n, True)
         self.events.append(Event(now, kind, t.goal, t.frontier.middle, reason))
         if self._leg_start is not None and self._pose is not None:
             dx, dy = self._pose[0] - self._leg_start[0], self._pose[1] - self._leg_start[1]

@@ -31,7 +31,7 @@ import numpy as np
 from services.maps.floorplan import reachable_free
 from services.maps.map_io import MapImage
 
-from .explorer import Event, Explorer, ExplorerOptions
+from .explorer import CLOSING, Event, Explorer, ExplorerOptions
 
 CONTROL_HZ = 10.0
 SCAN_HZ = 5.0
@@ -52,7 +52,8 @@ class LoopResult:
     wall_recall: float  # share of the true walls bordering it that SLAM mapped as occupied (0..1)
     goals: int  # frontiers selected
     blacklisted: int
-    reselected: int  # selections within visited_radius_m of an earlier done / blacklisted goal
+    deferred: int  # planner no_path verdicts that postponed a frontier (retried later)
+    reselected: int  # selections within visited_radius_m of an earlier reached / blacklisted goal
     explored_m2: float
     events: list[Event] = field(default_factory=list)
     slam_max_error_m: float = 0.0
@@ -108,7 +109,7 @@ def map_figures(map_image: MapImage, grid, reachable: np.ndarray, wall_tolerance
 
 
 def count_reselected(events: list[Event], radius_m: float) -> int:
-    """Selections whose goal or middle lies within ``radius_m`` of an EARLIER done / blacklisted one."""
+    """Selections whose goal or middle lies within ``radius_m`` of an EARLIER reached / blacklisted one."""
     closed: list[tuple[float, float]] = []
     bad = 0
     for e in events:
@@ -116,7 +117,7 @@ def count_reselected(events: list[Event], radius_m: float) -> int:
             if any(math.hypot(p[0] - q[0], p[1] - q[1]) <= radius_m - 1e-9 for p in (e.goal, e.middle)
                    for q in closed):
                 bad += 1
-        else:
+        elif e.kind in CLOSING:
             closed.extend([e.goal, e.middle])
     return bad
 
@@ -209,6 +210,7 @@ def explore_closed_loop(map_image: MapImage, start: tuple[float, float, float], 
                       distance_m=travelled, collisions=world.collisions, coverage=coverage, wall_recall=recall,
                       goals=sum(e.kind == "selected" for e in events),
                       blacklisted=sum(e.kind == "blacklisted" for e in events),
+                      deferred=sum(e.kind == "deferred" for e in events),
                       reselected=count_reselected(events, o.visited_radius_m), explored_m2=ex.explored_m2,
                       events=events, slam_max_error_m=slam_err, final_grid=slam.occupancy_grid(t))
 

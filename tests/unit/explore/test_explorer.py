@@ -31,45 +31,71 @@ def started(options=None, pose=(2.0, 1.5, 0.0), grid=None):
     return ex
 
 
+def verdict(ex, state, goal, t):
+    """The planner's statuses for our goal: navigating first, then ``state``."""
+    ex.set_nav_status("navigating", goal, t - 0.5)
+    ex.set_nav_status(state, goal, t)
+
+
 def test_nearest_picks_the_closer_frontier_and_reached_is_never_reselected():
     ex = started(ExplorerOptions(strategy="nearest", switch_on_vanish=False))
     out = ex.update(0.1)
     assert out.goal is not None and out.goal[0] < 1.0  # left pocket edge (x = 0.6), 1.4 m away
     assert ex.state == "exploring" and ex.frontiers_left == 2
-    ex.set_nav_status("reached", out.goal, 5.0)
+    verdict(ex, "reached", out.goal, 5.0)
     ex.set_pose(out.goal[0], out.goal[1], 0.0, 5.0)
     ex.set_map(two_pockets(), RES, 0.0, 0.0, 5.0)  # left pocket still unknown (say, not observable)
     out2 = ex.update(5.1)
     assert out2.goal is not None and out2.goal[0] > 4.5  # the right one; left one excluded for good
     assert ex.frontiers_left == 1
     kinds = [e.kind for e in ex.events]
-    assert kinds == ["selected", "done", "selected"]
+    assert kinds == ["selected", "reached", "selected"]
     assert count_reselected(ex.events, ex.options.visited_radius_m) == 0
 
 
-def test_planner_failure_blacklists_and_exploration_ends():
+def test_planner_failure_defers_then_blacklists_and_exploration_ends():
     ex = started()
     first = ex.update(0.1).goal
-    ex.set_nav_status("no_path", first, 1.0)
+    verdict(ex, "no_path", first, 1.0)
     second = ex.update(1.1).goal
+    assert ex.events[1].kind == "deferred"
     assert second is not None and abs(second[0] - first[0]) > 2.0
-    ex.set_nav_status("blocked", second, 2.0)
+    verdict(ex, "blocked", second, 2.0)
     out = ex.update(2.1)
+    assert ex.events[3].kind == "blacklisted"
     assert out.goal is None and out.cancel
-    assert ex.state == "exploring"  # confirms over fresh maps before giving up
+    for k in range(3):  # fresh maps, but a deferred frontier waits for its retry: not done
+        ex.set_map(two_pockets(), RES, 0.0, 0.0, 3.0 + k)
+        ex.update(3.1 + k)
+    assert ex.state == "exploring" and "retrying" in ex.message
+    retry = ex.update(1.0 + ex.options.retry_after_s + 0.1).goal
+    assert retry == first  # tried again once
+    verdict(ex, "no_path", first, 40.0)
+    assert ex.update(40.1).goal is None
     finished = []
     for k in range(3):
-        ex.set_map(two_pockets(), RES, 0.0, 0.0, 3.0 + k)
-        finished.append(ex.update(3.1 + k).finished)
+        ex.set_map(two_pockets(), RES, 0.0, 0.0, 41.0 + k)
+        finished.append(ex.update(41.1 + k).finished)
     assert ex.state == "done" and finished == [False, True, False]  # ends on the 2nd fresh empty map, once
     assert "2 unreachable or excluded" in ex.message
     assert [e.kind for e in ex.events].count("blacklisted") == 2
+    assert count_reselected(ex.events, ex.options.visited_radius_m) == 0
+
+
+def test_stale_verdict_before_navigating_is_ignored():
+    ex = started()
+    goal = ex.update(0.1).goal
+    ex.set_nav_status("no_path", goal, 0.3)  # published before the planner got our goal
+    assert ex.update(0.4).goal is None and ex.target is not None
+    ex.set_nav_status("no_path", goal, 2.0)  # still no "navigating" after the grace time: believed
+    ex.update(2.1)
+    assert ex.events[1].kind == "deferred"
 
 
 def test_status_of_another_goal_is_ignored():
     ex = started()
     goal = ex.update(0.1).goal
-    ex.set_nav_status("no_path", (goal[0] + 1.0, goal[1]), 1.0)  # an old goal's verdict
+    verdict(ex, "no_path", (goal[0] + 1.0, goal[1]), 1.0)  # an old goal's verdict
     assert ex.update(1.1).goal is None and ex.target is not None
 
 
@@ -93,7 +119,7 @@ def test_vanished_frontier_is_done_on_the_way():
     goal = ex.update(0.1).goal
     ex.set_map(two_pockets(left_unknown=False), RES, 0.0, 0.0, 1.0)  # left pocket observed from afar
     out = ex.update(1.1)
-    assert ex.events[1].kind == "done" and ex.events[1].reason == "observed on the way"
+    assert ex.events[1].kind == "observed" and ex.events[1].reason == "observed on the way"
     assert out.goal is not None and out.goal[0] > 4.5
 
 
@@ -127,7 +153,7 @@ def test_stop_and_restart():
 def test_manual_override_stops_exploring():
     ex = started()
     goal = ex.update(0.1).goal
-    ex.set_nav_status("canceled", goal, 1.0)
+    verdict(ex, "canceled", goal, 1.0)
     ex.update(1.1)
     assert ex.state == "stopped" and "canceled" in ex.message
 
@@ -138,7 +164,7 @@ def test_return_to_start_then_done():
     ex.start_pose = (2.0, 1.5, 0.0)
     out = ex.update(0.1)
     assert ex.state == "returning" and out.goal == (2.0, 1.5)
-    ex.set_nav_status("reached", (2.0, 1.5), 4.0)
+    verdict(ex, "reached", (2.0, 1.5), 4.0)
     out = ex.update(4.1)
     assert ex.state == "done" and out.finished
 
