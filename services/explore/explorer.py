@@ -65,6 +65,7 @@ class ExplorerOptions:
     #                             it lengthened the complex map's tour in lasernav bench explore)
     switch_on_vanish: bool = True  # a target frontier that disappeared from the map is done
     goal_search_m: float = 0.8  # goal = reachable cell nearest the frontier's middle, at most this far [m]
+    goal_clearance_m: float = 0.15  # ... preferring cells this much clearer than the robot radius [m]
     visited_radius_m: float = 0.8  # frontiers this close to a reached / blacklisted goal are never selected [m]
     vanish_radius_m: float = 0.5  # the target is gone when no frontier cell lies this close to its middle [m]
     reach_m: float = 0.35  # the robot this close to the goal: done [m]
@@ -86,7 +87,7 @@ class ExplorerOptions:
             raise ValueError(f"explore: strategy must be one of {', '.join(STRATEGIES)}, got {self.strategy!r}")
         for name in ("gain_weight", "gain_cap_m2", "turn_weight_m", "goal_search_m", "visited_radius_m",
                      "vanish_radius_m", "reach_m", "min_goal_m", "stall_timeout_s", "stall_progress_m",
-                     "goal_timeout_base_s", "goal_timeout_speed_mps", "max_pose_jump_m", "retry_after_s",
+                     "goal_timeout_base_s", "goal_timeout_speed_mps", "max_pose_jump_m", "retry_after_s", "goal_clearance_m",
                      "status_grace_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
@@ -109,6 +110,7 @@ class Candidate:
     goal: tuple[float, float]  # map frame [m]
     path_m: float  # grid path distance robot -> goal [m]
     cost: float
+    reposition: bool = False  # not a frontier: a roomier spot to plan from after no_path verdicts
 
 
 @dataclass(frozen=True)
@@ -123,7 +125,8 @@ class ExplorerOutput:
 
 @dataclass
 class Event:
-    """One decision, for benchmarks and logs: kind in selected | reached | observed | deferred | blacklisted."""
+    """One decision, for benchmarks and logs: kind in selected | reached | observed | deferred | stuck |
+    repositioned | blacklisted."""
 
     time_s: float
     kind: str
@@ -166,6 +169,9 @@ class Explorer:
         self._leg_start: tuple[float, float] | None = None
         self._nav: str | None = None  # the planner's state for our current goal
         self._nav_seen = False  # the planner said "navigating" for it
+        self._no_path_xy: tuple[float, float] | None = None  # robot position at the last no_path
+        self._no_path_streak = 0  # no_path verdicts in a row from (about) there
+        self._repositioned_xy: tuple[float, float] | None = None  # where the last reposition started
         self._return_goal: tuple[float, float] | None = None
 
     # ----------------------------------------------------------------------------- inputs
@@ -272,6 +278,12 @@ class Explorer:
                 return ExplorerOutput()
             dropped = True
             self._evaluate(now)
+            if kind == "stuck":
+                move = self._reposition_candidate()
+                if move is not None:
+                    self._repositioned_xy = self._pose[:2]
+                    self._select(move, now)
+                    return ExplorerOutput(goal=move.goal)
         # no target: pick one (a new goal replaces the planner's old one; no cancel, which could
         # arrive after the new goal on the bus)
         if self.candidates:
@@ -347,9 +359,14 @@ class Explorer:
         if dist is not None and frontiers:
             reach = np.isfinite(dist)
             nearest = _nearest_index(reach)
+            roomy = reach & (cm.clearance_m >= o.costmap.robot_radius_m + o.goal_clearance_m)
+            nearest_roomy = _nearest_index(roomy)
             k = max(1, int(math.ceil(o.goal_search_m / res)))
             for f in frontiers:
-                goal_cell = _nearest_reachable(nearest, reach, f.middle_cell, k)
+                # prefer a goal with room around it: a robot parked in a tight spot may be one the
+                # planner cannot plan out of
+                goal_cell = _nearest_reachable(nearest_roomy, roomy, f.middle_cell, k) \
+                    or _nearest_reachable(nearest, reach, f.middle_cell, k)
                 if goal_cell is None:
                     continue
                 gx, gy = cm.cell_to_world(*goal_cell)
@@ -362,6 +379,24 @@ class Explorer:
         cands.sort(key=lambda c: c.cost)
         self.candidates = cands
         self.frontiers_left = len(cands)
+
+    def _reposition_candidate(self) -> Candidate | None:
+        """A roomy reachable spot within 2 m of path (the most clearance, then the nearest)."""
+        cm = self.costmap
+        if cm is None or self._pose is None:
+            return None
+        dist = cm.distances_from(self._pose[0], self._pose[1])
+        if dist is None:
+            return None
+        ok = np.isfinite(dist) & (dist <= 2.0) & (dist >= 0.5)
+        if not ok.any():
+            return None
+        score = np.where(ok, cm.clearance_m.astype(np.float64) - 0.01 * np.nan_to_num(dist, posinf=0.0), -np.inf)
+        r, c = np.unravel_index(int(np.argmax(score)), score.shape)
+        gx, gy = cm.cell_to_world(int(r), int(c))
+        f = Frontier(cells=np.array([[r, c]], dtype=np.int64), size_m=0.0, centroid=(gx, gy), middle=(gx, gy),
+                     middle_cell=(int(r), int(c)), gain_m2=0.0)
+        return Candidate(f, (gx, gy), float(dist[r, c]), 0.0, reposition=True)
 
     def _cost(self, f: Frontier, goal: tuple[float, float], path_m: float, robot_xy) -> float:
         o = self.options
@@ -392,7 +427,7 @@ class Explorer:
     # ----------------------------------------------------------------------------- target
     def _select(self, cand: Candidate, now: float) -> None:
         x, y, _ = self._pose
-        if math.hypot(cand.goal[0] - x, cand.goal[1] - y) <= self.options.min_goal_m:
+        if not cand.reposition and math.hypot(cand.goal[0] - x, cand.goal[1] - y) <= self.options.min_goal_m:
             # standing at it and it is still a frontier: nothing more to see by driving there
             self.target = cand
             self._drop_target(now, "reached", "at the goal already")
@@ -407,6 +442,11 @@ class Explorer:
         self._target_since = now
         self._checkpoint, self._checkpoint_t = (x, y), now
         self._leg_start = (x, y)
+        if cand.reposition:
+            self.events.append(Event(now, "reposition", cand.goal, cand.frontier.middle))
+            self._set_state("exploring", f"exploring: no path from here; moving to ({cand.goal[0]:.2f}, "
+                                         f"{cand.goal[1]:.2f}) to plan from a roomier spot")
+            return None
         self.events.append(Event(now, "selected", cand.goal, cand.frontier.middle))
         self._set_state("exploring", f"exploring: frontier at ({cand.goal[0]:.2f}, {cand.goal[1]:.2f}), "
                                      f"{cand.path_m:.1f} m away, {self.frontiers_left} left")
@@ -426,7 +466,21 @@ class Explorer:
         t = self.target
         x, y, _ = self._pose
         if self._nav == "reached" or math.hypot(t.goal[0] - x, t.goal[1] - y) <= o.reach_m:
-            return "reached", "reached"
+            return ("repositioned", "repositioned") if t.reposition else ("reached", "reached")
+        if t.reposition:
+            if self._nav in ("no_path", "blocked") or self._stalled(now) or now - self._target_since > 30.0:
+                return "repositioned", f"reposition failed ({self._nav or 'no progress'})"
+            return None
+        if self._nav == "no_path":
+            here = self._no_path_xy is not None and math.hypot(x - self._no_path_xy[0],
+                                                                y - self._no_path_xy[1]) < 0.3
+            self._no_path_streak = self._no_path_streak + 1 if here else 1
+            self._no_path_xy = (x, y)
+            tried_here = self._repositioned_xy is not None and math.hypot(
+                x - self._repositioned_xy[0], y - self._repositioned_xy[1]) < 0.3
+            if self._no_path_streak >= 2 and not tried_here:
+                # two frontiers in a row without a path from here: the robot's spot is the problem
+                return "stuck", "planner: no_path twice from here; repositioning"
         if self._nav == "no_path" and o.max_no_path > 1:
             i = self._deferral(t.goal)
             tries = 1 if i is None else self._deferred[i][3] + 1
@@ -459,15 +513,20 @@ class Explorer:
     def _drop_target(self, now: float, kind: str, reason: str) -> None:
         t = self.target
         self.target = None
+        if self._nav != "no_path":
+            self._no_path_streak = 0  # the streak counts no_path verdicts in a row
         if kind == "canceled":
             self._set_state("stopped", "stopped: the planner's goal was canceled (manual override?)")
             return
         if kind in CLOSING:  # an observed (vanished) frontier is gone: nothing to exclude
             self._excluded.append(t.goal)
             self._excluded.append(t.frontier.middle)
+        if kind == "repositioned":
+            return
         i = self._deferral(t.goal)
-        if kind == "deferred":
-            n = 1 if i is None else self._deferred[i][3] + 1
+        if kind in ("deferred", "stuck"):
+            n = (1 if i is None else self._deferred[i][3] + 1) if kind == "deferred" else \
+                (0 if i is None else self._deferred[i][3])  # stuck: not the frontier's fault
             record = (t.goal[0], t.goal[1], now + self.options.retry_after_s, n, False)
             if i is None:
                 self._deferred.append(record)

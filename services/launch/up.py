@@ -5,7 +5,7 @@
     lasernav up --port 7450 --speed 2
 
 Starts ``lasernav router`` on ``tcp/127.0.0.1:PORT``, then ``lasernav sim`` and every other
-service module present in this installation (``slam``, ``planner``) as client processes
+service module present in this installation (``slam``, ``planner``, ``explore``) as client processes
 of that router. SLAM gets the simulator's start pose as ``--initial-pose``, so SLAM's map,
 the true map and goals share one frame. Once every liveliness token is up it runs the TUI
 in the foreground (``lasernav tui --connect tcp/127.0.0.1:PORT``) or, with ``--headless``
@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 log = logging.getLogger("lasernav.up")
 EXIT_USAGE = 2
-OPTIONAL_SERVICES = ("slam", "planner")
+OPTIONAL_SERVICES = ("slam", "planner", "explore")  # explore waits idle: the TUI key E starts it
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -186,3 +186,19 @@ def test_bad_options():
         ExplorerOptions(strategy="random")
     with pytest.raises(ValueError, match="area"):
         ExplorerOptions(area=(1.0, 0.0, 0.0, 1.0))
+
+
+def test_no_path_twice_from_one_spot_repositions_without_charging_the_frontiers():
+    ex = started()
+    first = ex.update(0.1).goal
+    verdict(ex, "no_path", first, 1.0)
+    second = ex.update(1.1).goal
+    verdict(ex, "no_path", second, 2.0)  # again, robot has not moved: its spot is the problem
+    move = ex.update(2.1).goal
+    assert [e.kind for e in ex.events][-2:] == ["stuck", "reposition"]
+    assert move is not None and move not in (first, second)
+    assert ex.target.reposition and "roomier" in ex.message
+    ex.set_pose(move[0], move[1], 0.0, 5.0)
+    ex.update(5.1)  # arrived: back to the frontiers once their retry time comes
+    assert ex.target is None
+    assert not any(e.kind == "blacklisted" for e in ex.events)
