@@ -79,3 +79,6 @@ def test_explore_stop_halts_then_explores_to_the_end_and_saves(services, client,
     assert replies and not replies[0].ok and "area" in replies[0].payload.decode()
     assert explore.alive()
     assert np.isfinite(final.distance_m)
+    shown = services.run("explore", "status")
+    assert shown.returncode == 0, shown.stderr
+    assert json.loads(shown.stdout)["state"] == "done"
