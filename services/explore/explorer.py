@@ -65,7 +65,8 @@ class ExplorerOptions:
     #                             it lengthened the complex map's tour in lasernav bench explore)
     switch_on_vanish: bool = True  # a target frontier that disappeared from the map is done
     goal_search_m: float = 0.8  # goal = reachable cell nearest the frontier's middle, at most this far [m]
-    goal_clearance_m: float = 0.15  # ... preferring cells this much clearer than the robot radius [m]
+    goal_clearance_m: float = 0.0  # ... preferring cells this much clearer than radius + margin [m]
+    #                               (0.15 lengthened the generic map's tour by 17 % in bench explore)
     visited_radius_m: float = 0.8  # frontiers this close to a reached / blacklisted goal are never selected [m]
     vanish_radius_m: float = 0.5  # the target is gone when no frontier cell lies this close to its middle [m]
     reach_m: float = 0.35  # the robot this close to the goal: done [m]
@@ -75,7 +76,7 @@ class ExplorerOptions:
     goal_timeout_base_s: float = 30.0  # a goal may take base + path / speed ... [s]
     goal_timeout_speed_mps: float = 0.1  # ... at this (pessimistic) average speed [m/s]
     done_confirm_maps: int = 2  # fresh maps in a row without a frontier before done
-    max_no_path: int = 2  # planner no_path verdicts on one frontier before it is blacklisted
+    max_no_path: int = 3  # planner no_path verdicts on one frontier before it is blacklisted
     retry_after_s: float = 30.0  # wait before retrying a frontier after a no_path verdict [s]
     status_grace_s: float = 1.0  # a terminal NavStatus this soon after a goal, before "navigating", is stale [s]
     return_to_start: bool = False  # drive back to the start pose when done
@@ -359,7 +360,8 @@ class Explorer:
         if dist is not None and frontiers:
             reach = np.isfinite(dist)
             nearest = _nearest_index(reach)
-            roomy = reach & (cm.clearance_m >= o.costmap.robot_radius_m + o.goal_clearance_m)
+            roomy = reach & (cm.clearance_m >= o.costmap.robot_radius_m + o.costmap.clearance_margin_m
+                             + o.goal_clearance_m)
             nearest_roomy = _nearest_index(roomy)
             k = max(1, int(math.ceil(o.goal_search_m / res)))
             for f in frontiers:

@@ -54,7 +54,7 @@ def test_nearest_picks_the_closer_frontier_and_reached_is_never_reselected():
 
 
 def test_planner_failure_defers_then_blacklists_and_exploration_ends():
-    ex = started()
+    ex = started(ExplorerOptions(max_no_path=2))
     first = ex.update(0.1).goal
     verdict(ex, "no_path", first, 1.0)
     second = ex.update(1.1).goal
