@@ -18,7 +18,8 @@ free space the final SLAM map knows), wall recall (true walls bordering it mappe
 within 0.1 m), collisions, frontiers selected / blacklisted / deferred, re-selections (a
 frontier selected again after it was reached or blacklisted: oscillation), sim and wall time.
 Targets (issue 17): coverage >= 95 %, 0 collisions, 0 re-selections, >= 10 % less distance
-than the baseline, wall recall >= 95 %. Runs go to ``--workers`` processes. The last line
+than the baseline, wall recall >= 95 %. Distances are compared only on worlds that both runs
+mapped to >= 95 % (a run that stopped early drove less); the others are listed as n/a. Runs go to ``--workers`` processes. The last line
 printed is one JSON object with every figure.
 """
 
@@ -111,7 +112,10 @@ def summarise(rows: list[dict]) -> dict:
     """Per-world savings and the target checks."""
     ours = {r["world"]: r for r in rows if r["strategy"] == "cost"}
     base = {r["world"]: r for r in rows if r["strategy"] == "nearest"}
-    paired = [w for w in ours if w in base]
+    # distance is only comparable when both runs mapped the world (a run that stopped early drove less)
+    paired = [w for w in ours if w in base and min(ours[w]["coverage"], base[w]["coverage"]) >= TARGETS["coverage"]]
+    not_comparable = {w: {"coverage_ours": ours[w]["coverage"], "coverage_baseline": base[w]["coverage"]}
+                      for w in ours if w in base and w not in paired}
     savings = {w: 1.0 - ours[w]["distance_m"] / base[w]["distance_m"] for w in paired if base[w]["distance_m"] > 0}
     total_ours = sum(ours[w]["distance_m"] for w in paired)
     total_base = sum(base[w]["distance_m"] for w in paired)
@@ -119,6 +123,7 @@ def summarise(rows: list[dict]) -> dict:
     summary = {
         "saving_total": (1.0 - total_ours / total_base) if total_base > 0 else math.nan,
         "saving_per_world": savings,
+        "not_comparable": not_comparable,
         "saving_min": min(savings.values()) if savings else math.nan,
         "coverage_min_ours": min((ours[w]["coverage"] for w in ours if w != "glass"), default=math.nan),
         "coverage_min_all": min((r["coverage"] for r in mapped), default=math.nan),
@@ -165,9 +170,12 @@ def run(args: argparse.Namespace) -> int:
               f"{100 * r['wall_recall']:7.2f} {r['collisions']:4d} {r['goals']:5d} {r['blacklisted']:5d} "
               f"{r['deferred']:5d} {r['reselected']:5d} {r['sim_time_s']:6.0f} {r['wall_time_s']:6.1f}")
     s = summarise(rows)
-    print("\ndistance saved vs the nearest-frontier baseline (same world, same seed):")
+    print("\ndistance saved vs the nearest-frontier baseline (same world, same seed; worlds both mapped >= 95 %):")
     for w, v in s["saving_per_world"].items():
         print(f"  {w:13} {100 * v:6.1f} %")
+    for w, c in s["not_comparable"].items():
+        print(f"  {w:13}   n/a   (coverage ours {100 * c['coverage_ours']:.1f} %, baseline "
+              f"{100 * c['coverage_baseline']:.1f} %)")
     print(f"  {'total':13} {100 * s['saving_total']:6.1f} %   (target >= {100 * TARGETS['saving']:.0f} %)")
     print(f"coverage min (ours) {100 * s['coverage_min_ours']:.2f} %, wall recall min (ours) "
           f"{100 * s['wall_recall_min_ours']:.2f} %, collisions (ours) {s['collisions_ours']}, "
