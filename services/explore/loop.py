@@ -150,7 +150,6 @@ def explore_closed_loop(map_image: MapImage, start: tuple[float, float, float], 
     reachable = reachable_free(collide_map, start[:2], robot_radius_m)
     t, dt = 0.0, 1.0 / control_hz
     next_scan, next_map = 0.0, 0.0
-    nav_goal: tuple[float, float] | None = None
     last_xy = world.pose[:2]
     travelled = 0.0
     slam_err = 0.0
@@ -187,7 +186,6 @@ def explore_closed_loop(map_image: MapImage, start: tuple[float, float, float], 
         out = ex.update(t)
         if out.goal is not None:
             nav.set_goal(out.goal[0], out.goal[1], t)
-            nav_goal = out.goal
         elif out.cancel:
             nav.cancel(t)
         if ex.state not in ("exploring", "returning") and nav.state != "navigating":
@@ -201,9 +199,8 @@ def explore_closed_loop(map_image: MapImage, start: tuple[float, float, float], 
         xy = world.pose[:2]
         travelled += math.hypot(xy[0] - last_xy[0], xy[1] - last_xy[1])
         last_xy = xy
-    if grid is None or ex.state in ("exploring", "returning"):
-        grid = slam.occupancy_grid(t)
-    coverage, recall = map_figures(map_image, slam.occupancy_grid(t), reachable)
+    final = slam.occupancy_grid(t)  # what a save would write now
+    coverage, recall = map_figures(map_image, final, reachable)
     events = list(ex.events)
     state = ex.state if ex.state not in ("exploring", "returning") else "timeout"
     return LoopResult(state=state, message=ex.message, sim_time_s=t, wall_time_s=time.perf_counter() - t_wall,
@@ -212,7 +209,7 @@ def explore_closed_loop(map_image: MapImage, start: tuple[float, float, float], 
                       blacklisted=sum(e.kind == "blacklisted" for e in events),
                       deferred=sum(e.kind == "deferred" for e in events),
                       reselected=count_reselected(events, o.visited_radius_m), explored_m2=ex.explored_m2,
-                      events=events, slam_max_error_m=slam_err, final_grid=slam.occupancy_grid(t))
+                      events=events, slam_max_error_m=slam_err, final_grid=final)
 
 
 def glass_world(resolution_m: float = 0.05) -> tuple[MapImage, np.ndarray, tuple[float, float, float]]:
