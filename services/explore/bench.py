@@ -14,7 +14,8 @@ floor plans (services/maps/floorplan.py: rooms, doors, furniture) from their sta
 frontiers must be blacklisted, not retried.
 
 Figures from ground truth per run: distance driven, coverage (share of the robot-reachable
-free space the final SLAM map knows), wall recall (true walls bordering it mapped occupied
+free space the final SLAM map knows; "+0.1m": of the space reachable with 0.1 m spare clearance),
+wall recall (true walls bordering it mapped occupied
 within 0.1 m), collisions, frontiers selected / blacklisted / deferred, re-selections (a
 frontier selected again after it was reached or blacklisted: oscillation), sim and wall time.
 Targets (issue 17): coverage >= 95 %, 0 collisions, 0 re-selections, >= 10 % less distance
@@ -127,6 +128,7 @@ def summarise(rows: list[dict]) -> dict:
         "saving_min": min(savings.values()) if savings else math.nan,
         "coverage_min_ours": min((ours[w]["coverage"] for w in ours if w != "glass"), default=math.nan),
         "coverage_min_all": min((r["coverage"] for r in mapped), default=math.nan),
+        "coverage_margin_min_ours": min((ours[w]["coverage_margin"] for w in ours if w != "glass"), default=math.nan),
         "wall_recall_min_ours": min((ours[w]["wall_recall"] for w in ours if w != "glass"), default=math.nan),
         "collisions_ours": sum(ours[w]["collisions"] for w in ours if w != "glass"),
         "reselected_all": sum(r["reselected"] for r in rows),
@@ -162,11 +164,12 @@ def run(args: argparse.Namespace) -> int:
         ctx = multiprocessing.get_context("spawn" if platform.system() != "Linux" else "fork")
         with ctx.Pool(workers) as pool:
             rows = pool.map(run_one, jobs, chunksize=1)
-    hdr = (f"{'world':13} {'strategy':8} {'state':8} {'dist m':>7} {'cover %':>7} {'walls %':>7} {'coll':>4} "
+    hdr = (f"{'world':13} {'strategy':8} {'state':8} {'dist m':>7} {'cover %':>7} {'+0.1m %':>7} {'walls %':>7} {'coll':>4} "
            f"{'goals':>5} {'black':>5} {'defer':>5} {'resel':>5} {'sim s':>6} {'wall s':>6}")
     print(hdr)
     for r in rows:
         print(f"{r['world']:13} {r['strategy']:8} {r['state']:8} {r['distance_m']:7.1f} {100 * r['coverage']:7.2f} "
+              f"{100 * r['coverage_margin']:7.2f} "
               f"{100 * r['wall_recall']:7.2f} {r['collisions']:4d} {r['goals']:5d} {r['blacklisted']:5d} "
               f"{r['deferred']:5d} {r['reselected']:5d} {r['sim_time_s']:6.0f} {r['wall_time_s']:6.1f}")
     s = summarise(rows)
@@ -177,7 +180,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"  {w:13}   n/a   (coverage ours {100 * c['coverage_ours']:.1f} %, baseline "
               f"{100 * c['coverage_baseline']:.1f} %)")
     print(f"  {'total':13} {100 * s['saving_total']:6.1f} %   (target >= {100 * TARGETS['saving']:.0f} %)")
-    print(f"coverage min (ours) {100 * s['coverage_min_ours']:.2f} %, wall recall min (ours) "
+    print(f"coverage min (ours) {100 * s['coverage_min_ours']:.2f} % (with 0.1 m spare clearance "
+          f"{100 * s['coverage_margin_min_ours']:.2f} %), wall recall min (ours) "
           f"{100 * s['wall_recall_min_ours']:.2f} %, collisions (ours) {s['collisions_ours']}, "
           f"re-selections (all runs) {s['reselected_all']}")
     if "glass" in s:

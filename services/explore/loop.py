@@ -36,6 +36,9 @@ from .explorer import CLOSING, Event, Explorer, ExplorerOptions
 CONTROL_HZ = 10.0
 SCAN_HZ = 5.0
 MAP_HZ = 1.0
+# spare clearance of the second coverage figure: gaps a robot disc just fits through (but no
+# planner with a safety margin drives: the cell planner needs ~0.27 m centre clearance) do not count
+SAFE_MARGIN_M = 0.1
 
 
 @dataclass
@@ -49,6 +52,7 @@ class LoopResult:
     distance_m: float  # true trajectory length [m]
     collisions: int
     coverage: float  # share of the reachable free space known free in the final SLAM map (0..1)
+    coverage_margin: float  # the same for the space reachable with SAFE_MARGIN_M of spare clearance
     wall_recall: float  # share of the true walls bordering it that SLAM mapped as occupied (0..1)
     goals: int  # frontiers selected
     blacklisted: int
@@ -148,6 +152,7 @@ def explore_closed_loop(map_image: MapImage, start: tuple[float, float, float], 
     nav = make_navigator(kinematics, robot_radius_m)
     ex = Explorer(o)
     reachable = reachable_free(collide_map, start[:2], robot_radius_m)
+    reachable_margin = reachable_free(collide_map, start[:2], robot_radius_m + SAFE_MARGIN_M)
     t, dt = 0.0, 1.0 / control_hz
     next_scan, next_map = 0.0, 0.0
     last_xy = world.pose[:2]
@@ -201,10 +206,12 @@ def explore_closed_loop(map_image: MapImage, start: tuple[float, float, float], 
         last_xy = xy
     final = slam.occupancy_grid(t)  # what a save would write now
     coverage, recall = map_figures(map_image, final, reachable)
+    coverage_margin, _ = map_figures(map_image, final, reachable_margin)
     events = list(ex.events)
     state = ex.state if ex.state not in ("exploring", "returning") else "timeout"
     return LoopResult(state=state, message=ex.message, sim_time_s=t, wall_time_s=time.perf_counter() - t_wall,
-                      distance_m=travelled, collisions=world.collisions, coverage=coverage, wall_recall=recall,
+                      distance_m=travelled, collisions=world.collisions, coverage=coverage,
+                      coverage_margin=coverage_margin, wall_recall=recall,
                       goals=sum(e.kind == "selected" for e in events),
                       blacklisted=sum(e.kind == "blacklisted" for e in events),
                       deferred=sum(e.kind == "deferred" for e in events),
