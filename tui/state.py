@@ -15,6 +15,7 @@ class UiState:
     nav: Any = None  # schemas.NavStatus
     device: Any = None  # schemas.DeviceStatus
     safety: Any = None  # schemas.SafetyStatus
+    explore: Any = None  # schemas.ExploreStatus
     path: Any = None  # schemas.Path
     cmd: Any = None  # last schemas.Twist seen on cmd_vel (anyone's)
     teleop_cmd: tuple[float, float, float] = (0.0, 0.0, 0.0)  # our last command (vx, vy, wz)

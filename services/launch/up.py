@@ -6,7 +6,7 @@
     lasernav up --map-file maps/mine.yaml --localize   # navigate on a saved map (localization only)
 
 Starts ``lasernav router`` on ``tcp/127.0.0.1:PORT``, then ``lasernav sim`` and every other
-service module present in this installation (``safety``, ``slam``, ``planner``) as client processes
+service module present in this installation (``safety``, ``slam``, ``planner``, ``explore``) as client processes
 of that router. SLAM gets the simulator's start pose as ``--initial-pose``, so SLAM's map,
 the true map and goals share one frame. Once every liveliness token is up it runs the TUI
 in the foreground (``lasernav tui --connect tcp/127.0.0.1:PORT``) or, with ``--headless``
@@ -43,7 +43,7 @@ from services.launch.supervisor import RestartOptions, RestartPolicy
 
 log = logging.getLogger("lasernav.up")
 EXIT_USAGE = 2
-OPTIONAL_SERVICES = ("safety", "slam", "planner")  # safety: the only publisher of cmd_vel (the base's)
+OPTIONAL_SERVICES = ("safety", "slam", "planner", "explore")  # safety: the only publisher of cmd_vel; explore waits idle
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
