@@ -57,7 +57,9 @@ class LocalizerOptions:
     max_see_through: float = 0.05       # share of beams seeing past a mapped obstacle at the fix (ray casting)
     beam_occupied_logodds: float = 1.5  # ray casting: a cell stops a ray above this log-odds (~2 net hits)
     agreement_margin: float = 0.15      # the fix must agree by this much more than any other candidate
-    max_next_agreement: float = 0.8     # ... and no other candidate may agree more than this
+    max_next_agreement: float = 0.75    # ... and no other candidate may agree more than this
+    close_next_agreement: float = 0.6   # when another candidate agrees at least this much, the fix
+    close_min_agreement: float = 0.95   # ... needs this agreement
     degenerate_shift_m: float = 0.15    # a fix whose score barely changes when shifted this far in x or y
     degenerate_ratio: float = 0.97      # (>= ratio x its score) is under-constrained (a corridor): refused
     hint_window_m: float = 1.0          # search around a hint first: +- translation [m]
@@ -78,7 +80,8 @@ class LocalizerOptions:
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"localizer option {name}={v!r}: must be > 0")
         for name in ("global_min_score", "ambiguity_ratio", "verify_min_score", "track_min_score", "min_agreement",
-                     "agreement_margin", "min_counted", "max_see_through", "max_next_agreement"):
+                     "agreement_margin", "min_counted", "max_see_through", "max_next_agreement",
+                     "close_next_agreement", "close_min_agreement"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0 <= v <= 1):
                 raise ValueError(f"localizer option {name}={v!r}: must be in [0, 1]")
@@ -415,7 +418,8 @@ class Localizer:
         if a_top < o.min_agreement:
             return None, (f"best candidate ({rpose[0]:.2f}, {rpose[1]:.2f}) agrees with only {a_top:.0%} of the beams "
                           f"(< {o.min_agreement:.0%})")
-        if a_next > min(a_top - o.agreement_margin, o.max_next_agreement):
+        if a_next > min(a_top - o.agreement_margin, o.max_next_agreement) or (
+                a_next >= o.close_next_agreement and a_top < o.close_min_agreement):
             second = refined[int(order[1])][0]
             return None, (f"ambiguous: ({rpose[0]:.2f}, {rpose[1]:.2f}) agrees {a_top:.0%}, ({second[0]:.2f}, "
                           f"{second[1]:.2f}) {a_next:.0%} ({len(cands)} candidates)")
