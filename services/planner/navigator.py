@@ -41,7 +41,7 @@ from .follower import FollowerOptions, follow, point_at, project_on_path
 
 TERMINAL = ("reached", "no_path", "blocked", "canceled")
 PLANNERS = ("costmap", "cells")
-SLAM_STOP_STATES = ("lost",)  # SlamStatus states that stop the robot until SLAM tracks again
+SLAM_STOP_STATES = ("lost", "relocalizing")  # SlamStatus states that stop the robot until SLAM tracks again
 
 
 @dataclass(frozen=True)
@@ -202,7 +202,7 @@ class Navigator:
         return self._pose_time + self.options.pose_timeout_s
 
     def set_slam_state(self, state: str, now: float) -> None:
-        """SLAM's state (SlamStatus.state): ``lost`` stops the robot until it tracks again."""
+        """SLAM's state (SlamStatus.state): ``lost`` or ``relocalizing`` stops the robot until it tracks again."""
         self._slam_state = str(state)
 
     def _memory_points(self) -> np.ndarray | None:

@@ -7,7 +7,7 @@
 
 - subscribes ``{ns}/pose`` (Pose; or ``--pose-key sim/truth``: the simulator's Truth),
   ``{ns}/map`` (OccupancyGrid, latched: fetched with a get at start), ``{ns}/scan`` (for the
-  obstacle stop), ``{ns}/slam/status`` (SlamStatus: state ``lost`` stops the robot until it
+  obstacle stop), ``{ns}/slam/status`` (SlamStatus: state ``lost`` or ``relocalizing`` stops the robot until it
   tracks again), ``{ns}/goal`` (Goal as msgpack or a JSON object ``{"x": 2, "y": 1.5}``; an
   optional ``theta`` is the final heading),
   ``{ns}/goal/cancel`` (any payload) and ``{ns}/cmd_vel/teleop`` (a Twist whose source is
