@@ -2,8 +2,8 @@
 explorer.py).
 
     lasernav explore                              # wait for `lasernav explore start` (or the TUI key)
-    lasernav explore --autostart --name maps/lab  # explore at once, save maps/lab.pgm + .yaml when done
-    lasernav explore start --name maps/lab --return-to-start    # verbs: ask a running service
+    lasernav explore --autostart --name lab  # explore at once; SLAM saves lab.pgm + .yaml + .slam in its --maps-dir when done
+    lasernav explore start --name lab --return-to-start    # verbs: ask a running service
     lasernav explore stop
 
 - subscribes ``{ns}/map`` (OccupancyGrid, latched: fetched with a get at start), ``{ns}/pose``
@@ -12,7 +12,7 @@ explorer.py).
   diff: the planner's ``--kinematics``), ``{ns}/goal/cancel`` when it drops a goal without a new
   one or is stopped (the planner then halts the robot), latched ``{ns}/explore/status``
   (ExploreStatus: state, frontiers left, explored area, distance driven) on change and at 1 Hz;
-- queryables ``{ns}/explore/start`` (optional JSON/msgpack map ``{"name": "maps/lab",
+- queryables ``{ns}/explore/start`` (optional JSON/msgpack map ``{"name": "lab",
   "return_to_start": true, "area": [x0, y0, x1, y1]}``; replies the status as JSON, an error
   while already exploring) and ``{ns}/explore/stop`` (cancels the goal; replies the status);
   ``{ns}/explore/config`` (strategy and cost weights, settable at run time);
@@ -62,7 +62,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("verb", nargs="?", default="run", metavar="{" + ",".join(VERBS) + "}",
                         help="run: the service (default); start / stop / status: ask a running service")
     g = parser.add_argument_group("explore options")
-    g.add_argument("--name", default="", help="save the map under this path (e.g. maps/lab) when done; "
+    g.add_argument("--name", default="", help="save the map under this name (SLAM writes NAME.pgm/.yaml/.slam in its --maps-dir) when done; "
                                               "'' = do not save")
     g.add_argument("--return-to-start", action="store_true", help="drive back to the start pose when done")
     g.add_argument("--area", default="", metavar="X0,Y0,X1,Y1",
@@ -163,7 +163,7 @@ class ExploreService:
         body = decode_map(payload) if payload else {}
         name = body.get("name", self.name)
         if not isinstance(name, str):
-            raise ValueError('explore/start: "name" must be a string (a map path such as "maps/lab")')
+            raise ValueError('explore/start: "name" must be a string (a map name such as "lab")')
         rts = body.get("return_to_start", self.config["return_to_start"])
         if not isinstance(rts, bool):
             raise ValueError('explore/start: "return_to_start" must be true or false')

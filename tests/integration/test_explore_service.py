@@ -25,11 +25,12 @@ def test_explore_stop_halts_then_explores_to_the_end_and_saves(services, client,
     x, y, th = plan.start
     start = f"{x:.3f},{y:.3f},{th:.3f}"
     services.start("sim", "--map", str(tmp_path / "world.yaml"), "--start", start)
-    services.start("slam", "--initial-pose", start)
+    services.start("slam", "--initial-pose", start, "--maps-dir", str(tmp_path))  # saves name maps there
+    services.start("safety")  # the planner drives the sim through it (cmd_vel/planner -> cmd_vel)
     services.start("planner")
     explore = services.start("explore")
-    wait_for(lambda: {"sim", "slam", "planner", "explore"} <= client.bus.alive_services(timeout_s=0.5), 40.0,
-             what="sim, slam, planner and explore liveliness")
+    wait_for(lambda: {"sim", "slam", "safety", "planner", "explore"} <= client.bus.alive_services(timeout_s=0.5),
+             40.0, what="sim, slam, safety, planner and explore liveliness")
     status, truth, nav = Collector(ExploreStatus), Collector(Truth), Collector(NavStatus)
     client.bus.subscribe(keys.EXPLORE_STATUS, ExploreStatus, status)
     client.bus.subscribe(keys.SIM_TRUTH, Truth, truth)
@@ -39,7 +40,7 @@ def test_explore_stop_halts_then_explores_to_the_end_and_saves(services, client,
     assert latched.state == "idle"
 
     # start from the CLI verb; the robot starts moving
-    done = services.run("explore", "start", "--name", str(tmp_path / "explored"))
+    done = services.run("explore", "start", "--name", "explored")
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout)["state"] == "exploring"
     wait_for(lambda: truth.last is not None and math.hypot(truth.last.vx, truth.last.vy) > 0.05, 40.0,
@@ -58,7 +59,7 @@ def test_explore_stop_halts_then_explores_to_the_end_and_saves(services, client,
     assert status.last.state == "stopped"
 
     # started again: runs to the end by itself, saves the map
-    replies = client.bus.query(keys.EXPLORE_START, json.dumps({"name": str(tmp_path / "explored")}).encode(),
+    replies = client.bus.query(keys.EXPLORE_START, json.dumps({"name": "explored"}).encode(),
                                timeout_s=5.0)
     assert replies and replies[0].ok
     final = wait_for(lambda: status.last if status.last.state in ("done", "failed") else None, 240.0,
@@ -66,7 +67,7 @@ def test_explore_stop_halts_then_explores_to_the_end_and_saves(services, client,
     assert final.state == "done", (final, explore.log()[-3000:])
     saved = wait_for(lambda: status.last if "map saved" in status.last.message else None, 20.0,
                      what="map saved message")
-    assert str(tmp_path / "explored") in saved.message
+    assert "explored" in saved.message
     assert final.explored_m2 > 10.0 and final.distance_m > 1.0
     assert truth.last.collisions == 0
     # the saved map covers the reachable free space

@@ -31,8 +31,10 @@ def test_two_bad_goals_within_a_second_are_both_reported_on_the_log_key(services
 def test_goal_wait_prints_remaining_distance_and_eta(services, client):
     services.start("sim", "--map", "generic")
     services.start("slam", "--initial-pose", "2.0,2.0,0.0")
+    services.start("safety")  # the planner drives the sim through it (cmd_vel/planner -> cmd_vel)
     services.start("planner")
-    wait_for(lambda: {"sim", "slam", "planner"} <= client.bus.alive_services(), 30.0, what="sim, slam, planner")
+    wait_for(lambda: {"sim", "slam", "safety", "planner"} <= client.bus.alive_services(), 30.0,
+             what="sim, slam, safety, planner")
     wait_for(lambda: client.bus.get(keys.MAP, timeout_s=1.0), 30.0, what="a SLAM map")
     out = services.run("goal", "4.0", "2.0", "--wait", "--timeout-s", "90", "--feedback-s", "0.5", timeout_s=120)
     assert out.returncode == 0, out.stdout + out.stderr
