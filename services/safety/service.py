@@ -183,6 +183,7 @@ class SafetyService:
 
         known = set(priorities)
         self._subscribers = []
+        self._readers: list[threading.Thread] = []
         for source in priorities:
             sub = self.bus.session.declare_subscriber(self.bus.key(keys.cmd_vel_source_key(source)),
                                                       zenoh.handlers.RingChannel(4))
@@ -196,6 +197,14 @@ class SafetyService:
         thread = threading.Thread(target=self._read_ring, args=(sub, newest_only, skip), daemon=True,
                                   name=f"safety-{name}")
         thread.start()
+        self._readers.append(thread)
+
+    def join_readers(self, timeout_s: float = 2.0) -> None:
+        """Wait for the reader threads once the session is closed (their ``recv`` then ends): a
+        thread still inside Zenoh's ``recv`` when the interpreter finalizes aborts the process."""
+        end = time.monotonic() + timeout_s
+        for thread in getattr(self, "_readers", []):
+            thread.join(max(0.0, end - time.monotonic()))
 
     def _read_ring(self, sub, newest_only: bool, skip: frozenset) -> None:
         """Drain one ring: the newest command(s), then pause 1 / source_max_hz (what piles up
@@ -388,5 +397,6 @@ def run(args: argparse.Namespace) -> int:
             service.run()
         finally:
             service.shutdown()
+    service.join_readers()  # the session is closed: their channels are
     log.info("safety stopped (%d cmd_vel published, %d obstacle stops)", service.published, core.stops)
     return 0
