@@ -41,7 +41,8 @@ CASES = ("socket", "peer-tcp", "peer-udp", "peer-unix", "peer-shm", "router-tcp"
 KEY = "bench/bus"
 HEADER = struct.Struct("<BIQ")  # message index, sequence number, send time [ns, monotonic]
 DONE = 255
-WARMUP = 20  # paced messages per message type sent first and not counted
+WARMUP = 20
+IDLE_END_S = 10.0  # the subscriber ends this long after its last message if no DONE marker arrived  # paced messages per message type sent first and not counted
 TARGET_SCAN_MEDIAN_US = 300.0
 TARGET_SCAN_P99_US = 2000.0
 TARGET_BUS_OVER_SOCKET = 2.0
@@ -120,9 +121,11 @@ class _Collector:
         self.burst_lat: dict[str, list[float]] = {n: [] for n in names}
         self.shm = 0
         self.done = False
+        self.last_ns = 0  # receive time of the newest message [ns, monotonic]
 
     def on_payload(self, data, is_shm: bool = False) -> None:
         now = time.monotonic_ns()
+        self.last_ns = now
         index, seq, sent = HEADER.unpack_from(data, 0)
         if index == DONE:
             self.done = True
@@ -174,6 +177,8 @@ def worker(case: str, endpoint_arg: str, names: list[str], timeout_s: float) -> 
         sub = session.declare_subscriber(KEY, on_sample)
         print("ready", flush=True)
         while not col.done and time.monotonic() < end:
+            if col.last_ns and time.monotonic_ns() - col.last_ns > IDLE_END_S * 1e9:
+                break  # the DONE markers were lost (UDP): nothing came for a while
             time.sleep(0.01)
         sub.undeclare()
         session.close()
@@ -266,7 +271,9 @@ def run_case(case: str, messages: dict[str, bytes], latency: int, burst: int, ga
                 for k in range(burst):
                     pub.send(_stamp(2 * i + 1, k, payload))
                 time.sleep(0.2)  # let the burst drain before the next message type's latency phase
-            pub.send(HEADER.pack(DONE, 0, 0))
+            for _ in range(1 if case == "socket" else 5):  # best-effort transports (UDP) may lose one
+                pub.send(HEADER.pack(DONE, 0, 0))
+                time.sleep(0.02)
         finally:
             pub.close()
         out, err = proc.communicate(timeout=60)
