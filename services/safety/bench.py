@@ -29,6 +29,7 @@ The last line is one JSON object with every figure.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -233,6 +234,32 @@ def _bus(port: int, name: str):
     return Bus.open(args, name)
 
 
+@contextlib.contextmanager
+def sim_safety_stack(*more: tuple[str, ...], wait_s: float = 30.0):
+    """A real router + sim (generic map, start 2,2,0) + safety, plus ``more`` services given as argv
+    tuples (each gets the client flags), and a bench bus with its Truths. Yields
+    (bus, truths, started) where ``started`` maps each extra service to its process; stops
+    everything on exit."""
+    procs = Procs()
+    port = _free_port()
+    bus = None
+    try:
+        procs.router(port)
+        common = ["--mode", "client", "--connect", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting"]
+        procs.start("sim", "--map", "generic", "--start", "2,2,0", *common)
+        procs.start("safety", *common)
+        started = {argv[0]: procs.start(*argv, *common) for argv in more}
+        bus = _bus(port, "bench")
+        truths = Truths(bus)
+        names = {"sim", "safety", *started}
+        _wait(lambda: names <= bus.alive_services(0.5), wait_s, " and ".join(sorted(names)))
+        yield bus, truths, started
+    finally:
+        if bus is not None:
+            bus.close()
+        procs.stop_all()
+
+
 class Truths:
     """Arrival times (monotonic) of sim/truth speeds."""
 
@@ -301,19 +328,10 @@ def _teleport(bus, y: float) -> None:
 def bench_stale_scan(repeats: int) -> dict:
     from schemas import keys
 
-    procs = Procs()
-    port = _free_port()
     times = []
-    try:
-        procs.router(port)
-        common = ["--mode", "client", "--connect", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting"]
-        procs.start("sim", "--map", "generic", "--start", "2,2,0", *common)
-        procs.start("safety", *common)
-        bus = _bus(port, "bench")
-        truths = Truths(bus)
+    with sim_safety_stack() as (bus, truths, _started):
         scans: list[float] = []
         bus.subscribe_raw(keys.SCAN, lambda _p: scans.append(time.monotonic()))
-        _wait(lambda: {"sim", "safety"} <= bus.alive_services(0.5), 30.0, "sim and safety")
         drive = Driver(bus, "teleop", 0.25)
         for _ in range(repeats):
             bus.get("sim/config", json.dumps({"rate_hz": 7.0}).encode())
@@ -329,9 +347,6 @@ def bench_stale_scan(repeats: int) -> dict:
             if t_still is not None:
                 times.append(t_still - last_scan)
         drive.done.set()
-        bus.close()
-    finally:
-        procs.stop_all()
     return {"repeats": repeats, "median_s": statistics.median(times) if times else None,
             "max_s": max(times) if times else None}
 
@@ -339,16 +354,8 @@ def bench_stale_scan(repeats: int) -> dict:
 def bench_stale_pose(repeats: int) -> dict:
     from schemas import Pose, Truth, keys
 
-    procs = Procs()
-    port = _free_port()
     times = []
-    try:
-        procs.router(port)
-        common = ["--mode", "client", "--connect", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting"]
-        procs.start("sim", "--map", "generic", "--start", "2,2,0", *common)
-        procs.start("safety", *common)
-        bus = _bus(port, "bench")
-        truths = Truths(bus)
+    with sim_safety_stack() as (bus, truths, _started):
         relay_on = threading.Event()
         poses: list[float] = []
         last_relay = [0.0]
@@ -361,7 +368,6 @@ def bench_stale_pose(repeats: int) -> dict:
                 poses.append(now)
 
         bus.subscribe(keys.SIM_TRUTH, Truth, relay)
-        _wait(lambda: {"sim", "safety"} <= bus.alive_services(0.5), 30.0, "sim and safety")
         drive = Driver(bus, "planner", 0.25)
         for _ in range(repeats):
             _teleport(bus, 2.0)
@@ -377,9 +383,6 @@ def bench_stale_pose(repeats: int) -> dict:
                 times.append(t_still - poses[-1])
             time.sleep(0.6)
         drive.done.set()
-        bus.close()
-    finally:
-        procs.stop_all()
     return {"repeats": repeats, "median_s": statistics.median(times) if times else None,
             "max_s": max(times) if times else None}
 
@@ -388,23 +391,13 @@ def bench_slam_paused(repeats: int) -> dict:
     """The issue's own case: real SLAM paused (SIGSTOP) while the real planner drives on its pose."""
     from schemas import Goal, Pose, Truth, keys
 
-    procs = Procs()
-    port = _free_port()
     times, driven = [], []
-    try:
-        procs.router(port)
-        common = ["--mode", "client", "--connect", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting"]
-        procs.start("sim", "--map", "generic", "--start", "2,2,0", *common)
-        procs.start("safety", *common)
-        slam = procs.start("slam", "--initial-pose", "2,2,0", *common)
-        procs.start("planner", *common)
-        bus = _bus(port, "bench")
-        truths = Truths(bus)
+    with sim_safety_stack(("slam", "--initial-pose", "2,2,0"), ("planner",), wait_s=90.0) as (bus, truths, started):
+        slam = started["slam"]
         poses: list[tuple[float, float, float]] = []  # (arrival, x, y) of SLAM poses
         last_truth: list = [None]
         bus.subscribe(keys.POSE, Pose, lambda p: poses.append((time.monotonic(), p.x, p.y)))
         bus.subscribe(keys.SIM_TRUTH, Truth, lambda t: last_truth.__setitem__(0, (time.monotonic(), t)))
-        _wait(lambda: {"sim", "safety", "slam", "planner"} <= bus.alive_services(0.5), 90.0, "the stack")
         _wait(lambda: len(poses) > 5, 60.0, "SLAM poses")
         goals = [(16.0, 2.0), (2.0, 2.0)]  # back and forth along the generic map's bottom corridor
         for k in range(repeats):
@@ -424,9 +417,6 @@ def bench_slam_paused(repeats: int) -> dict:
                 # SLAM's last pose is where the robot was; how far it went on without one
                 driven.append(math.hypot(rest.x - px, rest.y - py))
             time.sleep(1.0)
-        bus.close()
-    finally:
-        procs.stop_all()
     return {"repeats": repeats, "median_s": statistics.median(times) if times else None,
             "max_s": max(times) if times else None,
             "driven_median_m": statistics.median(driven) if driven else None,
