@@ -23,6 +23,7 @@ for encode + decode of each message in this process. A table, then one JSON line
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import json
 import os
 import platform
@@ -41,8 +42,10 @@ CASES = ("socket", "peer-tcp", "peer-udp", "peer-unix", "peer-shm", "router-tcp"
 KEY = "bench/bus"
 HEADER = struct.Struct("<BIQ")  # message index, sequence number, send time [ns, monotonic]
 DONE = 255
-WARMUP = 20
-IDLE_END_S = 10.0  # the subscriber ends this long after its last message if no DONE marker arrived  # paced messages per message type sent first and not counted
+WARMUP = 20  # paced messages per message type sent first and not counted
+IDLE_END_S = 10.0  # the subscriber ends this long after its last message if no DONE marker arrived
+SHM_POOL_BYTES = 64 << 20  # the publisher's shared-memory pool
+SHM_WAIT_S = 10.0  # the longest the publisher waits for a free shared-memory buffer
 TARGET_SCAN_MEDIAN_US = 300.0
 TARGET_SCAN_P99_US = 2000.0
 TARGET_BUS_OVER_SOCKET = 2.0
@@ -147,6 +150,7 @@ class _Collector:
 
 def worker(case: str, endpoint_arg: str, names: list[str], timeout_s: float) -> int:
     """Subscriber process: print its endpoint (or 'ready'), collect until DONE, print JSON."""
+    faulthandler.register(signal.SIGUSR1)  # `kill -USR1 PID` prints every thread's stack (a stall)
     col = _Collector(names)
     end = time.monotonic() + timeout_s
     if case == "socket":
@@ -203,8 +207,12 @@ class _Publisher:
         self.session = zenoh.open(_zenoh_config(mode, connect=connect, shm=shm))
         self.pub = self.session.declare_publisher(KEY, congestion_control=zenoh.CongestionControl.BLOCK,
                                                   express=express)
-        self.provider = zenoh.shm.ShmProvider.default_backend(64 << 20) if shm else None
-        self._policy = zenoh.shm.BlockOn() if shm else None
+        self.provider = zenoh.shm.ShmProvider.default_backend(SHM_POOL_BYTES) if shm else None
+        # Reclaim the chunks the subscriber has released before giving up (and defragment): with
+        # the default JustAlloc a freed chunk is never reused, so BlockOn() waited forever once
+        # pool / size buffers had been sent (~400 raw grids: the hang of the full default run).
+        self._policy = (zenoh.shm.GarbageCollect(alt_policy=zenoh.shm.Defragment())
+                        if shm else None)
         end = time.monotonic() + 10.0
         while not self.pub.matching_status.matching and time.monotonic() < end:
             time.sleep(0.01)
@@ -215,11 +223,24 @@ class _Publisher:
         if self.sock is not None:
             self.sock.sendall(struct.pack("<I", len(data)) + data)
         elif self.provider is not None:
-            buf = self.provider.alloc(len(data), policy=self._policy)
+            buf = self._alloc_shm(len(data))
             buf[:] = data
             self.pub.put(buf)
         else:
             self.pub.put(data)
+
+    def _alloc_shm(self, size: int):
+        """A shared-memory buffer; waits (bounded) while the subscriber still holds the pool."""
+        import zenoh
+        deadline = time.monotonic() + SHM_WAIT_S
+        while True:
+            try:
+                return self.provider.alloc(size, policy=self._policy)
+            except zenoh.ZError:
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"no {size}-byte shared-memory buffer free for {SHM_WAIT_S:.0f} s "
+                                       f"(pool {SHM_POOL_BYTES >> 20} MB)") from None
+                time.sleep(0.0005)
 
     def close(self) -> None:
         if self.sock is not None:
@@ -248,15 +269,25 @@ def run_case(case: str, messages: dict[str, bytes], latency: int, burst: int, ga
         cmd += ["--endpoint", json.dumps([mode, listen, None])]
         pub_connect = connect
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    # the subscriber's stderr goes to a file: a pipe nobody reads until the end could fill and stall it
+    errf = open(os.path.join(tmp, f"{case}.stderr"), "w+")
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=errf, text=True, env=env)
+
+    def err_tail() -> str:
+        errf.flush()
+        errf.seek(0)
+        return errf.read()[-300:].strip()
+
     try:
         line = proc.stdout.readline().strip()
         if not line:
-            return {"error": f"subscriber did not start: {proc.stderr.read()[-300:].strip()}"}
+            return {"error": f"subscriber did not start: {err_tail()}"}
         pub = _Publisher(case, line, pub_connect, pub_mode, express)
         cpu: dict[str, float] = {}
         try:
             for i, (name, payload) in enumerate(messages.items()):
+                if proc.poll() is not None:
+                    raise RuntimeError(f"the subscriber exited (code {proc.returncode}) before {name}: {err_tail()}")
                 for k in range(WARMUP):  # connection, routes, allocations: not counted
                     pub.send(_stamp(2 * i, k, payload))
                     _pace(gap_s)
@@ -276,10 +307,10 @@ def run_case(case: str, messages: dict[str, bytes], latency: int, burst: int, ga
                 time.sleep(0.02)
         finally:
             pub.close()
-        out, err = proc.communicate(timeout=60)
+        out, _ = proc.communicate(timeout=60)
         last = out.strip().splitlines()[-1] if out.strip() else ""
         if not last.startswith("{"):
-            return {"error": f"subscriber failed: {err[-300:].strip()}"}
+            return {"error": f"subscriber failed: {err_tail()}"}
         res = json.loads(last)
     except (OSError, RuntimeError, subprocess.TimeoutExpired) as exc:
         return {"error": f"{type(exc).__name__}: {exc}"}
@@ -287,6 +318,7 @@ def run_case(case: str, messages: dict[str, bytes], latency: int, burst: int, ga
         if proc.poll() is None:
             proc.kill()
             proc.wait(5)
+        errf.close()
     figures = {}
     for name, payload in messages.items():
         lat = np.asarray(res["lat"][name])
@@ -392,6 +424,7 @@ def _start_router(tmp: str) -> tuple[subprocess.Popen, str]:
 
 
 def run(args: argparse.Namespace) -> int:
+    faulthandler.register(signal.SIGUSR1)  # `kill -USR1 PID` prints every thread's stack (a stall)
     cases = [c.strip() for c in args.cases.split(",") if c.strip()]
     unknown = [c for c in cases if c not in CASES]
     if unknown:
