@@ -38,8 +38,9 @@ import zlib
 
 import numpy as np
 
-CASES = ("socket", "peer-tcp", "peer-udp", "peer-unix", "peer-shm", "router-tcp")
-KEY = "bench/bus"
+CASES = ("socket", "socket-relay", "peer-tcp", "peer-udp", "peer-unix", "peer-shm", "router-tcp")
+SOCKET_CASES = ("socket", "socket-relay")
+KEY = "bench/bus"  # + "/<n>": one key per measured pair (pairs through one router must not hear each other)
 HEADER = struct.Struct("<BIQ")  # message index, sequence number, send time [ns, monotonic]
 DONE = 255
 WARMUP = 20  # paced messages per message type sent first and not counted
@@ -50,6 +51,49 @@ TARGET_SCAN_MEDIAN_US = 300.0
 TARGET_SCAN_P99_US = 2000.0
 TARGET_BUS_OVER_SOCKET = 2.0
 TARGET_CODEC_US = 50.0
+
+
+# Zenoh latency settings measured side by side (``--variants``, combine with "+": lowlatency+express).
+# "config" entries go into both clients' and the router's Zenoh config (they must agree on both ends).
+VARIANTS: dict[str, dict] = {
+    "default": {},  # batching on, QoS on, congestion control BLOCK, priority DATA, callback subscriber
+    "express": {"express": True},  # publisher: no batching, each put written (flushed) at once
+    "drop": {"congestion": "drop"},  # publisher: congestion control DROP (Zenoh's default for put)
+    "realtime": {"priority": "REAL_TIME"},  # publisher: the highest priority queue
+    "nobatch": {"config": {"transport/link/tx/queue/batching/enabled": False}},  # no batching on any link
+    # the low-latency transport: no tx queue and its thread, the caller writes to the socket; needs QoS off
+    "lowlatency": {"config": {"transport/unicast/lowlatency": True, "transport/unicast/qos/enabled": False}},
+    "channel": {"handler": "channel"},  # subscriber: a FIFO channel read by the main thread, no callback
+    "thread": {"handler": "thread"},  # socket baseline: a reader thread (as the Zenoh callback thread)
+    # the stack's own sessions and calls: services.bus (low-pass filter, shared memory as Zenoh's
+    # default, Bus.publish: default publisher, source info; Bus subscribe: size check, to_bytes)
+    "stack": {"stack": True},
+    "noshm": {"config": {"transport/shared_memory/enabled": False}},  # with stack: no shared memory
+}
+ZENOH_KEYS = ("express", "congestion", "priority", "config", "stack")
+
+
+def parse_variant(name: str) -> dict:
+    """``express+lowlatency`` -> the merged settings (ValueError for an unknown part)."""
+    out: dict = {"config": {}}
+    for part in name.split("+"):
+        if part not in VARIANTS:
+            raise ValueError(part)
+        for k, v in VARIANTS[part].items():
+            if k == "config":
+                out["config"].update(v)
+            else:
+                out[k] = v
+    if not out["config"]:
+        del out["config"]
+    return out
+
+
+def variant_applies(case: str, variant: dict) -> bool:
+    """Socket baselines run with the default and the ``thread`` reader; Zenoh cases with the rest."""
+    if case in SOCKET_CASES:
+        return not any(k in variant for k in ZENOH_KEYS) and variant.get("handler") in (None, "thread")
+    return variant.get("handler") != "thread" and not (case == "peer-shm" and variant.get("stack"))
 
 
 def sample_messages() -> dict[str, bytes]:
@@ -78,16 +122,24 @@ def sample_messages() -> dict[str, bytes]:
 # ------------------------------------------------------------------ transports
 
 def _zenoh_config(mode: str, listen: list[str] | None = None, connect: list[str] | None = None,
-                  shm: bool = False):
+                  shm: bool = False, variant: dict | None = None):
     import zenoh
-    conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps(mode))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    if listen:
-        conf.insert_json5("listen/endpoints", json.dumps(listen))
-    if connect:
-        conf.insert_json5("connect/endpoints", json.dumps(connect))
-    conf.insert_json5("transport/shared_memory/enabled", "true" if shm else "false")
+    variant = variant or {}
+    if variant.get("stack"):  # exactly what a lasernav service opens (services.bus.zenoh_config)
+        from services.bus import zenoh_config
+        conf = zenoh_config(argparse.Namespace(mode=mode, connect=connect, listen=listen, zenoh_config=None,
+                                               no_multicast_scouting=True))
+    else:
+        conf = zenoh.Config()
+        conf.insert_json5("mode", json.dumps(mode))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        if listen:
+            conf.insert_json5("listen/endpoints", json.dumps(listen))
+        if connect:
+            conf.insert_json5("connect/endpoints", json.dumps(connect))
+        conf.insert_json5("transport/shared_memory/enabled", "true" if shm else "false")
+    for key, value in variant.get("config", {}).items():
+        conf.insert_json5(key, json.dumps(value))
     return conf
 
 
@@ -148,11 +200,48 @@ class _Collector:
                 "shm": self.shm}
 
 
-def worker(case: str, endpoint_arg: str, names: list[str], timeout_s: float) -> int:
+def _wait_done(col: _Collector, end: float) -> None:
+    """The main thread while another thread receives: poll for the end (as a service's main loop)."""
+    while not col.done and time.monotonic() < end:
+        if col.last_ns and time.monotonic_ns() - col.last_ns > IDLE_END_S * 1e9:
+            break  # the DONE markers were lost (UDP): nothing came for a while
+        time.sleep(0.01)
+
+
+def relay(downstream_port: int) -> int:
+    """``socket-relay``'s middle process: accept the publisher, forward its bytes to the subscriber's
+    socket as they come (a plain TCP relay: the like-for-like baseline of a router's extra hop)."""
+    faulthandler.register(signal.SIGUSR1)
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    down = socket.create_connection(("127.0.0.1", downstream_port))
+    down.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    print(srv.getsockname()[1], flush=True)
+    conn, _ = srv.accept()
+    conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    buf = bytearray(1 << 20)
+    view = memoryview(buf)
+    while True:
+        n = conn.recv_into(buf)
+        if not n:
+            break
+        down.sendall(view[:n])
+    conn.close()
+    down.close()
+    srv.close()
+    return 0
+
+
+def worker(case: str, endpoint_arg: str, names: list[str], timeout_s: float, variant: dict, key: str = KEY) -> int:
     """Subscriber process: print its endpoint (or 'ready'), collect until DONE, print JSON."""
+    import threading
+    if case == "relay":
+        return relay(int(endpoint_arg))
     faulthandler.register(signal.SIGUSR1)  # `kill -USR1 PID` prints every thread's stack (a stall)
     col = _Collector(names)
     end = time.monotonic() + timeout_s
+    handler = variant.get("handler", "callback")
     if case == "socket":
         srv = socket.socket()
         srv.bind(("127.0.0.1", 0))
@@ -161,30 +250,62 @@ def worker(case: str, endpoint_arg: str, names: list[str], timeout_s: float) -> 
         conn, _ = srv.accept()
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         f = conn.makefile("rb", buffering=1 << 20)
-        while not col.done and time.monotonic() < end:
-            head = f.read(4)
-            if len(head) < 4:
-                break
-            col.on_payload(f.read(struct.unpack("<I", head)[0]))
+
+        def read_all() -> None:
+            while not col.done and time.monotonic() < end:
+                head = f.read(4)
+                if len(head) < 4:
+                    break
+                col.on_payload(f.read(struct.unpack("<I", head)[0]))
+
+        if handler == "thread":  # like Zenoh's callback: a reader thread, the main thread idle
+            reader = threading.Thread(target=read_all, daemon=True)
+            reader.start()
+            _wait_done(col, end)
+            reader.join(5)
+        else:  # the main thread blocks on the socket
+            read_all()
         conn.close()
         srv.close()
     else:
         import zenoh
         mode, listen, connect = json.loads(endpoint_arg)
         shm = case == "peer-shm"
-        session = zenoh.open(_zenoh_config(mode, listen=listen, connect=connect, shm=shm))
+        session = zenoh.open(_zenoh_config(mode, listen=listen, connect=connect, shm=shm, variant=variant))
+
+        from schemas.codec import MAX_PAYLOAD_BYTES
 
         def on_sample(sample) -> None:
             payload = sample.payload
+            if variant.get("stack") and len(payload) > MAX_PAYLOAD_BYTES:  # as Bus._subscribe_bytes
+                return
             col.on_payload(payload.to_bytes(), is_shm=shm and payload.as_shm() is not None)
 
-        sub = session.declare_subscriber(KEY, on_sample)
-        print("ready", flush=True)
-        while not col.done and time.monotonic() < end:
-            if col.last_ns and time.monotonic_ns() - col.last_ns > IDLE_END_S * 1e9:
-                break  # the DONE markers were lost (UDP): nothing came for a while
-            time.sleep(0.01)
-        sub.undeclare()
+        if handler == "channel":  # the main thread blocks on a FIFO channel
+            sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(4096))
+            print("ready", flush=True)
+
+            def watchdog() -> None:  # end a recv() that would wait forever for a lost DONE marker
+                _wait_done(col, end)
+                if not col.done:
+                    col.done = True
+                    sub.undeclare()
+
+            threading.Thread(target=watchdog, daemon=True).start()
+            while not col.done:
+                try:
+                    sample = sub.recv()
+                except Exception:  # the watchdog undeclared the subscriber
+                    break
+                on_sample(sample)
+        else:  # a callback on Zenoh's receive thread, the main thread idle
+            sub = session.declare_subscriber(key, on_sample)
+            print("ready", flush=True)
+            _wait_done(col, end)
+        try:
+            sub.undeclare()
+        except Exception:  # undeclared by the watchdog
+            pass
         session.close()
     print(json.dumps(col.summary()), flush=True)
     return 0
@@ -194,19 +315,29 @@ class _Publisher:
     """Publisher side of one case: ``send(bytes)`` and ``close()``."""
 
     def __init__(self, case: str, sub_line: str, connect: list[str] | None, mode: str,
-                 express: bool = False) -> None:
+                 variant: dict | None = None, key: str = KEY) -> None:
+        variant = variant or {}
         self.case = case
         self.sock = None
         self.session = None
+        self.stack = bool(variant.get("stack"))
+        self.sn = 0
         if case == "socket":
             self.sock = socket.create_connection(("127.0.0.1", int(sub_line)))
             self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             return
         import zenoh
         shm = case == "peer-shm"
-        self.session = zenoh.open(_zenoh_config(mode, connect=connect, shm=shm))
-        self.pub = self.session.declare_publisher(KEY, congestion_control=zenoh.CongestionControl.BLOCK,
-                                                  express=express)
+        self.session = zenoh.open(_zenoh_config(mode, connect=connect, shm=shm, variant=variant))
+        if self.stack:  # as Bus.publish declares it: Zenoh's defaults (congestion DROP, no express)
+            options = {"express": True} if variant.get("express") else {}  # stack+express: that one change
+            self.pub = self.session.declare_publisher(key, **options)
+        else:
+            kwargs = {"congestion_control": getattr(zenoh.CongestionControl, variant.get("congestion", "block").upper()),
+                      "express": bool(variant.get("express", False))}
+            if variant.get("priority"):
+                kwargs["priority"] = getattr(zenoh.Priority, variant["priority"])
+            self.pub = self.session.declare_publisher(key, **kwargs)
         self.provider = zenoh.shm.ShmProvider.default_backend(SHM_POOL_BYTES) if shm else None
         # Reclaim the chunks the subscriber has released before giving up (and defragment): with
         # the default JustAlloc a freed chunk is never reused, so BlockOn() waited forever once
@@ -226,6 +357,10 @@ class _Publisher:
             buf = self._alloc_shm(len(data))
             buf[:] = data
             self.pub.put(buf)
+        elif self.stack:  # Bus.publish: a bytes copy, a sequence number in the source info
+            import zenoh
+            self.sn = (self.sn + 1) & 0xFFFFFFFF
+            self.pub.put(bytes(data), source_info=zenoh.SourceInfo(self.pub.id, self.sn))
         else:
             self.pub.put(data)
 
@@ -254,86 +389,163 @@ def _stamp(index: int, seq: int, payload: bytes) -> bytes:
     return HEADER.pack(index, seq, time.monotonic_ns()) + payload
 
 
-def run_case(case: str, messages: dict[str, bytes], latency: int, burst: int, gap_s: float,
-             router_endpoint: str | None, tmp: str, express: bool = False) -> dict:
-    """One transport: start the subscriber process, send every phase, return its figures."""
-    names = list(messages)
-    cmd = [sys.executable, "-m", "services.tools.bus_bench", "--worker", case, "--names", ",".join(names)]
-    pub_connect, pub_mode = None, "peer"
-    if case == "router-tcp":
-        cmd += ["--endpoint", json.dumps(["client", None, [router_endpoint]])]
-        pub_connect, pub_mode = [router_endpoint], "client"
-    elif case != "socket":
-        port = _free_port(socket.SOCK_DGRAM if case == "peer-udp" else socket.SOCK_STREAM)
-        mode, listen, connect, _ = _endpoints(case, port, tmp)
-        cmd += ["--endpoint", json.dumps([mode, listen, None])]
-        pub_connect = connect
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    # the subscriber's stderr goes to a file: a pipe nobody reads until the end could fill and stall it
-    errf = open(os.path.join(tmp, f"{case}.stderr"), "w+")
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=errf, text=True, env=env)
+class _Pair:
+    """One measured (case, variant): its subscriber process and this process's publisher."""
 
-    def err_tail() -> str:
-        errf.flush()
-        errf.seek(0)
-        return errf.read()[-300:].strip()
-
-    try:
-        line = proc.stdout.readline().strip()
-        if not line:
-            return {"error": f"subscriber did not start: {err_tail()}"}
-        pub = _Publisher(case, line, pub_connect, pub_mode, express)
-        cpu: dict[str, float] = {}
+    def __init__(self, label: str, case: str, variant: dict, names: list[str], router_endpoint: str | None,
+                 tmp: str, key: str = KEY) -> None:
+        self.label, self.case, self.variant = label, case, variant
+        self.pub: _Publisher | None = None
+        self.relay: subprocess.Popen | None = None
+        self.error: str | None = None
+        self.ended: str | None = None  # the message type before which the subscriber ended by itself
+        self.cpu: dict[str, float] = {}  # publisher CPU per paced put [s, summed]
+        sub_case = "socket" if case == "socket-relay" else case
+        cmd = [sys.executable, "-m", "services.tools.bus_bench", "--worker", sub_case, "--names", ",".join(names),
+               "--variant", json.dumps(variant), "--key", key]
+        pub_connect, pub_mode = None, "peer"
+        if case == "router-tcp":
+            cmd += ["--endpoint", json.dumps(["client", None, [router_endpoint]])]
+            pub_connect, pub_mode = [router_endpoint], "client"
+        elif case not in SOCKET_CASES:
+            port = _free_port(socket.SOCK_DGRAM if case == "peer-udp" else socket.SOCK_STREAM)
+            mode, listen, connect, _ = _endpoints(case, port, tmp)
+            cmd += ["--endpoint", json.dumps([mode, listen, None])]
+            pub_connect = connect
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        # the subscriber's stderr goes to a file: a pipe nobody reads until the end could fill and stall it
+        self.errf = open(os.path.join(tmp, f"{case}-{_free_port()}.stderr"), "w+")
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self.errf, text=True, env=env)
         try:
-            for i, (name, payload) in enumerate(messages.items()):
-                if proc.poll() is not None:
-                    raise RuntimeError(f"the subscriber exited (code {proc.returncode}) before {name}: {err_tail()}")
-                for k in range(WARMUP):  # connection, routes, allocations: not counted
-                    pub.send(_stamp(2 * i, k, payload))
-                    _pace(gap_s)
-                spent = 0.0
-                for k in range(WARMUP, WARMUP + latency):
-                    data = _stamp(2 * i, k, payload)
-                    c0 = time.process_time()
-                    pub.send(data)
-                    spent += time.process_time() - c0
-                    _pace(gap_s)
-                cpu[name] = spent / latency * 1e6
-                for k in range(burst):
-                    pub.send(_stamp(2 * i + 1, k, payload))
-                time.sleep(0.2)  # let the burst drain before the next message type's latency phase
-            for _ in range(1 if case == "socket" else 5):  # best-effort transports (UDP) may lose one
-                pub.send(HEADER.pack(DONE, 0, 0))
-                time.sleep(0.02)
-        finally:
-            pub.close()
-        out, _ = proc.communicate(timeout=60)
-        last = out.strip().splitlines()[-1] if out.strip() else ""
-        if not last.startswith("{"):
-            return {"error": f"subscriber failed: {err_tail()}"}
-        res = json.loads(last)
-    except (OSError, RuntimeError, subprocess.TimeoutExpired) as exc:
-        return {"error": f"{type(exc).__name__}: {exc}"}
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(5)
-        errf.close()
+            line = self.proc.stdout.readline().strip()
+            if not line:
+                raise RuntimeError(f"subscriber did not start: {self.err_tail()}")
+            if case == "socket-relay":  # publisher -> relay process -> subscriber
+                self.relay = subprocess.Popen([sys.executable, "-m", "services.tools.bus_bench", "--worker", "relay",
+                                               "--names", ",".join(names), "--endpoint", line],
+                                              stdout=subprocess.PIPE, stderr=self.errf, text=True, env=env)
+                line = self.relay.stdout.readline().strip()
+                if not line:
+                    raise RuntimeError(f"relay did not start: {self.err_tail()}")
+            self.pub = _Publisher(sub_case, line, pub_connect, pub_mode, variant, key)
+        except (OSError, RuntimeError) as exc:
+            self.fail(exc)
+
+    def err_tail(self) -> str:
+        self.errf.flush()
+        self.errf.seek(0)
+        return self.errf.read()[-300:].strip()
+
+    def fail(self, exc: BaseException) -> None:
+        self.error = f"{type(exc).__name__}: {exc}"
+        self.stop()
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+    def check(self, what: str) -> None:
+        """Stop sending on this pair if its subscriber has ended (its figures so far are kept)."""
+        if self.ok and self.ended is None and self.proc.poll() is not None:
+            self.ended = what
+            if self.proc.returncode != 0:
+                self.fail(RuntimeError(f"the subscriber exited (code {self.proc.returncode}) before {what}: "
+                                       f"{self.err_tail()}"))
+
+    def send(self, data: bytes, cpu_name: str | None = None) -> None:
+        if not self.ok or self.ended is not None:
+            return
+        try:
+            if cpu_name is None:
+                self.pub.send(data)
+            else:
+                c0 = time.process_time()
+                self.pub.send(data)
+                self.cpu[cpu_name] = self.cpu.get(cpu_name, 0.0) + time.process_time() - c0
+        except (OSError, RuntimeError) as exc:
+            self.fail(exc)
+
+    def finish(self) -> dict:
+        """Send the end marker, collect the subscriber's figures (or the error)."""
+        res = None
+        if self.ok:
+            try:
+                for _ in range(0 if self.ended else 1 if self.case in SOCKET_CASES else 5):
+                    self.pub.send(HEADER.pack(DONE, 0, 0))  # 5 on Zenoh: best effort (UDP) may lose one
+                    time.sleep(0.02)
+                self.pub.close()
+                self.pub = None
+                out, _ = self.proc.communicate(timeout=60)
+                last = out.strip().splitlines()[-1] if out.strip() else ""
+                if not last.startswith("{"):
+                    raise RuntimeError(f"subscriber failed: {self.err_tail()}")
+                res = json.loads(last)
+            except (OSError, RuntimeError, subprocess.TimeoutExpired) as exc:
+                self.fail(exc)
+        self.stop()
+        if res is not None and self.ended:
+            res["note"] = (f"the subscriber stopped before {self.ended}: nothing arrived for {IDLE_END_S:.0f} s "
+                           "(a message this transport cannot carry?)")
+        return res
+
+    def stop(self) -> None:
+        if self.pub is not None:
+            try:
+                self.pub.close()
+            except Exception:  # the session may be half closed already
+                pass
+            self.pub = None
+        for proc in (self.proc, self.relay):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait(5)
+        if self.relay is not None and self.relay.stdout is not None:
+            self.relay.stdout.close()
+        self.errf.close()
+
+
+def run_pairs(pairs: list[_Pair], messages: dict[str, bytes], latency: int, burst: int, gap_s: float) -> dict:
+    """Measure every pair side by side: the paced messages go round-robin over the pairs (one in
+    flight at a time, ``gap_s`` apart), so a change of machine load hits every pair alike; then
+    each pair's burst on its own. Returns label -> figures (or {"error": ...})."""
+    for i, (name, payload) in enumerate(messages.items()):
+        for pair in pairs:
+            pair.check(name)
+        for k in range(WARMUP + latency):  # the first WARMUP: connection, routes, allocations, not counted
+            for pair in pairs:
+                pair.send(_stamp(2 * i, k, payload), name if k >= WARMUP else None)
+                _pace(gap_s)
+        for pair in pairs:
+            for k in range(burst):
+                pair.send(_stamp(2 * i + 1, k, payload))
+            time.sleep(0.2)  # let the burst drain before the next pair's burst and the next latency phase
+    out = {}
+    for pair in pairs:
+        res = pair.finish()
+        out[pair.label] = {"error": pair.error} if res is None else _figures(res, pair, messages, latency, burst)
+    return out
+
+
+def _figures(res: dict, pair: _Pair, messages: dict[str, bytes], latency: int, burst: int) -> dict:
     figures = {}
+    names = list(messages)
     for name, payload in messages.items():
         lat = np.asarray(res["lat"][name])
         count, span = res["burst"][name]
+        skipped = pair.ended is not None and names.index(name) >= names.index(pair.ended)  # never sent
         figures[name] = {
             "bytes": len(payload),
-            "received": int(lat.size), "sent": latency,
+            "received": int(lat.size), "sent": 0 if skipped else latency,
             "median_us": float(np.median(lat)) if lat.size else None,
             "p99_us": float(np.percentile(lat, 99)) if lat.size else None,
-            "burst_received": count, "burst_sent": burst,
+            "burst_received": count, "burst_sent": 0 if skipped else burst,
             "msgs_per_s": count / span if span > 0 else None,
             "mb_per_s": count * len(payload) / span / 1e6 if span > 0 else None,
-            "publisher_cpu_us": cpu.get(name),
+            "publisher_cpu_us": pair.cpu[name] / latency * 1e6 if name in pair.cpu else None,
         }
     figures["shm_samples"] = res.get("shm", 0)
+    if "note" in res:
+        figures["note"] = res["note"]
     return figures
 
 
@@ -350,7 +562,8 @@ def _pace(gap_s: float) -> None:
 
 def codec_figures(repeats: int = 300) -> dict:
     """Encode + decode time [us] of each message: msgpack (schemas), JSON, raw numpy bytes; the
-    median of 5 rounds of up to ``repeats`` calls (fewer for slow ones: ~50 ms a round)."""
+    best of 7 rounds of up to ``repeats`` calls (fewer for slow ones: ~20 ms a round), as timeit
+    advises: on a shared machine the slower rounds measure the other jobs, not the codec."""
     from schemas import OccupancyGrid, Scan, Twist, to_jsonable
     msgs = sample_messages()
     classes = {"twist": Twist, "scan600": Scan, "grid400": OccupancyGrid, "grid400_zlib": OccupancyGrid}
@@ -383,14 +596,15 @@ def codec_figures(repeats: int = 300) -> dict:
             t0 = time.perf_counter()
             fn()
             once = time.perf_counter() - t0
-            n = int(min(repeats, max(1, 0.05 / max(once, 1e-7))))  # about 50 ms per round
+            n = int(min(repeats, max(1, 0.02 / max(once, 1e-7))))  # about 20 ms per round
             times = []
-            for _ in range(5):
+            for _ in range(7):
                 t0 = time.perf_counter()
                 for _ in range(n):
                     fn()
                 times.append((time.perf_counter() - t0) / n * 1e6)
-            row[label] = float(np.median(times))
+            row[label] = float(np.min(times))
+            row[f"{label}_median"] = float(np.median(times))
         row["msgpack_bytes"] = len(payload)
         row["json_bytes"] = len(json.dumps(to_jsonable(msg)))
         out[name] = row
@@ -404,16 +618,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--burst", type=int, default=400, help="back-to-back messages per message type and case")
     parser.add_argument("--gap-ms", type=float, default=2.0, help="gap between paced messages [ms]")
     parser.add_argument("--cases", default=",".join(CASES), help=f"comma-separated subset of {', '.join(CASES)}")
+    parser.add_argument("--messages", default=None,
+                        help="comma-separated subset of twist, scan600, grid400, grid400_zlib [default: all]")
+    parser.add_argument("--variants", default="default",
+                        help="comma-separated Zenoh settings to measure side by side, each a '+'-joined set of "
+                             f"{', '.join(VARIANTS)} (e.g. default,express,lowlatency+express)")
     parser.add_argument("--express", action="store_true",
-                        help="Zenoh publishers with express=True (no batching: lower latency, far lower throughput)")
+                        help="the same as --variants express (no batching: lower latency, lower throughput)")
 
 
-def _start_router(tmp: str) -> tuple[subprocess.Popen, str]:
+def _start_router(tmp: str, variant: dict | None = None) -> tuple[subprocess.Popen, str]:
+    """A real ``lasernav router`` on a free port; a variant's transport settings go in its config file
+    (with the size limits the router has without one)."""
+    from services.bus import bounded_config
     port = _free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    log = open(os.path.join(tmp, "router.log"), "w")
-    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "router", "--listen", endpoint,
-                             "--no-multicast-scouting"], stdout=log, stderr=subprocess.STDOUT)
+    log = open(os.path.join(tmp, f"router-{port}.log"), "w")
+    cmd = [sys.executable, "-m", "services.cli", "router", "--listen", endpoint, "--no-multicast-scouting"]
+    config = dict((variant or {}).get("config", {}))
+    if config:
+        tree = bounded_config()
+        for key, value in config.items():  # "a/b/c": value -> {"a": {"b": {"c": value}}}
+            node = tree
+            *parents, leaf = key.split("/")
+            for part in parents:
+                node = node.setdefault(part, {})
+            node[leaf] = value
+        path = os.path.join(tmp, f"router-{port}.json5")
+        with open(path, "w") as f:
+            json.dump(tree, f)
+        cmd += ["--zenoh-config", path]
+    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
     end = time.monotonic() + 15.0
     while time.monotonic() < end and proc.poll() is None:
         with socket.socket() as s:
@@ -430,19 +665,51 @@ def run(args: argparse.Namespace) -> int:
     if unknown:
         sys.stderr.write(f"lasernav bench bus: unknown case(s) {', '.join(unknown)}; choose from {', '.join(CASES)}\n")
         return 2
+    names = [v.strip() for v in args.variants.split(",") if v.strip()]
+    if args.express and "express" not in names:
+        names = [("express" if n == "default" else n) for n in names]
+    try:
+        variants = {n: parse_variant(n) for n in names}
+    except ValueError as exc:
+        sys.stderr.write(f"lasernav bench bus: unknown variant {exc}; choose from {', '.join(VARIANTS)}\n")
+        return 2
     messages = sample_messages()
-    results: dict = {"bench": "bus", "express": args.express, "machine": f"{platform.machine()} {os.cpu_count()} cpus, python "
+    if args.messages:
+        wanted = [m.strip() for m in args.messages.split(",") if m.strip()]
+        if not wanted or set(wanted) - set(messages):
+            sys.stderr.write(f"lasernav bench bus: --messages from {', '.join(messages)}\n")
+            return 2
+        messages = {m: messages[m] for m in wanted}
+    results: dict = {"bench": "bus", "variants": names, "express": args.express,
+                     "machine": f"{platform.machine()} {os.cpu_count()} cpus, python "
                      f"{platform.python_version()}", "load_avg_1m": os.getloadavg()[0], "cases": {}}
     with tempfile.TemporaryDirectory(prefix="lasernav-bench-bus-") as tmp:
-        router = None
+        routers: dict[str, tuple[subprocess.Popen, str]] = {}  # one per distinct transport config
+        pairs: list[_Pair] = []
         try:
-            if "router-tcp" in cases:
-                router, endpoint = _start_router(tmp)
             for case in cases:
-                results["cases"][case] = run_case(case, messages, args.latency, args.burst, args.gap_ms / 1e3,
-                                                  endpoint if case == "router-tcp" else None, tmp, args.express)
+                for name, variant in variants.items():
+                    if not variant_applies(case, variant):
+                        continue
+                    label = case if name == "default" else f"{case}/{name}"
+                    endpoint = None
+                    if case == "router-tcp":
+                        conf_key = json.dumps(variant.get("config", {}), sort_keys=True)
+                        try:
+                            if conf_key not in routers:
+                                routers[conf_key] = _start_router(tmp, variant)
+                        except RuntimeError as exc:
+                            results["cases"][label] = {"error": str(exc)}
+                            continue
+                        endpoint = routers[conf_key][1]
+                    pairs.append(_Pair(label, case, variant, list(messages), endpoint, tmp, f"{KEY}/{len(pairs)}"))
+            measured = run_pairs(pairs, messages, args.latency, args.burst, args.gap_ms / 1e3)
+            for pair in pairs:  # in the order asked
+                results["cases"][pair.label] = measured[pair.label]
         finally:
-            if router is not None:
+            for pair in pairs:  # idempotent: whatever an error left running
+                pair.stop()
+            for router, _ in routers.values():
                 router.send_signal(signal.SIGTERM)
                 try:
                     router.wait(5)
@@ -462,19 +729,24 @@ def _fmt(v, spec: str) -> str:
 def _print_tables(results: dict, messages: dict[str, bytes]) -> None:
     print(f"one-way latency (paced), throughput (back to back) and publisher CPU per message; "
           f"load average {results['load_avg_1m']:.1f}")
-    print(f"{'case':<12}{'message':<14}{'bytes':>8}{'median us':>11}{'p99 us':>9}{'recv':>9}"
-          f"{'msgs/s':>9}{'MB/s':>8}{'pub CPU us':>11}")
+    w = max([12] + [len(c) + 2 for c in results["cases"]])
+    print(f"{'case':<{w}}{'message':<14}{'bytes':>8}{'median us':>11}{'p99 us':>9}{'recv':>9}"
+          f"{'msgs/s':>9}{'MB/s':>8}{'pub CPU us':>11}{'x socket':>10}")
+    base = {n: results["cases"].get("socket", {}).get(n, {}).get("median_us") for n in messages}
     for case, figs in results["cases"].items():
         if "error" in figs:
-            print(f"{case:<12}{figs['error']}")
+            print(f"{case:<{w}}{figs['error']}")
             continue
         for name in messages:
             f = figs[name]
-            print(f"{case:<12}{name:<14}{f['bytes']:>8}{_fmt(f['median_us'], '.0f'):>11}{_fmt(f['p99_us'], '.0f'):>9}"
+            ratio = f["median_us"] / base[name] if f["median_us"] and base[name] else None
+            print(f"{case:<{w}}{name:<14}{f['bytes']:>8}{_fmt(f['median_us'], '.0f'):>11}{_fmt(f['p99_us'], '.0f'):>9}"
                   f"{f['received']:>5}/{f['sent']:<3}{_fmt(f['msgs_per_s'], '.0f'):>9}{_fmt(f['mb_per_s'], '.1f'):>8}"
-                  f"{_fmt(f['publisher_cpu_us'], '.0f'):>11}")
-        if case == "peer-shm":
-            print(f"{'':<12}(samples delivered through shared memory: {figs['shm_samples']})")
+                  f"{_fmt(f['publisher_cpu_us'], '.0f'):>11}{_fmt(ratio, '.2f'):>10}")
+        if case.startswith("peer-shm"):
+            print(f"{'':<{w}}(samples delivered through shared memory: {figs['shm_samples']})")
+        if "note" in figs:
+            print(f"{'':<{w}}({figs['note']})")
     print("\nencode + decode in one process [us] (and payload bytes)")
     print(f"{'message':<14}{'msgpack':>9}{'json':>9}{'raw numpy':>11}{'msgpack B':>11}{'json B':>10}")
     for name, row in results["codecs"].items():
@@ -483,37 +755,52 @@ def _print_tables(results: dict, messages: dict[str, bytes]) -> None:
 
 
 def _verdict(results: dict) -> None:
+    """The issue's targets, for the router (and peer) path of every variant measured."""
     cases = results["cases"]
-    router = cases.get("router-tcp", {}).get("scan600", {})
-    base = cases.get("socket", {}).get("scan600", {})
+    base = cases.get("socket", {}).get("scan600", {}).get("median_us")
     checks = {}
-    if router.get("median_us") is not None:
-        checks["scan_router_median_us"] = (router["median_us"], router["median_us"] <= TARGET_SCAN_MEDIAN_US)
-        checks["scan_router_p99_us"] = (router["p99_us"], router["p99_us"] <= TARGET_SCAN_P99_US)
-        if base.get("median_us"):
-            ratio = router["median_us"] / base["median_us"]
-            checks["scan_router_over_socket"] = (ratio, ratio <= TARGET_BUS_OVER_SOCKET)
-        peer = cases.get("peer-tcp", {}).get("scan600", {})
-        if peer.get("median_us") and base.get("median_us"):
-            ratio = peer["median_us"] / base["median_us"]
-            checks["scan_peer_over_socket"] = (ratio, ratio <= TARGET_BUS_OVER_SOCKET)
-    codec = results["codecs"]["scan600"]["msgpack"]
-    checks["scan_codec_us"] = (codec, codec <= TARGET_CODEC_US)
+    for label, figs in cases.items():
+        case, _, variant = label.partition("/")
+        scan = figs.get("scan600", {})
+        if scan.get("median_us") is None or case not in ("router-tcp", "peer-tcp"):
+            continue
+        tag = f"[{variant}]" if variant else ""
+        if case == "router-tcp":
+            checks[f"scan_router_median_us{tag}"] = (scan["median_us"], scan["median_us"] <= TARGET_SCAN_MEDIAN_US)
+            checks[f"scan_router_p99_us{tag}"] = (scan["p99_us"], scan["p99_us"] <= TARGET_SCAN_P99_US)
+        if base:
+            ratio = scan["median_us"] / base
+            kind = "router" if case == "router-tcp" else "peer"
+            checks[f"scan_{kind}_over_socket{tag}"] = (ratio, ratio <= TARGET_BUS_OVER_SOCKET)
+    if "scan600" in results["codecs"]:
+        codec = results["codecs"]["scan600"]["msgpack"]
+        checks["scan_codec_us"] = (codec, codec <= TARGET_CODEC_US)
     print("\ntargets: Scan through a router median <= 300 us, p99 <= 2 ms; bus <= 2x the socket; codec <= 50 us")
+    w = max([26] + [len(n) + 2 for n in checks])
     for name, (value, ok) in checks.items():
-        print(f"  {name:<26}{value:>9.2f}  {'ok' if ok else 'MISSED'}")
+        print(f"  {name:<{w}}{value:>9.2f}  {'ok' if ok else 'MISSED'}")
     results["targets"] = {name: {"value": v, "met": ok} for name, (v, ok) in checks.items()}
+    relay = cases.get("socket-relay", {}).get("scan600", {}).get("median_us")
+    if relay:  # like for like: one relay process in the path, as the router is (not a target of the issue)
+        ratios = {label: figs["scan600"]["median_us"] / relay for label, figs in cases.items()
+                  if label.startswith("router-tcp") and figs.get("scan600", {}).get("median_us")}
+        ratios["socket-relay/socket"] = relay / base if base else None
+        print("Scan median over a plain TCP relay (the same topology as the router): "
+              + ", ".join(f"{k} {_fmt(v, '.2f')}" for k, v in ratios.items()))
+        results["router_over_relay"] = ratios
 
 
 def main(argv: list[str] | None = None) -> int:
     """Subscriber entry (``python -m services.tools.bus_bench --worker CASE``)."""
     p = argparse.ArgumentParser(description="lasernav bench bus: subscriber process")
-    p.add_argument("--worker", choices=CASES, required=True)
+    p.add_argument("--worker", choices=CASES + ("relay",), required=True)
     p.add_argument("--endpoint", default="")
     p.add_argument("--names", required=True)
     p.add_argument("--timeout-s", type=float, default=300.0)
+    p.add_argument("--variant", default="{}", help="the variant's settings (JSON, from parse_variant)")
+    p.add_argument("--key", default=KEY)
     a = p.parse_args(argv)
-    return worker(a.worker, a.endpoint, a.names.split(","), a.timeout_s)
+    return worker(a.worker, a.endpoint, a.names.split(","), a.timeout_s, json.loads(a.variant), a.key)
 
 
 if __name__ == "__main__":
