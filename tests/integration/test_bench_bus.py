@@ -48,3 +48,47 @@ def test_bench_bus_delivers_every_paced_message_on_every_reliable_transport(tmp_
     assert result["cases"]["peer-shm"]["shm_samples"] > 0  # the payloads really went through shared memory
     assert result["cases"]["socket"]["shm_samples"] == 0
     assert "scan_router_median_us" in result["targets"]
+
+
+def test_variants_parse_and_apply_to_the_right_cases():
+    from services.tools.bus_bench import VARIANTS, parse_variant, variant_applies
+    both = parse_variant("lowlatency+express")
+    assert both["express"] is True
+    assert both["config"] == {"transport/unicast/lowlatency": True, "transport/unicast/qos/enabled": False}
+    assert parse_variant("default") == {}
+    with pytest.raises(ValueError):
+        parse_variant("express+warp")
+    assert variant_applies("socket", parse_variant("default")) and variant_applies("socket-relay", VARIANTS["thread"])
+    assert not variant_applies("socket", VARIANTS["express"]) and not variant_applies("router-tcp", VARIANTS["thread"])
+    assert variant_applies("router-tcp", parse_variant("stack+express"))
+
+
+def test_variants_run_side_by_side_through_one_router(tmp_path):
+    """Pairs sharing a router each hear only their own publisher (one key per pair)."""
+    proc = subprocess.run(lasernav_cmd("bench", "bus", "--cases", "socket,socket-relay,router-tcp", "--messages",
+                                       "twist,scan600", "--variants", "default,express,stack,channel,thread",
+                                       "--latency", "12", "--burst", "12", "--gap-ms", "1"),
+                          capture_output=True, text=True, env=_env(), timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert set(result["cases"]) == {"socket", "socket/thread", "socket-relay", "socket-relay/thread", "router-tcp",
+                                    "router-tcp/express", "router-tcp/stack", "router-tcp/channel"}
+    for label, figs in result["cases"].items():
+        assert "error" not in figs, f"{label}: {figs.get('error')}"
+        assert set(figs) >= {"twist", "scan600"} and "grid400" not in figs
+        for name in ("twist", "scan600"):
+            assert figs[name]["received"] == figs[name]["sent"] == 12, (label, name, figs[name])
+            assert figs[name]["burst_received"] == 12, (label, name, figs[name])
+    assert "router-tcp/stack" in result["router_over_relay"]
+
+
+def test_shared_memory_case_outlasts_its_pool():
+    """More raw grids than the publisher's 64 MB shared-memory pool holds at once (the full default run
+    hung here: freed chunks were never reclaimed)."""
+    proc = subprocess.run(lasernav_cmd("bench", "bus", "--cases", "peer-shm", "--messages", "grid400",
+                                       "--latency", "450", "--burst", "20", "--gap-ms", "0.3"),
+                          capture_output=True, text=True, env=_env(), timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    figs = json.loads(proc.stdout.strip().splitlines()[-1])["cases"]["peer-shm"]
+    assert "error" not in figs, figs.get("error")
+    assert figs["grid400"]["received"] == 450 and figs["shm_samples"] >= 470
