@@ -4,6 +4,7 @@ For the real messages (a Twist, an A1M8 Scan of 600 samples, a 400 x 400 Occupan
 zlib) a publisher (this process) sends to a subscriber in its own process, over:
 
 - ``socket``: a plain TCP socket carrying length-prefixed msgpack (the baseline: no bus at all);
+- ``socket-relay``: the same through a plain TCP relay process (the router's topology, no bus);
 - ``peer-tcp`` / ``peer-udp`` / ``peer-unix``: two Zenoh peers, one listening on a TCP, UDP or
   Unix-socket endpoint, the other connecting to it;
 - ``peer-shm``: the same over TCP with Zenoh shared memory (the payload is written into a
@@ -14,7 +15,10 @@ zlib) a publisher (this process) sends to a subscriber in its own process, over:
 Each payload carries its send time (``time.monotonic_ns``, one clock for every process on the
 machine), so the subscriber measures one-way latency: ``latency`` messages paced ``--gap-ms``
 apart (no queueing), then ``burst`` messages back to back for throughput (Zenoh with
-congestion control BLOCK, so nothing is dropped on purpose; UDP may still lose some). The
+congestion control BLOCK, so nothing is dropped on purpose; UDP may still lose some). Every
+case runs at once: the paced messages go round-robin over them, so load changes hit all
+alike. ``--variants`` adds Zenoh's latency settings (express, lowlatency, ... and the stack's
+own config), each one more set of cases measured in the same rounds. The
 publisher's CPU time per message (``put`` only, the payload already encoded) is the cost a
 Raspberry Pi pays per scan. Then msgpack (our schemas), JSON and raw numpy bytes are compared
 for encode + decode of each message in this process. A table, then one JSON line.
@@ -333,8 +337,8 @@ class _Publisher:
             options = {"express": True} if variant.get("express") else {}  # stack+express: that one change
             self.pub = self.session.declare_publisher(key, **options)
         else:
-            kwargs = {"congestion_control": getattr(zenoh.CongestionControl, variant.get("congestion", "block").upper()),
-                      "express": bool(variant.get("express", False))}
+            congestion = getattr(zenoh.CongestionControl, variant.get("congestion", "block").upper())
+            kwargs = {"congestion_control": congestion, "express": bool(variant.get("express", False))}
             if variant.get("priority"):
                 kwargs["priority"] = getattr(zenoh.Priority, variant["priority"])
             self.pub = self.session.declare_publisher(key, **kwargs)
