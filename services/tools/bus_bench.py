@@ -73,8 +73,10 @@ VARIANTS: dict[str, dict] = {
     # default, Bus.publish: default publisher, source info; Bus subscribe: size check, to_bytes)
     "stack": {"stack": True},
     "noshm": {"config": {"transport/shared_memory/enabled": False}},  # with stack: no shared memory
+    "nofilter": {"config": {"low_pass_filter": []}},  # with stack: no payload size filter (services.bus)
+    "nosource": {"source_info": False},  # with stack: Bus.publish's put without its source info
 }
-ZENOH_KEYS = ("express", "congestion", "priority", "config", "stack")
+ZENOH_KEYS = ("express", "congestion", "priority", "config", "stack", "source_info")
 
 
 def parse_variant(name: str) -> dict:
@@ -325,6 +327,7 @@ class _Publisher:
         self.sock = None
         self.session = None
         self.stack = bool(variant.get("stack"))
+        self.source_info = variant.get("source_info", True)
         self.sn = 0
         if case == "socket":
             self.sock = socket.create_connection(("127.0.0.1", int(sub_line)))
@@ -364,7 +367,10 @@ class _Publisher:
         elif self.stack:  # Bus.publish: a bytes copy, a sequence number in the source info
             import zenoh
             self.sn = (self.sn + 1) & 0xFFFFFFFF
-            self.pub.put(bytes(data), source_info=zenoh.SourceInfo(self.pub.id, self.sn))
+            if self.source_info:
+                self.pub.put(bytes(data), source_info=zenoh.SourceInfo(self.pub.id, self.sn))
+            else:
+                self.pub.put(bytes(data))
         else:
             self.pub.put(data)
 
