@@ -51,6 +51,7 @@ WARMUP = 20  # paced messages per message type sent first and not counted
 IDLE_END_S = 10.0  # the subscriber ends this long after its last message if no DONE marker arrived
 SHM_POOL_BYTES = 64 << 20  # the publisher's shared-memory pool
 SHM_WAIT_S = 10.0  # the longest the publisher waits for a free shared-memory buffer
+CODEC_ROUNDS = 30  # timed rounds per codec and message
 TARGET_SCAN_MEDIAN_US = 300.0
 TARGET_SCAN_P99_US = 2000.0
 TARGET_BUS_OVER_SOCKET = 2.0
@@ -572,8 +573,9 @@ def _pace(gap_s: float) -> None:
 
 def codec_figures(repeats: int = 300) -> dict:
     """Encode + decode time [us] of each message: msgpack (schemas), JSON, raw numpy bytes; the
-    best of 7 rounds of up to ``repeats`` calls (fewer for slow ones: ~20 ms a round), as timeit
-    advises: on a shared machine the slower rounds measure the other jobs, not the codec."""
+    best of CODEC_ROUNDS rounds of up to ``repeats`` calls (~2 ms a round; 5 rounds of one call
+    for the slow JSON grids), as timeit advises: on a shared machine the slower rounds measure the
+    other jobs, not the codec. The median round is kept too (``<codec>_median``)."""
     from schemas import OccupancyGrid, Scan, Twist, to_jsonable
     msgs = sample_messages()
     classes = {"twist": Twist, "scan600": Scan, "grid400": OccupancyGrid, "grid400_zlib": OccupancyGrid}
@@ -606,9 +608,11 @@ def codec_figures(repeats: int = 300) -> dict:
             t0 = time.perf_counter()
             fn()
             once = time.perf_counter() - t0
-            n = int(min(repeats, max(1, 0.02 / max(once, 1e-7))))  # about 20 ms per round
+            # short rounds (~2 ms), many of them: on a shared machine a round that another job
+            # interrupts is slow, and the best round is the codec's own cost (timeit's advice)
+            n = int(min(repeats, max(1, 0.002 / max(once, 1e-7))))
             times = []
-            for _ in range(7):
+            for _ in range(CODEC_ROUNDS if once < 0.01 else 5):
                 t0 = time.perf_counter()
                 for _ in range(n):
                     fn()
@@ -634,7 +638,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="comma-separated Zenoh settings to measure side by side, each a '+'-joined set of "
                              f"{', '.join(VARIANTS)} (e.g. default,express,lowlatency+express)")
     parser.add_argument("--express", action="store_true",
-                        help="the same as --variants express (no batching: lower latency, lower throughput)")
+                        help="add the express variant to --variants (no batching: lower latency, lower throughput)")
 
 
 def _start_router(tmp: str, variant: dict | None = None) -> tuple[subprocess.Popen, str]:
@@ -676,8 +680,8 @@ def run(args: argparse.Namespace) -> int:
         sys.stderr.write(f"lasernav bench bus: unknown case(s) {', '.join(unknown)}; choose from {', '.join(CASES)}\n")
         return 2
     names = [v.strip() for v in args.variants.split(",") if v.strip()]
-    if args.express and "express" not in names:
-        names = [("express" if n == "default" else n) for n in names]
+    if args.express and "express" not in names:  # next to the others (the socket baseline runs with default)
+        names.append("express")
     try:
         variants = {n: parse_variant(n) for n in names}
     except ValueError as exc:
