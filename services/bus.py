@@ -146,7 +146,7 @@ def use_secure_profile(args: argparse.Namespace, service: str) -> None:
     from services.secure.profile import ProfileError, service_flags
 
     try:
-        args.zenoh_config = service_flags(directory, service.split("/")[0])[1]
+        args.zenoh_config = service_flags(directory, service)[1]
     except ProfileError as exc:
         raise BusError(str(exc)) from exc
 

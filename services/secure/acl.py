@@ -5,7 +5,12 @@ Roles (DESIGN.md, "Additions planned"): **base** (sim, a1m8, the safety layer) p
 explore) puts ``pose``, ``map``, ``path``, ``nav/*``, ``slam/*``, ``explore/*``,
 ``cmd_vel/planner``, ``cmd_vel/explore``; **operator** (tui, CLI tools) puts
 ``cmd_vel/teleop``, ``goal``, ``goal/cancel``, ``initialpose`` and may patch configs;
-**viewer** puts nothing. Three additions, each needed by an existing key: nav also owns
+**viewer** puts nothing. Two roles for the log tools: **recorder** (``lasernav record``,
+``lasernav foxglove``) only reads, like viewer but with its own password, so a recording box
+never holds operator credentials; **player** (``lasernav play``) puts the data keys a log
+carries (:data:`PLAY_KEYS`: scans, odometry, poses, maps, paths, statuses, truth) and serves
+the latched ones, but no command (``cmd_vel*``, ``goal``, ``initialpose``, ``safety/lock``)
+and no config: a replayed log cannot drive the robot. Three additions, each needed by an existing key: nav also owns
 ``planner/*`` (``planner/cells``, ``planner/config``), operator also puts ``safety/lock``
 (the stop button) and ``up/*`` (``lasernav up``'s status).
 
@@ -31,12 +36,22 @@ from __future__ import annotations
 
 from typing import Any
 
-ROLES = ("base", "nav", "operator", "viewer")
+ROLES = ("base", "nav", "operator", "viewer", "recorder", "player")
 
 ROLE_OF_SERVICE = {"sim": "base", "a1m8": "base", "safety": "base",
                    "slam": "nav", "planner": "nav", "explore": "nav",
-                   "tui": "operator", "up": "operator", "cli": "operator"}
-"""The role whose credentials each lasernav service uses (the CLI tools: operator)."""
+                   "tui": "operator", "up": "operator", "cli": "operator",
+                   "record": "recorder", "foxglove": "recorder", "play": "player"}
+"""The role whose credentials each lasernav service uses (the log tools their own roles, the other CLI
+tools operator)."""
+
+PLAY_KEYS = ("scan", "odom", "pose", "map", "path", "nav/status", "planner/cells", "sim/truth", "sim/map",
+             "a1m8/status", "slam/status", "safety/status", "explore/status", "reference/pose", "log")
+"""Keys ``lasernav play`` may republish under the secure profile: data and statuses, no command."""
+
+LATCHED_PLAY_KEYS = ("map", "path", "nav/status", "planner/cells", "sim/map", "a1m8/status", "slam/status",
+                     "safety/status", "explore/status")
+"""The latched ones among them (play serves their last sample as a queryable, as the live publisher does)."""
 
 PUTS: dict[str, tuple[str, ...]] = {
     "base": ("scan", "cmd_vel", "sim/**", "a1m8/**", "safety/**"),
@@ -44,6 +59,8 @@ PUTS: dict[str, tuple[str, ...]] = {
             "planner/**"),
     "operator": ("cmd_vel/teleop", "goal", "goal/cancel", "initialpose", "safety/lock", "up/**"),
     "viewer": (),
+    "recorder": (),
+    "player": PLAY_KEYS,
 }
 """Keys each role may put on (and serve queryables / reply on), relative to the namespace."""
 
@@ -52,6 +69,8 @@ QUERYABLES: dict[str, tuple[str, ...]] = {
     "nav": PUTS["nav"],
     "operator": ("tui/**", "up/**"),
     "viewer": (),
+    "recorder": (),
+    "player": LATCHED_PLAY_KEYS,
 }
 
 TOKENS: dict[str, tuple[str, ...]] = {
@@ -59,6 +78,8 @@ TOKENS: dict[str, tuple[str, ...]] = {
     "nav": ("alive/slam", "alive/planner", "alive/explore"),
     "operator": ("alive/tui", "alive/up", "alive/cli/**"),
     "viewer": ("alive/tui", "alive/cli/**"),
+    "recorder": ("alive/cli/**",),
+    "player": ("alive/cli/**",),
 }
 """Liveliness tokens each role may declare (``alive/{service}``; CLI tools use ``alive/cli/...``)."""
 
@@ -71,6 +92,8 @@ QUERIES: dict[str, tuple[str, ...]] = {
     "nav": READ_QUERIES,
     "operator": ("**",),  # configs and command queryables: the operator drives the robot
     "viewer": READ_QUERIES,
+    "recorder": READ_QUERIES,
+    "player": READ_QUERIES,
 }
 
 ALL_MESSAGES = ["put", "delete", "declare_subscriber", "declare_queryable", "query", "reply", "liveliness_token",

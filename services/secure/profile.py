@@ -54,11 +54,20 @@ def role_config(directory: str | os.PathLike, role: str) -> Path:
     return path
 
 
+def tool_name(service: str) -> str:
+    """The name roles are looked up by: ``cli/record-1234`` (a tool's liveliness name) -> ``record``,
+    ``slam`` -> ``slam``; an unknown tool -> ``cli`` (operator)."""
+    if service.startswith("cli/"):
+        tool = service[4:].rsplit("-", 1)[0]
+        return tool if tool in ROLE_OF_SERVICE else "cli"
+    return service.split("/")[0]
+
+
 def service_flags(directory: str | os.PathLike | None, service: str) -> list[str]:
     """``["--zenoh-config", DIR/{role}.json5]`` for a lasernav service (``[]`` without a profile)."""
     if not directory:
         return []
-    role = "router" if service == "router" else ROLE_OF_SERVICE.get(service, "operator")
+    role = "router" if service == "router" else ROLE_OF_SERVICE.get(tool_name(service), "operator")
     return ["--zenoh-config", str(role_config(directory, role).resolve())]
 
 

@@ -266,3 +266,73 @@ def test_router_warns_once_when_exposed_without_auth(log_dir, profile):
             assert quiet.alive() and "WITHOUT authentication" not in quiet.log(), quiet.log()
         finally:
             quiet.stop(timeout_s=15.0)
+
+
+def test_recorder_reads_but_cannot_put_and_player_replays_data_but_no_command(secure_services, secure_router,
+                                                                             profile, tmp_path):
+    """The log tools' roles: `lasernav record --secure` (recorder) records the live stack but nothing it puts
+    reaches anyone; `lasernav play --secure` (player) republishes the recorded scans, while the recorded goal
+    and teleop Twists are refused by the router (a replayed log cannot drive the robot)."""
+    from schemas import Goal
+    from services.logs.mcap_io import read_all
+    from services.secure.profile import service_flags
+
+    assert service_flags(profile, "cli/record-123")[1].endswith("recorder.json5")
+    assert service_flags(profile, "cli/play-9")[1].endswith("player.json5")
+    assert service_flags(profile, "cli/foxglove-9")[1].endswith("recorder.json5")
+    sim = Services.start(secure_services, "sim", "--map", "generic", "--secure", str(profile))
+    viewer = open_bus(secure_router, role_config(profile, "viewer"), name="cli/viewer")
+    operator = open_bus(secure_router, role_config(profile, "operator"), name="cli/operator")
+    recorder = open_bus(secure_router, role_config(profile, "recorder"), name="cli/record-1")
+    player = open_bus(secure_router, role_config(profile, "player"), name="cli/play-1")
+    out = tmp_path / "run.mcap"
+    try:
+        scans, poses, goals, teleops, cmds = (Collector(Scan), Collector(Pose), Collector(Goal), Collector(Twist),
+                                              Collector(Twist))
+        viewer.subscribe(keys.SCAN, Scan, scans)
+        viewer.subscribe(keys.POSE, Pose, poses)
+        viewer.subscribe(keys.GOAL, Goal, goals)
+        viewer.subscribe("cmd_vel/teleop", Twist, teleops)
+        viewer.subscribe(keys.CMD_VEL, Twist, cmds)
+        rec = Services.start(secure_services, "record", "-o", str(out), "--quiet", "--secure", str(profile))
+        wait_for(lambda: "recording" in rec.log() or not rec.alive(), 30.0, what="recorder subscribed")
+        assert rec.alive(), rec.log()
+        scans.wait(10, timeout_s=30.0)
+        # the operator's commands go into the log (no planner or safety runs: nothing moves)
+        for i in range(5):
+            operator.publish(keys.GOAL, Goal(stamp=time.time(), x=1.0, y=1.0, theta=0.0))
+            operator.publish("cmd_vel/teleop", Twist(stamp=time.time(), vx=0.2, vy=0.0, wz=0.0, source="teleop"))
+            time.sleep(0.05)
+        goals.wait(5, timeout_s=10.0)
+        teleops.wait(5, timeout_s=10.0)
+        # the recorder's own puts reach nobody, on data or command keys
+        for i in range(20):
+            recorder.publish(keys.POSE, Pose(stamp=time.time(), seq=i, x=9.0, y=9.0, theta=0.0))
+            recorder.publish(keys.CMD_VEL, Twist(stamp=time.time(), vx=0.5, vy=0.0, wz=0.0, source="safety"))
+            recorder.publish(keys.GOAL, Goal(stamp=time.time(), x=9.0, y=9.0, theta=0.0))
+            time.sleep(0.02)
+        # the player may put the data keys: the same pose from its credentials arrives
+        for i in range(20):
+            player.publish(keys.POSE, Pose(stamp=time.time(), seq=100 + i, x=8.0, y=8.0, theta=0.0))
+            player.publish(keys.CMD_VEL, Twist(stamp=time.time(), vx=0.5, vy=0.0, wz=0.0, source="safety"))
+            time.sleep(0.02)
+        poses.wait(1, where=lambda p: p.seq >= 100, timeout_s=10.0)
+        assert all(p.x == 8.0 for p in poses.items), "a recorder's pose was delivered"
+        assert len(goals.items) == 5 and not cmds.items, "a recorder's goal or a recorder's/player's cmd_vel arrived"
+        assert rec.stop() == 0
+        msgs, report = read_all(out)
+        recorded = {m.key for m in msgs}
+        assert report.complete and {"scan", "sim/truth", "goal", "cmd_vel/teleop"} <= recorded, recorded
+        assert "sim/map" in recorded  # latched: fetched with a get, which the recorder may do
+        sim.stop()
+        wait_for(lambda: "sim" not in viewer.alive_services(0.5), 15.0, what="sim gone")
+        for c in (scans, goals, teleops, cmds):
+            c.clear()
+        played = secure_services.run("play", str(out), "--secure", str(profile), "--no-progress", timeout_s=120.0)
+        assert played.returncode == 0, played.stderr
+        n_scans = sum(1 for m in msgs if m.key == "scan")
+        scans.wait(int(0.9 * n_scans), timeout_s=10.0)  # the player's scans arrive
+        assert not goals.items and not teleops.items and not cmds.items, "a replayed command reached the bus"
+    finally:
+        for bus in (viewer, operator, recorder, player):
+            bus.close()

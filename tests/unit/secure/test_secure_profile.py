@@ -65,3 +65,17 @@ def test_service_flags_pick_the_role_file(tmp_path):
     assert service_flags(tmp_path, "router")[1].endswith("router.json5")
     with pytest.raises(ProfileError, match="secure init"):
         service_flags(tmp_path / "missing", "sim")
+
+
+def test_log_tool_roles_read_only_or_data_only():
+    acl = router_acl("robot")
+    rules = {r["id"]: r for r in acl["rules"]}
+    assert "recorder_put" not in rules and "recorder_serve" not in rules  # the recorder only reads
+    played = set(rules["player_put"]["key_exprs"])
+    assert {"robot/scan", "robot/pose", "robot/map", "robot/sim/truth", "robot/odom"} <= played
+    for command in ("cmd_vel", "cmd_vel/teleop", "cmd_vel/planner", "cmd_vel/explore", "goal", "goal/cancel",
+                    "initialpose", "safety/lock"):
+        assert f"robot/{command}" not in played and not any(k.endswith("/**") for k in played)
+    assert not any(k.endswith("/config") for k in rules["player_query"]["key_exprs"])
+    assert (ROLE_OF_SERVICE["record"], ROLE_OF_SERVICE["foxglove"], ROLE_OF_SERVICE["play"]) == \
+        ("recorder", "recorder", "player")
