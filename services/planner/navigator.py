@@ -73,6 +73,8 @@ class NavigatorOptions:
     recovery_rotate_s: float = 2.0  # recovery rotation duration [s]
     unknown_margin_m: float = 50.0  # goals farther than this outside the map are refused [m] (closer
     #                                 ones are planned through unknown space while unknown = free)
+    outside_patience_m: float = 8.0  # a goal outside the map: if the robot drives this far while the map
+    #                                  does not grow towards it, it lies behind walls: no_path [m] (0 = off)
     grid_margin_m: float = 1.0  # unknown (free) margin kept around robot and goal [m]
     map_margin_m: float = 2.0  # unknown (free) margin planned in around the map [m] (SLAM maps
     #                            grow as the robot explores; 0 for a fixed, walled map)
@@ -163,6 +165,9 @@ class Navigator:
         self._stop_repeat = 0
         self._best_remaining = math.inf
         self._progress_time = 0.0
+        self._odometer = 0.0  # distance driven (pose to pose) [m]
+        self._outside_best = math.inf  # the goal's least distance outside the map since it was set [m]
+        self._outside_odometer = 0.0  # the odometer when that distance last shrank [m]
         self._recovery: list[tuple[float, tuple[float, float, float]]] = []
         self._target: tuple[float, float] | None = None
         self._checkpoint: tuple[float, float] | None = None
@@ -184,6 +189,10 @@ class Navigator:
 
     def set_pose(self, x: float, y: float, theta: float, now: float) -> None:
         """Latest robot pose (map frame) [m, m, rad]."""
+        if self._pose is not None:
+            step = math.hypot(float(x) - self._pose[0], float(y) - self._pose[1])
+            if math.isfinite(step):
+                self._odometer += step
         self._pose = (float(x), float(y), float(theta))
         self._pose_time = float(now)
         self._pose_seq += 1
@@ -250,6 +259,8 @@ class Navigator:
         self._best_remaining = math.inf
         self._progress_time = now
         self._checkpoint = None
+        self._outside_best = math.inf
+        self._outside_odometer = self._odometer
         self._force_replan = True
         self._set_state("navigating", f"navigating to ({x:.2f}, {y:.2f})")
 
@@ -332,6 +343,8 @@ class Navigator:
             self.plan = None
             self._finish("no_path", f"goal refused: ({self.goal[0]:.4g}, {self.goal[1]:.4g}) is {out:.4g} m outside "
                          f"the map (more than {o.unknown_margin_m:g} m beyond its edge)")
+            return self._stop()
+        if self._outside_unreachable(out):
             return self._stop()
 
         # 1. reached (before any replanning: no oscillation at the goal)
@@ -444,6 +457,31 @@ class Navigator:
         heading = "" if self.goal_theta is None else f", heading {self.goal_theta:.2f} rad"
         self._finish("reached", f"reached ({self.goal[0]:.2f}, {self.goal[1]:.2f}{heading})")
         return self._stop()
+
+    def _outside_unreachable(self, out: float) -> bool:
+        """A goal outside the map's extent (``out`` m beyond it) is planned through unknown space. SLAM's
+        map grows towards it as the robot drives, unless walls hide it: a goal beyond the building's
+        outer walls never comes into view, and every route to it ends at a wall seen late. So once the
+        robot has driven ``outside_patience_m`` without the goal coming ``progress_m`` closer to the
+        map, it is terminal no_path (True: the caller stops)."""
+        o = self.options
+        if out <= 0.0 or not o.outside_patience_m > 0:
+            self._outside_best = min(self._outside_best, out)
+            self._outside_odometer = self._odometer
+            return False
+        if out < self._outside_best - o.progress_m:
+            self._outside_best = out
+            self._outside_odometer = self._odometer
+            return False
+        driven = self._odometer - self._outside_odometer
+        if driven < o.outside_patience_m:
+            return False
+        self.plan = None
+        gx, gy = self.goal
+        self._finish("no_path", f"no path: goal ({gx:.2f}, {gy:.2f}) is {out:.1f} m outside the mapped area, and "
+                     f"the map has not grown towards it while the robot drove {driven:.1f} m: it is behind "
+                     f"walls (outside the building?); explore first or pick a goal inside the map")
+        return True
 
     def _watch_progress(self, now: float) -> bool:
         """Track progress; start a recovery or give up. True when the caller must stop.

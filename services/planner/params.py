@@ -29,6 +29,9 @@ OPTIONS: dict[str, Param] = {
                              help="obstacle stop look-ahead (0 = off: lasernav safety alone stops for obstacles)"),
     "blocked_timeout_s": Param(6.0, float, min=0.5, max=600.0, unit="s", help="no-progress time before recovery"),
     "max_recoveries": Param(2, int, min=0, max=20, help="recoveries before blocked"),
+    "outside_patience_m": Param(8.0, float, min=0.0, max=1000.0, unit="m",
+                                help="a goal outside the map: no_path once the robot drove this far without the map "
+                                     "growing towards it (0 = off)"),
     "planner": Param("costmap", str, choices=("costmap", "cells"), help="costmap (default) or the thesis's cells"),
     "unknown": Param("free", str, choices=("free", "lethal"), help="costmap: unknown space free or lethal"),
     "inflation_radius_m": Param(0.70, float, min=0.0, max=5.0, unit="m", help="inflation radius"),
@@ -42,6 +45,6 @@ OPTIONS: dict[str, Param] = {
 
 LIVE = ("safety_distance_m", "perc_occupancy", "heuristic", "connectivity", "robot_radius_m", "kinematics",
         "max_speed_mps", "max_wz_radps", "lookahead_m", "goal_tolerance_m", "slow_down_m", "stop_distance_m",
-        "blocked_timeout_s", "max_recoveries", "planner", "unknown", "inflation_radius_m", "cost_scaling_factor",
+        "blocked_timeout_s", "max_recoveries", "outside_patience_m", "planner", "unknown", "inflation_radius_m", "cost_scaling_factor",
         "cost_weight", "lethal_margin_m", "pose_timeout_s")
 """Options settable at run time over ``{ns}/planner/config``."""

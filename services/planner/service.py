@@ -88,6 +88,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="obstacle stop: scan points within the robot radius of this much motion ahead [m]")
     g.add_argument("--blocked-timeout-s", type=float, default=6.0,
                    help="no progress for this long runs a recovery, then reports blocked [s]")
+    g.add_argument("--outside-patience-m", type=float, default=8.0,
+                   help="a goal outside the map: no_path once the robot drove this far without the map growing "
+                        "towards it (it is behind walls); 0 = off [m]")
     g.add_argument("--rate-hz", type=float, default=15.0, help="control loop / cmd_vel rate (10-20) [Hz]")
     g.add_argument("--map-key", default="map",
                    help="key of the occupancy grid to plan on (sim/map = the simulator's true map)")
@@ -130,7 +133,8 @@ def options_from_config(values: dict):
                             pose_timeout_s=values["pose_timeout_s"],
                             decomposition=dec, follower=fol, heuristic=values["heuristic"],
                             connectivity=values["connectivity"], stop_distance_m=values["stop_distance_m"],
-                            blocked_timeout_s=values["blocked_timeout_s"], max_recoveries=values["max_recoveries"])
+                            blocked_timeout_s=values["blocked_timeout_s"], max_recoveries=values["max_recoveries"],
+                            outside_patience_m=values["outside_patience_m"])
 
 
 class PlannerService:

@@ -50,3 +50,43 @@ def test_status_with_nothing_alive_says_what_to_do(services):
     assert "(none)" in out.stdout or "router" in out.stdout
     lonely = services.run("status", "--window-s", "0.3", "--namespace", "nobody_here")
     assert "no service answered on namespace 'nobody_here'" in lonely.stdout and "lasernav up" in lonely.stdout
+
+
+def test_goal_beyond_the_outer_walls_ends_in_no_path_and_an_unseen_goal_inside_is_reached(services, client):
+    """Issue 14.7: a goal in the unknown margin outside the building, (-3, -3) on the bundled map, used
+    to send the robot round every unseen stretch of the outer wall (38 m, 96 s) before no_path. The
+    map never grows towards such a goal, so the planner gives up once the robot drove
+    outside_patience_m (8 m) without the goal coming closer to the map. A goal in unseen space inside
+    the building is still reached: the map grows towards it."""
+    from schemas import OccupancyGrid, Truth
+
+    services.start("sim", "--map", "generic")
+    services.start("slam", "--initial-pose", "2.0,2.0,0.0")
+    services.start("safety")
+    services.start("planner")
+    wait_for(lambda: {"sim", "slam", "safety", "planner"} <= client.bus.alive_services(), 30.0,
+             what="sim, slam, safety, planner")
+    wait_for(lambda: client.bus.get(keys.MAP, timeout_s=1.0), 30.0, what="a SLAM map")
+    truths = Collector(Truth)
+    client.bus.subscribe(keys.SIM_TRUTH, Truth, truths)
+    truths.wait(1, timeout_s=10.0)
+
+    def driven() -> float:
+        pts = [(t.x, t.y) for t in truths.items]
+        return sum(((x1 - x0) ** 2 + (y1 - y0) ** 2) ** 0.5 for (x0, y0), (x1, y1) in zip(pts, pts[1:]))
+
+    def unseen(x: float, y: float) -> bool:
+        grid = client.bus.get_latest(keys.MAP, OccupancyGrid, timeout_s=2.0)
+        c, r = int((x - grid.origin_x) / grid.resolution), int((y - grid.origin_y) / grid.resolution)
+        return not (0 <= r < grid.height and 0 <= c < grid.width) or grid.data[r, c] < 0
+
+    assert unseen(-3.0, -3.0) and unseen(18.0, 13.0)  # both beyond what the first scans showed
+    out = services.run("goal", "-3", "-3", "--wait", "--timeout-s", "240", "--feedback-s", "5", timeout_s=300)
+    assert out.returncode == 1, out.stdout + out.stderr
+    last = out.stdout.strip().splitlines()[-1]
+    assert last.startswith("no_path") and "outside the mapped area" in last and "behind walls" in last, last
+    assert driven() < 14.0, f"drove {driven():.1f} m towards a goal outside the building"  # was 38 m
+    assert unseen(18.0, 13.0), "the test's unseen goal was seen on the way: pick another"
+    out = services.run("goal", "18", "13", "--wait", "--timeout-s", "300", "--feedback-s", "5", timeout_s=360)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert out.stdout.strip().splitlines()[-1].startswith("reached"), out.stdout
