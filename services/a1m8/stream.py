@@ -479,6 +479,9 @@ sits where no sample fits (a garbage node with a plausible angle, or one out of 
 INTRUDER_PASSES = 6  # a garbage burst (up to 32 bytes) holds at most 6 nodes
 HEADER_ANGLE_SLACK_Q6 = 3
 EDGE_GRID_DEVIATION = 0.25  # steps off the grid that mark the first or last sample as garbage
+IRREGULAR_STEP = 0.15  # a step this far (in steps) from one grid step marks a fault nearby
+GAP_GRID_DEVIATION = 0.10  # steps off the grid that mark a sample next to a lost node as garbage
+HEADER_QUALITY_SLACK = 2  # quality6 units within which a distance's low byte matches a node's first byte
 GRID_WINDOW = 9  # samples over which the local phase of the angle grid is averaged
 
 
@@ -542,18 +545,36 @@ def drop_intruders(nodes: Nodes) -> tuple[Nodes, int]:
     step = np.diff(a[idx])
     step = np.where(step < -(1 << 15), step + (1 << 16), step)
     m = idx.size
-    # Before a lost node (a step of about two), a truncated node's head joined to the first two bytes
-    # of the next packet decodes with the right angle and a distance made of a node header
-    # (S/!S bits, check bit, the low bits of the following angle): drop it.
-    gap = np.zeros(m, bool)
+    # A lost node's slot is the only place where a garbage node can hide without crowding its
+    # neighbours: anywhere inside the gap, splitting it into two odd steps (e.g. 1.3 + 0.7). Real
+    # samples keep to the revolution's angle grid there too, garbage lands on it by chance: a sample
+    # beside a step that is not one grid step, farther than GAP_GRID_DEVIATION steps from the grid,
+    # is dropped.
+    gap = np.zeros(m, bool)  # a node is missing right after this sample
     gap[:-1] = step > INTRUDER_SPAN * med
+    gap[-1] = m > 1 and float(np.median(np.abs(dev[idx]))) < GAP_GRID_DEVIATION and \
+        ((1 << 16) - a[idx[-1]] + a[idx[0]]) % (1 << 16) > INTRUDER_SPAN * med  # lost before the wrap
+    odd = np.zeros(m, bool)  # a step to a neighbour is not one grid step: a node is missing near here
+    odd[:-1] = np.abs(step / med - 1.0) > IRREGULAR_STEP
+    odd[-1] = gap[-1]
+    beside = odd.copy()
+    beside[1:] |= odd[:-1]
+    bad[idx[beside & (np.abs(dev[idx]) > GAP_GRID_DEVIATION)]] = True
+    # Before a lost node, a truncated node's head joined to the first bytes of the next packet (or to
+    # garbage) decodes with the right angle and a distance made of what followed: the next node's
+    # first byte (S/!S bits, its quality) as the low byte, and its angle's low bits or garbage as the
+    # high byte: drop it when the low byte is such a first byte, or when both bytes are a header.
     if gap.any():
         d = nodes.dist_mm_q2[idx].astype(np.int64)
         lo, hi = d & 0xFF, (d >> 8) & 0xFF
         q6 = (a[idx] * 90 + 255) >> 8  # the node's own angle (q14 was derived from it)
         expect = (q6 + int(round(med * 90 / 256))) & 0x7F
         near = np.abs(((hi >> 1) - expect + 64) % 128 - 64) <= HEADER_ANGLE_SLACK_Q6
-        header = gap & (d < 1 << 16) & ((lo & 1) != ((lo >> 1) & 1)) & ((hi & 1) == 1) & near
+        first_byte = (d < 1 << 16) & ((lo & 1) != ((lo >> 1) & 1))
+        quality6 = nodes.quality[idx].astype(np.int64) >> 2
+        typical = int(np.median(quality6[quality6 > 0])) if (quality6 > 0).any() else 0
+        own_quality = np.abs((lo >> 2) - typical) <= HEADER_QUALITY_SLACK
+        header = gap & first_byte & ((((hi & 1) == 1) & near) | own_quality)
         bad[idx[header]] = True
     if not bad.any():
         return nodes, 0

@@ -33,11 +33,27 @@ def test_standard_publishes_no_sample_off_under_garbage_or_lost_packets(garbage,
     assert r["dropped"] < 0.08 * r["samples"]  # the price: samples next to a fault are not published
 
 
-def test_standard_garbage_and_truncation_together_leave_at_most_one_in_ten_thousand():
-    # a truncated node's head joined to garbage, with the next node aligned after it, decodes as a
-    # node with the right angle and checks: 3 check bits cannot tell (before: 177 of 38 k samples)
-    r = fault_accuracy("standard", 0.05, 0.05, seconds=20.0, seed=1)
-    assert r["off"] <= r["samples"] * 1e-4 and r["disordered_scans"] == 0
+@pytest.mark.parametrize("seed", [1, 2, 3, 4])
+def test_standard_garbage_and_truncation_together_at_2_percent_publish_no_sample_off(seed):
+    # before the lost-slot grid check and the first-byte rule: 1 of 38 k in seeds 1 and 4
+    r = fault_accuracy("standard", 0.02, 0.02, seconds=20.0, seed=seed)
+    assert r["scans"] >= 130 and r["off"] == 0 and r["disordered_scans"] == 0
+    assert r["dropped"] < 0.04 * r["samples"]
+
+
+def test_standard_garbage_and_truncation_together_at_5_percent_leave_at_most_one_per_stream():
+    # What is left: a truncated node's first 3-4 bytes completed by exactly enough garbage that the
+    # next node is aligned (nothing is lost, no byte is skipped), or garbage landing exactly on a lost
+    # node's grid slot: the right angle, valid check bits, neighbours one step away on each side.
+    # (before: 1-2 per 20 s stream, up to 7.3 m off; before the packet checks: 177 of 38 k)
+    offs = [fault_accuracy("standard", 0.05, 0.05, seconds=20.0, seed=seed) for seed in (1, 2)]
+    for r in offs:
+        assert r["off"] <= 1 and r["disordered_scans"] == 0 and r["dropped"] < 0.09 * r["samples"]
+
+
+def test_standard_clean_stream_drops_nothing():
+    r = fault_accuracy("standard", 0.0, 0.0, seconds=10.0, seed=1)
+    assert r["off"] == 0 and r["dropped"] == 0 and r["samples"] > 19000
 
 
 def _nodes(deg, mm, flag0=True):
@@ -85,3 +101,34 @@ def test_assembler_restores_a_start_flag_lost_with_a_packet():
     assert [len(r.nodes) for r in revs] == [360, 360]
     assert asm.restored_flags == 1
     assert nd.ANGLE_360_Q6 > 0
+
+
+def test_drop_intruders_removes_garbage_in_a_lost_nodes_slot_off_the_grid():
+    # a lost node (slot 20) and a garbage node inside its gap: neighbours two steps apart, as around
+    # any lost node, but it splits the gap into odd steps (1.35 + 0.65) and sits off the grid
+    deg = list(np.arange(0, 60, 1.25))
+    mm = [1000.0 + 10 * i for i in range(len(deg))]
+    del deg[20], mm[20]
+    deg.insert(20, 20 * 1.25 + 0.35 * 1.25)
+    mm.insert(20, 9000.0)
+    kept, dropped = drop_intruders(_nodes(deg, mm))
+    assert dropped == 1 and 9000.0 not in set(np.round(kept.dist_mm()))
+    # on the grid it is indistinguishable from the real node: kept (what 3 check bits allow)
+    deg[20] = 20 * 1.25
+    kept, dropped = drop_intruders(_nodes(deg, mm))
+    assert dropped == 0
+
+
+def test_drop_intruders_removes_a_truncated_head_completed_by_the_next_nodes_first_byte():
+    # node 9's first 3 bytes, then node 10 lost after its first byte (quality 47, !S set: 0xBE), then
+    # one garbage byte: node 9 decodes with its own angle and distance 0x37BE (q2)
+    deg = list(np.arange(0, 60, 1.25))
+    mm = [1000.0 + 10 * i for i in range(len(deg))]
+    mm[9] = 0x37BE / 4
+    del deg[10], mm[10]
+    kept, dropped = drop_intruders(_nodes(deg, mm))
+    assert dropped == 1 and len(kept) == len(deg) - 1 and 0x37BE / 4 not in set(kept.dist_mm())
+    # a real distance before the same gap whose low byte is no first byte of a node is kept
+    mm[9] = 0x3740 / 4
+    kept, dropped = drop_intruders(_nodes(deg, mm))
+    assert dropped == 0
