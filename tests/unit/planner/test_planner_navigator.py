@@ -317,3 +317,48 @@ def test_cells_planner_still_reaches_the_goal():
     run(nav, world)
     assert nav.state == "reached" and world.collisions == 0
     assert nav.decomposition is not None and nav.decomposition.cell_m == pytest.approx(0.2)
+
+
+def _room_with_a_door_out():
+    occ = room().occupied.copy()
+    occ[30:50, -4:] = False  # a door in the right outer wall, y 1.5..2.5 m, out of the mapped room
+    return MapImage(occ, np.zeros_like(occ), RES).to_occupancy_grid()
+
+
+@pytest.mark.parametrize("grows", [False, True])
+def test_goal_outside_the_map_ends_in_no_path_unless_the_map_grows_towards_it(grows):
+    """Issue 14.7: a goal outside the map's extent is planned through unknown space; if the robot
+    drives outside_patience_m while the map does not grow towards it, it lies behind walls."""
+    nav = Navigator(NavigatorOptions(outside_patience_m=4.0))
+    m = _room_with_a_door_out()
+    nav.set_map(m.data, m.resolution, m.origin_x, m.origin_y, 0.0)
+    nav.set_pose(1.0, 1.0, 0.0, 0.0)
+    nav.set_goal(12.0, 2.0, 0.0)
+    t, driven, ended_at = 0.0, 0.0, None
+    for k in range(1, 120):  # the robot drives 0.1 m per step, back and forth inside the room
+        t = 0.1 * k
+        x = 1.0 + abs((k % 30) - 15) * 0.1
+        driven += 0.1
+        if grows and k % 4 == 0:  # SLAM's map extent grows by 0.2 m towards the goal
+            pad = np.full((m.data.shape[0], k), -1, np.int8)
+            data = np.concatenate([m.data, pad], axis=1)
+            nav.set_map(data, m.resolution, m.origin_x, m.origin_y, t)
+        nav.set_pose(x, 1.0, 0.0, t)
+        nav.update(t)
+        if nav.state != "navigating":
+            ended_at = driven
+            break
+    if grows:
+        assert nav.state == "navigating", nav.message
+    else:
+        assert nav.state == "no_path" and "outside the mapped area" in nav.message and "behind walls" in nav.message
+        assert 4.0 <= ended_at <= 4.5
+    # 0 switches the check off
+    off = Navigator(NavigatorOptions(outside_patience_m=0.0))
+    off.set_map(m.data, m.resolution, m.origin_x, m.origin_y, 0.0)
+    off.set_pose(1.0, 1.0, 0.0, 0.0)
+    off.set_goal(12.0, 2.0, 0.0)
+    for k in range(1, 80):
+        off.set_pose(1.0 + abs((k % 30) - 15) * 0.1, 1.0, 0.0, 0.1 * k)
+        off.update(0.1 * k)
+    assert off.state == "navigating", off.message
