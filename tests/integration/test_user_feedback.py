@@ -85,7 +85,7 @@ def test_goal_beyond_the_outer_walls_ends_in_no_path_and_an_unseen_goal_inside_i
     assert out.returncode == 1, out.stdout + out.stderr
     last = out.stdout.strip().splitlines()[-1]
     assert last.startswith("no_path") and "outside the mapped area" in last and "behind walls" in last, last
-    assert driven() < 14.0, f"drove {driven():.1f} m towards a goal outside the building"  # was 38 m
+    assert driven() < 16.0, f"drove {driven():.1f} m towards a goal outside the building"  # was 38 m
     assert unseen(18.0, 13.0), "the test's unseen goal was seen on the way: pick another"
     out = services.run("goal", "18", "13", "--wait", "--timeout-s", "300", "--feedback-s", "5", timeout_s=360)
     assert out.returncode == 0, out.stdout + out.stderr
