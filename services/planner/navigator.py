@@ -74,7 +74,12 @@ class NavigatorOptions:
     unknown_margin_m: float = 50.0  # goals farther than this outside the map are refused [m] (closer
     #                                 ones are planned through unknown space while unknown = free)
     outside_patience_m: float = 8.0  # a goal outside the map: if the robot drives this far while the map
-    #                                  does not grow towards it, it lies behind walls: no_path [m] (0 = off)
+    #                                  does not grow towards it and every plan goes round the mapped area
+    #                                  outside it, it lies behind walls: no_path [m] (0 = off)
+    outside_detour_m: float = 3.0  # a plan that runs outside the map this much more than the goal's own
+    #                                distance outside it goes round the map [m]
+    outside_min_m: float = 2.0  # goals nearer the map than this are always pursued (an unseen room
+    #                             along the mapped area's edge) [m]
     grid_margin_m: float = 1.0  # unknown (free) margin kept around robot and goal [m]
     map_margin_m: float = 2.0  # unknown (free) margin planned in around the map [m] (SLAM maps
     #                            grow as the robot explores; 0 for a fixed, walled map)
@@ -465,12 +470,12 @@ class Navigator:
         robot has driven ``outside_patience_m`` without the goal coming ``progress_m`` closer to the
         map, it is terminal no_path (True: the caller stops)."""
         o = self.options
-        if out <= 0.0 or not o.outside_patience_m > 0:
+        if out < o.outside_min_m or not o.outside_patience_m > 0:
             self._outside_best = min(self._outside_best, out)
             self._outside_odometer = self._odometer
             return False
-        if out < self._outside_best - o.progress_m:
-            self._outside_best = out
+        if out < self._outside_best - o.progress_m or not self._detour_outside(out):
+            self._outside_best = min(self._outside_best, out)
             self._outside_odometer = self._odometer
             return False
         driven = self._odometer - self._outside_odometer
@@ -479,9 +484,25 @@ class Navigator:
         self.plan = None
         gx, gy = self.goal
         self._finish("no_path", f"no path: goal ({gx:.2f}, {gy:.2f}) is {out:.1f} m outside the mapped area, and "
-                     f"the map has not grown towards it while the robot drove {driven:.1f} m: it is behind "
-                     f"walls (outside the building?); explore first or pick a goal inside the map")
+                     f"the map has not grown towards it while the robot drove {driven:.1f} m, every route going "
+                     f"round the mapped area outside it: it is behind walls (outside the building?); explore "
+                     f"first or pick a goal inside the map")
         return True
+
+    def _detour_outside(self, out: float) -> bool:
+        """The current plan runs outside the map's extent for more than ``out`` +
+        ``outside_detour_m``: it goes round the mapped area, outside it, because the way towards
+        the goal across the map's edge is walled (a goal beyond the building's outer walls). A plan
+        into unseen space near the goal (an unseen room) leaves the map close to the goal instead."""
+        if self.plan is None or self._map is None or len(self.plan.points) < 2:
+            return False
+        data, res, ox, oy = self._map
+        h, w = data.shape
+        p = np.asarray(self.plan.points, dtype=float)
+        inside = (p[:, 0] >= ox) & (p[:, 0] <= ox + w * res) & (p[:, 1] >= oy) & (p[:, 1] <= oy + h * res)
+        seg = np.hypot(np.diff(p[:, 0]), np.diff(p[:, 1]))
+        outside_m = float(seg[~(inside[:-1] & inside[1:])].sum())
+        return outside_m > out + self.options.outside_detour_m
 
     def _watch_progress(self, now: float) -> bool:
         """Track progress; start a recovery or give up. True when the caller must stop.

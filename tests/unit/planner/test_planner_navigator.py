@@ -328,23 +328,25 @@ def _room_with_a_door_out():
 @pytest.mark.parametrize("grows", [False, True])
 def test_goal_outside_the_map_ends_in_no_path_unless_the_map_grows_towards_it(grows):
     """Issue 14.7: a goal outside the map's extent is planned through unknown space; if the robot
-    drives outside_patience_m while the map does not grow towards it, it lies behind walls."""
+    drives outside_patience_m while the map does not grow towards it and every plan goes round the
+    mapped area outside it, it lies behind walls. Here the goal is behind the left wall; the only way
+    out of the room is a door in the right wall."""
     nav = Navigator(NavigatorOptions(outside_patience_m=4.0))
     m = _room_with_a_door_out()
     nav.set_map(m.data, m.resolution, m.origin_x, m.origin_y, 0.0)
     nav.set_pose(1.0, 1.0, 0.0, 0.0)
-    nav.set_goal(12.0, 2.0, 0.0)
+    nav.set_goal(-3.0, 2.0, 0.0)
     t, driven, ended_at = 0.0, 0.0, None
     for k in range(1, 120):  # the robot drives 0.1 m per step, back and forth inside the room
         t = 0.1 * k
         x = 1.0 + abs((k % 30) - 15) * 0.1
         driven += 0.1
-        if grows and k % 4 == 0:  # SLAM's map extent grows by 0.2 m towards the goal
+        if grows and k % 4 == 0:  # SLAM's map extent grows towards the goal, 0.2 m per 0.4 m driven
             pad = np.full((m.data.shape[0], k), -1, np.int8)
-            data = np.concatenate([m.data, pad], axis=1)
-            nav.set_map(data, m.resolution, m.origin_x, m.origin_y, t)
+            nav.set_map(np.concatenate([pad, m.data], axis=1), m.resolution, m.origin_x - k * m.resolution,
+                        m.origin_y, t)
         nav.set_pose(x, 1.0, 0.0, t)
-        nav.update(t)
+        out = nav.update(t)
         if nav.state != "navigating":
             ended_at = driven
             break
@@ -357,8 +359,22 @@ def test_goal_outside_the_map_ends_in_no_path_unless_the_map_grows_towards_it(gr
     off = Navigator(NavigatorOptions(outside_patience_m=0.0))
     off.set_map(m.data, m.resolution, m.origin_x, m.origin_y, 0.0)
     off.set_pose(1.0, 1.0, 0.0, 0.0)
-    off.set_goal(12.0, 2.0, 0.0)
+    off.set_goal(-3.0, 2.0, 0.0)
     for k in range(1, 80):
         off.set_pose(1.0 + abs((k % 30) - 15) * 0.1, 1.0, 0.0, 0.1 * k)
         off.update(0.1 * k)
     assert off.state == "navigating", off.message
+
+
+def test_goal_outside_the_map_reached_across_its_edge_is_not_given_up():
+    """A goal outside the map straight beyond an opening (an unseen room next door): the plan leaves
+    the map towards it, so driving without map growth is no reason to give up."""
+    nav = Navigator(NavigatorOptions(outside_patience_m=4.0))
+    m = _room_with_a_door_out()
+    nav.set_map(m.data, m.resolution, m.origin_x, m.origin_y, 0.0)
+    nav.set_pose(1.0, 1.0, 0.0, 0.0)
+    nav.set_goal(12.0, 2.0, 0.0)
+    for k in range(1, 120):
+        nav.set_pose(1.0 + abs((k % 30) - 15) * 0.1, 1.0, 0.0, 0.1 * k)
+        nav.update(0.1 * k)
+    assert nav.state == "navigating", nav.message
