@@ -186,7 +186,8 @@ def replay_slam(inp: ReplayInput, options, *, lidar_yaw_rad: float = 0.0, prior:
 
     scans = inp.scans[:max_scans] if max_scans > 0 else inp.scans
     prior_of = _prior_fn(inp, prior)
-    slam = Slam(options)      # compiles / loads the numba kernel: not part of the timed loop
+    slam = Slam(options)
+    slam.warm_up()            # compiles / loads the numba kernel: not part of the timed loop
     t0 = time.perf_counter()
     c0 = time.thread_time()
     stamps, poses, scores, ms = [], [], [], []

@@ -22,6 +22,7 @@ import argparse
 import json
 import math
 import os
+import pickle
 import platform
 import subprocess
 import sys
@@ -51,7 +52,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tour-m", type=float, default=None, help="tour length per map [m] (default 50; quick 15)")
     parser.add_argument("--max-scans", type=int, default=0,
                         help="thesis rows only: use the first N scans of the tour (0 = all) to bound run time")
-    parser.add_argument("--no-memory", action="store_true", help="skip the 100 m x 100 m memory run")
+    parser.add_argument("--no-memory", action="store_true", help="skip the RSS probe (fresh process: after Slam(), kernel loaded, after the first map's tour) and the 100 m x 100 m memory run")
     parser.add_argument("--seed", type=int, default=0, help="scan model seed")
     g = parser.add_argument_group("real logs and drift (services/slam/bench_dataset.py)")
     g.add_argument("--dataset", action="append", default=None, metavar="FILE.log.gz",
@@ -222,6 +223,7 @@ def run_row(row: str, scans, truths, map_image, start, max_scans: int = 0) -> di
         options = SlamOptions(matcher="bruteforce", **thesis_parameters(row), **base)
     n = len(scans) if (row == "fast" or not max_scans) else min(max_scans, len(scans))
     slam = Slam(options)
+    slam.warm_up()
     est, ms, cpu = [], [], []
     for angles, ranges, stamp in scans[:n]:
         c0 = time.thread_time()
@@ -280,6 +282,77 @@ def memory_run(size_m: float = 100.0) -> dict:
     return {"map_m": [round(g.width * g.resolution, 1), round(g.height * g.resolution, 1)],
             "grid_mb": round(g.nbytes / 2 ** 20, 1), "peak_rss_mb": round(rss / 1024, 1),
             "rss_before_mb": round(rss0 / 1024, 1), "scans": len(pts), "max_err_m": round(max(errs), 3)}
+
+
+def _rss_now_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2 ** 20
+
+
+def rss_probe(path: str) -> dict:
+    """RSS [MB] of a fresh process at each stage of a SLAM run on the tour saved at ``path``
+    (pickle: scans [(angles, ranges, stamp)], start pose): after importing the core, right after ``Slam()``, after
+    ``warm_up()`` (the numba kernel loaded), and after feeding every scan (loop closure on, the
+    back end inline: steady state, gtsam loaded once a loop closed); MB per 1000 m^2 mapped."""
+    import gc
+
+    with open(path, "rb") as f:
+        t = pickle.load(f)
+    r = {"start_mb": _rss_now_mb()}
+    from services.slam.options import SlamOptions
+    from services.slam.slam import Slam
+
+    r["imported_mb"] = _rss_now_mb()
+    st = t["start"]
+    slam = Slam(SlamOptions(initial_x_m=float(st[0]), initial_y_m=float(st[1]), initial_theta_rad=float(st[2]),
+                            loop_background=False))
+    r["constructed_mb"] = _rss_now_mb()
+    slam.warm_up()
+    r["warm_mb"] = _rss_now_mb()
+    half = len(t["scans"]) // 2
+    for k, (a, rr, stamp) in enumerate(t["scans"]):
+        slam.update(a, rr, stamp)
+        if k == half:
+            gc.collect()
+            r["half_mb"] = _rss_now_mb()
+            g = slam.grid
+            known_half = float((g.known > 0).sum()) * g.resolution ** 2
+    gc.collect()
+    r["end_mb"] = _rss_now_mb()
+    g = slam.grid
+    known = float((g.known > 0).sum()) * g.resolution ** 2
+    r.update({"scans": len(t["scans"]), "mapped_m2": round(known, 1), "closures": slam.loop_closures,
+              "numba_loaded": "numba" in sys.modules, "gtsam_loaded": "gtsam" in sys.modules,
+              "per_1000m2_mb": round((r["end_mb"] - r["half_mb"]) / max(known - known_half, 1.0) * 1000.0, 1)})
+    slam.close()
+    return {k: (round(v, 1) if isinstance(v, float) else v) for k, v in r.items()}
+
+
+def _rss_subprocess(scans, start) -> dict:
+    """rss_probe in a fresh interpreter (only what the SLAM core imports is loaded)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        path = os.path.join(d, "tour.pickle")
+        with open(path, "wb") as f:
+            pickle.dump({"scans": [(np.asarray(a), np.asarray(r), float(t)) for a, r, t in scans],
+                         "start": tuple(float(v) for v in start)}, f)
+        code = f"import json; from services.slam.bench import rss_probe; print(json.dumps(rss_probe({path!r})))"
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=900,
+                             cwd=os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
+    if out.returncode != 0:
+        return {"error": out.stderr.strip().splitlines()[-1] if out.stderr.strip() else f"rc {out.returncode}"}
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def rss_text(r: dict) -> str:
+    if "error" in r:
+        return f"RSS probe failed: {r['error']}"
+    return (f"RSS (fresh process): core imported {r['imported_mb']:.0f} MB, right after Slam() {r['constructed_mb']:.0f} MB, "
+            f"kernel loaded (warm_up) {r['warm_mb']:.0f} MB, after {r['scans']} scans {r['end_mb']:.0f} MB "
+            f"({r['mapped_m2']:.0f} m^2 mapped, {r['closures']} loop closures, gtsam "
+            f"{'loaded' if r['gtsam_loaded'] else 'not loaded'}); growth {r['per_1000m2_mb']:.1f} MB per 1000 m^2 "
+            f"(second half of the tour)")
 
 
 def _memory_subprocess() -> dict:
@@ -376,10 +449,13 @@ def run(args: argparse.Namespace) -> int:
               f"{'ATE m':>7} {'max m':>6} "
               f"{'hdg deg':>7} {'rel %':>7} {'walls':>6} {'f.occ':>6} | {'thesis ms':>9} {'thesis %':>8}")
     results = []
+    first_tour = None
     for name in maps:
         t0 = time.perf_counter()
         scans, truths, m, collisions = drive_tour(name, tour_m, seed=args.seed)
         start = tuple(bundled_map_info(name)["start"])
+        if first_tour is None:
+            first_tour = (scans, start)
         print(f"\n{name}: {len(scans)} scans, {collisions} collisions, tour generated in "
               f"{time.perf_counter() - t0:.1f} s")
         print(header)
@@ -394,10 +470,14 @@ def run(args: argparse.Namespace) -> int:
                   f"{res['ate_rmse_m']:>7.4f} {res['max_err_m']:>6.3f} {res['mean_heading_err_deg']:>7.3f} "
                   f"{res['rel_err_pct']:>7.4f} {res['wall_recall']:>6.3f} {res['false_occupied']:>6.4f} | "
                   f"{('~%d' % tm) if tm else '-':>9} {('%.2f' % te) if te else '-':>8}", flush=True)
+    rss = None
+    if not args.no_memory and maps:
+        rss = _rss_subprocess(first_tour[0], first_tour[1])
+        print(f"\n{rss_text(rss)}")
     memory = None
     if not args.no_memory and not args.quick:
         memory = _memory_subprocess()
         print(f"\nmemory, synthetic 100 m x 100 m hall: {memory}")
     print(json.dumps({"bench": "slam", "machine": machine, "tour_m": tour_m, "quick": bool(args.quick),
-                      "results": results, "memory": memory}))
+                      "results": results, "rss": rss, "memory": memory}))
     return 0

@@ -10,7 +10,8 @@ constant velocity). Figures: ATE RMSE / max after SE(2) alignment (Horn) of the 
 (optimised) trajectory, online ATE (the poses as published, unaligned), relative pose error
 between consecutive scans (translation RMSE [m], rotation RMSE [deg]), front-end CPU per scan
 (thread time without the back end's work) median / p99, back-end CPU, loop closures, RSS after
-construction and at the end, RSS growth per 1000 m^2 mapped. The back end runs inline
+construction (RSS0), with the numba kernel loaded (RSSk) and at the end (RSS1), RSS growth per 1000 m^2
+mapped (from RSSk; in a process that ran earlier rows, RSS0 includes them). The back end runs inline
 (``loop_background`` off) so runs are deterministic; its CPU is measured separately.
 
 Drift tour: the bench's scripted tour on a bundled map (start <-> goal, so it loops) of
@@ -114,6 +115,8 @@ def run_sequence(options, scans, priors, truth: np.ndarray) -> dict:
     rss0 = rss_mb()
     slam = Slam(options)
     rss_built = rss_mb()
+    slam.warm_up()
+    rss_warm = rss_mb()
     online, cpu, link = [], [], []
     backend_cpu = 0.0
     skipped = 0
@@ -160,9 +163,10 @@ def run_sequence(options, scans, priors, truth: np.ndarray) -> dict:
         "backend_cpu_s": round(backend_cpu, 2), "closures": slam.loop_closures,
         "rejected_loops": slam.backend.graph.rejected_loops if slam.backend else 0,
         "keyframes": len(slam.backend.graph) if slam.backend else 0,
-        "rss_before_mb": round(rss0, 1), "rss_built_mb": round(rss_built, 1), "rss_end_mb": round(rss_end, 1),
+        "rss_before_mb": round(rss0, 1), "rss_built_mb": round(rss_built, 1),
+        "rss_warm_mb": round(rss_warm, 1), "rss_end_mb": round(rss_end, 1),
         "mapped_m2": round(known, 1),
-        "rss_per_1000m2_mb": round((rss_end - rss_built) / max(known, 1.0) * 1000.0, 1),
+        "rss_per_1000m2_mb": round((rss_end - rss_warm) / max(known, 1.0) * 1000.0, 1),
         "rejected": slam.rejected})
     slam.close()
     return res
@@ -223,12 +227,12 @@ def drift_tour_runs(maps: list[str], tour_m: float, closures: list[bool], *, noi
 
 HEADER = (f"{'dataset':<30} {'mode':<10} {'LC':<3} {'scans':>5} {'ATE m':>7} {'max m':>7} {'online':>7} "
           f"{'RPE m':>6} {'RPE deg':>7} {'cpu med':>7} {'cpu p99':>7} {'BE s':>5} {'closed':>6} {'rej':>4} "
-          f"{'RSS0':>5} {'RSS1':>5} {'MB/1000m2':>9}")
+          f"{'RSS0':>5} {'RSSk':>5} {'RSS1':>5} {'MB/1000m2':>9}")
 
 
 def row_text(r: dict) -> str:
     return (f"{r['dataset']:<30} {r['mode']:<10} {'on' if r['loop_closure'] else 'off':<3} {r['scans']:>5} "
             f"{r['ate_rmse_m']:>7.3f} {r['ate_max_m']:>7.3f} {r['online_ate_rmse_m']:>7.3f} {r['rpe_trans_rmse_m']:>6.3f} "
             f"{r['rpe_rot_rmse_deg']:>7.2f} {r['cpu_median_ms']:>7.2f} {r['cpu_p99_ms']:>7.2f} {r['backend_cpu_s']:>5.1f} "
-            f"{r['closures']:>6} {r['rejected']:>4} {r['rss_built_mb']:>5.0f} {r['rss_end_mb']:>5.0f} "
+            f"{r['closures']:>6} {r['rejected']:>4} {r['rss_built_mb']:>5.0f} {r['rss_warm_mb']:>5.0f} {r['rss_end_mb']:>5.0f} "
             f"{r['rss_per_1000m2_mb']:>9.1f}")

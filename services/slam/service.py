@@ -409,6 +409,8 @@ def run(args: argparse.Namespace) -> int:
 
         return run_replay(args, options)
 
+    # compile / load the refinement kernel before announcing ourselves (Slam() leaves it lazy)
+    startup.slam.warm_up()
     stop = stop_event()
     with Bus.open(args, "slam", stop) as bus:
         service = SlamService(startup.slam, bus, stop, map_rate_hz=args.map_rate_hz,

@@ -91,10 +91,19 @@ class Slam:
 
     def __init__(self, options: SlamOptions | None = None) -> None:
         self.options = options or SlamOptions()
-        # compile (first run, ~2 s) or load from numba's cache (~0.4 s) the LM kernel now, not on
-        # the first matched scan; once per process
-        self.kernel_warm_up_s = warm_up() if self.options.uses_refinement and self.options.refine_kernel != "numpy" else 0.0
+        # numba (~60 MB with llvmlite) and the LM kernel (~50 MB more once loaded: numba's target
+        # context and runtime) are not touched here: the kernel is compiled (first run, ~3 s) or
+        # loaded from numba's cache (~0.4 s) by warm_up() or else on the first matched scan
+        self.kernel_warm_up_s = 0.0
         self.reset()
+
+    def warm_up(self) -> float:
+        """Compile / load the refinement kernel now rather than on the first matched scan (a
+        service calls this before it subscribes). Seconds it took (~0 once loaded in this process;
+        0 when the options use no kernel)."""
+        if self.options.uses_refinement and self.options.refine_kernel != "numpy":
+            self.kernel_warm_up_s = warm_up()
+        return self.kernel_warm_up_s
 
     # --- state ---------------------------------------------------------------------------
     def reset(self) -> None:
