@@ -8,14 +8,12 @@ import math
 import numpy as np
 import pytest
 
-from services.slam import synthetic as syn
 from services.slam.branch_bound import (BranchAndBoundMatcher, angular_step_rad, precomputation_grids,
                                         window_angles)
+from services.slam import synthetic as syn
+from tests.unit.slam.room_scans import ANGLES, ROOM, clear_pose, scan_points
 
 RES = 0.05
-ROOM = syn.room(10.0, 8.0, seed=3)
-ANGLES = syn.a1m8_angles(600, seed=1)
-
 
 def rasterize(segments: np.ndarray, width_m: float, height_m: float, res: float = RES,
               margin_m: float = 0.5) -> tuple[np.ndarray, float, float]:
@@ -35,19 +33,6 @@ def rasterize(segments: np.ndarray, width_m: float, height_m: float, res: float 
 
 
 PROB, OX, OY = rasterize(ROOM, 10.0, 8.0)
-
-
-def scan_points(pose, rng, noise=0.01):
-    r = syn.noisy_scan(ROOM, pose, ANGLES, rng, noise_std_m=noise)
-    v = r > 0
-    return np.column_stack([r[v] * np.cos(ANGLES[v]), r[v] * np.sin(ANGLES[v])])
-
-
-def clear_pose(rng, clearance=0.5):
-    while True:
-        pose = (rng.uniform(1.0, 9.0), rng.uniform(1.0, 7.0), rng.uniform(-math.pi, math.pi))
-        if syn.cast(ROOM, *pose, np.linspace(-math.pi, math.pi, 90, endpoint=False)).min() > clearance:
-            return pose
 
 
 def exhaustive(m: BranchAndBoundMatcher, pts, x, y, theta, window_xy_m, window_theta_rad, step, exclude=None):

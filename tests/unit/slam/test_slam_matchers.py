@@ -8,7 +8,6 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from services.slam import synthetic as syn
 from services.slam.bruteforce_matcher import match_bruteforce, window_offsets
 from services.slam.correlative_matcher import match_correlative
 from services.slam.likelihood import build_likelihood
@@ -16,22 +15,7 @@ from services.slam.occupancy_grid import GridMap
 from services.slam import refine
 from services.slam.refine import refine_lm, sample
 from services.slam.slam import voxel_filter
-
-ROOM = syn.room(10.0, 8.0, seed=3)
-ANGLES = syn.a1m8_angles(600, seed=1)
-
-
-def points(pose, rng, noise=0.01):
-    r = syn.noisy_scan(ROOM, pose, ANGLES, rng, noise_std_m=noise)
-    v = r > 0
-    return np.column_stack([r[v] * np.cos(ANGLES[v]), r[v] * np.sin(ANGLES[v])])
-
-
-def clear_pose(rng, clearance=0.5):
-    while True:
-        pose = (rng.uniform(1.0, 9.0), rng.uniform(1.0, 7.0), rng.uniform(-math.pi, math.pi))
-        if syn.cast(ROOM, *pose, np.linspace(-math.pi, math.pi, 90, endpoint=False)).min() > clearance:
-            return pose
+from tests.unit.slam.room_scans import clear_pose, scan_points
 
 
 def mapped(pose, rng, scans=3):
@@ -39,7 +23,7 @@ def mapped(pose, rng, scans=3):
     g = GridMap(0.05, 5.0, 4.0, 16.0)
     c, s = math.cos(pose[2]), math.sin(pose[2])
     for _ in range(scans):
-        p = points(pose, rng)
+        p = scan_points(pose, rng)
         g.integrate(pose[0], pose[1], p @ np.array([[c, s], [-s, c]]) + pose[:2], free_stop_m=0.1)
     return g, build_likelihood(g, -1.0, -1.0, 11.0, 9.0, 0.06)
 
@@ -73,7 +57,7 @@ def test_bruteforce_equals_the_naive_exhaustive_reference(seed):
     pose = clear_pose(rng)
     _, lf = mapped(pose, rng, scans=1)
     q = lf.quantized()
-    pts = voxel_filter(points(pose, rng), 0.25)[:60]
+    pts = voxel_filter(scan_points(pose, rng), 0.25)[:60]
     guess = (pose[0] + rng.uniform(-0.1, 0.1), pose[1] + rng.uniform(-0.1, 0.1), pose[2] + rng.uniform(-0.05, 0.05))
     params = dict(x_var_cells=2, y_var_cells=1, angle_var_deg=2.0, range_x_cells=8, range_y_cells=6,
                   range_angle_deg=8.0)
@@ -89,7 +73,7 @@ def test_bruteforce_finds_the_true_offset_on_the_thesis_grid():
     rng = np.random.default_rng(7)
     pose = clear_pose(rng)
     _, lf = mapped(pose, rng)
-    pts = points(pose, rng)
+    pts = scan_points(pose, rng)
     guess = (pose[0] - 0.1, pose[1] + 0.05, pose[2] - math.radians(6.0))
     m = match_bruteforce(lf.quantized(), pts, *guess, x_var_cells=1, y_var_cells=1, angle_var_deg=2.0,
                          range_x_cells=10, range_y_cells=10, range_angle_deg=20.0)
@@ -104,7 +88,7 @@ def test_fast_matcher_recovers_50_random_offsets():
         if trial % 10 == 0:
             pose = clear_pose(rng)
             _, lf = mapped(pose, rng)
-        pts = points(pose, rng)
+        pts = scan_points(pose, rng)
         off = (rng.uniform(-0.2, 0.2), rng.uniform(-0.2, 0.2), rng.uniform(-math.radians(12), math.radians(12)))
         guess = (pose[0] + off[0], pose[1] + off[1], pose[2] + off[2])
         m = match_correlative(lf, voxel_filter(pts, 0.1), *guess, linear_window_m=0.25,
@@ -121,7 +105,7 @@ def test_refinement_converges_from_small_offsets():
     rng = np.random.default_rng(5)
     pose = clear_pose(rng)
     _, lf = mapped(pose, rng)
-    pts = voxel_filter(points(pose, rng), 0.05)
+    pts = voxel_filter(scan_points(pose, rng), 0.05)
     for dx, dy, dth in [(0.04, 0.0, 0.0), (0.0, -0.04, 0.0), (0.0, 0.0, 0.02), (0.03, 0.03, -0.015)]:
         r = refine_lm(lf, pts, pose[0] + dx, pose[1] + dy, pose[2] + dth, iterations=30)
         assert math.hypot(r.x - pose[0], r.y - pose[1]) < 0.01
@@ -147,7 +131,7 @@ def test_compiled_evaluation_matches_numpy_on_random_poses():
     pose = clear_pose(rng)
     _, lf = mapped(pose, rng)
     sharp = replace(lf, sigma_m=0.015)           # shares labels and the lazily fitted lines
-    pts = voxel_filter(points(pose, rng), 0.03)
+    pts = voxel_filter(scan_points(pose, rng), 0.03)
     var = (0.005 + 0.001 * np.hypot(pts[:, 0], pts[:, 1])) ** 2
     for trial in range(60):
         patch = sharp if trial % 2 else lf
@@ -171,7 +155,7 @@ def test_compiled_refinement_matches_numpy():
     pose = clear_pose(rng)
     _, lf_a = mapped(pose, np.random.default_rng(1))
     _, lf_b = mapped(pose, np.random.default_rng(1))   # same field, fitted independently
-    pts = voxel_filter(points(pose, rng), 0.03)
+    pts = voxel_filter(scan_points(pose, rng), 0.03)
     for _ in range(10):
         guess = (pose[0] + rng.uniform(-0.05, 0.05), pose[1] + rng.uniform(-0.05, 0.05),
                  pose[2] + rng.uniform(-0.03, 0.03))
@@ -189,7 +173,7 @@ def test_compiled_wall_line_fit_matches_numpy():
     rng = np.random.default_rng(4)
     pose = clear_pose(rng)
     _, lf = mapped(pose, rng)
-    pts = points(pose, rng)
+    pts = scan_points(pose, rng)
     ev = refine._CompiledEval(refine._get_numba_kernel(), lf, pts, 0.0)
     for dx in np.linspace(-0.3, 0.3, 7):         # touch many cells: the kernel fits their lines
         ev(np.array([pose[0] + dx, pose[1] - dx, pose[2] + dx]))
