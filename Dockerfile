@@ -40,7 +40,10 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 # Non-root user; `dialout` lets it open the lidar's serial device (compose maps it in).
 # /var/lib/lasernav: SLAM's saved maps and autosaves (a compose volume), owned by that user.
 RUN useradd --create-home --uid 10001 --user-group --groups dialout lasernav \
-    && install -d -o lasernav -g lasernav /var/lib/lasernav/maps /var/lib/lasernav/state
+    && install -d -o lasernav -g lasernav /var/lib/lasernav/maps /var/lib/lasernav/state /var/cache/lasernav/numba
+# numba's machine code of the SLAM / planner / explore kernels: filled at build time (below), so a
+# container loads them (~0.4 s) instead of compiling with LLVM at every start (~3-15 s)
+ENV NUMBA_CACHE_DIR=/var/cache/lasernav/numba
 
 WORKDIR /opt/lasernav
 
@@ -58,6 +61,8 @@ COPY maps ./maps
 RUN pip install -r requirements.txt && pip install --no-deps . && rm -rf build ./*.egg-info
 
 USER lasernav
+# from / so that the installed package is imported (the cache is keyed by the source file's path)
+RUN cd / && python -m services.jit
 # Bus settings (LASERNAV_MODE, LASERNAV_CONNECT, ...) are set per service in docker-compose.yml.
 EXPOSE 7447/tcp
 ENTRYPOINT ["lasernav"]

@@ -22,8 +22,12 @@ def compile_kernel(fn: Callable, **options) -> Callable | None:
     options: extra njit options, e.g. ``error_model="numpy"`` (no ZeroDivisionError checks on
     integer division: faster index arithmetic in search loops).
 
-    The machine code is cached next to the module (or in numba's user cache dir); where no
-    cache location is writable it is compiled once per process instead.
+    The machine code is cached (loaded in ~0.1-0.4 s instead of compiled with LLVM in ~1-3 s)
+    in ``NUMBA_CACHE_DIR`` when set (the Docker image sets it and fills it at build time), else
+    next to the module, else in numba's user cache dir (~/.cache/numba); where none of these is
+    writable (a read-only install run by a user without a home, e.g. systemd DynamicUser), in a
+    private directory under the temporary directory; failing that it is compiled once per
+    process.
     """
     global _error
     try:
@@ -34,4 +38,66 @@ def compile_kernel(fn: Callable, **options) -> Callable | None:
     try:
         return numba.njit(cache=True, nogil=True, **options)(fn)
     except RuntimeError:  # no writable cache location
-        return numba.njit(cache=False, nogil=True, **options)(fn)
+        pass
+    fallback = _fallback_cache_dir()
+    if fallback is not None and not numba.config.CACHE_DIR:
+        numba.config.CACHE_DIR = fallback
+        try:
+            return numba.njit(cache=True, nogil=True, **options)(fn)
+        except RuntimeError:
+            numba.config.CACHE_DIR = ""
+    return numba.njit(cache=False, nogil=True, **options)(fn)
+
+
+def _fallback_cache_dir() -> str | None:
+    """``<tmp>/lasernav-numba-<uid>`` (created 0700, ours and not a symlink), or None."""
+    import os  # noqa: PLC0415
+    import tempfile  # noqa: PLC0415
+
+    uid = os.getuid() if hasattr(os, "getuid") else 0
+    path = os.path.join(tempfile.gettempdir(), f"lasernav-numba-{uid}")
+    try:
+        os.makedirs(path, mode=0o700, exist_ok=True)
+        st = os.lstat(path)
+    except OSError:
+        return None
+    import stat  # noqa: PLC0415
+
+    if not stat.S_ISDIR(st.st_mode) or (hasattr(os, "getuid") and st.st_uid != uid) or not os.access(path, os.W_OK):
+        return None
+    return path
+
+
+def warm_all() -> list[str]:
+    """Compile / load every numba kernel of the services into the cache (``python -m
+    services.jit``: the Docker build runs it so that containers load instead of compile).
+    Returns the failures, one line each (an empty list when all went well)."""
+    import importlib  # noqa: PLC0415
+
+    failures = []
+    for module in ("services.slam.refine", "services.slam.branch_bound", "services.planner.astar",
+                   "services.planner.search", "services.planner.smooth", "services.explore.costmap"):
+        try:
+            importlib.import_module(module).warm_up()
+        except Exception as exc:  # noqa: BLE001 - report every kernel, not only the first failure
+            failures.append(f"{module}: {type(exc).__name__}: {exc}")
+    return failures
+
+
+if __name__ == "__main__":
+    import sys
+
+    if numba_error() is None:
+        try:
+            import numba  # noqa: F401
+        except ImportError as exc:
+            print(f"services.jit: numba not importable ({exc}); nothing to warm", file=sys.stderr)
+            sys.exit(0)
+    problems = warm_all()
+    for line in problems:
+        print(f"services.jit: {line}", file=sys.stderr)
+    if not problems:
+        import numba
+
+        print(f"services.jit: kernels compiled / loaded, cache {numba.config.CACHE_DIR or 'next to the modules or ~/.cache/numba'}")
+    sys.exit(1 if problems else 0)
