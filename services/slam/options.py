@@ -107,7 +107,10 @@ class SlamOptions:
     # search scores are multiplied by exp(-(wt (d/sxy)^2 + wr (dth/sth)^2) / 2), d = offset from the prior
     translation_delta_cost_weight: float = 0.5    # [1] (0 = no cost: the thesis / round-one matcher)
     rotation_delta_cost_weight: float = 0.5       # [1]
-    refine_prior_weight: float = 0.01     # LM: prior residual weight per point, in units of (d/sigma)^2 [1]
+    refine_prior_weight: float = 0.01     # LM: prior translation residual weight per point, in units of (d/sigma)^2 [1]
+    refine_prior_rotation_weight: float = 0.01  # LM: the same for the rotation [1]
+    refine_prior_degenerate_weight: float = 0.0  # LM: extra translation weight along wall-less directions [1] ...
+    refine_prior_degenerate_info: float = 1.0   # ... fading as the walls' information there reaches this [1]
     prior_gate_sigma: float = 3.0         # a correction beyond this many prior stds (Mahalanobis) ...
     prior_override_margin: float = 0.08   # ... needs a score this much better than the prior pose's
     search_window_sigma: float = 3.0      # search window half-width >= this many prior stds ...
@@ -205,10 +208,12 @@ class SlamOptions:
                      "edge_sigma_xy_m", "edge_sigma_theta_rad", "loop_sigma_xy_m", "loop_sigma_theta_rad",
                      "keyframe_distance_m", "keyframe_angle_rad", "loop_search_radius_m", "loop_search_max_m",
                      "prior_gate_sigma", "search_window_sigma", "search_linear_max_m", "search_angular_max_rad",
-                     "loop_search_angular_rad", "loop_chi2_gate", "match_sigma_m", "match_sigma_rad", "match_points_ref"):
+                     "loop_search_angular_rad", "loop_chi2_gate", "refine_prior_degenerate_info", "match_sigma_m",
+                     "match_sigma_rad", "match_points_ref"):
             check(getattr(self, name) > 0, name, "must be > 0")
         for name in ("prior_sigma_xy_frac", "prior_sigma_theta_frac", "prior_sigma_theta_per_m_rad",
                      "translation_delta_cost_weight", "rotation_delta_cost_weight", "refine_prior_weight",
+                     "refine_prior_rotation_weight", "refine_prior_degenerate_weight",
                      "prior_override_margin", "loop_min_travel_m", "loop_search_growth", "edge_sigma_xy_frac"):
             check(getattr(self, name) >= 0, name, "must be >= 0")
         check(0 <= self.loop_min_score <= 1, "loop_min_score", "must be in [0, 1]")

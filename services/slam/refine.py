@@ -296,7 +296,8 @@ def refine_lm(patch: LikelihoodPatch, points: np.ndarray, x: float, y: float, th
     ``kernel``: "auto" (numba when importable and the patch has wall lines), "numba" or "numpy".
     ``prior`` / ``prior_weight``: adds ``w_x (x - x0)^2 + w_y (y - y0)^2 + w_t (theta - theta0)^2``
     to the cost (Cartographer's Ceres translation / rotation weights; [1/m^2, 1/m^2, 1/rad^2],
-    in units of the points' squared residuals); the returned score stays the points' own.
+    in units of the points' squared residuals); a 3x3 ``prior_weight`` W adds ``d^T W d``
+    (d = pose - prior); the returned score stays the points' own.
     """
     if kernel not in ("auto", "numba", "numpy"):
         raise ValueError(f"kernel {kernel!r} unknown; use auto, numba or numpy")
@@ -304,7 +305,7 @@ def refine_lm(patch: LikelihoodPatch, points: np.ndarray, x: float, y: float, th
     if kernel == "numba" and fn is None:
         raise ValueError(f"kernel 'numba' unavailable: {numba_error() or 'patch without wall labels / no points'}")
     evaluate = _CompiledEval(fn, patch, points, extra_var_m2) if fn is not None else _numpy_eval(patch, points, extra_var_m2)
-    if prior is not None and any(w > 0 for w in prior_weight):
+    if prior is not None and np.any(np.asarray(prior_weight) > 0):
         evaluate = _with_prior(evaluate, np.asarray(prior, np.float64), np.asarray(prior_weight, np.float64))
     return _lm(evaluate, len(points), x, y, theta, iterations, tol_m, tol_rad)
 
@@ -340,14 +341,16 @@ def _lm(evaluate, n: int, x: float, y: float, theta: float, iterations: int, tol
 
 
 def _with_prior(evaluate, p0: np.ndarray, w: np.ndarray):
-    """``evaluate`` plus the quadratic prior residuals sqrt(w) (p - p0) (angle wrapped)."""
-    W = np.diag(w)
+    """``evaluate`` plus the quadratic prior cost d^T W d, d = p - p0 (angle wrapped); w: the
+    diagonal of W (3,) or W itself (3, 3, symmetric)."""
+    W = np.diag(w) if w.ndim == 1 else w
 
     def wrapped(p: np.ndarray):
         cost, sr, H, g = evaluate(p)
         d = p - p0
         d[2] = math.atan2(math.sin(d[2]), math.cos(d[2]))
-        return cost + float(w @ (d * d)), sr, H + W, g + w * d
+        wd = W @ d
+        return cost + float(d @ wd), sr, H + W, g + wd
 
     return wrapped
 

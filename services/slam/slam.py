@@ -366,9 +366,9 @@ class Slam:
 
             var = noise_var(ref_pts)
             kw = {"kernel": o.refine_kernel}
-            if o.refine_prior_weight > 0:
-                wxy = o.refine_prior_weight * len(ref_pts) / (sxy * sxy)
-                kw |= {"prior": pred, "prior_weight": (wxy, wxy, o.refine_prior_weight * len(ref_pts) / (sth * sth))}
+            walls = self._wall_information(search_pts)
+            if o.refine_prior_weight > 0 or o.refine_prior_rotation_weight > 0 or o.refine_prior_degenerate_weight > 0:
+                kw |= {"prior": pred, "prior_weight": self._prior_weights(walls, pred[2], len(ref_pts), sxy, sth)}
             if o.refine_final_sigma_m > 0 and o.refine_coarse_on_search_points:
                 r = refine_lm(lf, search_pts, *pose, iterations=o.refine_iterations,
                               extra_var_m2=noise_var(search_pts), **kw)
@@ -379,7 +379,7 @@ class Slam:
                 r = refine_lm(sharp, ref_pts, r.x, r.y, r.theta, iterations=o.refine_iterations, extra_var_m2=var,
                               **kw)
                 r = replace(r, score=score_at(lf, ref_pts, r.x, r.y, r.theta))
-            self.last_cov = self._match_covariance(search_pts, r.theta, sxy, sth)
+            self.last_cov = self._match_covariance(walls, r.theta, sxy, sth)
             if math.hypot(r.x - m.x, r.y - m.y) <= o.max_correction_m:
                 pose, score = (r.x, r.y, wrap(r.theta)), r.score
             else:
@@ -401,11 +401,10 @@ class Slam:
         self._rejects_in_row = 0
         return (pose[0], pose[1], wrap(pose[2])), score, True
 
-    def _match_covariance(self, pts: np.ndarray, theta: float, sxy: float, sth: float) -> np.ndarray:
-        """Covariance (3x3, map-frame axes) of a match: the scan's wall normals give the
-        translation information (``M = sum(n n^T) / match_points_ref``, ~0 along a featureless
-        corridor, over ``match_sigma_m^2``: correlated points count as fewer) on top of the prior's; rotation: the prior's with ``match_sigma_rad``."""
-        o = self.options
+    def _wall_information(self, pts: np.ndarray) -> np.ndarray:
+        """The scan's wall normals as translation information, robot frame (2x2): ``M =
+        sum(n n^T) / match_points_ref`` (correlated points count as fewer); its eigenvalue along
+        a featureless corridor's axis is ~0."""
         ang = np.arctan2(pts[:, 1], pts[:, 0])
         p = pts[np.argsort(ang)]
         t = np.roll(p, -1, axis=0) - np.roll(p, 1, axis=0)
@@ -414,7 +413,32 @@ class Slam:
         m = np.zeros((2, 2))
         if ok.sum() >= 3:
             n = np.column_stack([-t[ok, 1], t[ok, 0]]) / ln[ok, None]
-            m = n.T @ n / o.match_points_ref
+            m = n.T @ n / self.options.match_points_ref
+        return m
+
+    def _prior_weights(self, m: np.ndarray, theta: float, n: int, sxy: float, sth: float) -> np.ndarray:
+        """LM prior weight matrix (3x3, map-frame axes): ``refine_prior_weight * n / sxy^2`` on
+        translation, ``refine_prior_rotation_weight * n / sth^2`` on rotation, plus
+        ``refine_prior_degenerate_weight * n / sxy^2`` along the directions the walls leave
+        unconstrained (eigen-directions of ``m`` weighted by ``1 / (1 + (lambda /
+        refine_prior_degenerate_info)^2)``): the prior holds a corridor's axis, not its width."""
+        o = self.options
+        c, s = math.cos(theta), math.sin(theta)
+        r = np.array([[c, -s], [s, c]])
+        w = np.zeros((3, 3))
+        w[:2, :2] = np.eye(2) * (o.refine_prior_weight * n / (sxy * sxy))
+        if o.refine_prior_degenerate_weight > 0:
+            lam, vec = np.linalg.eigh(r @ m @ r.T)
+            g = 1.0 / (1.0 + (np.maximum(lam, 0.0) / o.refine_prior_degenerate_info) ** 2)
+            w[:2, :2] += (vec * g) @ vec.T * (o.refine_prior_degenerate_weight * n / (sxy * sxy))
+        w[2, 2] = o.refine_prior_rotation_weight * n / (sth * sth)
+        return w
+
+    def _match_covariance(self, m: np.ndarray, theta: float, sxy: float, sth: float) -> np.ndarray:
+        """Covariance (3x3, map-frame axes) of a match: the scan's wall information ``m``
+        (``_wall_information``, robot frame) over ``match_sigma_m^2`` on top of the prior's;
+        rotation: the prior's with ``match_sigma_rad``."""
+        o = self.options
         c, s = math.cos(theta), math.sin(theta)
         r = np.array([[c, -s], [s, c]])
         info_xy = r @ m @ r.T / o.match_sigma_m ** 2 + np.eye(2) / sxy ** 2

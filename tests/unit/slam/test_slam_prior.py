@@ -126,3 +126,28 @@ def test_grid_cap_is_a_clear_error_and_the_scan_is_skipped():
     with pytest.raises(SlamMapFullError, match="max_grid_cells"):     # a run diverging 30 m away
         slam.update(angles, syn.noisy_scan(room, (2.0, 2.0, 0.0), angles, rng), 0.1, motion_prior=(30.0, 0.0, 0.0))
     assert slam.grid.value.size <= 200_000 and slam.status == "lost"
+
+
+def test_refinement_prior_holds_a_corridor_axis_not_its_width():
+    """The LM prior weight matrix: along a featureless corridor's axis (no wall normal there) it
+    carries the extra ``refine_prior_degenerate_weight``; across it, and in a room, ~the base."""
+    slam = _slam(refine_prior_degenerate_weight=0.5)
+    o = slam.options
+    xs = np.arange(-6.0, 6.0, 0.1)
+    corridor = np.concatenate([np.column_stack([xs, np.full_like(xs, -1.0)]), np.column_stack([xs, np.full_like(xs, 1.0)])])
+    m = slam._wall_information(corridor)
+    base = o.refine_prior_weight * 100 / 0.1 ** 2
+    extra = o.refine_prior_degenerate_weight * 100 / 0.1 ** 2
+    w = slam._prior_weights(m, 0.0, 100, 0.1, 0.05)
+    assert w[0, 0] == pytest.approx(base + extra, rel=1e-3)      # along the axis (x, heading 0)
+    assert base <= w[1, 1] < base + 0.01 * extra                 # across: the walls fix y
+    w90 = slam._prior_weights(m, math.pi / 2, 100, 0.1, 0.05)     # heading 90 deg: the axis is map y
+    assert w90[1, 1] == pytest.approx(base + extra, rel=1e-3) and base <= w90[0, 0] < base + 0.01 * extra
+    assert w[2, 2] == pytest.approx(o.refine_prior_rotation_weight * 100 / 0.05 ** 2)
+    ang = np.linspace(-math.pi, math.pi, 400, endpoint=False)
+    room = syn.cast(syn.room(6.0, 4.0, seed=0, boxes=0), 3.0, 2.0, 0.0, ang)
+    box = np.column_stack([room * np.cos(ang), room * np.sin(ang)])
+    wr = slam._prior_weights(slam._wall_information(box), 0.0, 100, 0.1, 0.05)
+    assert np.all(np.linalg.eigvalsh(wr[:2, :2]) < base + 0.02 * extra)   # walls every way: ~the base
+    off = _slam()                    # the default: off
+    assert off._prior_weights(m, 0.0, 100, 0.1, 0.05)[0, 0] == pytest.approx(base)
