@@ -310,20 +310,22 @@ def rss_probe(path: str) -> dict:
     slam.warm_up()
     r["warm_mb"] = _rss_now_mb()
     half = len(t["scans"]) // 2
+    mark = None      # (RSS, known m^2) once the one-off loads are done: half way, or after gtsam's import
     for k, (a, rr, stamp) in enumerate(t["scans"]):
         slam.update(a, rr, stamp)
-        if k == half:
+        if k >= half and (mark is None or (not mark[2] and "gtsam" in sys.modules)):
             gc.collect()
-            r["half_mb"] = _rss_now_mb()
             g = slam.grid
-            known_half = float((g.known > 0).sum()) * g.resolution ** 2
+            mark = (_rss_now_mb(), float((g.known > 0).sum()) * g.resolution ** 2, "gtsam" in sys.modules)
     gc.collect()
     r["end_mb"] = _rss_now_mb()
     g = slam.grid
     known = float((g.known > 0).sum()) * g.resolution ** 2
     r.update({"scans": len(t["scans"]), "mapped_m2": round(known, 1), "closures": slam.loop_closures,
               "numba_loaded": "numba" in sys.modules, "gtsam_loaded": "gtsam" in sys.modules,
-              "per_1000m2_mb": round((r["end_mb"] - r["half_mb"]) / max(known - known_half, 1.0) * 1000.0, 1)})
+              "growth_from_mb": mark[0], "growth_m2": round(known - mark[1], 1),
+              "per_1000m2_mb": (round((r["end_mb"] - mark[0]) / (known - mark[1]) * 1000.0, 1)
+                                if known - mark[1] >= 50.0 else None)})
     slam.close()
     return {k: (round(v, 1) if isinstance(v, float) else v) for k, v in r.items()}
 
@@ -351,8 +353,11 @@ def rss_text(r: dict) -> str:
     return (f"RSS (fresh process): core imported {r['imported_mb']:.0f} MB, right after Slam() {r['constructed_mb']:.0f} MB, "
             f"kernel loaded (warm_up) {r['warm_mb']:.0f} MB, after {r['scans']} scans {r['end_mb']:.0f} MB "
             f"({r['mapped_m2']:.0f} m^2 mapped, {r['closures']} loop closures, gtsam "
-            f"{'loaded' if r['gtsam_loaded'] else 'not loaded'}); growth {r['per_1000m2_mb']:.1f} MB per 1000 m^2 "
-            f"(second half of the tour)")
+            f"{'loaded' if r['gtsam_loaded'] else 'not loaded'}); "
+            + (f"growth {r['per_1000m2_mb']:.1f} MB per 1000 m^2 (from {r['growth_from_mb']:.0f} MB over the last "
+               f"{r['growth_m2']:.0f} m^2: second half, after gtsam's import)" if r["per_1000m2_mb"] is not None else
+               f"growth per 1000 m^2 not measurable here (only {r['growth_m2']:.0f} m^2 mapped after the one-off loads; "
+               f"see bench slam --dataset)"))
 
 
 def _memory_subprocess() -> dict:

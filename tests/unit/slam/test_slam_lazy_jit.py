@@ -1,5 +1,6 @@
-"""numba kernels keep a disk cache where the install is read-only and there is no home: a private
-directory under the temporary directory (services/jit.py)."""
+"""numba kernels: loaded lazily (not by ``Slam()``), and cached on disk even where the install
+is read-only and there is no home: a private directory under the temporary directory
+(services/jit.py)."""
 
 from __future__ import annotations
 
@@ -54,3 +55,16 @@ def _run_as_nobody(tmp_path: pathlib.Path) -> None:
         assert out.stdout.strip() == str(cache_root / "lasernav-numba-65534")
     files = [f for _, _, fs in os.walk(cache_root) for f in fs]
     assert any(f.endswith(".nbi") for f in files) and any(f.endswith(".nbc") for f in files)
+
+
+def test_slam_construction_imports_neither_numba_nor_gtsam():
+    """``Slam()`` stays light (RSS right after construction): numba is imported by warm_up() or
+    the first matched scan, gtsam at the first optimisation."""
+    pytest.importorskip("numba")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(jit.__file__)))
+    code = ("import sys; from services.slam.slam import Slam; s = Slam(); "
+            "assert 'numba' not in sys.modules and 'gtsam' not in sys.modules, 'heavy import at construction'; "
+            "s.warm_up(); assert 'numba' in sys.modules; assert 'gtsam' not in sys.modules; s.close()")
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=300,
+                         env={**os.environ, "PYTHONPATH": root})
+    assert out.returncode == 0, out.stderr
