@@ -48,6 +48,10 @@ import numpy as np
 
 from services.jit import compile_kernel, numba_error
 
+from . import heap
+
+_hpush, _hpop, _hsift, _hheapify = heap.heap_push, heap.heap_pop, heap.heap_sift, heap.heapify
+
 HEURISTICS = ("manhattan", "euclidean", "octile")
 CONNECTIVITIES = (4, 8)
 SQRT2 = math.sqrt(2.0)
@@ -156,7 +160,7 @@ def _astar_python(free, start, goal, connectivity, hcode):
 
 
 def _astar_array_kernel(free_pad, wp, s, t, tr, tc, connectivity, hcode, offsets, d_row, d_col, d_cost, cap):
-    """Array kernel (numba-compiled). Binary heap on unique (f, -g, node) keys, lazy deletion.
+    """Array kernel (numba-compiled). Binary heap (heap.py) on unique (f, -g, node) keys, lazy deletion.
 
     free_pad: bool[(H+2)*(W+2)] row-major with a blocked 1-cell frame (no bounds
     checks); s, t: padded flat indices; tr, tc: goal (row, col) in the padded grid;
@@ -180,25 +184,11 @@ def _astar_array_kernel(free_pad, wp, s, t, tr, tc, connectivity, hcode, offsets
     if hcode == 0: h0 = dr0 + dc0 + 0.0
     elif hcode == 1: h0 = math.sqrt(dr0 * dr0 + dc0 * dc0)
     else: h0 = max(dr0, dc0) + sqrt2m1 * min(dr0, dc0)
-    hf[0] = h0; hg[0] = 0.0; hn[0] = s
-    size = 1; expanded = 0; found = False
+    size = _hpush(hf, hg, hn, 0, h0, 0.0, s)
+    expanded = 0; found = False
     while size > 0:
         u = hn[0]; gu = hg[0]
-        size -= 1
-        if size > 0:
-            lf = hf[size]; lg = hg[size]; ln = hn[size]
-            i = 0
-            while True:
-                c = 2 * i + 1
-                if c >= size: break
-                c2 = c + 1
-                if c2 < size:
-                    if hf[c2] < hf[c] or (hf[c2] == hf[c] and (hg[c2] > hg[c] or (hg[c2] == hg[c] and hn[c2] < hn[c]))):
-                        c = c2
-                if hf[c] < lf or (hf[c] == lf and (hg[c] > lg or (hg[c] == lg and hn[c] < ln))):
-                    hf[i] = hf[c]; hg[i] = hg[c]; hn[i] = hn[c]; i = c
-                else: break
-            hf[i] = lf; hg[i] = lg; hn[i] = ln
+        size = _hpop(hf, hg, hn, size)
         if gu > g[u]:
             continue
         expanded += 1
@@ -236,13 +226,7 @@ def _astar_array_kernel(free_pad, wp, s, t, tr, tc, connectivity, hcode, offsets
                 fv = ng + hv
                 if size == cap:
                     return np.empty(0, dtype=np.int64), -2.0, expanded
-                i = size; size += 1
-                while i > 0:
-                    p = (i - 1) // 2
-                    if fv < hf[p] or (fv == hf[p] and (ng > hg[p] or (ng == hg[p] and v < hn[p]))):
-                        hf[i] = hf[p]; hg[i] = hg[p]; hn[i] = hn[p]; i = p
-                    else: break
-                hf[i] = fv; hg[i] = ng; hn[i] = v
+                size = _hpush(hf, hg, hn, size, fv, ng, v)
     if not found:
         return np.empty(0, dtype=np.int64), -1.0, expanded
     m = 1; u = t
@@ -261,6 +245,7 @@ def _get_numba_kernel():
     """Compile (or load from numba's on-disk cache) the array kernel; None if numba is missing."""
     global _numba_kernel
     if _numba_kernel is None and numba_error() is None:
+        heap.bind(globals())  # the kernel calls the compiled heap helpers
         _numba_kernel = compile_kernel(_astar_array_kernel)
     return _numba_kernel
 
@@ -418,9 +403,11 @@ def _astar_jps(free, sr, sc, tr, tc, hcode, connectivity) -> AStarResult | None:
     wp = w_ + 2
     pad = np.zeros((h_ + 2, wp), dtype=np.uint8)
     pad[1:-1, 1:-1] = free
-    cap = max(4096, h_ * w_ // 4)
+    rows, cols = jps.boards(pad)
+    cap = max(4096, h_ * w_ // 16)
     while True:
-        pts, cost, expanded = fn(pad.ravel(), wp, (sr + 1) * wp + sc + 1, (tr + 1) * wp + tc + 1, hcode, cap)
+        pts, cost, expanded = fn(pad.ravel(), wp, rows, cols, (sr + 1) * wp + sc + 1, (tr + 1) * wp + tc + 1,
+                                 hcode, cap)
         if cost != -2.0:
             break
         cap *= 4

@@ -21,50 +21,107 @@ import numpy as np
 
 from services.jit import compile_kernel
 
+from . import heap
 
-def _jps_kernel(free, wp, s, t, hcode, cap):
-    """free: u1[n] padded (blocked 1-cell frame); s, t: padded flat indices. Returns (jump points
-    s..t as flat indices, expanded) or an empty array when unreachable; cost -2 on heap overflow."""
+try:  # count trailing / leading zeros of a u8 word (one instruction); numba only
+    from numba.cpython.unsafe.numbers import leading_zeros, trailing_zeros
+except ImportError:  # pragma: no cover - no numba: the kernel is not used
+    leading_zeros = trailing_zeros = None
+
+_hpush, _hpop, _hsift, _hheapify = heap.heap_push, heap.heap_pop, heap.heap_sift, heap.heapify
+
+
+def _scan(board, line, p0, d, tp):
+    """Straight jump along one line of a bitboard: the first stop position from ``p0`` (inclusive)
+    in direction ``d`` (+1 / -1), or -1 when a blocked cell comes first.
+
+    board: u8[L, nw] (bit p % 64 of word p // 64 = cell p of the line is free); lines ``line - 1``
+    and ``line + 1`` are its two sides. A stop is the target position ``tp`` (-1: none on this
+    line) or a forced neighbour: a side cell free while the side cell one step back is blocked.
+    64 cells per step (trailing / leading zero counts); the blocked frame ends every scan.
+    """
+    nw = board.shape[1]
+    one = np.uint64(1)
+    s63 = np.uint64(63)
+    full = ~np.uint64(0)
+    k = p0 >> 6
+    b = np.uint64(p0 & 63)
+    a = line - 1
+    c = line + 1
+    first = True
+    if d > 0:
+        while k < nw:
+            rw = board[line, k]
+            uw = board[a, k]
+            dw = board[c, k]
+            up = uw << one
+            dp = dw << one
+            if k > 0:
+                up |= board[a, k - 1] >> s63
+                dp |= board[c, k - 1] >> s63
+            stop = ~rw | (uw & ~up) | (dw & ~dp)
+            if tp >= 0 and (tp >> 6) == k:
+                stop |= one << np.uint64(tp & 63)
+            if first:
+                stop &= full << b
+                first = False
+            if stop != 0:
+                x = np.int64(trailing_zeros(stop))
+                if (rw >> np.uint64(x)) & one:
+                    return (k << 6) + x
+                return -1
+            k += 1
+        return -1
+    while k >= 0:
+        rw = board[line, k]
+        uw = board[a, k]
+        dw = board[c, k]
+        un = uw >> one
+        dn = dw >> one
+        if k + 1 < nw:
+            un |= (board[a, k + 1] & one) << s63
+            dn |= (board[c, k + 1] & one) << s63
+        stop = ~rw | (uw & ~un) | (dw & ~dn)
+        if tp >= 0 and (tp >> 6) == k:
+            stop |= one << np.uint64(tp & 63)
+        if first:
+            stop &= full >> (s63 - b)
+            first = False
+        if stop != 0:
+            x = 63 - np.int64(leading_zeros(stop))
+            if (rw >> np.uint64(x)) & one:
+                return (k << 6) + x
+            return -1
+        k -= 1
+    return -1
+
+
+def _jps_kernel(free, wp, rows, cols, s, t, hcode, cap):
+    """free: u1[n] padded (blocked 1-cell frame); rows / cols: its bitboards (``boards``); s, t:
+    padded flat indices. Returns (jump points s..t as flat indices, cost, expanded): an empty
+    array and cost -1 when unreachable, cost -2 on heap overflow (retry with a larger cap)."""
     n = free.shape[0]
     g = np.full(n, np.inf)
-    parent = np.full(n, -1, dtype=np.int64)
+    parent = np.empty(n, dtype=np.int32)
     closed = np.zeros(n, dtype=np.uint8)
     hf = np.empty(cap)
     hg = np.empty(cap)
-    hn = np.empty(cap, dtype=np.int64)
+    hn = np.empty(cap, dtype=np.int32)
     s2m1 = math.sqrt(2.0) - 1.0
     sq2 = math.sqrt(2.0)
     tr = t // wp
     tc = t - tr * wp
     g[s] = 0.0
     parent[s] = s
-    hf[0] = 0.0
-    hg[0] = 0.0
-    hn[0] = s
-    size = 1
+    size = _hpush(hf, hg, hn, 0, 0.0, 0.0, s)
     expanded = 0
     found = False
     ndr = np.empty(8, dtype=np.int64)
     ndc = np.empty(8, dtype=np.int64)
     while size > 0:
-        u = hn[0]
+        u = np.int64(hn[0])
         gu = hg[0]
-        size -= 1
-        if size > 0:
-            lf = hf[size]; lg = hg[size]; ln = hn[size]
-            i = 0
-            while True:
-                c = 2 * i + 1
-                if c >= size:
-                    break
-                c2 = c + 1
-                if c2 < size and (hf[c2] < hf[c] or (hf[c2] == hf[c] and hg[c2] > hg[c])):
-                    c = c2
-                if hf[c] < lf or (hf[c] == lf and hg[c] > lg):
-                    hf[i] = hf[c]; hg[i] = hg[c]; hn[i] = hn[c]; i = c
-                else:
-                    break
-            hf[i] = lf; hg[i] = lg; hn[i] = ln
+        size = _hpop(hf, hg, hn, size)
         if closed[u] != 0 or gu > g[u]:
             continue
         closed[u] = 1
@@ -82,7 +139,7 @@ def _jps_kernel(free, wp, s, t, hcode, cap):
                     if dr != 0 or dc != 0:
                         ndr[m] = dr; ndc[m] = dc; m += 1
         else:
-            p = parent[u]
+            p = np.int64(parent[u])
             pr = p // wp
             pc = p - pr * wp
             dr = 0 if ur == pr else (1 if ur > pr else -1)
@@ -127,63 +184,39 @@ def _jps_kernel(free, wp, s, t, hcode, cap):
         for k in range(m):
             dr = ndr[k]
             dc = ndc[k]
-            # jump from u in direction (dr, dc); first step
-            v = u + dr * wp + dc
             jp = -1
             steps = 0
-            if dr != 0 and dc != 0:
+            if dr == 0:  # along the row: one bitboard scan
+                x = _scan(rows, ur, uc + dc, dc, tc if tr == ur else -1)
+                if x >= 0:
+                    jp = ur * wp + x
+                    steps = abs(x - uc)
+            elif dc == 0:  # along the column
+                y = _scan(cols, uc, ur + dr, dr, tr if tc == uc else -1)
+                if y >= 0:
+                    jp = y * wp + uc
+                    steps = abs(y - ur)
+            else:
                 if not (free[u + dr * wp] != 0 and free[u + dc] != 0):
                     continue
-            while True:
-                if free[v] == 0:
-                    break
-                steps += 1
-                if v == t:
-                    jp = v
-                    break
-                if dr != 0 and dc != 0:
-                    # straight jumps along the row (dc) and the column (dr) from v
-                    hit = False
-                    for axis in range(2):
-                        sdr = 0 if axis == 0 else dr
-                        sdc = dc if axis == 0 else 0
-                        w = v + sdr * wp + sdc
-                        while free[w] != 0:
-                            if w == t:
-                                hit = True
-                                break
-                            if sdc != 0:
-                                if (free[w + wp] != 0 and free[w - sdc + wp] == 0) or \
-                                        (free[w - wp] != 0 and free[w - sdc - wp] == 0):
-                                    hit = True
-                                    break
-                            else:
-                                if (free[w + 1] != 0 and free[w - sdr * wp + 1] == 0) or \
-                                        (free[w - 1] != 0 and free[w - sdr * wp - 1] == 0):
-                                    hit = True
-                                    break
-                            w += sdr * wp + sdc
-                        if hit:
-                            break
-                    if hit:
+                vr = ur + dr
+                vc = uc + dc
+                v = u + dr * wp + dc
+                while free[v] != 0:
+                    steps += 1
+                    if v == t:
                         jp = v
                         break
-                    if free[v + dr * wp] != 0 and free[v + dc] != 0:
-                        v += dr * wp + dc
-                        continue
-                    break
-                else:
-                    if dc != 0:
-                        if (free[v + wp] != 0 and free[v - dc + wp] == 0) or \
-                                (free[v - wp] != 0 and free[v - dc - wp] == 0):
-                            jp = v
-                            break
-                    else:
-                        if (free[v + 1] != 0 and free[v - dr * wp + 1] == 0) or \
-                                (free[v - 1] != 0 and free[v - dr * wp - 1] == 0):
-                            jp = v
-                            break
+                    # straight jumps along the row (dc) and the column (dr) from v
+                    if _scan(rows, vr, vc + dc, dc, tc if tr == vr else -1) >= 0 or \
+                            _scan(cols, vc, vr + dr, dr, tr if tc == vc else -1) >= 0:
+                        jp = v
+                        break
+                    if not (free[v + dr * wp] != 0 and free[v + dc] != 0):
+                        break
                     v += dr * wp + dc
+                    vr += dr
+                    vc += dc
             if jp < 0 or closed[jp] != 0:
                 continue
             step_cost = steps * (sq2 if (dr != 0 and dc != 0) else 1.0)
@@ -200,31 +233,34 @@ def _jps_kernel(free, wp, s, t, hcode, cap):
                     hv = er + s2m1 * ec
                 else:
                     hv = ec + s2m1 * er
-                fv = ng + hv
                 if size == cap:
                     return np.empty(0, dtype=np.int64), -2.0, expanded
-                i = size
-                size += 1
-                while i > 0:
-                    q = (i - 1) // 2
-                    if fv < hf[q] or (fv == hf[q] and ng > hg[q]):
-                        hf[i] = hf[q]; hg[i] = hg[q]; hn[i] = hn[q]; i = q
-                    else:
-                        break
-                hf[i] = fv; hg[i] = ng; hn[i] = jp
+                size = _hpush(hf, hg, hn, size, ng + hv, ng, jp)
     if not found:
         return np.empty(0, dtype=np.int64), -1.0, expanded
     cnt = 1
     u = t
     while u != s:
-        u = parent[u]
+        u = np.int64(parent[u])
         cnt += 1
     out = np.empty(cnt, dtype=np.int64)
     u = t
     for j in range(cnt - 1, -1, -1):
         out[j] = u
-        u = parent[u]
+        u = np.int64(parent[u])
     return out, g[t], expanded
+
+
+def boards(pad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Row and column bitboards (u8[L, nw]) of a padded u1[H+2, W+2] grid, for ``_scan``."""
+    out = []
+    for a in (pad, pad.T):
+        bits = np.packbits(a.astype(bool), axis=1, bitorder="little")
+        nw = (a.shape[1] + 63) // 64
+        buf = np.zeros((a.shape[0], nw * 8), dtype=np.uint8)
+        buf[:, :bits.shape[1]] = bits
+        out.append(np.ascontiguousarray(buf.view("<u8").astype(np.uint64)))
+    return out[0], out[1]
 
 
 _kernel = None
@@ -232,17 +268,30 @@ _kernel = None
 
 def kernel():
     """The compiled kernel, or None without numba."""
-    global _kernel
+    global _kernel, _scan
     if _kernel is None:
+        scan = compile_kernel(_scan, error_model="numpy")
+        if scan is None:
+            return None
+        heap.bind(globals())
+        _scan = scan  # the kernel calls the compiled scan
         _kernel = compile_kernel(_jps_kernel, error_model="numpy")
     return _kernel
 
 
 def fill_cells(jump_rows: np.ndarray, jump_cols: np.ndarray) -> np.ndarray:
-    """i4[N, 2] every cell between consecutive jump points (straight or diagonal runs)."""
-    parts = [np.array([[jump_rows[0], jump_cols[0]]])]
-    for (r0, c0, r1, c1) in zip(jump_rows[:-1], jump_cols[:-1], jump_rows[1:], jump_cols[1:]):
-        k = max(abs(r1 - r0), abs(c1 - c0))
-        steps = np.arange(1, k + 1)
-        parts.append(np.stack([r0 + np.sign(r1 - r0) * steps, c0 + np.sign(c1 - c0) * steps], axis=1))
-    return np.concatenate(parts).astype(np.int32)
+    """i4[N, 2] every cell between consecutive jump points (straight or diagonal runs), vectorised."""
+    r = np.asarray(jump_rows, dtype=np.int64)
+    c = np.asarray(jump_cols, dtype=np.int64)
+    dr = np.diff(r)
+    dc = np.diff(c)
+    k = np.maximum(np.abs(dr), np.abs(dc))
+    total = int(k.sum())
+    seg = np.repeat(np.arange(len(k)), k)  # segment of every filled cell
+    first = np.cumsum(k) - k  # index of each segment's first filled cell
+    step = np.arange(total) - first[seg] + 1  # 1..k within its segment
+    out = np.empty((total + 1, 2), dtype=np.int32)
+    out[0] = (r[0], c[0])
+    out[1:, 0] = r[seg] + np.sign(dr)[seg] * step
+    out[1:, 1] = c[seg] + np.sign(dc)[seg] * step
+    return out

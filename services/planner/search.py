@@ -29,6 +29,10 @@ import numpy as np
 
 from services.jit import compile_kernel, numba_error
 
+from . import heap
+
+_hpush, _hpop, _hsift, _hheapify = heap.heap_push, heap.heap_pop, heap.heap_sift, heap.heapify
+
 SQRT2 = math.sqrt(2.0)
 # neighbour order: N E S W (row-1, col+1, row+1, col-1), then NW NE SE SW
 D_ROW = np.array([-1, 0, 1, 0, -1, -1, 1, 1], dtype=np.int64)
@@ -44,8 +48,9 @@ def _search_kernel(free, cost, wp, target, tr, tc, g, parent, seen, closed, hf, 
     free: u1[n] padded grid (1 = traversable; a blocked 1-pixel frame, no bounds checks);
     cost: f8[n] cell_cost; wp: padded width; target: flat index of the pixel to reach, (tr, tc)
     its padded row/col; g f8[n] and parent i4[n] (valid where seen i4[n] == sid: no reset
-    between searches), closed i4[n] (== sid when closed in this search), hf/hg/hn: heap of (f, g, node), ``size`` entries used; rekey: recompute f for the
-    new target and heapify first; order i4[n]: expanded nodes in expansion order (parents before
+    between searches), closed i4[n] (== sid when closed in this search), hf/hg/hn: heap of
+    (f, g, node) (heap.py), ``size`` entries used; rekey: recompute f for the new target and
+    heapify first; order i4[n]: expanded nodes in expansion order (parents before
     children), ``n_order`` used. Returns (status, size, expanded, n_order): status FOUND (1),
     UNREACHABLE (0, open list exhausted) or HEAP_FULL (-2: grow the heap and call again,
     nothing was lost).
@@ -73,22 +78,7 @@ def _search_kernel(free, cost, wp, target, tr, tc, g, parent, seen, closed, hf, 
             hn[m] = v
             m += 1
         size = m
-        # heapify (Floyd)
-        for start in range(size // 2 - 1, -1, -1):
-            i = start
-            lf = hf[i]; lg = hg[i]; ln = hn[i]
-            while True:
-                c = 2 * i + 1
-                if c >= size:
-                    break
-                c2 = c + 1
-                if c2 < size and (hf[c2] < hf[c] or (hf[c2] == hf[c] and hg[c2] > hg[c])):
-                    c = c2
-                if hf[c] < lf or (hf[c] == lf and hg[c] > lg):
-                    hf[i] = hf[c]; hg[i] = hg[c]; hn[i] = hn[c]; i = c
-                else:
-                    break
-            hf[i] = lf; hg[i] = lg; hn[i] = ln
+        _hheapify(hf, hg, hn, size)
     expanded = 0
     while size > 0:
         if size + 8 > cap:
@@ -97,22 +87,7 @@ def _search_kernel(free, cost, wp, target, tr, tc, g, parent, seen, closed, hf, 
         gu = hg[0]
         if u == target and gu <= g[u] and closed[u] != sid:
             return 1, size, expanded, n_order  # left on the heap unexpanded: a resumed search expands it
-        size -= 1
-        if size > 0:
-            lf = hf[size]; lg = hg[size]; ln = hn[size]
-            i = 0
-            while True:
-                c = 2 * i + 1
-                if c >= size:
-                    break
-                c2 = c + 1
-                if c2 < size and (hf[c2] < hf[c] or (hf[c2] == hf[c] and hg[c2] > hg[c])):
-                    c = c2
-                if hf[c] < lf or (hf[c] == lf and hg[c] > lg):
-                    hf[i] = hf[c]; hg[i] = hg[c]; hn[i] = hn[c]; i = c
-                else:
-                    break
-            hf[i] = lf; hg[i] = lg; hn[i] = ln
+        size = _hpop(hf, hg, hn, size)
         if closed[u] == sid or gu > g[u]:
             continue
         closed[u] = sid
@@ -161,16 +136,7 @@ def _search_kernel(free, cost, wp, target, tr, tc, g, parent, seen, closed, hf, 
                     hv = dr + s2m1 * dc
                 else:
                     hv = dc + s2m1 * dr
-                fv = ng + hv
-                i = size
-                size += 1
-                while i > 0:
-                    p = (i - 1) // 2
-                    if fv < hf[p] or (fv == hf[p] and ng > hg[p]):
-                        hf[i] = hf[p]; hg[i] = hg[p]; hn[i] = hn[p]; i = p
-                    else:
-                        break
-                hf[i] = fv; hg[i] = ng; hn[i] = v
+                size = _hpush(hf, hg, hn, size, ng + hv, ng, v)
     return 0, size, expanded, n_order
 
 
@@ -266,6 +232,7 @@ def kernels():
     """(search, walk) compiled with numba, or the plain Python functions without it."""
     global _kernels
     if _kernels is None:
+        heap.bind(globals())  # the kernels call the compiled heap helpers
         s = compile_kernel(_search_kernel)
         w = compile_kernel(_walk_kernel)
         r = compile_kernel(_repair_kernel)

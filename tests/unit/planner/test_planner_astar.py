@@ -200,3 +200,26 @@ def test_jump_point_search_is_exact_and_never_cuts_corners(heuristic):
                     assert free[r2, cc] and free[r, c2]
     with pytest.raises(ValueError):
         astar(np.ones((3, 3), bool), (0, 0), (2, 2), connectivity=4, kernel="jps")
+
+
+@pytest.mark.skipif("numba" not in available_kernels(), reason="jump point search needs numba")
+def test_jump_point_search_is_exact_across_bitboard_words():
+    """Rows and columns longer than one 64-cell word: scans cross word borders both ways."""
+    from services.planner.bench import maze_grid
+
+    rng = np.random.default_rng(5)
+    grids = [maze_grid(150, seed=3), maze_grid(131, corridor=2, seed=4)]
+    for _ in range(6):
+        h, w = (int(v) for v in rng.integers(60, 200, 2))
+        grids.append(rng.random((h, w)) > rng.uniform(0.05, 0.45))
+    for free in grids:
+        cells = np.argwhere(free)
+        for _ in range(8):
+            s, g = (tuple(int(v) for v in cells[rng.integers(len(cells))]) for _ in range(2))
+            a = astar(free, s, g, kernel="numba")
+            b = astar(free, s, g, kernel="jps")
+            assert (a is None) == (b is None)
+            if b is not None:
+                assert b.cost == pytest.approx(a.cost, abs=1e-9)
+                c = b.cells.astype(int)
+                assert free[c[:, 0], c[:, 1]].all() and path_cost(c) == pytest.approx(b.cost)
