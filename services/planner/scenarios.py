@@ -65,21 +65,29 @@ def random_corridors(diameter_m: float, factor: float, n: int, seed: int, resolu
     return out
 
 
-def sim_passable(scenario: Scenario, robot_radius_m: float = 0.2) -> bool:
-    """Can the simulator's disc get from start to goal at all? Its collision rule (clearance of
-    the pixel under the centre >= radius, clearance = distance-transform - half a pixel) on
-    4-connected pixels. At 5 cm pixels that rule is itself off by up to half a pixel per wall,
-    so some corridors only 1.25x the robot's diameter wide are closed to the simulated robot."""
+def sim_passable(scenario: Scenario, robot_radius_m: float = 0.2, samples_per_px: int = 3) -> bool:
+    """Can the simulator's disc get from start to goal at all? Its collision rule (exact clearance
+    to the occupied pixel squares >= radius, ``services.sim.world``) on centre positions sampled
+    ``samples_per_px`` times per pixel side, 4-connected."""
     import cv2
 
-    from services.maps.floorplan import clearance_m
+    from services.sim.world import disc_clearance_many, wall_grid
 
     img = scenario.map
-    ok = (clearance_m(img.occupied, img.resolution) >= robot_radius_m).astype(np.uint8)
+    occ_pad, centre_px = wall_grid(img.occupied)
+    k = int(samples_per_px)
+    h, w = img.occupied.shape
+    t_r = (np.arange(h * k) + 0.5) / k
+    t_c = (np.arange(w * k) + 0.5) / k
+    rows, cols = np.meshgrid(t_r, t_c, indexing="ij")
+    r_px = robot_radius_m / img.resolution
+    clear = disc_clearance_many(occ_pad, centre_px, rows, cols, r_px + 1.0).reshape(rows.shape)
+    ok = (clear >= r_px).astype(np.uint8)
     _n, labels = cv2.connectedComponents(ok, connectivity=4)
 
-    def cell(x, y):
-        return int(math.floor((y - img.origin_y) / img.resolution)), int(math.floor((x - img.origin_x) / img.resolution))
+    def sample(x, y):
+        row, col = img.world_to_pixel(x, y)
+        return min(int(row * k), h * k - 1), min(int(col * k), w * k - 1)
 
-    a, b = labels[cell(*scenario.start[:2])], labels[cell(*scenario.goal)]
+    a, b = labels[sample(*scenario.start[:2])], labels[sample(*scenario.goal)]
     return bool(a > 0 and a == b)

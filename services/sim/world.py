@@ -10,7 +10,10 @@
   a point along it, for long sub-steps) is closer than the radius to an occupied pixel, or
   leaves the image (the image border counts as a wall), does not translate; the rotation
   still happens (a disc can always turn in place). Unknown pixels are obstacle-free.
-  Clearance is a distance transform of the occupied pixels, accurate to about half a pixel.
+  Clearance is exact: the distance from the disc's centre (wherever it is inside its pixel)
+  to the nearest occupied pixel SQUARE (side = the resolution), not rounded to pixel centres
+  (``disc_clearance_px``). A distance transform of the pixel centres only bounds it, so that
+  only poses near a wall look at the pixels around them.
 - ``collisions`` counts blocked-move EPISODES: it increments when a commanded translation
   gets blocked after the previous one moved (or after a stop), not once per physics step;
   pushing against a wall for 3 s counts 1, backing off and hitting it again counts 2.
@@ -27,6 +30,93 @@ import numpy as np
 from services.sim import kinematics as kin
 from services.maps.map_io import MapImage
 from services.sim.scan_model import ScanModel, ScanModelOptions
+
+
+SQRT_HALF = math.sqrt(0.5)
+
+
+def wall_grid(occupied: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(occ_pad bool[H+2, W+2]: occupied pixels with a ring of wall around the image,
+    centre_px f4[H, W]: distance from each pixel centre to the nearest occupied pixel centre [px])."""
+    import cv2
+
+    h, w = occupied.shape
+    occ = np.ones((h + 2, w + 2), dtype=bool)
+    occ[1:-1, 1:-1] = occupied
+    centre = cv2.distanceTransform((~occ).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+    return occ, centre
+
+
+def disc_clearance_px(occ_pad: np.ndarray, centre_px: np.ndarray, row: float, col: float, cap_px: float) -> float:
+    """Exact distance [px] from the point (row, col) (continuous pixel coordinates: pixel (r, c)
+    is the square [r, r+1] x [c, c+1]) to the nearest occupied pixel square of ``occ_pad``
+    (``wall_grid``), when it is below ``cap_px``; otherwise a lower bound >= ``cap_px``.
+    0 outside the image.
+
+    The pixel centre's distance D to the nearest occupied centre bounds it (the point lies
+    ``off`` from its pixel centre; a square reaches sqrt(1/2) from its centre):
+    D - off - sqrt(1/2) <= clearance <= D + off. Only within that reach are squares examined.
+    """
+    h, w = centre_px.shape
+    r = math.floor(row)
+    c = math.floor(col)
+    if not (0 <= r < h and 0 <= c < w):
+        return 0.0
+    d = float(centre_px[r, c])
+    off = math.hypot(row - (r + 0.5), col - (c + 0.5))
+    low = d - off - SQRT_HALF
+    if low >= cap_px:
+        return low
+    reach = min(d + off, cap_px)
+    pr = row + 1.0  # padded coordinates
+    pc = col + 1.0
+    i0 = max(int(math.floor(pr - reach)), 0)
+    i1 = min(int(math.floor(pr + reach)), h + 1)
+    j0 = max(int(math.floor(pc - reach)), 0)
+    j1 = min(int(math.floor(pc + reach)), w + 1)
+    ii, jj = np.nonzero(occ_pad[i0:i1 + 1, j0:j1 + 1])
+    if len(ii) == 0:
+        return max(low, cap_px)
+    ii = ii + i0
+    jj = jj + j0
+    dy = np.maximum(np.maximum(ii - pr, pr - (ii + 1)), 0.0)
+    dx = np.maximum(np.maximum(jj - pc, pc - (jj + 1)), 0.0)
+    best = math.sqrt(float(np.min(dx * dx + dy * dy)))
+    return best if best < cap_px else max(low, cap_px)
+
+
+def disc_clearance_many(occ_pad: np.ndarray, centre_px: np.ndarray, rows: np.ndarray, cols: np.ndarray,
+                        cap_px: float) -> np.ndarray:
+    """``disc_clearance_px`` for many points at once (vectorised; same values)."""
+    h, w = centre_px.shape
+    rows = np.asarray(rows, dtype=np.float64).ravel()
+    cols = np.asarray(cols, dtype=np.float64).ravel()
+    r = np.floor(rows).astype(np.int64)
+    c = np.floor(cols).astype(np.int64)
+    inside = (r >= 0) & (r < h) & (c >= 0) & (c < w)
+    out = np.zeros(len(rows))
+    d = centre_px[np.clip(r, 0, h - 1), np.clip(c, 0, w - 1)].astype(np.float64)
+    off = np.hypot(rows - (r + 0.5), cols - (c + 0.5))
+    low = d - off - SQRT_HALF
+    out[inside] = low[inside]
+    todo = np.flatnonzero(inside & (low < cap_px))
+    k = int(math.ceil(cap_px)) + 1
+    span = np.arange(-k, k + 1)
+    for start in range(0, len(todo), 4096):
+        idx = todo[start:start + 4096]
+        pr = rows[idx] + 1.0
+        pc = cols[idx] + 1.0
+        ii = np.floor(pr).astype(np.int64)[:, None, None] + span[None, :, None]
+        jj = np.floor(pc).astype(np.int64)[:, None, None] + span[None, None, :]
+        ii_c = np.clip(ii, 0, h + 1)
+        jj_c = np.clip(jj, 0, w + 1)
+        occ = occ_pad[ii_c, jj_c]
+        dy = np.maximum(np.maximum(ii - pr[:, None, None], pr[:, None, None] - (ii + 1)), 0.0)
+        dx = np.maximum(np.maximum(jj - pc[:, None, None], pc[:, None, None] - (jj + 1)), 0.0)
+        d2 = np.where(occ, dx * dx + dy * dy, np.inf).reshape(len(idx), -1)
+        best = np.sqrt(d2.min(axis=1))
+        out[idx] = np.where(best < cap_px, best, np.maximum(low[idx], cap_px))
+    return out
 
 
 class StartPoseError(ValueError):
@@ -67,20 +157,15 @@ class World:
         scan_options: ScanModelOptions | None = None,
         seed: int = 0,
     ):
-        import cv2
-
         self.map = map_image
         self.options = sim_options or SimOptions()
         self.scan_model = ScanModel(map_image, scan_options or ScanModelOptions(), seed=seed)
-        # Clearance [m] from each pixel centre to the nearest occupied pixel's edge; the image
-        # border is a wall (a ring of occupied pixels just outside the image).
-        h, w = map_image.occupied.shape
-        free = np.ones((h + 2, w + 2), dtype=np.uint8)
-        free[0, :] = free[-1, :] = 0
-        free[:, 0] = free[:, -1] = 0
-        free[1:-1, 1:-1] = (~map_image.occupied).astype(np.uint8)
-        dist_px = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
-        self._clearance_m = np.maximum(dist_px - 0.5, 0.0).astype(np.float64) * map_image.resolution
+        # Exact clearance (``disc_clearance_px``): occupied pixel squares, the image border a wall
+        # (a ring of occupied pixels just outside the image); the centres' distance transform
+        # bounds it. _clearance_m [m]: per pixel centre, centre distance - half a pixel (an
+        # approximation used by benches to pick free poses and paths, not by the physics).
+        self._occ_pad, self._centre_px = wall_grid(map_image.occupied)
+        self._clearance_m = np.maximum(self._centre_px - 0.5, 0.0).astype(np.float64) * map_image.resolution
         self.time_s = 0.0
         self.collisions = 0
         self._cmd = (0.0, 0.0, 0.0)
@@ -113,12 +198,12 @@ class World:
         return self._cmd
 
     def clearance_m(self, x: float, y: float) -> float:
-        """Distance [m] from (x, y) to the nearest obstacle edge (0 outside the image)."""
+        """Exact distance [m] from (x, y) to the nearest occupied pixel square (0 outside the
+        image), when below robot radius + 0.5 m; beyond that a lower bound of at least that."""
         row, col = self.map.world_to_pixel(x, y)
-        r, c = int(math.floor(row)), int(math.floor(col))
-        if not (0 <= r < self.map.height and 0 <= c < self.map.width):
-            return 0.0
-        return float(self._clearance_m[r, c])
+        res = self.map.resolution
+        cap = (self.options.robot_radius_m + 0.5) / res
+        return disc_clearance_px(self._occ_pad, self._centre_px, row, col, cap) * res
 
     def collides(self, x: float, y: float) -> bool:
         """True when a robot disc centred at (x, y) would overlap an obstacle or leave the map."""

@@ -162,3 +162,75 @@ def test_world_scan_uses_pose():
     angles, ranges, _q = w.scan()
     front = (np.abs(angles) < 0.05) & (ranges > 0)
     assert np.all(np.abs(ranges[front] - 2.0) < 0.06)
+
+
+def _brute_clearance_px(occupied, row, col):
+    """Distance from (row, col) to the nearest occupied pixel square, the image border a wall."""
+    h, w = occupied.shape
+    occ = np.ones((h + 2, w + 2), bool)
+    occ[1:-1, 1:-1] = occupied
+    ii, jj = np.nonzero(occ)
+    pr, pc = row + 1.0, col + 1.0
+    dy = np.maximum(np.maximum(ii - pr, pr - (ii + 1)), 0.0)
+    dx = np.maximum(np.maximum(jj - pc, pc - (jj + 1)), 0.0)
+    return float(np.sqrt(np.min(dx * dx + dy * dy)))
+
+
+def test_clearance_is_the_exact_distance_to_occupied_squares():
+    """Against brute force over every occupied square, at random sub-pixel points: exact below
+    the cap (radius + 0.5 m), never below the cap when the truth is above it."""
+    rng = np.random.default_rng(3)
+    occ = rng.random((40, 50)) < 0.03
+    occ[10:13, 20:35] = True
+    img = MapImage(occupied=occ, unknown=np.zeros_like(occ), resolution=RES)
+    w = World(img, (0.3, 0.3, 0.0), SimOptions(robot_radius_m=0.02))
+    cap_m = 0.02 + 0.5
+    for _ in range(3000):
+        row, col = rng.uniform(0, 40), rng.uniform(0, 50)
+        truth = _brute_clearance_px(occ, row, col) * RES
+        got = w.clearance_m(col * RES, row * RES)
+        if truth < cap_m:
+            assert got == pytest.approx(truth, abs=1e-9)
+        else:
+            assert got >= cap_m - 1e-9
+
+
+def test_disc_collision_is_not_rounded_to_pixel_centres():
+    """A wall face at x = 1.0 m (pixel column 20) and a disc of 0.21 m: it touches the face when
+    its centre is past x = 0.79, wherever the centre sits inside its pixel (pixel 15 spans
+    0.75..0.80 m; its centre, 0.775 m, keeps 0.225 m)."""
+    img = open_map(wall_x_px=20)
+    w = World(img, (0.5, 5.0, 0.0), SimOptions(robot_radius_m=0.21))
+    for x in (0.751, 0.78, 0.789, 0.7901, 0.795, 0.7999, 0.81):
+        assert w.collides(x, 5.0) == (1.0 - x < 0.21), x
+    # a lone occupied pixel: the disc meets its corner, not a circle around its centre
+    occ = np.zeros((60, 60), bool)
+    occ[30, 30] = True  # the square [1.5, 1.55] x [1.5, 1.55] m
+    img2 = MapImage(occupied=occ, unknown=np.zeros_like(occ), resolution=RES)
+    w2 = World(img2, (0.5, 0.5, 0.0))
+    d = 0.2 / math.sqrt(2)
+    assert not w2.collides(1.5 - d - 0.001, 1.5 - d - 0.001)
+    assert w2.collides(1.5 - d + 0.001, 1.5 - d + 0.001)
+    assert w2.collides(1.525, 1.5 - 0.199) and not w2.collides(1.525, 1.5 - 0.201)  # below the face
+
+
+def test_robot_drives_up_to_the_exact_wall_distance():
+    """Driving at the wall face: the robot stops with its disc between 0 and one physics step
+    (0.01 m at 0.5 m/s, 50 Hz) short of the face, not half a pixel early."""
+    w = World(open_map(wall_x_px=20), (0.5, 5.0, 0.0))
+    drive(w, 0.5, 0.0, 0.0, 2.0)
+    gap = 1.0 - 0.2 - w.pose[0]
+    assert 0.0 <= gap <= 0.5 * 0.02 + 1e-9
+
+
+def test_vectorised_clearance_equals_the_scalar_one():
+    from services.sim.world import disc_clearance_many, disc_clearance_px, wall_grid
+
+    rng = np.random.default_rng(8)
+    occ = rng.random((30, 45)) < 0.05
+    occ_pad, centre = wall_grid(occ)
+    rows, cols = rng.uniform(-1, 31, 800), rng.uniform(-1, 46, 800)
+    many = disc_clearance_many(occ_pad, centre, rows, cols, 5.0)
+    one = [disc_clearance_px(occ_pad, centre, r, c, 5.0) for r, c in zip(rows, cols)]
+    np.testing.assert_allclose(many, one, atol=1e-12)
+    assert (many < 5.0).any() and (many >= 5.0).any() and (many == 0.0).any()
