@@ -3,10 +3,10 @@
 Built from an occupancy grid (i1[H, W], row 0 = lowest y, -1 unknown, 0..100) padded to a
 planning area (robot, goal, margins; the added area is unknown):
 
-- **clearance** f4[H, W] [m]: distance from each pixel centre to the nearest occupied pixel's
-  edge, ``(EDT(pixel centres) - 0.5 px) * resolution`` with an exact Euclidean distance
-  transform (OpenCV DIST_L2 + DIST_MASK_PRECISE); the same measure the simulator uses for
-  its collision disc, so "clearance >= radius" means "the disc does not touch a wall".
+- **clearance** f4[H, W] [m]: exact distance from each pixel centre to the nearest occupied
+  pixel square (``square_distance_px``: an exact Euclidean distance transform, OpenCV DIST_L2 +
+  DIST_MASK_PRECISE, on the half-pixel lattice); the same measure the simulator uses for its
+  collision disc, so "clearance >= radius" means "the disc centred there does not touch a wall".
 - **lethal** bool[H, W]: clearance < ``robot_radius_m + lethal_margin_m`` (the occupied pixels
   dilated by the robot radius), plus unknown pixels when ``unknown == "lethal"``. A passage
   whose free width is at least ``2 * (radius + lethal_margin)`` keeps a non-lethal centre line
@@ -44,7 +44,7 @@ class CostmapOptions:
     """Costmap parameters (Nav2 inflation_layer names where they exist)."""
 
     robot_radius_m: float = 0.20  # robot disc radius [m]
-    lethal_margin_m: float = 0.02  # lethal clearance on top of the radius [m] (pose noise, rasterisation)
+    lethal_margin_m: float = 0.01  # lethal clearance on top of the radius [m] (pose noise, rasterisation)
     inflation_radius_m: float = 0.70  # inflation cost reaches 0 at this clearance [m]
     cost_scaling_factor: float = 6.0  # exponential decay of the inflation cost [1/m]
     cost_weight: float = 3.0  # weight of the inflation cost against length (0 = shortest path)
@@ -92,6 +92,8 @@ class Costmap:
     origin_y: float
     options: CostmapOptions
     _labels: np.ndarray | None = None
+    _data: np.ndarray | None = None  # the occupancy grid last applied (update_costmap compares against it)
+    _flood: tuple | None = None  # scratch arrays of reachable_now
 
     @property
     def labels(self) -> np.ndarray:
@@ -178,6 +180,122 @@ class Costmap:
         la = self.labels[a]
         return bool(la > 0 and la == self.labels[b])
 
+    def reachable_now(self, a: tuple[int, int], b: tuple[int, int], budget_px: int = 50_000) -> bool | None:
+        """``reachable`` without relabelling the whole grid after a change: from the labels when
+        they are current; otherwise two 4-connected floods, from a and from b in turn, each of
+        at most ``budget_px`` pixels: True when they meet, False when one runs out of pixels
+        (its whole component is known and the other pixel is not in it), None when both hit the
+        budget (undecided: the caller's search will tell). Exact whenever it answers."""
+        if self.lethal[a] or self.lethal[b]:
+            return False
+        if self._labels is not None:
+            return self.reachable(a, b)
+        if self._flood is None:
+            n = self.lethal.size
+            self._flood = (np.zeros(n, np.uint8), np.empty(budget_px + 4, np.int32), np.empty(budget_px + 4, np.int32))
+        mark, qa, qb = self._flood
+        if qa.shape[0] < budget_px + 4:
+            qa = np.empty(budget_px + 4, np.int32)
+            qb = np.empty(budget_px + 4, np.int32)
+            self._flood = (mark, qa, qb)
+        w = self.width
+        res = _meet()(self.lethal.reshape(-1), w, a[0] * w + a[1], b[0] * w + b[1], int(budget_px), mark, qa, qb)
+        return None if res < 0 else bool(res)
+
+
+def _meet_kernel(lethal, w, a, b, budget, mark, qa, qb):
+    """Bidirectional bounded flood (see Costmap.reachable_now): 1 met, 0 one side exhausted,
+    -1 both over budget. ``mark`` (u1, all 0) is left all 0."""
+    n = lethal.shape[0]
+    if a == b:
+        return 1
+    mark[a] = 1
+    mark[b] = 2
+    qa[0] = a
+    qb[0] = b
+    ha = 0
+    ta = 1
+    hb = 0
+    tb = 1
+    result = -1
+    while True:
+        progressed = False
+        for side in range(2):
+            if side == 0:
+                if ha >= ta:
+                    result = 0
+                    break
+                if ta >= budget:
+                    continue
+                u = qa[ha]
+                ha += 1
+            else:
+                if hb >= tb:
+                    result = 0
+                    break
+                if tb >= budget:
+                    continue
+                u = qb[hb]
+                hb += 1
+            progressed = True
+            me = 1 if side == 0 else 2
+            r = u // w
+            c = u - r * w
+            for k in range(4):
+                if k == 0:
+                    if r == 0:
+                        continue
+                    v = u - w
+                elif k == 1:
+                    if c + 1 >= w:
+                        continue
+                    v = u + 1
+                elif k == 2:
+                    if u + w >= n:
+                        continue
+                    v = u + w
+                else:
+                    if c == 0:
+                        continue
+                    v = u - 1
+                if lethal[v]:
+                    continue
+                m = mark[v]
+                if m == me:
+                    continue
+                if m != 0:
+                    result = 1
+                    break
+                mark[v] = me
+                if side == 0:
+                    qa[ta] = v
+                    ta += 1
+                else:
+                    qb[tb] = v
+                    tb += 1
+            if result == 1:
+                break
+        if result >= 0 or not progressed:
+            break
+    for i in range(ta):
+        mark[qa[i]] = 0
+    for i in range(tb):
+        mark[qb[i]] = 0
+    return result
+
+
+_meet_fn = None
+
+
+def _meet():
+    """The flood kernel, numba-compiled when available (plain Python otherwise)."""
+    global _meet_fn
+    if _meet_fn is None:
+        from services.jit import compile_kernel
+
+        _meet_fn = compile_kernel(_meet_kernel) or _meet_kernel
+    return _meet_fn
+
 
 def planning_area(data_shape: tuple[int, int], resolution: float, origin_x: float, origin_y: float,
                   points: list[tuple[float, float]], margin_m: float, map_margin_m: float):
@@ -212,14 +330,29 @@ def _masks(data: np.ndarray, area, threshold: int):
     return occ, known
 
 
+def square_distance_px(occ: np.ndarray) -> np.ndarray:
+    """f8[H, W]: exact distance [px] from each pixel centre to the nearest occupied pixel SQUARE
+    (0 on occupied pixels), as the simulator's collision disc measures it.
+
+    The nearest point of a square to a pixel centre has integer or half-integer coordinates
+    (the centre's coordinates clamped to the square), so an exact Euclidean distance transform
+    on the half-pixel lattice, where every occupied square marks its 3 x 3 lattice points,
+    gives it exactly (halved) at the lattice points of the pixel centres.
+    """
+    h, w = occ.shape
+    lattice = np.zeros((2 * h + 1, 2 * w + 1), dtype=np.uint8)
+    lattice[1::2, 1::2] = occ
+    lattice = cv2.dilate(lattice, np.ones((3, 3), np.uint8))
+    dist = cv2.distanceTransform(1 - lattice, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1::2, 1::2]
+    # the exact distance is sqrt(integer): snap to it, so a window and a full build agree bit for bit
+    return np.sqrt(np.rint(np.square(dist, dtype=np.float64))) * 0.5
+
+
 def _layers(occ: np.ndarray, known: np.ndarray, resolution: float, options: CostmapOptions):
     """(clearance, lethal, inflation, cell_cost) of an occupied mask (any window of it)."""
     clip = np.float32(options.max_clearance_m)
     if occ.any():
-        dist_px = cv2.distanceTransform(np.where(occ, 0, 1).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        # the exact distance is sqrt(integer): snap to it, so a window and a full build agree bit for bit
-        dist_px = np.sqrt(np.rint(np.square(dist_px, dtype=np.float64)))
-        clearance = np.minimum(np.maximum(dist_px - 0.5, 0.0) * resolution, clip).astype(np.float32)
+        clearance = np.minimum(square_distance_px(occ) * resolution, clip).astype(np.float32)
     else:
         clearance = np.full(occ.shape, clip, dtype=np.float32)
     lethal_m = options.lethal_m
@@ -254,48 +387,95 @@ def build_costmap(data: np.ndarray, resolution: float, origin_x: float, origin_y
     clearance, lethal, infl, cell_cost = _layers(occ, known, resolution, options)
     return Costmap(lethal=lethal, inflation=infl, cell_cost=cell_cost, clearance_m=clearance, known=known,
                    occupied=occ, resolution=float(resolution), origin_x=origin_x + c0 * resolution,
-                   origin_y=origin_y + r0 * resolution, options=options)
+                   origin_y=origin_y + r0 * resolution, options=options, _data=data.copy())
 
 
 def update_costmap(cm: Costmap, data: np.ndarray, area: tuple[int, int, int, int],
-                   max_window_share: float = 0.25):
+                   max_window_share: float = 0.25, tile_px: int = 64):
     """Bring ``cm`` (built over the same ``area`` with the same options) up to date with ``data``
-    in place, recomputing only a window around the pixels whose occupancy changed.
+    in place, recomputing only windows around the pixels whose occupancy changed.
 
-    Returns (rows, cols, old_lethal, old_cell_cost) of the pixels whose lethal flag or cost
-    changed (possibly empty), or None when a local update does not apply (unknown = lethal,
-    or a change so spread out that a full build is as cheap): the caller builds afresh.
-    The result equals ``build_costmap`` (the clearance clip bounds every change's reach).
+    Changed pixels are grouped by ``tile_px`` tiles (tiles closer than the clearance reach
+    form one group); each group's window is its changed pixels' bounding box plus the reach
+    (``max_clearance_m``: the clip bounds how far a change acts), computed from that window
+    plus the reach again. Returns (rows, cols, old_lethal, old_cell_cost) of the pixels whose
+    lethal flag or cost changed (possibly empty), or None when a local update does not apply
+    (unknown = lethal, another map shape, or changes so spread out that a full build is as
+    cheap): the caller builds afresh. The result equals ``build_costmap`` (tested).
     """
     o = cm.options
     if o.unknown != "free":
         return None
-    occ, known = _masks(np.asarray(data), area, o.occupied_threshold)
-    cm.known[...] = known
-    diff = occ != cm.occupied
-    if not diff.any():
+    data = np.asarray(data)
+    prev = cm._data
+    H, W = cm.lethal.shape
+    r0, c0 = area[0], area[1]
+    if prev is None or prev.shape != data.shape:
+        occ, known = _masks(data, area, o.occupied_threshold)
+        cm.known[...] = known
+        diff = occ != cm.occupied
+        rows, cols = np.nonzero(diff)
+    else:  # only map pixels whose value changed can change a mask (one pass over the raw grid)
+        mr, mc = np.nonzero(data != prev)
+        rows, cols = mr - r0, mc - c0
+        inside = (rows >= 0) & (rows < H) & (cols >= 0) & (cols < W)
+        rows, cols = rows[inside], cols[inside]
+        vals = data[mr[inside], mc[inside]]
+        cm.known[rows, cols] = vals >= 0
+        new_occ = vals >= o.occupied_threshold
+        keep = new_occ != cm.occupied[rows, cols]
+        rows, cols = rows[keep], cols[keep]
+        cm.occupied[rows, cols] = new_occ[keep]
+        occ = cm.occupied
+    cm._data = data.copy()
+    if len(rows) == 0:
+        cm.occupied[...] = occ
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, bool), np.zeros(0)
-    rows, cols = np.nonzero(diff)
-    H, W = occ.shape
-    reach = int(math.ceil(o.max_clearance_m / cm.resolution)) + 2
-    w0, w1 = max(0, rows.min() - reach), min(H, rows.max() + reach + 1)  # output window
-    v0, v1 = max(0, cols.min() - reach), min(W, cols.max() + reach + 1)
-    if (w1 - w0) * (v1 - v0) > max_window_share * H * W:
-        return None
-    i0, i1 = max(0, w0 - reach), min(H, w1 + reach)  # input window
-    j0, j1 = max(0, v0 - reach), min(W, v1 + reach)
-    clearance, lethal, infl, cost = _layers(occ[i0:i1, j0:j1], known[i0:i1, j0:j1], cm.resolution, o)
-    out = (slice(w0 - i0, w1 - i0), slice(v0 - j0, v1 - j0))
-    win = (slice(w0, w1), slice(v0, v1))
-    changed = (cm.lethal[win] != lethal[out]) | (cm.cell_cost[win] != cost[out])
-    cr, cc = np.nonzero(changed)
-    old_lethal = cm.lethal[win][cr, cc].copy()
-    old_cost = cm.cell_cost[win][cr, cc].copy()
     cm.occupied[...] = occ
-    cm.clearance_m[win] = clearance[out]
-    cm.lethal[win] = lethal[out]
-    cm.inflation[win] = infl[out]
-    cm.cell_cost[win] = cost[out]
+    reach = int(math.ceil(o.max_clearance_m / cm.resolution)) + 2
+    windows = _change_windows(rows, cols, H, W, reach, tile_px)
+    if sum((w1 - w0) * (v1 - v0) for w0, w1, v0, v1 in windows) > max_window_share * H * W:
+        return None
+    out_r, out_c, out_l, out_k = [], [], [], []
+    for w0, w1, v0, v1 in windows:
+        i0, i1 = max(0, w0 - reach), min(H, w1 + reach)  # input window
+        j0, j1 = max(0, v0 - reach), min(W, v1 + reach)
+        clearance, lethal, infl, cost = _layers(occ[i0:i1, j0:j1], cm.known[i0:i1, j0:j1], cm.resolution, o)
+        out = (slice(w0 - i0, w1 - i0), slice(v0 - j0, v1 - j0))
+        win = (slice(w0, w1), slice(v0, v1))
+        changed = (cm.lethal[win] != lethal[out]) | (cm.cell_cost[win] != cost[out])
+        cr, cc = np.nonzero(changed)
+        out_r.append(cr + w0)
+        out_c.append(cc + v0)
+        out_l.append(cm.lethal[win][cr, cc].copy())
+        out_k.append(cm.cell_cost[win][cr, cc].copy())
+        cm.clearance_m[win] = clearance[out]
+        cm.lethal[win] = lethal[out]
+        cm.inflation[win] = infl[out]
+        cm.cell_cost[win] = cost[out]
+    cr = np.concatenate(out_r)
     if len(cr):
         cm._labels = None
-    return cr + w0, cc + v0, old_lethal, old_cost
+    return cr, np.concatenate(out_c), np.concatenate(out_l), np.concatenate(out_k)
+
+
+def _change_windows(rows: np.ndarray, cols: np.ndarray, H: int, W: int, reach: int, tile_px: int):
+    """Output windows (w0, w1, v0, v1): changed pixels grouped by tiles (tiles within the reach
+    of each other in one group), each group's bounding box grown by ``reach``, clipped."""
+    tr, tc = rows // tile_px, cols // tile_px
+    th, tw = (H + tile_px - 1) // tile_px, (W + tile_px - 1) // tile_px
+    hit = np.zeros((th, tw), np.uint8)
+    hit[tr, tc] = 1
+    k = 2 * (reach // tile_px + 1) + 1  # tiles whose grown boxes may touch join one group
+    grown = cv2.dilate(hit, np.ones((k, k), np.uint8))
+    _n, lab = cv2.connectedComponents(grown, connectivity=8)
+    g = lab[tr, tc]
+    order = np.argsort(g, kind="stable")
+    g_sorted = g[order]
+    cut = np.flatnonzero(np.diff(g_sorted)) + 1
+    out = []
+    for idx in np.split(order, cut):
+        rr, cc = rows[idx], cols[idx]
+        out.append((max(0, int(rr.min()) - reach), min(H, int(rr.max()) + reach + 1),
+                    max(0, int(cc.min()) - reach), min(W, int(cc.max()) + reach + 1)))
+    return out

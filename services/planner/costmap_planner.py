@@ -50,6 +50,8 @@ class CostmapPlannerOptions:
     start_search_m: float = 1.0  # a robot pixel reading lethal plans from the nearest free pixel this near [m]
     goal_search_m: float = 0.5  # a goal too close to a wall moves to the nearest free pixel this near [m]
     max_grid_px: int = 25_000_000  # planning areas larger than this many pixels are refused
+    fine_resolution_m: float = 0.025  # coarser maps are planned on pixels split k x k down to this [m]
+    fine_max_px: int = 3_000_000  # ... while the split planning area stays below this many pixels
 
 
 @dataclass(frozen=True)
@@ -76,6 +78,7 @@ class CostmapPlanner:
         self.costmap: Costmap | None = None
         self.build_ms = 0.0
         self._map = None  # (data, res, ox, oy)
+        self.split = 1  # costmap pixels per map pixel side (``_split``)
         self._points: np.ndarray | None = None
         self._dirty = True
         self._area = None
@@ -86,6 +89,7 @@ class CostmapPlanner:
         self.kept = 0  # rebuilds after which the search was kept (exact rule, see _keep_search)
         self.full_builds = 0
         self.repaired = 0  # rebuilds after which the search was repaired (reset where it depended on change)
+        self.relaxed = 0  # rebuilds after which the search was relaxed (reopened around cheaper pixels)
 
     def set_map(self, data: np.ndarray, resolution: float, origin_x: float, origin_y: float,
                 marked_points: np.ndarray | None = None) -> None:
@@ -120,6 +124,12 @@ class CostmapPlanner:
         if not area[2] * area[3] <= o.max_grid_px:
             raise NoPath(f"planning area {area[3] * res:.0f} m x {area[2] * res:.0f} m at {res:g} m/px is too "
                          f"large (limit {o.max_grid_px} px)", terminal=False)
+        k = self._split(res, area)
+        if k > 1:  # the same squares, split: paths through centres of finer pixels
+            data = np.repeat(np.repeat(data, k, axis=0), k, axis=1)
+            res = res / k
+            area = planning_area(data.shape, res, ox, oy, [robot_xy, goal_xy], o.grid_margin_m, o.map_margin_m)
+        self.split = k
         if self._points is not None:
             data = mark_points(data, res, ox, oy, self._points)
         t0 = time.perf_counter()
@@ -145,17 +155,30 @@ class CostmapPlanner:
         self.builds += 1
         return True
 
+    def _split(self, res: float, area) -> int:
+        """How many finer pixels per map pixel side to plan on (1: the map's own).
+
+        Centres of 5 cm pixels can all miss a corridor's middle by up to 2.5 cm, which at 1.25x
+        the robot's diameter is more than the room left beside the disc: below
+        ``fine_resolution_m`` the costmap pixels are the map's pixels split k x k (the same
+        squares), while the planning area stays small enough (``fine_max_px``)."""
+        o = self.options
+        k = max(1, int(math.ceil(res / o.fine_resolution_m - 1e-9))) if o.fine_resolution_m > 0 else 1
+        while k > 1 and area[2] * area[3] * k * k > o.fine_max_px:
+            k -= 1
+        return k
+
     def _keep_search(self, rows: np.ndarray, cols: np.ndarray, old_lethal: np.ndarray,
                      old_cost: np.ndarray) -> bool:
         """Can the current search survive these changed pixels (new values in self.costmap)?
 
-        Exact rule: every changed pixel got MORE expensive (or lethal). Pixels the search never
-        reached: kept as is (the closed pixels' optimal paths run through closed pixels only,
-        whose costs did not change; every other path only got dearer). Reached ones: the search
-        is repaired (GoalSearch.repair: everything whose parent chain runs through them is
-        reset, the rest kept). Any pixel that got cheaper (or freed): start afresh. Unknown
-        space becoming known free changes nothing in the costmap (unknown = free), so SLAM's
-        growing map keeps the search.
+        Exact either way. Pixels that got DEARER (or lethal) and that the search reached: it is
+        repaired (GoalSearch.repair: everything whose parent chain runs through them is reset,
+        the rest kept; unreached ones change nothing: the closed pixels' optimal paths run
+        through closed pixels only). Pixels that got CHEAPER (or freed): the reached pixels
+        around them are reopened (GoalSearch.relax) and the next queries propagate the lower
+        costs, as LPA* / D* Lite do. Unknown space becoming known free changes nothing in the
+        costmap (unknown = free), so SLAM's growing map keeps the search.
         """
         search = self._search
         if search is None:
@@ -164,19 +187,22 @@ class CostmapPlanner:
             self.kept += 1
             return True
         new_lethal = self.costmap.lethal[rows, cols]
-        if np.any(old_lethal & ~new_lethal):
-            return False  # a pixel freed: cheaper paths may exist
+        new_cost = self.costmap.cell_cost[rows, cols]
         both = ~new_lethal & ~old_lethal
-        if np.any(self.costmap.cell_cost[rows, cols][both] < old_cost[both]):
-            return False
+        up = (new_lethal & ~old_lethal) | (both & (new_cost > old_cost))
+        down = (old_lethal & ~new_lethal) | (both & (new_cost < old_cost))
         flat = self._grid.flat_many(rows, cols)
-        touched = search.touched(flat)
+        touched = up & search.touched(flat)
         if touched.any():  # repair: reset what depended on the dearer pixels, keep the rest (exact)
             if not search.repair(flat[touched]):
                 return False
             self.repaired += 1
-            return True
-        self.kept += 1
+        if down.any():
+            if not search.relax(flat[down]):
+                return False
+            self.relaxed += 1
+        if not touched.any() and not down.any():
+            self.kept += 1
         return True
 
     def plan(self, robot_xy: tuple[float, float], goal_xy: tuple[float, float]) -> CostmapPlan:
@@ -210,15 +236,17 @@ class CostmapPlanner:
                 raise NoPath(f"no free pixel within {o.start_search_m:.1f} m of the robot", terminal=False)
             sr, sc = near
             start_moved = True
-        if not cm.reachable((sr, sc), (gr, gc)):
+        if cm.reachable_now((sr, sc), (gr, gc)) is False:
             raise NoPath(f"no free route to goal ({gx:.2f}, {gy:.2f}) (path not found: robot and goal are in "
                          f"different free regions)", terminal=False)
         t0 = time.perf_counter()
         if self._search is None or self._search.goal != (gr, gc):
             self._search = GoalSearch(self._grid, (gr, gc), self._ws)
         found = self._search.path_from((sr, sc))
-        if found is None:  # cannot happen after the components check; kept as a guard
-            raise NoPath(f"no free route to goal ({gx:.2f}, {gy:.2f}) (path not found)", terminal=False)
+        if found is None:  # components undecided (both big) and the search ran out: separate regions
+            cm.labels  # noqa: B018 - relabel now: the next queries are answered at once
+            raise NoPath(f"no free route to goal ({gx:.2f}, {gy:.2f}) (path not found: robot and goal are in "
+                         f"different free regions)", terminal=False)
         cells, cost = found
         need = o.costmap.robot_radius_m + o.smooth_clearance_m
         horizon = max(2, int(o.smooth_horizon_m / cm.resolution))

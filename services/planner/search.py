@@ -42,7 +42,7 @@ FOUND, UNREACHABLE, HEAP_FULL = 1, 0, -2
 
 
 def _search_kernel(free, cost, wp, target, tr, tc, g, parent, seen, closed, hf, hg, hn, size, sid, rekey, offsets,
-                   order, n_order):
+                   order, n_order, ordered, settle):
     """Run (or resume) the search until ``target`` is closed.
 
     free: u1[n] padded grid (1 = traversable; a blocked 1-pixel frame, no bounds checks);
@@ -51,14 +51,17 @@ def _search_kernel(free, cost, wp, target, tr, tc, g, parent, seen, closed, hf, 
     between searches), closed i4[n] (== sid when closed in this search), hf/hg/hn: heap of
     (f, g, node) (heap.py), ``size`` entries used; rekey: recompute f for the new target and
     heapify first; order i4[n]: expanded nodes in expansion order (parents before
-    children), ``n_order`` used. Returns (status, size, expanded, n_order): status FOUND (1),
+    children), ``n_order`` used, ordered i4[n] == sid where a node is in ``order``; settle: some
+    closed g may still fall (after ``GoalSearch.relax``): a closed target is only final once no
+    open entry can beat it (f >= g[target]), and a closed node whose g falls is reopened.
+    Returns (status, size, expanded, n_order): status FOUND (1),
     UNREACHABLE (0, open list exhausted) or HEAP_FULL (-2: grow the heap and call again,
     nothing was lost).
     """
     cap = hf.shape[0]
     s2m1 = math.sqrt(2.0) - 1.0
     sq2 = math.sqrt(2.0)
-    if closed[target] == sid:
+    if closed[target] == sid and not settle:
         return 1, size, 0, n_order
     if rekey:
         m = 0
@@ -83,6 +86,8 @@ def _search_kernel(free, cost, wp, target, tr, tc, g, parent, seen, closed, hf, 
     while size > 0:
         if size + 8 > cap:
             return -2, size, expanded, n_order
+        if closed[target] == sid and hf[0] >= g[target]:
+            return 1, size, expanded, n_order  # nothing open can improve the closed target
         u = hn[0]
         gu = hg[0]
         if u == target and gu <= g[u] and closed[u] != sid:
@@ -91,8 +96,10 @@ def _search_kernel(free, cost, wp, target, tr, tc, g, parent, seen, closed, hf, 
         if closed[u] == sid or gu > g[u]:
             continue
         closed[u] = sid
-        order[n_order] = u
-        n_order += 1
+        if ordered[u] != sid:
+            ordered[u] = sid
+            order[n_order] = u
+            n_order += 1
         expanded += 1
         cu = cost[u]
         o0 = free[u + offsets[0]] != 0
@@ -121,11 +128,13 @@ def _search_kernel(free, cost, wp, target, tr, tc, g, parent, seen, closed, hf, 
             v = u + offsets[k]
             if k >= 4 and free[v] == 0:
                 continue
-            if closed[v] == sid:
+            if closed[v] == sid and not settle:
                 continue
             step = 1.0 if k < 4 else sq2
             ng = gu + step * (1.0 + 0.5 * (cu + cost[v]))
             if seen[v] != sid or ng < g[v]:
+                if closed[v] == sid:
+                    closed[v] = sid - 1  # reopened: its g fell (after a relax)
                 seen[v] = sid
                 g[v] = ng
                 parent[v] = u
@@ -137,10 +146,11 @@ def _search_kernel(free, cost, wp, target, tr, tc, g, parent, seen, closed, hf, 
                 else:
                     hv = dc + s2m1 * dr
                 size = _hpush(hf, hg, hn, size, ng + hv, ng, v)
-    return 0, size, expanded, n_order
+    return (1 if closed[target] == sid else 0), size, expanded, n_order
 
 
-def _repair_kernel(free, offsets, g, parent, seen, closed, hf, hg, hn, size, order, n_order, changed, sid, root):
+def _repair_kernel(free, offsets, g, parent, seen, closed, hf, hg, hn, size, order, n_order, changed, sid, root,
+                   ordered):
     """Repair a search after some pixels got dearer (``changed`` u1[n] = 1 there).
 
     Every node whose parent chain (towards the goal) runs through a changed pixel is reset
@@ -187,6 +197,7 @@ def _repair_kernel(free, offsets, g, parent, seen, closed, hf, hg, hn, size, ord
     for k in range(n_order):
         u = order[k]
         if inv[u] != 0:
+            ordered[u] = sid - 1
             continue
         boundary = False
         for j in range(8):
@@ -195,6 +206,7 @@ def _repair_kernel(free, offsets, g, parent, seen, closed, hf, hg, hn, size, ord
                 break
         if boundary:
             closed[u] = sid - 1  # reopened: expanded again, towards the reset region
+            ordered[u] = sid - 1
             if size < cap:
                 hf[size] = g[u]  # re-keyed before use
                 hg[size] = g[u]
@@ -303,6 +315,7 @@ class Workspace:
         self.seen = np.zeros(n, dtype=np.int32)
         self.closed = np.zeros(n, dtype=np.int32)
         self.order = np.empty(n, dtype=np.int32)  # expansion order of the owner's search
+        self.ordered = np.zeros(n, dtype=np.int32)  # == sid where a node is in ``order``
         self.mark = np.zeros(n, dtype=np.uint8)  # scratch: changed pixels for a repair
         cap = max(1024, min(n, 1 << 16))
         self.hf = np.empty(cap)
@@ -325,6 +338,7 @@ class Workspace:
         if self.sid >= 2**31 - 1:
             self.seen[:] = 0
             self.closed[:] = 0
+            self.ordered[:] = 0
             self.sid = 1
         self.owner = owner
         return self.sid
@@ -359,6 +373,7 @@ class GoalSearch:
             ws.hg[0] = 0.0
             ws.hn[0] = self._root
             self._size = 1
+        self._settle = False  # True once a relax may have left closed g-values too high
         self.expanded = 0  # total nodes expanded over all calls
         self.last_expanded = 0  # by the last path_from
 
@@ -380,7 +395,7 @@ class GoalSearch:
         try:
             size, n_order, n_reset = repair(self.grid.free, self.grid.offsets, ws.g, ws.parent, ws.seen, ws.closed,
                                             ws.hf, ws.hg, ws.hn, self._size, ws.order, self._n_order, ws.mark,
-                                            self.sid, self._root)
+                                            self.sid, self._root, ws.ordered)
         finally:
             ws.mark[flat] = 0
         if n_reset < 0:
@@ -388,6 +403,34 @@ class GoalSearch:
         self._size, self._n_order = int(size), int(n_order)
         self._target = -1  # re-key on the next query
         self.last_reset = int(n_reset)
+        return True
+
+    def relax(self, flat: np.ndarray) -> bool:
+        """After the pixels at padded flat indices ``flat`` got cheaper or freed (grid already
+        updated): reopen every reached pixel in their 3 x 3 neighbourhoods (the end points of
+        every edge that got cheaper, diagonals whose side cell was freed included), so the next
+        queries propagate the lower costs; closed g-values that fall are reopened (exact, as
+        LPA*: an open entry stands for every edge that may still improve a g). False: start
+        afresh (the workspace went to another search)."""
+        if self.ws.owner is not self or not self.valid:
+            return False
+        ws = self.ws
+        flat = np.asarray(flat, dtype=np.int64)
+        around = np.unique((flat[:, None] + np.concatenate([[0], self.grid.offsets])[None, :]).ravel())
+        around = around[ws.seen[around] == self.sid]
+        if len(around) == 0:
+            return True
+        while self._size + len(around) + 8 > ws.hf.shape[0]:
+            ws.grow_heap()
+        ws.closed[around] = self.sid - 1  # expanded again (they stay in ``order``)
+        k = self._size
+        ws.hf[k:k + len(around)] = ws.g[around]  # re-keyed before use
+        ws.hg[k:k + len(around)] = ws.g[around]
+        ws.hn[k:k + len(around)] = around
+        self._size = k + len(around)
+        self._target = -1  # re-key on the next query
+        self._settle = True
+        self.last_relaxed = int(len(around))
         return True
 
     def touched(self, flat: np.ndarray) -> np.ndarray:
@@ -411,7 +454,8 @@ class GoalSearch:
         while True:
             status, self._size, exp, self._n_order = search(
                 gr.free, gr.cost, gr.wp, t, sr + 1, sc + 1, ws.g, ws.parent, ws.seen, ws.closed, ws.hf, ws.hg,
-                ws.hn, self._size, self.sid, rekey, gr.offsets, ws.order, self._n_order)
+                ws.hn, self._size, self.sid, rekey, gr.offsets, ws.order, self._n_order, ws.ordered,
+                self._settle)
             self.last_expanded += int(exp)
             rekey = False
             if status != HEAP_FULL:

@@ -43,24 +43,35 @@ def test_unknown_free_or_lethal():
     assert not free.lethal.any() and lethal.lethal[:, 30:].all() and not lethal.lethal[:, :20].any()
 
 
-def test_local_updates_equal_full_builds():
-    rng = np.random.default_rng(5)
+@pytest.mark.parametrize("seed", range(4))
+def test_local_updates_equal_full_builds(seed):
+    """Random updates (obstacles added and removed, several far apart at once, unknown flips,
+    values across the threshold) applied in place: bit for bit the full build of the new grid."""
+    rng = np.random.default_rng(5 + seed)
     o = CostmapOptions()
-    data = (rng.random((150, 170)) < 0.01).astype(np.int8) * 100
+    data = (rng.random((150, 230)) < 0.01).astype(np.int8) * 100
     area = planning_area(data.shape, RES, 0.0, 0.0, [], 0.0, 0.5)
     cm = build_costmap(data, RES, 0.0, 0.0, o, area=area)
-    for _ in range(6):
+    prev_lethal, prev_cost = cm.lethal.copy(), cm.cell_cost.copy()
+    for _ in range(8):
         new = data.copy()
-        r, c = rng.integers(10, 140), rng.integers(10, 160)
-        new[r:r + 3, c:c + 4] = rng.choice([0, 100])  # add or remove a little obstacle
-        changes = update_costmap(cm, new, area)
+        for _blob in range(int(rng.integers(1, 4))):
+            r, c = rng.integers(0, 147), rng.integers(0, 226)
+            new[r:r + 3, c:c + 4] = rng.choice([0, 100, 70, 50, -1])
+        changes = update_costmap(cm, new, area, max_window_share=1.0, tile_px=int(rng.choice([16, 64])))
         full = build_costmap(new, RES, 0.0, 0.0, o, area=area)
         assert changes is not None
-        for name in ("lethal", "clearance_m", "inflation", "cell_cost", "occupied"):
+        for name in ("lethal", "clearance_m", "inflation", "cell_cost", "occupied", "known"):
             assert np.array_equal(getattr(cm, name), getattr(full, name)), name
         assert np.array_equal(cm.labels > 0, full.labels > 0)
-        rows, cols, old_lethal, _ = changes
-        assert np.array_equal(np.sort(rows * 1000 + cols), np.sort(rows * 1000 + cols))
+        rows, cols, old_lethal, old_cost = changes
+        flat = rows * 1000 + cols
+        assert len(np.unique(flat)) == len(flat)
+        was = np.zeros(cm.lethal.shape, bool)
+        was[rows, cols] = True
+        assert np.array_equal(was, (full.lethal != prev_lethal) | (full.cell_cost != prev_cost))
+        assert np.array_equal(old_lethal, prev_lethal[rows, cols]) and np.array_equal(old_cost, prev_cost[rows, cols])
+        prev_lethal, prev_cost = full.lethal.copy(), full.cell_cost.copy()
         data = new
 
 
@@ -98,3 +109,56 @@ def test_goal_refusals_name_the_reason():
     assert exc.value.terminal
     p = cp.plan((1.0, 1.0), (3.6, 2.5))  # 0.1 m from the box: moved to the nearest free pixel
     assert math.hypot(p.target[0] - 3.6, p.target[1] - 2.5) <= 0.5 and p.target != (3.6, 2.5)
+
+
+def test_reachable_now_agrees_with_the_labels_without_relabelling():
+    rng = np.random.default_rng(4)
+    for trial in range(6):
+        data = (rng.random((80, 90)) < rng.uniform(0.02, 0.12)).astype(np.int8) * 100
+        data[40, :] = 100 * (trial % 2)  # sometimes a wall across
+        cm = build_costmap(data, RES, 0.0, 0.0, CostmapOptions(robot_radius_m=0.05, lethal_margin_m=0.0))
+        free = np.argwhere(~cm.lethal)
+        for _ in range(30):
+            a, b = (tuple(int(v) for v in free[rng.integers(len(free))]) for _ in range(2))
+            truth = cm.reachable(a, b)
+            cm._labels = None  # as after a change
+            for budget in (10, 100_000):
+                got = cm.reachable_now(a, b, budget_px=budget)
+                assert got is None or got == truth
+                if budget > cm.lethal.size:
+                    assert got == truth
+            assert cm._labels is None  # answered without relabelling
+            assert not cm._flood[0].any()  # scratch left clean
+
+
+def test_planner_keeps_an_exact_search_when_obstacles_move():
+    """Obstacles that move (old pixels cheaper, new ones dearer): the search is relaxed and
+    repaired, not restarted, and every replan costs what a fresh planner finds."""
+    rng = np.random.default_rng(2)
+    data = np.zeros((200, 240), np.int8)
+    data[40:60, 50:70] = 100
+    cp = CostmapPlanner(CostmapPlannerOptions(map_margin_m=0.0, fine_resolution_m=0.0))
+    cp.set_map(data, RES, 0.0, 0.0)
+    robot = np.array([1.0, 2.5])
+    cp.plan(tuple(robot), (5.5, 2.6))
+    builds = cp.full_builds
+    for step in range(6):
+        moved = data.copy()
+        r, c = rng.integers(20, 80), rng.integers(60, 100)
+        moved[r:r + 6, c:c + 6] = 100
+        robot = robot + (0.1, 0.0)
+        cp.set_map(moved, RES, 0.0, 0.0)
+        try:
+            got = cp.plan(tuple(robot), (5.5, 2.6)).cost
+        except NoPath:
+            got = None
+        fresh = CostmapPlanner(CostmapPlannerOptions(map_margin_m=0.0, fine_resolution_m=0.0))
+        fresh.set_map(moved, RES, 0.0, 0.0)
+        try:
+            want = fresh.plan(tuple(robot), (5.5, 2.6)).cost
+        except NoPath:
+            want = None
+        assert (got is None) == (want is None)
+        if got is not None:
+            assert got == pytest.approx(want, abs=1e-9)
+    assert cp.full_builds == builds and cp.relaxed >= 3

@@ -181,3 +181,56 @@ def test_repaired_search_after_costs_rise_where_it_went_stays_exact(seed):
         else:
             assert found is not None and found[1] == pytest.approx(ref[start], abs=1e-9)
             assert path_cost(found[0], np.where(new_free, new_cost, 0.0)) == pytest.approx(found[1], abs=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(25))
+def test_search_after_costs_fall_and_rise_stays_exact(seed):
+    """GoalSearch.relax (pixels got cheaper or freed) together with repair (dearer or blocked),
+    three rounds with searches in between: every later answer is optimal for the new costs
+    (Dijkstra), and the path's own cost equals the answer."""
+    rng = np.random.default_rng(900 + seed)
+    h, w = 30, 40
+    free = rng.random((h, w)) > 0.25
+    cost = rng.random((h, w)) * 4.0
+    cells = np.argwhere(free)
+    goal = tuple(int(v) for v in cells[rng.integers(len(cells))])
+    grid = PaddedGrid(free, cost)
+    search = GoalSearch(grid, goal)
+    for _ in range(2):
+        search.path_from(tuple(int(v) for v in cells[rng.integers(len(cells))]))
+    new_free, new_cost = free.copy(), cost.copy()
+    near_goal = np.zeros((h, w), bool)
+    near_goal[max(0, goal[0] - 1):goal[0] + 2, max(0, goal[1] - 1):goal[1] + 2] = True
+    for _round in range(3):
+        pick = (rng.random((h, w)) < 0.06) & ~near_goal
+        freed = pick & ~new_free & (rng.random((h, w)) < 0.7)
+        cheaper = pick & new_free & (rng.random((h, w)) < 0.5)
+        dearer = pick & new_free & ~cheaper
+        blocked = dearer & (rng.random((h, w)) < 0.3)
+        new_free[freed] = True
+        new_cost[freed] = rng.random(int(freed.sum())) * 2.0
+        new_cost[cheaper] *= rng.random(int(cheaper.sum()))
+        new_cost[dearer] += rng.random(int(dearer.sum())) * 4.0
+        new_free[blocked] = False
+        up = dearer | blocked
+        down = freed | cheaper
+        rr, cc = np.nonzero(up | down)
+        grid.update(rr, cc, new_free[rr, cc], new_cost[rr, cc])
+        ur, uc = np.nonzero(up)
+        touched = search.touched(grid.flat_many(ur, uc))
+        if touched.any():
+            assert search.repair(grid.flat_many(ur, uc)[touched])
+        dr, dc = np.nonzero(down)
+        assert search.relax(grid.flat_many(dr, dc))
+        search.path_from(tuple(int(v) for v in cells[rng.integers(len(cells))]))
+    ref = dijkstra(new_free, np.where(new_free, new_cost, 0.0), goal)
+    cells = np.argwhere(new_free)
+    for _ in range(12):
+        start = tuple(int(v) for v in cells[rng.integers(len(cells))])
+        found = search.path_from(start)
+        if not np.isfinite(ref[start]):
+            assert found is None
+        else:
+            assert found is not None and found[1] == pytest.approx(ref[start], abs=1e-9)
+            assert _valid_path(found[0], new_free)
+            assert path_cost(found[0], np.where(new_free, new_cost, 0.0)) == pytest.approx(found[1], abs=1e-9)
