@@ -410,13 +410,15 @@ def update_costmap(cm: Costmap, data: np.ndarray, area: tuple[int, int, int, int
     prev = cm._data
     H, W = cm.lethal.shape
     r0, c0 = area[0], area[1]
-    if prev is None or prev.shape != data.shape:
+    if prev is None or prev.shape != data.shape or prev.dtype != data.dtype:
         occ, known = _masks(data, area, o.occupied_threshold)
         cm.known[...] = known
         diff = occ != cm.occupied
         rows, cols = np.nonzero(diff)
     else:  # only map pixels whose value changed can change a mask (one pass over the raw grid)
-        mr, mc = np.nonzero(data != prev)
+        flat = _changed_flat(data, prev)
+        prev.reshape(-1)[flat] = data.reshape(-1)[flat]
+        mr, mc = np.divmod(flat, data.shape[1])
         rows, cols = mr - r0, mc - c0
         inside = (rows >= 0) & (rows < H) & (cols >= 0) & (cols < W)
         rows, cols = rows[inside], cols[inside]
@@ -427,7 +429,8 @@ def update_costmap(cm: Costmap, data: np.ndarray, area: tuple[int, int, int, int
         rows, cols = rows[keep], cols[keep]
         cm.occupied[rows, cols] = new_occ[keep]
         occ = cm.occupied
-    cm._data = data.copy()
+    if prev is None or prev.shape != data.shape or prev.dtype != data.dtype:
+        cm._data = data.copy()
     if len(rows) == 0:
         cm.occupied[...] = occ
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, bool), np.zeros(0)
@@ -457,6 +460,21 @@ def update_costmap(cm: Costmap, data: np.ndarray, area: tuple[int, int, int, int
     if len(cr):
         cm._labels = None
     return cr, np.concatenate(out_c), np.concatenate(out_l), np.concatenate(out_k)
+
+
+def _changed_flat(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Flat indices where two same-shape int8 grids differ: compared 8 pixels at a time (u8
+    words), then only the differing words pixel by pixel."""
+    a1 = np.ascontiguousarray(a).reshape(-1)
+    b1 = np.ascontiguousarray(b).reshape(-1)
+    if a1.dtype.itemsize != 1:
+        return np.flatnonzero(a1 != b1)
+    m = a1.shape[0] // 8 * 8
+    words = np.flatnonzero(a1[:m].view(np.uint64) != b1[:m].view(np.uint64))
+    idx = (words[:, None] * 8 + np.arange(8)).ravel()
+    idx = idx[a1[idx] != b1[idx]]
+    tail = m + np.flatnonzero(a1[m:] != b1[m:])
+    return np.concatenate([idx, tail]) if len(tail) else idx
 
 
 def _change_windows(rows: np.ndarray, cols: np.ndarray, H: int, W: int, reach: int, tile_px: int):

@@ -236,7 +236,7 @@ class CostmapPlanner:
                 raise NoPath(f"no free pixel within {o.start_search_m:.1f} m of the robot", terminal=False)
             sr, sc = near
             start_moved = True
-        if cm.reachable_now((sr, sc), (gr, gc)) is False:
+        if cm.reachable_now((sr, sc), (gr, gc), budget_px=8_000) is False:
             raise NoPath(f"no free route to goal ({gx:.2f}, {gy:.2f}) (path not found: robot and goal are in "
                          f"different free regions)", terminal=False)
         t0 = time.perf_counter()

@@ -9,8 +9,10 @@ neighbours follow the no-corner-cutting rules (as PathFinding.js ``JPFMoveDiagon
 moving straight, a node is a jump point when a side cell is free while the cell behind it on
 that side is blocked; moving diagonally, when a straight jump from it finds one. The cost is
 exact (tested against Dijkstra and our A* on random grids); the cell path between jump points
-is filled in (straight or diagonal runs). Uniform cost only: the costmap planner uses
-search.py. numba-compiled; no pure-Python twin (the A* kernels are the fallback).
+is filled in (straight or diagonal runs, vectorised). Straight jumps scan 64 cells a step on
+row / column bitboards (``boards``, ``_scan``: the first blocked, forced or target cell from a
+trailing / leading zero count). Uniform cost only: the costmap planner uses search.py.
+numba-compiled; no pure-Python twin (the A* kernels are the fallback).
 """
 
 from __future__ import annotations

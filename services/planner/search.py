@@ -42,7 +42,7 @@ FOUND, UNREACHABLE, HEAP_FULL = 1, 0, -2
 
 
 def _search_kernel(free, cost, wp, target, tr, tc, g, parent, seen, closed, hf, hg, hn, size, sid, rekey, offsets,
-                   order, n_order, ordered, settle):
+                   settle):
     """Run (or resume) the search until ``target`` is closed.
 
     free: u1[n] padded grid (1 = traversable; a blocked 1-pixel frame, no bounds checks);
@@ -50,11 +50,10 @@ def _search_kernel(free, cost, wp, target, tr, tc, g, parent, seen, closed, hf, 
     its padded row/col; g f8[n] and parent i4[n] (valid where seen i4[n] == sid: no reset
     between searches), closed i4[n] (== sid when closed in this search), hf/hg/hn: heap of
     (f, g, node) (heap.py), ``size`` entries used; rekey: recompute f for the new target and
-    heapify first; order i4[n]: expanded nodes in expansion order (parents before
-    children), ``n_order`` used, ordered i4[n] == sid where a node is in ``order``; settle: some
+    heapify first; settle: some
     closed g may still fall (after ``GoalSearch.relax``): a closed target is only final once no
     open entry can beat it (f >= g[target]), and a closed node whose g falls is reopened.
-    Returns (status, size, expanded, n_order): status FOUND (1),
+    Returns (status, size, expanded): status FOUND (1),
     UNREACHABLE (0, open list exhausted) or HEAP_FULL (-2: grow the heap and call again,
     nothing was lost).
     """
@@ -62,7 +61,7 @@ def _search_kernel(free, cost, wp, target, tr, tc, g, parent, seen, closed, hf, 
     s2m1 = math.sqrt(2.0) - 1.0
     sq2 = math.sqrt(2.0)
     if closed[target] == sid and not settle:
-        return 1, size, 0, n_order
+        return 1, size, 0
     if rekey:
         m = 0
         for i in range(size):
@@ -85,21 +84,17 @@ def _search_kernel(free, cost, wp, target, tr, tc, g, parent, seen, closed, hf, 
     expanded = 0
     while size > 0:
         if size + 8 > cap:
-            return -2, size, expanded, n_order
+            return -2, size, expanded
         if closed[target] == sid and hf[0] >= g[target]:
-            return 1, size, expanded, n_order  # nothing open can improve the closed target
+            return 1, size, expanded  # nothing open can improve the closed target
         u = hn[0]
         gu = hg[0]
         if u == target and gu <= g[u] and closed[u] != sid:
-            return 1, size, expanded, n_order  # left on the heap unexpanded: a resumed search expands it
+            return 1, size, expanded  # left on the heap unexpanded: a resumed search expands it
         size = _hpop(hf, hg, hn, size)
         if closed[u] == sid or gu > g[u]:
             continue
         closed[u] = sid
-        if ordered[u] != sid:
-            ordered[u] = sid
-            order[n_order] = u
-            n_order += 1
         expanded += 1
         cu = cost[u]
         o0 = free[u + offsets[0]] != 0
@@ -146,78 +141,59 @@ def _search_kernel(free, cost, wp, target, tr, tc, g, parent, seen, closed, hf, 
                 else:
                     hv = dc + s2m1 * dr
                 size = _hpush(hf, hg, hn, size, ng + hv, ng, v)
-    return (1 if closed[target] == sid else 0), size, expanded, n_order
+    return (1 if closed[target] == sid else 0), size, expanded
 
 
-def _repair_kernel(free, offsets, g, parent, seen, closed, hf, hg, hn, size, order, n_order, changed, sid, root,
-                   ordered):
-    """Repair a search after some pixels got dearer (``changed`` u1[n] = 1 there).
+def _repair_kernel(offsets, parent, seen, closed, changed, n_changed, sid, root, queue, inv):
+    """Reset every node whose parent chain (towards the goal) runs through a changed pixel
+    (``changed[:n_changed]``, padded flat indices), after some pixels got dearer.
 
-    Every node whose parent chain (towards the goal) runs through a changed pixel is reset
-    (unseen); valid closed nodes next to a reset one are reopened (pushed with their g); heap
-    entries of reset nodes are dropped (the re-keying filter). Valid nodes keep exact g: their
-    optimal paths did not change and every other path only got dearer. Returns
-    (size, n_order, n_reset), or n_reset = -1 when the goal itself changed (start afresh).
+    The nodes below a pixel in the search tree are found from it alone: a node's children are
+    those of its 8 neighbours whose parent it is, so a breadth-first walk from the changed
+    pixels visits exactly the reset set (no pass over the whole search). Reset nodes become
+    unseen (their heap entries are dropped by the re-keying filter). Valid nodes keep exact g:
+    their optimal paths did not change and every other path only got dearer; the valid closed
+    nodes next to the reset region are un-closed, for the caller to reopen. Returns (m, b):
+    ``queue`` (i4[n]) holds the m reset nodes, then the b boundary nodes; m = -1 when the goal
+    itself changed (start afresh). ``inv`` (u1[n], all 0) is left all 0.
     """
-    if changed[root] != 0:
-        return size, n_order, -1
-    n = g.shape[0]
-    inv = np.zeros(n, dtype=np.uint8)
-    n_reset = 0
-    # mark every node whose parent chain runs through a changed pixel. One pass in expansion
-    # order covers closed chains; parents reopened by an earlier repair sit in the heap, so
-    # both passes repeat until nothing changes (a missed one would keep a stale g, or let a
-    # reset node take its own descendant as parent)
-    again = True
-    while again:
-        again = False
-        for k in range(n_order):
-            u = order[k]
-            if inv[u] == 0 and (changed[u] != 0 or inv[parent[u]] != 0):
-                inv[u] = 1
-                again = True
-        for i in range(size):  # open nodes
-            v = hn[i]
-            if inv[v] == 0 and seen[v] == sid and closed[v] != sid and (changed[v] != 0 or inv[parent[v]] != 0):
-                inv[v] = 1
-                again = True
-    for k in range(n_order):
-        u = order[k]
-        if inv[u] != 0:
-            seen[u] = sid - 1
-            closed[u] = sid - 1
-            n_reset += 1
-    for i in range(size):
-        v = hn[i]
-        if inv[v] != 0 and seen[v] == sid:
-            seen[v] = sid - 1
-            n_reset += 1
+    for i in range(n_changed):
+        if changed[i] == root:
+            return -1, 0
     m = 0
-    cap = hf.shape[0]
-    for k in range(n_order):
-        u = order[k]
-        if inv[u] != 0:
-            ordered[u] = sid - 1
-            continue
-        boundary = False
-        for j in range(8):
-            if inv[u + offsets[j]] != 0:
-                boundary = True
-                break
-        if boundary:
-            closed[u] = sid - 1  # reopened: expanded again, towards the reset region
-            ordered[u] = sid - 1
-            if size < cap:
-                hf[size] = g[u]  # re-keyed before use
-                hg[size] = g[u]
-                hn[size] = u
-                size += 1
-            else:
-                return size, n_order, -1
-        else:
-            order[m] = u
+    for i in range(n_changed):
+        u = changed[i]
+        if seen[u] == sid and inv[u] == 0:
+            inv[u] = 1
+            queue[m] = u
             m += 1
-    return size, m, n_reset
+    head = 0
+    while head < m:
+        u = queue[head]
+        head += 1
+        for k in range(8):
+            v = u + offsets[k]
+            if inv[v] == 0 and seen[v] == sid and parent[v] == u:
+                inv[v] = 1
+                queue[m] = v
+                m += 1
+    for i in range(m):
+        u = queue[i]
+        seen[u] = sid - 1
+        closed[u] = sid - 1
+    # the valid closed nodes next to the reset region, listed after it (reopened by the caller)
+    nb = m
+    for i in range(m):
+        u = queue[i]
+        for k in range(8):
+            v = u + offsets[k]
+            if inv[v] == 0 and seen[v] == sid and closed[v] == sid:
+                closed[v] = sid - 1
+                queue[nb] = v
+                nb += 1
+    for i in range(m):
+        inv[queue[i]] = 0
+    return m, nb - m
 
 
 def _walk_kernel(parent, start, root):
@@ -314,9 +290,8 @@ class Workspace:
         self.parent = np.empty(n, dtype=np.int32)
         self.seen = np.zeros(n, dtype=np.int32)
         self.closed = np.zeros(n, dtype=np.int32)
-        self.order = np.empty(n, dtype=np.int32)  # expansion order of the owner's search
-        self.ordered = np.zeros(n, dtype=np.int32)  # == sid where a node is in ``order``
-        self.mark = np.zeros(n, dtype=np.uint8)  # scratch: changed pixels for a repair
+        self.queue = np.empty(n, dtype=np.int32)  # scratch: nodes reset by a repair
+        self.inv = np.zeros(n, dtype=np.uint8)  # scratch of the repair (left all 0)
         cap = max(1024, min(n, 1 << 16))
         self.hf = np.empty(cap)
         self.hg = np.empty(cap)
@@ -338,7 +313,6 @@ class Workspace:
         if self.sid >= 2**31 - 1:
             self.seen[:] = 0
             self.closed[:] = 0
-            self.ordered[:] = 0
             self.sid = 1
         self.owner = owner
         return self.sid
@@ -362,7 +336,6 @@ class GoalSearch:
         self.valid = grid.is_free(*self.goal)
         self._root = grid.flat(*self.goal)
         self._size = 0
-        self._n_order = 0
         self._target = -1
         if self.valid:
             ws = self.ws
@@ -391,19 +364,30 @@ class GoalSearch:
         blocked = flat[self.grid.free[flat] == 0]
         if len(blocked):
             flat = np.unique(np.concatenate([flat, (blocked[:, None] + self.grid.offsets[None, :]).ravel()]))
-        ws.mark[flat] = 1
-        try:
-            size, n_order, n_reset = repair(self.grid.free, self.grid.offsets, ws.g, ws.parent, ws.seen, ws.closed,
-                                            ws.hf, ws.hg, ws.hn, self._size, ws.order, self._n_order, ws.mark,
-                                            self.sid, self._root, ws.ordered)
-        finally:
-            ws.mark[flat] = 0
+        flat = np.unique(flat)
+        n_reset, n_bound = repair(self.grid.offsets, ws.parent, ws.seen, ws.closed, flat, len(flat), self.sid,
+                                  self._root, ws.queue, ws.inv)
         if n_reset < 0:
             return False
-        self._size, self._n_order = int(size), int(n_order)
+        if n_bound:  # reopen the valid closed nodes next to the reset region (expanded again towards it)
+            self._push(ws.queue[n_reset:n_reset + n_bound].astype(np.int64))
         self._target = -1  # re-key on the next query
         self.last_reset = int(n_reset)
         return True
+
+    def _push(self, nodes: np.ndarray) -> None:
+        """Reopen ``nodes`` (seen by this search): expanded again with their g (re-keyed before use)."""
+        ws = self.ws
+        if len(nodes) == 0:
+            return
+        while self._size + len(nodes) + 8 > ws.hf.shape[0]:
+            ws.grow_heap()
+        ws.closed[nodes] = self.sid - 1
+        k = self._size
+        ws.hf[k:k + len(nodes)] = ws.g[nodes]
+        ws.hg[k:k + len(nodes)] = ws.g[nodes]
+        ws.hn[k:k + len(nodes)] = nodes
+        self._size = k + len(nodes)
 
     def relax(self, flat: np.ndarray) -> bool:
         """After the pixels at padded flat indices ``flat`` got cheaper or freed (grid already
@@ -420,14 +404,7 @@ class GoalSearch:
         around = around[ws.seen[around] == self.sid]
         if len(around) == 0:
             return True
-        while self._size + len(around) + 8 > ws.hf.shape[0]:
-            ws.grow_heap()
-        ws.closed[around] = self.sid - 1  # expanded again (they stay in ``order``)
-        k = self._size
-        ws.hf[k:k + len(around)] = ws.g[around]  # re-keyed before use
-        ws.hg[k:k + len(around)] = ws.g[around]
-        ws.hn[k:k + len(around)] = around
-        self._size = k + len(around)
+        self._push(around)
         self._target = -1  # re-key on the next query
         self._settle = True
         self.last_relaxed = int(len(around))
@@ -452,10 +429,9 @@ class GoalSearch:
         self._target = t
         self.last_expanded = 0
         while True:
-            status, self._size, exp, self._n_order = search(
+            status, self._size, exp = search(
                 gr.free, gr.cost, gr.wp, t, sr + 1, sc + 1, ws.g, ws.parent, ws.seen, ws.closed, ws.hf, ws.hg,
-                ws.hn, self._size, self.sid, rekey, gr.offsets, ws.order, self._n_order, ws.ordered,
-                self._settle)
+                ws.hn, self._size, self.sid, rekey, gr.offsets, self._settle)
             self.last_expanded += int(exp)
             rekey = False
             if status != HEAP_FULL:
