@@ -94,6 +94,7 @@ class Costmap:
     _labels: np.ndarray | None = None
     _data: np.ndarray | None = None  # the occupancy grid last applied (update_costmap compares against it)
     _flood: tuple | None = None  # scratch arrays of reachable_now
+    version: int = 0  # incremented by every update_costmap that changed a pixel
 
     @property
     def labels(self) -> np.ndarray:
@@ -459,6 +460,7 @@ def update_costmap(cm: Costmap, data: np.ndarray, area: tuple[int, int, int, int
     cr = np.concatenate(out_r)
     if len(cr):
         cm._labels = None
+        cm.version += 1
     return cr, np.concatenate(out_c), np.concatenate(out_l), np.concatenate(out_k)
 
 

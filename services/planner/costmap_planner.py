@@ -79,6 +79,8 @@ class CostmapPlanner:
         self.build_ms = 0.0
         self._map = None  # (data, res, ox, oy)
         self.split = 1  # costmap pixels per map pixel side (``_split``)
+        self._connected_key = None  # (costmap, version, goal pixel) the components check last passed
+        self._pending: list = []  # costmap changes not yet applied to the search (``_apply_pending``)
         self._points: np.ndarray | None = None
         self._dirty = True
         self._area = None
@@ -142,13 +144,17 @@ class CostmapPlanner:
             if self._ws is None or self._ws.n != self._grid.size:
                 self._ws = Workspace(self._grid.size)
             self._search = None
+            self._pending = []
             self.full_builds += 1
         else:
             rows, cols, _old_lethal, _old_cost = changes
             if len(rows):
                 self._grid.update(rows, cols, ~self.costmap.lethal[rows, cols], self.costmap.cell_cost[rows, cols])
-            if not self._keep_search(*changes):
-                self._search = None
+                # the search is repaired / relaxed when next used, after the components check:
+                # an unreachable goal is answered without touching it
+                self._pending.append(changes)
+            elif self._search is not None:
+                self.kept += 1
         self._area = area
         self.build_ms = (time.perf_counter() - t0) * 1e3
         self._dirty = False
@@ -167,6 +173,24 @@ class CostmapPlanner:
         while k > 1 and area[2] * area[3] * k * k > o.fine_max_px:
             k -= 1
         return k
+
+    def _apply_pending(self, goal: tuple[int, int]) -> None:
+        """Bring the search up to date with the costmap changes since it last ran: per pixel, its
+        value when the search last saw it (the first pending record) against the current one."""
+        pending, self._pending = self._pending, []
+        if not pending or self._search is None:
+            return
+        if self._search.goal != goal:  # a new search starts anyway
+            self._search = None
+            return
+        rows = np.concatenate([p[0] for p in pending])
+        cols = np.concatenate([p[1] for p in pending])
+        flat = rows * self.costmap.width + cols
+        _u, first = np.unique(flat, return_index=True)
+        old_lethal = np.concatenate([p[2] for p in pending])[first]
+        old_cost = np.concatenate([p[3] for p in pending])[first]
+        if not self._keep_search(rows[first], cols[first], old_lethal, old_cost):
+            self._search = None
 
     def _keep_search(self, rows: np.ndarray, cols: np.ndarray, old_lethal: np.ndarray,
                      old_cost: np.ndarray) -> bool:
@@ -236,15 +260,20 @@ class CostmapPlanner:
                 raise NoPath(f"no free pixel within {o.start_search_m:.1f} m of the robot", terminal=False)
             sr, sc = near
             start_moved = True
-        if cm.reachable_now((sr, sc), (gr, gc), budget_px=8_000) is False:
-            raise NoPath(f"no free route to goal ({gx:.2f}, {gy:.2f}) (path not found: robot and goal are in "
-                         f"different free regions)", terminal=False)
+        key = (id(cm), cm.version, (gr, gc))
+        if cm._labels is not None or key != self._connected_key:
+            # components: from the labels, or (stale after a change) two bounded floods once per
+            # costmap version and goal; undecided (both regions big) leaves it to the search
+            if cm.reachable_now((sr, sc), (gr, gc), budget_px=25_000) is False:
+                raise NoPath(f"no free route to goal ({gx:.2f}, {gy:.2f}) (path not found: robot and goal are "
+                             f"in different free regions)", terminal=False)
+            self._connected_key = key
         t0 = time.perf_counter()
+        self._apply_pending((gr, gc))
         if self._search is None or self._search.goal != (gr, gc):
             self._search = GoalSearch(self._grid, (gr, gc), self._ws)
         found = self._search.path_from((sr, sc))
         if found is None:  # components undecided (both big) and the search ran out: separate regions
-            cm.labels  # noqa: B018 - relabel now: the next queries are answered at once
             raise NoPath(f"no free route to goal ({gx:.2f}, {gy:.2f}) (path not found: robot and goal are in "
                          f"different free regions)", terminal=False)
         cells, cost = found

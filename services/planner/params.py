@@ -34,7 +34,7 @@ OPTIONS: dict[str, Param] = {
     "inflation_radius_m": Param(0.70, float, min=0.0, max=5.0, unit="m", help="inflation radius"),
     "cost_scaling_factor": Param(6.0, float, min=0.0, max=100.0, unit="1/m", help="inflation decay"),
     "cost_weight": Param(3.0, float, min=0.0, max=100.0, unit="1", help="inflation cost weight"),
-    "lethal_margin_m": Param(0.02, float, min=0.0, max=0.5, unit="m", help="lethal beyond robot radius + this"),
+    "lethal_margin_m": Param(0.01, float, min=0.0, max=0.5, unit="m", help="lethal beyond robot radius + this"),
     "pose_timeout_s": Param(0.25, float, min=0.05, max=5.0, unit="s", read_only=True, help="stale pose stop"),
     "rate_hz": Param(15.0, float, min=1.0, max=100.0, unit="Hz", help="control loop / cmd_vel rate"),
     "lidar_yaw_rad": Param(0.0, float, min=-math.pi, max=math.pi, unit="rad", help="lidar front vs robot +x, CCW"),

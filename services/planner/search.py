@@ -144,7 +144,7 @@ def _search_kernel(free, cost, wp, target, tr, tc, g, parent, seen, closed, hf, 
     return (1 if closed[target] == sid else 0), size, expanded
 
 
-def _repair_kernel(offsets, parent, seen, closed, changed, n_changed, sid, root, queue, inv):
+def _repair_kernel(offsets, parent, seen, closed, changed, n_changed, sid, root, queue, inv, max_reset):
     """Reset every node whose parent chain (towards the goal) runs through a changed pixel
     (``changed[:n_changed]``, padded flat indices), after some pixels got dearer.
 
@@ -155,7 +155,8 @@ def _repair_kernel(offsets, parent, seen, closed, changed, n_changed, sid, root,
     their optimal paths did not change and every other path only got dearer; the valid closed
     nodes next to the reset region are un-closed, for the caller to reopen. Returns (m, b):
     ``queue`` (i4[n]) holds the m reset nodes, then the b boundary nodes; m = -1 when the goal
-    itself changed (start afresh). ``inv`` (u1[n], all 0) is left all 0.
+    itself changed or more than ``max_reset`` nodes depend on the change (start afresh: cheaper
+    than resetting most of the search). ``inv`` (u1[n], all 0) is left all 0.
     """
     for i in range(n_changed):
         if changed[i] == root:
@@ -177,6 +178,10 @@ def _repair_kernel(offsets, parent, seen, closed, changed, n_changed, sid, root,
                 inv[v] = 1
                 queue[m] = v
                 m += 1
+        if m > max_reset:
+            for i in range(m):
+                inv[queue[i]] = 0
+            return -1, 0
     for i in range(m):
         u = queue[i]
         seen[u] = sid - 1
@@ -366,7 +371,7 @@ class GoalSearch:
             flat = np.unique(np.concatenate([flat, (blocked[:, None] + self.grid.offsets[None, :]).ravel()]))
         flat = np.unique(flat)
         n_reset, n_bound = repair(self.grid.offsets, ws.parent, ws.seen, ws.closed, flat, len(flat), self.sid,
-                                  self._root, ws.queue, ws.inv)
+                                  self._root, ws.queue, ws.inv, max(4096, self.expanded // 4))
         if n_reset < 0:
             return False
         if n_bound:  # reopen the valid closed nodes next to the reset region (expanded again towards it)

@@ -1,9 +1,10 @@
 """Corridors 1.25x the robot's diameter, at random angles and sub-pixel offsets, passed every time.
 
-Closed loop with the real simulator core (true map + true pose, scans for the obstacle stop),
-omni and diff. The maps are 2.5 cm/px: at 5 cm/px the simulator's own collision rule (half a
-pixel of rasterisation per wall) closes some 1.25x corridors to the simulated disc itself
-(``scenarios.sim_passable``); the bench reports the 5 cm sweep too.
+Closed loop with the real simulator core (exact disc-against-pixel-squares collisions, true
+map + true pose, scans for the obstacle stop), omni and diff. The maps are 2.5 cm/px: at 5 cm/px
+some corridors drawn 1.25x wide rasterise to about 0.415 m of free width (1.04x the diameter),
+which the simulated disc passes with 7 mm a side but the planner's 1 cm lethal margin does not;
+the bench reports the 5 cm sweep too.
 """
 
 from __future__ import annotations
