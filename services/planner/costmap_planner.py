@@ -80,6 +80,7 @@ class CostmapPlanner:
         self._map = None  # (data, res, ox, oy)
         self.split = 1  # costmap pixels per map pixel side (``_split``)
         self._connected_key = None  # (costmap, version, goal pixel) the components check last passed
+        self._marked: np.ndarray | None = None  # buffer of the map with marked points (reused)
         self._pending: list = []  # costmap changes not yet applied to the search (``_apply_pending``)
         self._points: np.ndarray | None = None
         self._dirty = True
@@ -133,7 +134,7 @@ class CostmapPlanner:
             area = planning_area(data.shape, res, ox, oy, [robot_xy, goal_xy], o.grid_margin_m, o.map_margin_m)
         self.split = k
         if self._points is not None:
-            data = mark_points(data, res, ox, oy, self._points)
+            data = self._marked = mark_points(data, res, ox, oy, self._points, out=self._marked)
         t0 = time.perf_counter()
         changes = None
         if self.costmap is not None and area == self._area and self._grid is not None:

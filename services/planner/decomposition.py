@@ -237,13 +237,17 @@ def decompose_grid(grid, options: DecompositionOptions = DecompositionOptions(),
 
 
 def mark_points(data: np.ndarray, resolution: float, origin_x: float, origin_y: float,
-                points_xy: np.ndarray, value: int = 100) -> np.ndarray:
+                points_xy: np.ndarray, value: int = 100, out: np.ndarray | None = None) -> np.ndarray:
     """Copy of an occupancy grid with map-frame points (f[N, 2], e.g. scan hits) set to ``value``.
 
     Points outside the grid are ignored. Used to force a replan around an obstacle the
-    latest scan shows before the map has it.
+    latest scan shows before the map has it. ``out``: an i1 array of the grid's shape to copy
+    into (reused between calls: no new allocation); a new one when None or of another shape.
     """
-    out = np.array(data, dtype=np.int8, copy=True)
+    if out is None or out.shape != np.shape(data) or out.dtype != np.int8:
+        out = np.array(data, dtype=np.int8, copy=True)
+    else:
+        np.copyto(out, data, casting="unsafe")
     pts = np.asarray(points_xy, dtype=float).reshape(-1, 2)
     if pts.size == 0:
         return out
