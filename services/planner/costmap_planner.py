@@ -50,8 +50,8 @@ class CostmapPlannerOptions:
     start_search_m: float = 1.0  # a robot pixel reading lethal plans from the nearest free pixel this near [m]
     goal_search_m: float = 0.5  # a goal too close to a wall moves to the nearest free pixel this near [m]
     max_grid_px: int = 25_000_000  # planning areas larger than this many pixels are refused
-    fine_resolution_m: float = 0.025  # coarser maps are planned on pixels split k x k down to this [m]
-    fine_max_px: int = 3_000_000  # ... while the split planning area stays below this many pixels
+    fine_resolution_m: float = 0.018  # maps are planned on pixels split k x k, k = round(res / this)
+    fine_max_px: int = 1_000_000  # ... while the split planning area stays below this many pixels
 
 
 @dataclass(frozen=True)
@@ -166,11 +166,11 @@ class CostmapPlanner:
         """How many finer pixels per map pixel side to plan on (1: the map's own).
 
         Centres of 5 cm pixels can all miss a corridor's middle by up to 2.5 cm, which at 1.25x
-        the robot's diameter is more than the room left beside the disc: below
-        ``fine_resolution_m`` the costmap pixels are the map's pixels split k x k (the same
-        squares), while the planning area stays small enough (``fine_max_px``)."""
+        the robot's diameter is more than the room left beside the disc: the costmap pixels are
+        the map's pixels split k x k (the same squares; 5 cm -> 3, 1.7 cm; 2.5 cm -> 1), while
+        the planning area stays small enough (``fine_max_px``; k shrinks first)."""
         o = self.options
-        k = max(1, int(math.ceil(res / o.fine_resolution_m - 1e-9))) if o.fine_resolution_m > 0 else 1
+        k = max(1, int(round(res / o.fine_resolution_m))) if o.fine_resolution_m > 0 else 1
         while k > 1 and area[2] * area[3] * k * k > o.fine_max_px:
             k -= 1
         return k

@@ -1,10 +1,10 @@
 """Corridors 1.25x the robot's diameter, at random angles and sub-pixel offsets, passed every time.
 
 Closed loop with the real simulator core (exact disc-against-pixel-squares collisions, true
-map + true pose, scans for the obstacle stop), omni and diff. The maps are 2.5 cm/px: at 5 cm/px
-some corridors drawn 1.25x wide rasterise to about 0.415 m of free width (1.04x the diameter),
-which the simulated disc passes with 7 mm a side but the planner's 1 cm lethal margin does not;
-the bench reports the 5 cm sweep too.
+map + true pose, scans for the obstacle stop), omni and diff. The maps are 2.5 cm/px, plus two
+at 5 cm/px where corridors drawn 1.25x wide rasterise to ~0.434 m of free width and no line
+through 5 cm pixel centres keeps the lethal clearance (the costmap splits pixels for them);
+the bench runs the whole 5 cm sweep.
 """
 
 from __future__ import annotations
@@ -57,3 +57,15 @@ def test_corridor_narrower_than_the_robot_is_refused_not_tried():
     nav, world = drive(sc, "omni", t_max_s=5.0)
     assert nav.state == "no_path" and "no free route" in nav.message
     assert world.collisions == 0
+
+
+def test_corridor_1_25x_at_5_cm_where_pixel_centres_miss_the_middle_is_passed():
+    """At 5 cm/px these corridors (drawn 1.25x wide) rasterise to ~0.434 m of free width; the
+    best line through 5 cm (or 2.5 cm) pixel centres keeps less than radius + margin, so the
+    costmap splits the map's pixels (1.7 cm) and passes them, without touching a wall."""
+    scenarios = random_corridors(DIAMETER_M, 1.25, 10, seed=1, resolution_m=0.05)
+    for sc in (scenarios[2], scenarios[4]):
+        assert sim_passable(sc, DIAMETER_M / 2)
+        nav, world = drive(sc, "omni")
+        assert nav.state == "reached", (sc.start, nav.message)
+        assert world.collisions == 0, sc.start
