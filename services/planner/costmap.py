@@ -95,6 +95,7 @@ class Costmap:
     _data: np.ndarray | None = None  # the occupancy grid last applied (update_costmap compares against it)
     _flood: tuple | None = None  # scratch arrays of reachable_now
     version: int = 0  # incremented by every update_costmap that changed a pixel
+    split: int = 1  # costmap pixels per map pixel side (set by the planner that split them)
 
     @property
     def labels(self) -> np.ndarray:
@@ -162,13 +163,13 @@ class Costmap:
         """The planner's view for the TUI (schemas.CellGrid): lethal = occupied, unknown, free.
 
         Grids above ``max_cells`` are max-pooled by a whole factor (a block with any lethal
-        pixel is occupied) so the message stays small.
+        pixel is occupied) so the message stays small; split pixels (``split``) always are.
         """
         from schemas import CellGrid
 
-        k = 1
+        k = self.split  # split pixels pooled back: the view is at the map's resolution (or coarser)
         while (self.height // k) * (self.width // k) > max_cells:
-            k += 1
+            k += self.split
         h, w = self.height // k * k, self.width // k * k
         lethal = self.lethal[:h, :w].reshape(h // k, k, w // k, k).any(axis=(1, 3))
         known = self.known[:h, :w].reshape(h // k, k, w // k, k).any(axis=(1, 3))

@@ -141,6 +141,7 @@ class CostmapPlanner:
             changes = update_costmap(self.costmap, data, area)
         if changes is None:  # first, moved or widely changed: full build
             self.costmap = build_costmap(data, res, ox, oy, o.costmap, area=area)
+            self.costmap.split = k
             self._grid = PaddedGrid(~self.costmap.lethal, self.costmap.cell_cost)
             if self._ws is None or self._ws.n != self._grid.size:
                 self._ws = Workspace(self._grid.size)
