@@ -51,7 +51,7 @@ class CostmapPlannerOptions:
     goal_search_m: float = 0.5  # a goal too close to a wall moves to the nearest free pixel this near [m]
     max_grid_px: int = 25_000_000  # planning areas larger than this many pixels are refused
     fine_resolution_m: float = 0.018  # maps are planned on pixels split k x k, k = round(res / this)
-    fine_max_px: int = 1_000_000  # ... while the split planning area stays below this many pixels
+    fine_max_px: int = 400_000  # ... while the split planning area stays below this many pixels
 
 
 @dataclass(frozen=True)
@@ -169,7 +169,9 @@ class CostmapPlanner:
         Centres of 5 cm pixels can all miss a corridor's middle by up to 2.5 cm, which at 1.25x
         the robot's diameter is more than the room left beside the disc: the costmap pixels are
         the map's pixels split k x k (the same squares; 5 cm -> 3, 1.7 cm; 2.5 cm -> 1), while
-        the planning area stays small enough (``fine_max_px``; k shrinks first)."""
+        the planning area stays small enough (``fine_max_px``; k shrinks first). The split
+        costs k^2 pixels: bigger areas (the bundled maps with the SLAM margin, a 400 x 400
+        building) are planned at the map's own resolution."""
         o = self.options
         k = max(1, int(round(res / o.fine_resolution_m))) if o.fine_resolution_m > 0 else 1
         while k > 1 and area[2] * area[3] * k * k > o.fine_max_px:
