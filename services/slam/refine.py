@@ -218,20 +218,128 @@ def _eval_kernel(px, py, var, x, y, theta, labels, lines, done, h, w, r0, c0, or
     return nfit
 
 
+def _solve3(a, b, out):
+    """Solve the 3x3 system a x = b (Gaussian elimination, partial pivoting) into out; a and b
+    are overwritten. Returns False for a singular matrix (an exactly zero pivot, as LAPACK)."""
+    for k in range(3):
+        p = k
+        for i in range(k + 1, 3):
+            if abs(a[i, k]) > abs(a[p, k]):
+                p = i
+        if a[p, k] == 0.0:
+            return False
+        if p != k:
+            for j in range(3):
+                t = a[k, j]; a[k, j] = a[p, j]; a[p, j] = t
+            t = b[k]; b[k] = b[p]; b[p] = t
+        inv = 1.0 / a[k, k]
+        for i in range(k + 1, 3):
+            f = a[i, k] * inv
+            for j in range(k + 1, 3):
+                a[i, j] -= f * a[k, j]
+            b[i] -= f * b[k]
+    for k in range(2, -1, -1):
+        v = b[k]
+        for j in range(k + 1, 3):
+            v -= a[k, j] * out[j]
+        out[k] = v / a[k, k]
+    return True
+
+
+def _eval_prior(px, py, var, p, pw, use_prior, p0, ev_out, hg, labels, lines, done, h, w, r0, c0,
+                origin_x, origin_y, res, sigma2, occ, z, zr, zc, oy, ox, tmp):
+    """``_eval_kernel`` at pose p plus the prior residuals (as ``_with_prior``); hg[0:9] = J^T J,
+    hg[9:12] = -(J^T r); returns (cost, sum r)."""
+    _eval_nb(px, py, var, p[0], p[1], p[2], labels, lines, done, h, w, r0, c0, origin_x, origin_y, res,
+             sigma2, ev_out, occ, z, zr, zc, oy, ox, tmp)
+    cost = ev_out[0]
+    for k in range(9):
+        hg[k] = ev_out[2 + k]
+    for k in range(3):
+        hg[9 + k] = ev_out[11 + k]
+    if use_prior:
+        d0 = p[0] - p0[0]; d1 = p[1] - p0[1]; d2 = p[2] - p0[2]
+        d2 = math.atan2(math.sin(d2), math.cos(d2))
+        cost += pw[0] * (d0 * d0) + pw[1] * (d1 * d1) + pw[2] * (d2 * d2)
+        hg[0] += pw[0]; hg[4] += pw[1]; hg[8] += pw[2]
+        hg[9] += pw[0] * d0; hg[10] += pw[1] * d1; hg[11] += pw[2] * d2
+    return cost, ev_out[1]
+
+
+def _lm_kernel(px, py, var, x, y, theta, iterations, tol_m, tol_rad, p0, pw, use_prior, result,
+               labels, lines, done, h, w, r0, c0, origin_x, origin_y, res, sigma2, occ, z, zr, zc, oy, ox, tmp):
+    """``_lm`` with ``_CompiledEval`` (+ ``_with_prior``) in one compiled loop: no Python per
+    evaluation. result <- [x, y, theta, sum r, iterations, cost, J^T J (9)]."""
+    ev_out = np.zeros(14)
+    hg = np.zeros(12)
+    hg2 = np.zeros(12)
+    a = np.zeros((3, 3))
+    b = np.zeros(3)
+    delta = np.zeros(3)
+    pose = np.empty(3)
+    cand = np.empty(3)
+    pose[0] = x; pose[1] = y; pose[2] = theta
+    lam = 1e-3
+    cost, sr = _eval_prior_nb(px, py, var, pose, pw, use_prior, p0, ev_out, hg, labels, lines, done, h, w, r0, c0,
+                              origin_x, origin_y, res, sigma2, occ, z, zr, zc, oy, ox, tmp)
+    it = 0
+    for it in range(1, iterations + 1):
+        step_ok = False
+        for _ in range(6):
+            for i in range(3):
+                for j in range(3):
+                    a[i, j] = hg[3 * i + j]
+                a[i, i] = hg[4 * i] + lam * (hg[4 * i] + 1e-9)
+                b[i] = hg[9 + i]
+            if not _solve3_nb(a, b, delta):
+                lam *= 10.0
+                continue
+            for i in range(3):
+                delta[i] = -delta[i]
+                cand[i] = pose[i] + delta[i]
+            cost2, sr2 = _eval_prior_nb(px, py, var, cand, pw, use_prior, p0, ev_out, hg2, labels, lines, done, h, w,
+                                        r0, c0, origin_x, origin_y, res, sigma2, occ, z, zr, zc, oy, ox, tmp)
+            if cost2 < cost:
+                for i in range(3):
+                    pose[i] = cand[i]
+                for i in range(12):
+                    hg[i] = hg2[i]
+                cost = cost2; sr = sr2
+                lam = max(lam * 0.3, 1e-7)
+                step_ok = True
+                break
+            lam *= 10.0
+        if not step_ok or (math.hypot(delta[0], delta[1]) < tol_m and abs(delta[2]) < tol_rad):
+            break
+    result[0] = pose[0]; result[1] = pose[1]; result[2] = pose[2]
+    result[3] = sr; result[4] = it; result[5] = cost
+    for k in range(9):
+        result[6 + k] = hg[k]
+
+
 _numba_kernel = None
+_numba_lm = None
+_eval_nb = _eval_kernel     # rebound to the compiled versions by _get_numba_kernel
+_eval_prior_nb = _eval_prior
+_solve3_nb = _solve3
 
 
 def _get_numba_kernel():
     """Compile (or load from numba's on-disk cache) the evaluation kernel; None without numba."""
-    global _numba_kernel, _sum25_nb, _fit_line_nb
+    global _numba_kernel, _numba_lm, _sum25_nb, _fit_line_nb, _eval_nb, _eval_prior_nb, _solve3_nb
     if _numba_kernel is None and numba_error() is None:
         sum25 = compile_kernel(_sum25)
         if sum25 is None:
             return None
-        # the kernel calls these module globals: bind the compiled versions before it compiles
+        # the kernels call these module globals: bind the compiled versions before they compile
         _sum25_nb = sum25
         _fit_line_nb = compile_kernel(_fit_line)
-        _numba_kernel = compile_kernel(_eval_kernel)
+        kernel = compile_kernel(_eval_kernel)
+        _eval_nb = kernel
+        _solve3_nb = compile_kernel(_solve3)
+        _eval_prior_nb = compile_kernel(_eval_prior)
+        _numba_lm = compile_kernel(_lm_kernel)
+        _numba_kernel = kernel
     return _numba_kernel
 
 
@@ -252,6 +360,10 @@ def warm_up() -> float:
     done = np.array([False, True])
     fn(np.zeros(1), np.zeros(1), np.zeros(1), 0.075, 0.075, 0.0, np.zeros(9, np.int64), lines, done,
        3, 3, 0, 0, 0.0, 0.0, 0.05, 0.0036, np.zeros(14), occ, 4 * i1, i1, i1, off, off, np.zeros((5, 25)))
+    done[0] = False
+    _numba_lm(np.zeros(1), np.zeros(1), np.zeros(1), 0.075, 0.075, 0.0, 2, 5e-4, 5e-5, np.zeros(3), np.ones(3), True,
+              np.zeros(15), np.zeros(9, np.int64), lines, done, 3, 3, 0, 0, 0.0, 0.0, 0.05, 0.0036, occ, 4 * i1, i1, i1,
+              off, off, np.zeros((5, 25)))
     return time.perf_counter() - t0
 
 
@@ -260,6 +372,7 @@ class _CompiledEval:
 
     def __init__(self, fn, patch: LikelihoodPatch, points: np.ndarray, extra_var_m2) -> None:
         self.fn = fn
+        self.n = len(points)
         self.patch = patch
         self.px = np.ascontiguousarray(points[:, 0], np.float64)
         self.py = np.ascontiguousarray(points[:, 1], np.float64)
@@ -276,6 +389,21 @@ class _CompiledEval:
         self.args = (patch.labels, patch._lines, patch._done, h, w, patch.r0, patch.c0,
                      float(patch.origin_x), float(patch.origin_y), float(patch.resolution), float(patch.sigma_m) ** 2,
                      self.out, *ctx, np.zeros((5, 25)))
+
+    def refine(self, x: float, y: float, theta: float, iterations: int, tol_m: float, tol_rad: float,
+               prior, prior_weight) -> RefineResult:
+        """The whole LM loop in the compiled ``_lm_kernel`` (same steps as ``_lm``)."""
+        a = self.args
+        use_prior = prior is not None and any(w > 0 for w in prior_weight)
+        p0 = np.asarray(prior if use_prior else (0.0, 0.0, 0.0), np.float64)
+        pw = np.asarray(prior_weight if use_prior else (0.0, 0.0, 0.0), np.float64)
+        out = np.empty(15)
+        _numba_lm(self.px, self.py, self.var, float(x), float(y), float(theta), int(iterations), float(tol_m),
+                  float(tol_rad), p0, pw, use_prior, out, *a[:11], *a[12:])
+        n = self.n
+        score = float(1.0 - out[3] / n) if n else 0.0
+        return RefineResult(float(out[0]), float(out[1]), float(out[2]), score, int(out[4]), float(out[5]),
+                            out[6:15].reshape(3, 3).copy())
 
     def __call__(self, p: np.ndarray):
         self.fn(self.px, self.py, self.var, float(p[0]), float(p[1]), float(p[2]), *self.args)
@@ -303,7 +431,10 @@ def refine_lm(patch: LikelihoodPatch, points: np.ndarray, x: float, y: float, th
     fn = _get_numba_kernel() if kernel != "numpy" and patch.labels is not None and len(points) else None
     if kernel == "numba" and fn is None:
         raise ValueError(f"kernel 'numba' unavailable: {numba_error() or 'patch without wall labels / no points'}")
-    evaluate = _CompiledEval(fn, patch, points, extra_var_m2) if fn is not None else _numpy_eval(patch, points, extra_var_m2)
+    if fn is not None:
+        return _CompiledEval(fn, patch, points, extra_var_m2).refine(x, y, theta, iterations, tol_m, tol_rad,
+                                                                     prior, prior_weight)
+    evaluate = _numpy_eval(patch, points, extra_var_m2)
     if prior is not None and any(w > 0 for w in prior_weight):
         evaluate = _with_prior(evaluate, np.asarray(prior, np.float64), np.asarray(prior_weight, np.float64))
     return _lm(evaluate, len(points), x, y, theta, iterations, tol_m, tol_rad)
