@@ -67,14 +67,72 @@ def _score(level: np.ndarray, rows: np.ndarray, cols: np.ndarray, ai: np.ndarray
     return level.ravel().take(r).sum(axis=1, dtype=np.float64)
 
 
+def _score_kernel(level, rows, cols, ai, sx, sy, out):
+    """``_score`` as one compiled loop (numba): no (candidates x points) temporaries. The sums
+    are bit-identical to numpy's whatever the order: float32 field values >= ~1e-5 (the field
+    is 0 beyond ~6 cells of a wall) summed in float64 are exact up to ~2^11 points."""
+    h, w = level.shape
+    n = rows.shape[1]
+    for k in range(ai.shape[0]):
+        a = ai[k]
+        dy = sy[k]
+        dx = sx[k]
+        t = 0.0
+        for i in range(n):
+            r = rows[a, i] + dy
+            c = cols[a, i] + dx
+            r = 0 if r < 0 else (h - 1 if r >= h else r)
+            c = 0 if c < 0 else (w - 1 if c >= w else c)
+            t += np.float64(level[r, c])
+        out[k] = t
+
+
+_score_nb = None
+
+
+def _scorer():
+    """The compiled ``_score_kernel`` (None without numba: numpy ``_score``)."""
+    global _score_nb
+    if _score_nb is None:
+        from services.jit import compile_kernel, numba_error  # noqa: PLC0415
+
+        if numba_error() is None:
+            _score_nb = compile_kernel(_score_kernel, error_model="numpy") or False
+        else:
+            _score_nb = False
+    return _score_nb or None
+
+
+def warm_up() -> None:
+    """Compile / load from numba's cache the scoring kernel now (not inside the first match)."""
+    fn = _scorer()
+    if fn is not None:
+        z = np.zeros(1, np.int64)
+        fn(np.zeros((2, 2), np.float32), np.zeros((1, 1), np.int64), np.zeros((1, 1), np.int64), z, z, z, np.zeros(1))
+
+
+def _score_fast(level: np.ndarray, rows: np.ndarray, cols: np.ndarray, ai: np.ndarray, sx: np.ndarray,
+                sy: np.ndarray, kernel: str = "auto") -> np.ndarray:
+    """``_score`` through the compiled kernel when allowed (kernel "auto"/"numba", float32 field)."""
+    fn = _scorer() if kernel != "numpy" and level.dtype == np.float32 and rows.shape[1] <= 2048 else None
+    if fn is None:
+        return _score(level, rows, cols, ai, sx, sy)
+    out = np.empty(len(ai))
+    fn(level, rows, cols, ai, sx, sy, out)
+    return out
+
+
 def match_correlative(patch: LikelihoodPatch, points: np.ndarray, x: float, y: float, theta: float, *,
                       linear_window_m: float, angular_window_rad: float, angle_step_rad: float,
                       levels: int = 3, keep: int = 8, sigma_xy_m: float = 1.0, sigma_theta_rad: float = 1.0,
-                      translation_weight: float = 0.0, rotation_weight: float = 0.0) -> MatchResult:
+                      translation_weight: float = 0.0, rotation_weight: float = 0.0,
+                      kernel: str = "auto") -> MatchResult:
     """Best pose within +-linear_window_m (x and y) and +-angular_window_rad of (x, y, theta).
 
     ``points``: robot frame (N, 2) [m]. ``patch`` must cover the points over the window.
     ``sigma_*`` / ``*_weight``: the prior cost (module docstring; weights 0 = none).
+    ``kernel``: "auto" / "numba" score with the compiled loop when numba is importable, "numpy"
+    never imports numba (SlamOptions.refine_kernel; same scores either way).
     """
     n = len(points)
     ka = int(math.floor(angular_window_rad / angle_step_rad + 1e-9))
@@ -93,7 +151,7 @@ def match_correlative(patch: LikelihoodPatch, points: np.ndarray, x: float, y: f
         kt = 0.5 * translation_weight * (res / sigma_xy_m) ** 2       # per cell^2
         ang_cost = 0.5 * rotation_weight * ((thetas - theta) / sigma_theta_rad) ** 2
     for h in range(levels - 1, -1, -1):
-        scores = _score(maps[h], rows, cols, ai, sx, sy)
+        scores = _score_fast(maps[h], rows, cols, ai, sx, sy, kernel)
         evaluated += len(ai)
         if use_cost:
             span = (1 << h) - 1                       # the block covers offsets s .. s + span

@@ -36,6 +36,7 @@ from schemas import OccupancyGrid, Pose
 
 from .bruteforce_matcher import match_bruteforce
 from .correlative_matcher import match_correlative
+from .correlative_matcher import warm_up as warm_up_matcher
 from .likelihood import build_likelihood
 from .occupancy_grid import GridMap
 from .occupancy_grid import GridCapError
@@ -94,6 +95,10 @@ class Slam:
         # compile (first run, ~2 s) or load from numba's cache (~0.4 s) the LM kernel now, not on
         # the first matched scan; once per process
         self.kernel_warm_up_s = warm_up() if self.options.uses_refinement and self.options.refine_kernel != "numpy" else 0.0
+        if self.options.matcher == "fast" and self.options.refine_kernel != "numpy":
+            t0 = time.perf_counter()
+            warm_up_matcher()
+            self.kernel_warm_up_s += time.perf_counter() - t0
         self.reset()
 
     # --- state ---------------------------------------------------------------------------
@@ -348,7 +353,7 @@ class Slam:
                                   angular_window_rad=ang_w, angle_step_rad=o.search_angle_step_rad,
                                   levels=o.search_levels, keep=o.search_keep, sigma_xy_m=sxy, sigma_theta_rad=sth,
                                   translation_weight=o.translation_delta_cost_weight,
-                                  rotation_weight=o.rotation_delta_cost_weight)
+                                  rotation_weight=o.rotation_delta_cost_weight, kernel=o.refine_kernel)
         pose = (m.x, m.y, m.theta)
         ref_pts = voxel_filter(pts, o.refine_voxel_m)
         if o.uses_refinement:
