@@ -6,7 +6,10 @@
     lasernav play run.mcap --start 10 --end 40  # seconds from the start of the recording
 
 Payloads are published unchanged on ``{ns}/{key}`` (``--namespace`` of this command, not the
-one recorded), spaced by their receive times divided by ``--rate``. Latched keys (map, path,
+one recorded), spaced by their receive times divided by ``--rate``. ``--loop``: pass k (0, 1, ...)
+shifts every message's top-level ``stamp`` by k x D (``loop_period_s``: the played span plus one
+mean message interval), so stamps keep increasing across passes (SLAM and other consumers
+reject time going backwards); the first pass is unchanged, pacing follows the shifted times. Latched keys (map, path,
 nav/status, ...) are also served to late joiners' ``get``. ``--rate 0``: lockstep: after each
 scan, wait until a consumer publishes a pose with that scan's stamp (``--ack-key``, SLAM's
 ``pose``) or ``--ack-timeout-s`` passes; when nobody subscribes to the scans, play as fast as possible.
@@ -29,7 +32,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("file", metavar="FILE.mcap", help="a log written by `lasernav record` or an import")
     parser.add_argument("--rate", type=float, default=1.0,
                         help="speed factor of the original timing; 0 = lockstep, as fast as consumers keep up")
-    parser.add_argument("--loop", action="store_true", help="start again at the end (until Ctrl-C)")
+    parser.add_argument("--loop", action="store_true",
+                        help="start again at the end (until Ctrl-C); pass k's stamps are shifted by k x the played "
+                             "span (+ one mean message interval), so they keep increasing")
     parser.add_argument("--start", type=float, default=0.0, metavar="S", help="skip the first S seconds [s]")
     parser.add_argument("--end", type=float, default=None, metavar="S", help="stop S seconds after the log's start [s]")
     parser.add_argument("--keys", nargs="+", default=None, metavar="KEY",
@@ -79,6 +84,43 @@ def select(messages, start_s: float, end_s: float | None):
     return [m for m in messages if m.log_time_ns >= lo and (hi is None or m.log_time_ns <= hi)]
 
 
+def loop_period_s(messages) -> float:
+    """D of ``--loop`` [s]: pass k's stamps are shifted by k x D. D = the played span (the larger of
+    the receive-time and the stamp spans) + the mean interval between messages, so pass k + 1's
+    first stamp of a key comes after pass k's last one, about one interval later."""
+    from services.logs.mcap_io import peek
+
+    if not messages:
+        return 0.0
+    t = [m.log_time_ns for m in messages]
+    log_span = (max(t) - min(t)) * 1e-9
+    stamps = [st for st in (peek(m.payload)[1] for m in messages) if st is not None and st > 0]
+    stamp_span = max(stamps) - min(stamps) if stamps else 0.0
+    span = max(log_span, stamp_span)
+    gap = span / (len(messages) - 1) if len(messages) > 1 and span > 0 else 1.0
+    return span + gap
+
+
+def shift_stamp(payload: bytes, offset_s: float) -> bytes:
+    """The payload with its top-level ``stamp`` (a positive number, msgpack map) + offset_s; anything
+    else (no stamp, stamp 0 = none, not msgpack) unchanged."""
+    import msgpack
+
+    if offset_s == 0:
+        return payload
+    try:
+        body = msgpack.unpackb(payload, raw=False)
+    except Exception:  # not msgpack (e.g. a JSON goal): nothing to shift
+        return payload
+    if not isinstance(body, dict):
+        return payload
+    st = body.get("stamp")
+    if not isinstance(st, (int, float)) or isinstance(st, bool) or not st > 0:
+        return payload
+    body["stamp"] = float(st) + offset_s
+    return msgpack.packb(body, use_bin_type=True)
+
+
 def run(args: argparse.Namespace) -> int:
     from schemas import Pose, keys
     from services.logs.mcap_io import LogError, peek, read_all
@@ -125,23 +167,27 @@ def run(args: argparse.Namespace) -> int:
         stop.wait(args.wait_subscribers_s)
         log.info("playing %d messages (%.1f s) from %s at %s", len(messages), span_s, args.file,
                  "lockstep (--rate 0)" if lockstep else f"rate {args.rate:g}")
+        period = loop_period_s(messages) if args.loop else 0.0
+        wall0 = time.monotonic()
+        passes = 0
         while not stop.is_set():
-            wall0 = time.monotonic()
+            offset = passes * period          # --loop: pass k's stamps shifted by k x D
             for m in messages:
                 if stop.is_set():
                     break
                 if not lockstep:
-                    due = wall0 + (m.log_time_ns - t_first) * 1e-9 / args.rate
+                    due = wall0 + (offset + (m.log_time_ns - t_first) * 1e-9) / args.rate
                     delay = due - time.monotonic()
                     if delay > 0 and stop.wait(delay):
                         break
+                payload = shift_stamp(m.payload, offset)
                 if m.key in latched:
-                    latched[m.key].put(m.payload)
+                    latched[m.key].put(payload)
                 else:
-                    bus.publish(m.key, m.payload)
+                    bus.publish(m.key, payload)
                 sent += 1
                 if waiting and m.key == keys.SCAN:
-                    stamp = peek(m.payload)[1]
+                    stamp = peek(payload)[1]
                     if stamp is not None and not acks.wait(stamp, args.ack_timeout_s, stop):
                         if not acks.any and not probe.matching_status.matching:
                             log.warning("nothing answered on '%s' within %.1f s and nobody subscribes to the "
@@ -154,6 +200,7 @@ def run(args: argparse.Namespace) -> int:
                 progress.update(pos, span_s, f"{pos:7.1f}/{span_s:.1f} s  {sent} msgs")
             if not args.loop:
                 break
+            passes += 1
         progress.close(span_s if not stop.is_set() else 0.0, span_s, f"{sent} msgs sent")
     if report.damage:
         log.warning("the log was damaged: played the %d messages before the damage", report.messages)

@@ -208,6 +208,22 @@ def test_play_selects_keys_and_span_and_serves_latched(services, router, tmp_pat
                         what="latched map from play")
         assert looping.alive(), looping.log()
         assert grid.width == 4 and grid.height == 3
+        looping.popen.send_signal(signal.SIGINT)
+        looping.popen.wait(20)
+        # --loop: each pass's stamps come after the previous pass's (shifted by the played span + one interval)
+        poses.clear()
+        looped = services.start("play", str(src), "--keys", "pose", "--end", "0.47", "--loop", "--rate", "4",
+                                "--no-progress", namespace="p2")
+        got = poses.wait(30, timeout_s=60.0)
+        looped.popen.send_signal(signal.SIGINT)
+        assert looped.popen.wait(20) == 0, looped.log()
+        got = got[:30]
+        stamps = np.array([p.stamp for p in got])
+        assert np.all(np.diff(stamps) > 0), stamps                    # monotonic across the passes
+        passes = (stamps - (t0 + 0.05 * np.array([p.seq for p in got]))) / (0.45 + 0.05)
+        np.testing.assert_allclose(passes, np.round(passes), atol=1e-5)   # pass k: shifted by k x (span + interval)
+        assert passes.min() > -0.5 and np.round(passes).max() >= 2, passes
+        assert all(0 <= p.seq <= 9 for p in got)
     finally:
         bus.close()
 
