@@ -87,28 +87,73 @@ def _score_kernel(level, rows, cols, ai, sx, sy, out):
         out[k] = t
 
 
-_score_nb = None
+def _level_kernel(level, rows, cols, ai, sx, sy, use_cost, kt, ang_cost, span, raw, scores):
+    """One pyramid level of ``match_correlative``: raw = ``_score_kernel``; scores = raw x the prior
+    cost factor (the same operations as the numpy path, element by element)."""
+    _score_nb(level, rows, cols, ai, sx, sy, raw)
+    for k in range(ai.shape[0]):
+        if use_cost:
+            x = sx[k]
+            y = sy[k]
+            nx = max(0, max(x, -(x + span)))
+            ny = max(0, max(y, -(y + span)))
+            scores[k] = raw[k] * math.exp(-(kt * (nx * nx + ny * ny) + ang_cost[ai[k]]))
+        else:
+            scores[k] = raw[k]
+
+
+def _children_kernel(ai, sx, sy, best, half, wc, out_ai, out_sx, out_sy):
+    """The 4 children of each kept block (``best`` order, then (0,0), (h,0), (0,h), (h,h)) that
+    start inside the window, as the numpy path's repeat / tile / mask; returns their count."""
+    m = 0
+    for j in range(best.shape[0]):
+        b = best[j]
+        for d in range(4):
+            x = sx[b] + (half if d == 1 or d == 3 else 0)
+            y = sy[b] + (half if d >= 2 else 0)
+            if x <= wc and y <= wc:
+                out_ai[m] = ai[b]
+                out_sx[m] = x
+                out_sy[m] = y
+                m += 1
+    return m
+
+
+_score_nb = _score_kernel   # rebound to the compiled version by _scorer
+_compiled = None            # (score, level, children) kernels, or False without numba
 
 
 def _scorer():
     """The compiled ``_score_kernel`` (None without numba: numpy ``_score``)."""
-    global _score_nb
-    if _score_nb is None:
+    k = _kernels()
+    return k[0] if k else None
+
+
+def _kernels():
+    global _compiled, _score_nb
+    if _compiled is None:
         from services.jit import compile_kernel, numba_error  # noqa: PLC0415
 
-        if numba_error() is None:
-            _score_nb = compile_kernel(_score_kernel, error_model="numpy") or False
+        fn = compile_kernel(_score_kernel, error_model="numpy") if numba_error() is None else None
+        if fn is None:
+            _compiled = False
         else:
-            _score_nb = False
-    return _score_nb or None
+            _score_nb = fn      # _level_kernel calls it: bind before it compiles
+            _compiled = (fn, compile_kernel(_level_kernel, error_model="numpy"),
+                         compile_kernel(_children_kernel, error_model="numpy"))
+    return _compiled or None
 
 
 def warm_up() -> None:
     """Compile / load from numba's cache the scoring kernel now (not inside the first match)."""
-    fn = _scorer()
-    if fn is not None:
+    k = _kernels()
+    if k is not None:
         z = np.zeros(1, np.int64)
-        fn(np.zeros((2, 2), np.float32), np.zeros((1, 1), np.int64), np.zeros((1, 1), np.int64), z, z, z, np.zeros(1))
+        lv = np.zeros((2, 2), np.float32)
+        k[0](lv, np.zeros((1, 1), np.int64), np.zeros((1, 1), np.int64), z, z, z, np.zeros(1))
+        k[1](lv, np.zeros((1, 1), np.int64), np.zeros((1, 1), np.int64), z, z, z, True, 0.1, np.zeros(1), 1,
+             np.zeros(1), np.zeros(1))
+        k[2](z, z, z, z, 1, 2, np.zeros(4, np.int64), np.zeros(4, np.int64), np.zeros(4, np.int64))
 
 
 def _score_fast(level: np.ndarray, rows: np.ndarray, cols: np.ndarray, ai: np.ndarray, sx: np.ndarray,
@@ -147,9 +192,27 @@ def match_correlative(patch: LikelihoodPatch, points: np.ndarray, x: float, y: f
     evaluated = 0
     res = patch.resolution
     use_cost = translation_weight > 0 or rotation_weight > 0
+    kt = 0.0
+    ang_cost = np.zeros(len(thetas))
     if use_cost:
         kt = 0.5 * translation_weight * (res / sigma_xy_m) ** 2       # per cell^2
         ang_cost = 0.5 * rotation_weight * ((thetas - theta) / sigma_theta_rad) ** 2
+    compiled = _kernels() if kernel != "numpy" and maps[0].dtype == np.float32 and n <= 2048 else None
+    if compiled is not None:        # the same steps, per level in two compiled loops
+        _, level_fn, children_fn = compiled
+        for h in range(levels - 1, -1, -1):
+            raw = np.empty(len(ai))
+            scores = np.empty(len(ai))
+            level_fn(maps[h], rows, cols, ai, sx, sy, use_cost, kt, ang_cost, (1 << h) - 1, raw, scores)
+            evaluated += len(ai)
+            if h == 0:
+                break
+            best = np.argpartition(-scores, keep - 1)[:keep] if len(scores) > keep else np.arange(len(scores))
+            out = np.empty((3, 4 * len(best)), np.int64)
+            m = children_fn(ai, sx, sy, best, 1 << (h - 1), wc, out[0], out[1], out[2])
+            ai, sx, sy = out[0, :m], out[1, :m], out[2, :m]
+        i = int(np.argmax(scores))
+        return MatchResult(x + sx[i] * res, y + sy[i] * res, float(thetas[ai[i]]), float(raw[i]) / max(n, 1), evaluated)
     for h in range(levels - 1, -1, -1):
         scores = _score_fast(maps[h], rows, cols, ai, sx, sy, kernel)
         evaluated += len(ai)
