@@ -18,6 +18,7 @@ contain a region outside it, so memory follows the mapped area.
 from __future__ import annotations
 
 import math
+import sys
 
 import cv2
 import numpy as np
@@ -78,6 +79,10 @@ class GridMap:
         if self._mul is not None:
             self._mul_lut[:4] = self._mul
         self.updates = 0
+        # integrate's per-cell pass through a numba kernel (bit-identical to the OpenCV / numpy
+        # path, which stays as the fallback) when numba is loaded already: the SLAM core loads it
+        # unless refine_kernel=numpy (~110 MB less RSS without LLVM), which this then respects
+        self.compiled = "numba" in sys.modules
 
     # --- geometry ------------------------------------------------------------------------
     @property
@@ -180,6 +185,14 @@ class GridMap:
         seg[:, 1, 0] = np.round((fc - 0.5 - c0) * _SCALE)
         seg[:, 1, 1] = np.round((fr - 0.5 - r0) * _SCALE)
         cv2.polylines(code, seg, False, 1, thickness=1, lineType=cv2.LINE_8, shift=_SHIFT)
+        fn = _apply_fn() if self.compiled else None
+        if fn is not None:          # hits, running means and the table update in one compiled pass
+            hfc = (hits_xy[:, 0] - self.origin_x) / res
+            hfr = (hits_xy[:, 1] - self.origin_y) / res
+            fn(code, hfc, hfr, r0, c0, self.value, self.known, self.hit_x, self.hit_y, self.hit_n,
+               self._mul is None, self._mul_lut, self._add_lut, self._clamp, HIT_COUNT_CAP)
+            self._finish_update(r0, r1, c0, c1)
+            return
         if len(hits_xy):
             hfc = (hits_xy[:, 0] - self.origin_x) / res
             hfr = (hits_xy[:, 1] - self.origin_y) / res
@@ -200,6 +213,9 @@ class GridMap:
             cv2.add(view, cv2.LUT(code, self._add_lut), dst=view)
         kv = self.known[r0:r1, c0:c1]
         cv2.max(kv, cv2.LUT(code, _KNOWN_LUT), dst=kv)
+        self._finish_update(r0, r1, c0, c1)
+
+    def _finish_update(self, r0: int, r1: int, c0: int, c1: int) -> None:
         if self._bbox is None:
             self._bbox = [r0, r1, c0, c1]
         else:
@@ -270,3 +286,82 @@ class GridMap:
         return OccupancyGrid(stamp=float(stamp), seq=int(seq), resolution=self.resolution, width=c1 - c0,
                              height=r1 - r0, origin_x=self.origin_x + c0 * self.resolution,
                              origin_y=self.origin_y + r0 * self.resolution, data=np.ascontiguousarray(data))
+
+
+def _apply_kernel(code, hfc, hfr, r0, c0, value, known, hit_x, hit_y, hit_n, logodds, mul_lut, add_lut, clamp, cap):
+    """The per-cell part of ``GridMap.integrate`` after the rays are drawn into ``code`` (the
+    patch at r0, c0): return cells get code 2 and their running mean position (sums in return
+    order, as ``np.bincount``), then value / known through the tables (float32, as OpenCV)."""
+    ph, pw = code.shape
+    width = value.shape[1]
+    n = hfc.shape[0]
+    keys = np.empty(n, np.int64)
+    offx = np.empty(n)
+    offy = np.empty(n)
+    m = 0
+    for k in range(n):
+        hc = np.int64(math.floor(hfc[k])) - c0
+        hr = np.int64(math.floor(hfr[k])) - r0
+        if hc >= 0 and hc < pw and hr >= 0 and hr < ph:
+            code[hr, hc] = 2
+            keys[m] = (r0 + hr) * width + (c0 + hc)
+            offx[m] = hfc[k] - (c0 + hc)
+            offy[m] = hfr[k] - (r0 + hr)
+            m += 1
+    if m > 0:
+        order = np.argsort(keys[:m], kind="mergesort")     # stable: a cell's returns in order
+        i = 0
+        while i < m:
+            key = keys[order[i]]
+            sx = 0.0
+            sy = 0.0
+            cnt = 0
+            while i < m and keys[order[i]] == key:
+                sx += offx[order[i]]
+                sy += offy[order[i]]
+                cnt += 1
+                i += 1
+            r = key // width
+            c = key - r * width
+            n_old = np.float64(hit_n[r, c])
+            tot = n_old + cnt
+            hit_x[r, c] = np.float32((np.float64(hit_x[r, c]) * n_old + sx) / tot)
+            hit_y[r, c] = np.float32((np.float64(hit_y[r, c]) * n_old + sy) / tot)
+            hit_n[r, c] = np.uint8(min(tot, cap))
+    for i in range(ph):
+        for j in range(pw):
+            k = code[i, j]
+            if logodds:
+                v = value[r0 + i, c0 + j] + add_lut[k]
+                if v > clamp:
+                    v = np.float32(clamp)
+                if v < -clamp:
+                    v = np.float32(-clamp)
+                value[r0 + i, c0 + j] = v
+            else:
+                value[r0 + i, c0 + j] = value[r0 + i, c0 + j] * mul_lut[k] + add_lut[k]
+            if k > 0 and known[r0 + i, c0 + j] < 1:
+                known[r0 + i, c0 + j] = 1
+
+
+_apply_compiled = None
+
+
+def _apply_fn():
+    """The compiled ``_apply_kernel``, or None without numba."""
+    global _apply_compiled
+    if _apply_compiled is None:
+        from services.jit import compile_kernel, numba_error  # noqa: PLC0415
+
+        fn = compile_kernel(_apply_kernel) if numba_error() is None else None
+        _apply_compiled = fn if fn is not None else False
+    return _apply_compiled or None
+
+
+def warm_up() -> None:
+    """Compile / load the integrate kernel now (not inside the first scan)."""
+    fn = _apply_fn()
+    if fn is not None:
+        g = np.zeros((4, 4), np.float32)
+        fn(np.zeros((2, 2), np.uint8), np.ones(1), np.ones(1), 0, 0, g, np.zeros((4, 4), np.uint8), g.copy(), g.copy(),
+           np.zeros((4, 4), np.uint8), True, np.ones(256, np.float32), np.zeros(256, np.float32), 4.0, 30)

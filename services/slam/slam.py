@@ -40,6 +40,7 @@ from .correlative_matcher import warm_up as warm_up_matcher
 from .likelihood import build_likelihood
 from .occupancy_grid import GridMap
 from .occupancy_grid import GridCapError
+from .occupancy_grid import warm_up as warm_up_grid
 from .options import SlamOptions
 from .refine import refine_lm, score_at, warm_up
 
@@ -95,9 +96,11 @@ class Slam:
         # compile (first run, ~2 s) or load from numba's cache (~0.4 s) the LM kernel now, not on
         # the first matched scan; once per process
         self.kernel_warm_up_s = warm_up() if self.options.uses_refinement and self.options.refine_kernel != "numpy" else 0.0
-        if self.options.matcher == "fast" and self.options.refine_kernel != "numpy":
+        if self.options.refine_kernel != "numpy":
             t0 = time.perf_counter()
-            warm_up_matcher()
+            if self.options.matcher == "fast":
+                warm_up_matcher()
+            warm_up_grid()
             self.kernel_warm_up_s += time.perf_counter() - t0
         self.reset()
 
@@ -108,6 +111,7 @@ class Slam:
         self.grid = GridMap(o.resolution_m, o.initial_x_m, o.initial_y_m, o.initial_size_m, mode=o.grid_update,
                             w=o.w, hit_prob=o.hit_prob, miss_prob=o.miss_prob, clamp=o.logodds_clamp,
                             grow=o.grow, grow_step_m=o.grow_step_m, max_cells=o.max_grid_cells)
+        self.grid.compiled = o.refine_kernel != "numpy" and self.grid.compiled
         self.pose = (o.initial_x_m, o.initial_y_m, wrap(o.initial_theta_rad))
         self.seq = 0
         self.scans = 0              # scans integrated or matched

@@ -100,3 +100,27 @@ def test_message_is_the_known_bounding_box_with_margin():
     assert 0 <= msg.data[int(r), int(c)] < 50
     r, c = msg.world_to_cell(0.8, 0.8)
     assert msg.data[int(r), int(c)] == -1
+
+
+@pytest.mark.parametrize("mode", ["logodds", "weighted"])
+def test_compiled_update_is_bit_identical_to_the_opencv_path(mode):
+    pytest.importorskip("numba")
+    rng = np.random.default_rng(3)
+    grids = [GridMap(0.05, 0.0, 0.0, 12.0, mode=mode, clamp=2.0) for _ in range(2)]
+    grids[0].compiled, grids[1].compiled = False, True
+    for k in range(40):                    # repeated hits on the same walls (running means, clamp) + free rays
+        x, y, t = rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(-math.pi, math.pi)
+        a = np.linspace(-math.pi, math.pi, 300, endpoint=False)
+        r = rng.uniform(0.3, 4.0, a.size)
+        r[::7] = 3.0 / np.maximum(np.abs(np.cos(a[::7])), 0.2)     # a wall seen from many poses
+        hits = np.column_stack([x + r * np.cos(a + t), y + r * np.sin(a + t)])
+        free = np.column_stack([x + 2 * np.cos(a[:20]), y + 2 * np.sin(a[:20])]) if k % 3 == 0 else None
+        for g in grids:
+            g.integrate(x, y, hits, free, free_stop_m=0.1 if k % 2 else 0.0)
+    a, b = grids
+    for name in ("value", "known", "hit_x", "hit_y", "hit_n"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert a.known_bbox() == b.known_bbox() and a.updates == b.updates
+    assert (b.hit_n > 1).sum() > 50                         # running means exercised
+    if mode == "logodds":
+        assert (b.value == 2.0).any() and (b.value == -2.0).any()   # both clamps reached
