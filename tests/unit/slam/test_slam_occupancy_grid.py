@@ -106,7 +106,7 @@ def test_message_is_the_known_bounding_box_with_margin():
 def test_compiled_update_is_bit_identical_to_the_opencv_path(mode):
     pytest.importorskip("numba")
     rng = np.random.default_rng(3)
-    grids = [GridMap(0.05, 0.0, 0.0, 12.0, mode=mode, clamp=2.0) for _ in range(2)]
+    grids = [GridMap(0.05, 0.0, 0.0, 12.0, mode=mode, clamp=1.0) for _ in range(2)]
     grids[0].compiled, grids[1].compiled = False, True
     for k in range(40):                    # repeated hits on the same walls (running means, clamp) + free rays
         x, y, t = rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(-math.pi, math.pi)
@@ -123,4 +123,4 @@ def test_compiled_update_is_bit_identical_to_the_opencv_path(mode):
     assert a.known_bbox() == b.known_bbox() and a.updates == b.updates
     assert (b.hit_n > 1).sum() > 50                         # running means exercised
     if mode == "logodds":
-        assert (b.value == 2.0).any() and (b.value == -2.0).any()   # both clamps reached
+        assert (b.value == 1.0).any() and (b.value == -1.0).any()   # both clamps reached
