@@ -27,6 +27,7 @@ The first scan is integrated at the initial pose.
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import replace
 
@@ -80,12 +81,57 @@ def voxel_filter(points: np.ndarray, voxel_m: float) -> np.ndarray:
     one point per voxel would favour one end of it and bias the heading). 0: unchanged."""
     if voxel_m <= 0 or len(points) == 0:
         return points
+    fn = _voxel_fn() if "numba" in sys.modules and points.dtype == np.float64 and points.ndim == 2 else None
+    if fn is not None:          # the same centroids, in the same (key) order, from one compiled loop
+        out = np.empty((len(points), 2))
+        m = fn(np.ascontiguousarray(points), float(voxel_m), out)
+        return out[:m]
     k = np.floor(points / voxel_m).astype(np.int64)
     key = (k[:, 0] << 32) + (k[:, 1] & 0xFFFFFFFF)
     _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
     inv = inv.ravel()
     return np.column_stack([np.bincount(inv, weights=points[:, 0]) / cnt,
                             np.bincount(inv, weights=points[:, 1]) / cnt])
+
+
+def _voxel_kernel(points, voxel_m, out):
+    """``voxel_filter`` compiled: keys as there, a stable sort groups them (ascending key, as
+    ``np.unique``) and each voxel's sums run in point order (as ``np.bincount``); returns the count."""
+    n = points.shape[0]
+    key = np.empty(n, np.int64)
+    for i in range(n):
+        kx = np.int64(math.floor(points[i, 0] / voxel_m))
+        ky = np.int64(math.floor(points[i, 1] / voxel_m))
+        key[i] = (kx << 32) + (ky & 0xFFFFFFFF)
+    order = np.argsort(key, kind="mergesort")
+    m = 0
+    i = 0
+    while i < n:
+        k = key[order[i]]
+        sx = 0.0
+        sy = 0.0
+        c = 0
+        while i < n and key[order[i]] == k:
+            sx += points[order[i], 0]
+            sy += points[order[i], 1]
+            c += 1
+            i += 1
+        out[m, 0] = sx / c
+        out[m, 1] = sy / c
+        m += 1
+    return m
+
+
+_voxel_compiled = None
+
+
+def _voxel_fn():
+    global _voxel_compiled
+    if _voxel_compiled is None:
+        from services.jit import compile_kernel  # noqa: PLC0415
+
+        _voxel_compiled = compile_kernel(_voxel_kernel) or False
+    return _voxel_compiled or None
 
 
 class Slam:
@@ -101,6 +147,7 @@ class Slam:
             if self.options.matcher == "fast":
                 warm_up_matcher()
             warm_up_grid()
+            voxel_filter(np.zeros((2, 2)), 0.1)
             self.kernel_warm_up_s += time.perf_counter() - t0
         self.reset()
 

@@ -1,0 +1,101 @@
+"""The compiled (numba) front-end kernels give the numpy path's results: bit for bit where the
+numpy path is the reference (scores, voxel centroids, correlative search), to rounding for LM."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("numba")
+
+from services.slam import correlative_matcher as cm  # noqa: E402
+from services.slam import refine  # noqa: E402
+from services.slam import slam as core  # noqa: E402
+from services.slam.likelihood import build_likelihood  # noqa: E402
+from tests.unit.slam.test_slam_matchers import clear_pose, mapped, points  # noqa: E402
+
+refine.warm_up()
+cm.warm_up()
+
+
+def fresh(rng, pose):
+    """A new grid + field (the lazily fitted wall lines start empty for each path)."""
+    g, _ = mapped(pose, np.random.default_rng(rng))
+    return lambda: build_likelihood(g, -1.0, -1.0, 11.0, 9.0, 0.06)
+
+
+def test_pairwise_sum_is_numpys():
+    rng = np.random.default_rng(0)
+    for n in [*range(1, 300), 511, 777, 1024, 1031, 2049, 5000]:
+        a = rng.random(n) * np.exp(5 * rng.normal(size=n))
+        assert refine._pairwise_sum_nb(a, 0, n) == a.sum(), n
+
+
+def test_score_at_compiled_equals_numpy(monkeypatch):
+    rng = np.random.default_rng(1)
+    for k in range(5):
+        pose = clear_pose(rng)
+        make = fresh(k, pose)
+        pts = points(pose, rng)
+        trials = [(pose[0] + rng.normal(0, 0.05), pose[1] + rng.normal(0, 0.05), pose[2] + rng.normal(0, 0.03))
+                  for _ in range(4)]
+        a_patch = make()
+        compiled = [refine.score_at(a_patch, pts, *t) for t in trials]
+        with monkeypatch.context() as m:
+            m.setattr(refine, "_numba_score", None)
+            b_patch = make()
+            ref = [refine.score_at(b_patch, pts, *t) for t in trials]
+        assert compiled == ref
+        np.testing.assert_array_equal(a_patch._lines, b_patch._lines)    # same lines fitted on the way
+
+
+def test_voxel_filter_compiled_equals_numpy(monkeypatch):
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        pts = rng.normal(0, 3, (rng.integers(1, 900), 2))
+        pts[: len(pts) // 3] = np.round(pts[: len(pts) // 3], 1)     # points on voxel edges, negatives
+        for v in (0.03, 0.1):
+            got = core.voxel_filter(pts, v)
+            with monkeypatch.context() as m:
+                m.setattr(core, "_voxel_fn", lambda: None)
+                ref = core.voxel_filter(pts, v)
+            np.testing.assert_array_equal(got, ref)
+
+
+def test_correlative_search_compiled_equals_numpy():
+    rng = np.random.default_rng(3)
+    for k in range(6):
+        pose = clear_pose(rng)
+        patch = fresh(k, pose)()
+        pts = core.voxel_filter(points(pose, rng), 0.1)
+        guess = (pose[0] + 0.12, pose[1] - 0.08, pose[2] + 0.1)
+        kw = dict(linear_window_m=0.3, angular_window_rad=0.26, angle_step_rad=math.radians(1), levels=3, keep=8)
+        for cost in ({}, dict(sigma_xy_m=0.1, sigma_theta_rad=0.1, translation_weight=0.5, rotation_weight=0.5)):
+            a = cm.match_correlative(patch, pts, *guess, **kw, **cost)
+            b = cm.match_correlative(patch, pts, *guess, **kw, **cost, kernel="numpy")
+            assert a == b
+            assert math.hypot(a.x - pose[0], a.y - pose[1]) < 0.1
+
+
+def test_lm_loop_compiled_matches_the_python_loop():
+    rng = np.random.default_rng(4)
+    for k in range(5):
+        pose = clear_pose(rng)
+        make = fresh(k, pose)
+        pts = core.voxel_filter(points(pose, rng), 0.03)
+        start = (pose[0] + 0.04, pose[1] - 0.03, pose[2] + 0.02)
+        prior = dict(prior=start, prior_weight=(5.0, 5.0, 50.0)) if k % 2 else {}
+        a = refine.refine_lm(make(), pts, *start, **prior)
+        patch = make()
+        fn = refine._get_numba_kernel()
+        ev = refine._CompiledEval(fn, patch, pts, 0.0)       # the same evaluations through the Python loop
+        if prior:
+            ev = refine._with_prior(ev, np.asarray(start), np.asarray(prior["prior_weight"]))
+        b = refine._lm(ev, len(pts), *start, 12, 5e-4, 5e-5)
+        assert a.iterations == b.iterations
+        np.testing.assert_allclose([a.x, a.y, a.theta, a.score, a.cost], [b.x, b.y, b.theta, b.score, b.cost],
+                                   rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a.hessian, b.hessian, rtol=1e-12)
+        assert math.hypot(a.x - pose[0], a.y - pose[1]) < 0.02
