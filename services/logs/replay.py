@@ -192,6 +192,7 @@ def replay_slam(inp: ReplayInput, options, *, lidar_yaw_rad: float = 0.0, prior:
     stamps, poses, scores, ms = [], [], [], []
     skipped = 0
     last_stamp = None
+    next_draw = -math.inf     # log time [s] of the next progress update (one per second of log)
     n = len(scans)
     for i, scan in enumerate(scans):
         angles = device_deg_to_robot_rad(scan.device_angles_deg(), lidar_yaw_rad)
@@ -206,9 +207,10 @@ def replay_slam(inp: ReplayInput, options, *, lidar_yaw_rad: float = 0.0, prior:
         poses.append((p.x, p.y, p.theta))
         scores.append(p.score)
         ms.append(p.update_ms)
-        if progress is not None:
-            el = time.perf_counter() - t0
+        if progress is not None and p.stamp >= next_draw:      # the bar redraws at most 5x/s anyway:
+            el = time.perf_counter() - t0                      # no per-scan formatting in between
             progress.update(i + 1, n, f"{i + 1}/{n} scans, {p.update_ms:5.1f} ms/scan, {el:5.1f} s")
+            next_draw = p.stamp + 1.0
     wall = time.perf_counter() - t0
     cpu = time.thread_time() - c0
     if progress is not None:
