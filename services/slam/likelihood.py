@@ -14,6 +14,7 @@ fractional patch coordinates ``u = (x - origin_x) / res - c0`` (col), ``v = ... 
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass, field
 
 import cv2
@@ -102,9 +103,22 @@ def build_likelihood(grid: GridMap, x0: float, y0: float, x1: float, y1: float,
     r1 = int(math.floor((y1 - grid.origin_y) / res)) + 1 + margin
     occ = grid.occupied(r0, r1, c0, c1)
     h, w = occ.shape
+    z = np.flatnonzero(occ)
+    fn = _field_fn() if len(z) and "numba" in sys.modules else None
+    if fn is not None:          # the field from the distance transform in one compiled pass (same values)
+        data = np.empty((h, w), np.float32)
+        labels = np.empty(h * w, np.int64)
+        patch = LikelihoodPatch(data, r0, c0, res, grid.origin_x, grid.origin_y, sigma_m, labels)
+        dist, lab_img = cv2.distanceTransformWithLabels(1 - occ, cv2.DIST_L2, cv2.DIST_MASK_5,
+                                                        labelType=cv2.DIST_LABEL_PIXEL)
+        ox, oy = grid.hit_offsets(r0, r1, c0, c1)
+        zr, zc = np.divmod(z, w)
+        fn(dist.ravel(), lab_img.ravel(), z, zr, zc, oy.ravel(), ox.ravel(), w, 3.0 * sigma_m / res + 1.5,
+           -0.5 * (res / sigma_m) ** 2, data.ravel(), labels)
+        patch._occ_ctx = (occ, z, zr, zc, oy, ox)
+        return _finish(patch, len(z))
     data = np.zeros((h, w), np.float32)
     labels = np.full(h * w, -1, np.int64)
-    z = np.flatnonzero(occ)
     patch = LikelihoodPatch(data, r0, c0, res, grid.origin_x, grid.origin_y, sigma_m, labels)
     if len(z):
         dist, lab_img = cv2.distanceTransformWithLabels(1 - occ, cv2.DIST_L2, cv2.DIST_MASK_5,
@@ -120,12 +134,52 @@ def build_likelihood(grid: GridMap, x0: float, y0: float, x1: float, y1: float,
         data.ravel()[near] = np.exp(d2 * (-0.5 * (res / sigma_m) ** 2))
         labels[near] = lab
         patch._occ_ctx = (occ, z, zr, zc, oy, ox)
-    lines = np.zeros((len(z) + 1, 5), np.float32)
+    return _finish(patch, len(z))
+
+
+def _finish(patch: LikelihoodPatch, m: int) -> LikelihoodPatch:
+    lines = np.zeros((m + 1, 5), np.float32)
     lines[-1, :2] = _FAR
     patch._lines = lines
-    patch._done = np.zeros(len(z) + 1, bool)
+    patch._done = np.zeros(m + 1, bool)
     patch._done[-1] = True
     return patch
+
+
+def _field_kernel(dist, lab_img, z, zr, zc, oy, ox, w, near_cells, k2, data, labels):
+    """``build_likelihood``'s field from the distance transform (numba; the numpy path's values):
+    pixels within ``near_cells`` of a wall get exp(k2 d^2), d to the sub-cell return position of
+    their nearest occupied cell (label = its index), every other pixel 0 / -1."""
+    m = z.shape[0]
+    wr = np.empty(m)
+    wc = np.empty(m)
+    for i in range(m):
+        wr[i] = zr[i] + np.float64(oy[z[i]])
+        wc[i] = zc[i] + np.float64(ox[z[i]])
+    for k in range(dist.shape[0]):
+        if np.float64(dist[k]) <= near_cells:
+            lab = np.int64(lab_img[k]) - 1
+            pr = k // w
+            pc = k - pr * w
+            a = pr + 0.5 - wr[lab]
+            b = pc + 0.5 - wc[lab]
+            data[k] = np.float32(math.exp((a * a + b * b) * k2))
+            labels[k] = lab
+        else:
+            data[k] = 0.0
+            labels[k] = -1
+
+
+_field_compiled = None
+
+
+def _field_fn():
+    global _field_compiled
+    if _field_compiled is None:
+        from services.jit import compile_kernel  # noqa: PLC0415
+
+        _field_compiled = compile_kernel(_field_kernel) or False
+    return _field_compiled or None
 
 
 _FAR = 1e4          # patch coordinate of "no wall near" [cells]
@@ -164,3 +218,12 @@ def _wall_lines(occ: np.ndarray, z: np.ndarray, zr: np.ndarray, zc: np.ndarray, 
     out[:, 3] = np.where(line_like, -np.sin(phi), 0.0)
     out[:, 4] = line_like
     return out
+
+
+def warm_up() -> None:
+    """Compile / load the field kernel now (not inside the first match)."""
+    fn = _field_fn()
+    if fn is not None:
+        i = np.zeros(1, np.int64)
+        fn(np.zeros(1, np.float32), np.ones(1, np.int32), i, i, i, np.zeros(1, np.float32), np.zeros(1, np.float32), 1,
+           5.0, -0.3, np.zeros(1, np.float32), np.zeros(1, np.int64))

@@ -39,6 +39,7 @@ from .bruteforce_matcher import match_bruteforce
 from .correlative_matcher import match_correlative
 from .correlative_matcher import warm_up as warm_up_matcher
 from .likelihood import build_likelihood
+from .likelihood import warm_up as warm_up_field
 from .occupancy_grid import GridMap
 from .occupancy_grid import GridCapError
 from .occupancy_grid import warm_up as warm_up_grid
@@ -148,6 +149,7 @@ class Slam:
                 warm_up_matcher()
             warm_up_grid()
             voxel_filter(np.zeros((2, 2)), 0.1)
+            warm_up_field()
             self.kernel_warm_up_s += time.perf_counter() - t0
         self.reset()
 

@@ -99,3 +99,21 @@ def test_lm_loop_compiled_matches_the_python_loop():
                                    rtol=0, atol=1e-12)
         np.testing.assert_allclose(a.hessian, b.hessian, rtol=1e-12)
         assert math.hypot(a.x - pose[0], a.y - pose[1]) < 0.02
+
+
+def test_field_build_compiled_equals_numpy(monkeypatch):
+    from services.slam import likelihood
+
+    rng = np.random.default_rng(5)
+    for k in range(4):
+        g, _ = mapped(clear_pose(rng), np.random.default_rng(k))
+        box = (-1.0 + 0.3 * k, -1.0, 11.0, 9.0 - 0.5 * k)
+        a = likelihood.build_likelihood(g, *box, 0.06)
+        with monkeypatch.context() as m:
+            m.setattr(likelihood, "_field_fn", lambda: None)
+            b = likelihood.build_likelihood(g, *box, 0.06)
+        np.testing.assert_array_equal(a.data, b.data)
+        np.testing.assert_array_equal(a.labels, b.labels)
+        assert (a.r0, a.c0) == (b.r0, b.c0) and (a.labels >= 0).sum() > 100
+        for x, y in zip(a._occ_ctx, b._occ_ctx):
+            np.testing.assert_array_equal(x, y)
