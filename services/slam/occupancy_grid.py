@@ -152,6 +152,29 @@ class GridMap:
         to ``free_ends_xy`` (K, 2) (no-return beams, miss only). Rays to hits mark free space
         only up to ``free_stop_m`` before the hit (keeps the near face of a wall)."""
         hits_xy = np.asarray(hits_xy, np.float64).reshape(-1, 2)
+        seg_fn = _segments_fn() if self.compiled else None
+        if seg_fn is not None:      # the numpy steps below, from one compiled loop (same segments, same box)
+            free = np.zeros((0, 2)) if free_ends_xy is None else np.asarray(free_ends_xy, np.float64).reshape(-1, 2)
+            hits_c = np.ascontiguousarray(hits_xy)
+            n = len(hits_c) + len(free)
+            if n == 0:
+                return
+            seg = np.empty((n, 2, 2), np.int32)
+            hfc = np.empty(len(hits_c))
+            hfr = np.empty(len(hits_c))
+            box = np.empty(4, np.int64)
+            h, w = self.value.shape
+            if not seg_fn(hits_c, np.ascontiguousarray(free), float(robot_x), float(robot_y), float(free_stop_m),
+                          float(self.origin_x), float(self.origin_y), float(self.resolution), h, w, _SCALE,
+                          seg, hfc, hfr, box):
+                return
+            r0, r1, c0, c1 = (int(v) for v in box)
+            code = np.zeros((r1 - r0, c1 - c0), np.uint8)
+            cv2.polylines(code, seg, False, 1, thickness=1, lineType=cv2.LINE_8, shift=_SHIFT)
+            _apply_fn()(code, hfc, hfr, r0, c0, self.value, self.known, self.hit_x, self.hit_y, self.hit_n,
+                        self._mul is None, self._mul_lut, self._add_lut, self._clamp, HIT_COUNT_CAP)
+            self._finish_update(r0, r1, c0, c1)
+            return
         ray_ends = hits_xy
         if free_stop_m > 0 and len(hits_xy):
             v = hits_xy - (robot_x, robot_y)
@@ -185,14 +208,6 @@ class GridMap:
         seg[:, 1, 0] = np.round((fc - 0.5 - c0) * _SCALE)
         seg[:, 1, 1] = np.round((fr - 0.5 - r0) * _SCALE)
         cv2.polylines(code, seg, False, 1, thickness=1, lineType=cv2.LINE_8, shift=_SHIFT)
-        fn = _apply_fn() if self.compiled else None
-        if fn is not None:          # hits, running means and the table update in one compiled pass
-            hfc = (hits_xy[:, 0] - self.origin_x) / res
-            hfr = (hits_xy[:, 1] - self.origin_y) / res
-            fn(code, hfc, hfr, r0, c0, self.value, self.known, self.hit_x, self.hit_y, self.hit_n,
-               self._mul is None, self._mul_lut, self._add_lut, self._clamp, HIT_COUNT_CAP)
-            self._finish_update(r0, r1, c0, c1)
-            return
         if len(hits_xy):
             hfc = (hits_xy[:, 0] - self.origin_x) / res
             hfr = (hits_xy[:, 1] - self.origin_y) / res
@@ -344,7 +359,59 @@ def _apply_kernel(code, hfc, hfr, r0, c0, value, known, hit_x, hit_y, hit_n, log
                 known[r0 + i, c0 + j] = 1
 
 
+def _segments_kernel(hits, free, rx, ry, free_stop, origin_x, origin_y, res, h, w, scale, seg, hfc, hfr, box):
+    """``GridMap.integrate``'s geometry (numba; the numpy path's operations, element by element):
+    ray ends (``free_stop`` short of each hit, then the no-return ends), the patch box [r0, r1,
+    c0, c1) covering rays and hits, the fixed-point segments and the hits' fractional cells.
+    Returns False when the box is empty."""
+    n = hits.shape[0]
+    k = free.shape[0]
+    ex = np.empty(n + k)
+    ey = np.empty(n + k)
+    for i in range(n):
+        if free_stop > 0:
+            vx = hits[i, 0] - rx
+            vy = hits[i, 1] - ry
+            r = math.sqrt(vx * vx + vy * vy)
+            f = max(r - free_stop, 0.0) / max(r, 1e-9)
+            ex[i] = rx + vx * f
+            ey[i] = ry + vy * f
+        else:
+            ex[i] = hits[i, 0]
+            ey[i] = hits[i, 1]
+    for i in range(k):
+        ex[n + i] = free[i, 0]
+        ey[n + i] = free[i, 1]
+    rc = (rx - origin_x) / res
+    rr = (ry - origin_y) / res
+    cmin = rc; cmax = rc; rmin = rr; rmax = rr
+    for i in range(n + k):
+        ex[i] = (ex[i] - origin_x) / res
+        ey[i] = (ey[i] - origin_y) / res
+        cmin = min(cmin, ex[i]); cmax = max(cmax, ex[i]); rmin = min(rmin, ey[i]); rmax = max(rmax, ey[i])
+    for i in range(n):
+        hfc[i] = (hits[i, 0] - origin_x) / res
+        hfr[i] = (hits[i, 1] - origin_y) / res
+        cmin = min(cmin, hfc[i]); cmax = max(cmax, hfc[i]); rmin = min(rmin, hfr[i]); rmax = max(rmax, hfr[i])
+    c0 = max(0, np.int64(math.floor(cmin)) - 1)
+    c1 = min(w, np.int64(math.floor(cmax)) + 2)
+    r0 = max(0, np.int64(math.floor(rmin)) - 1)
+    r1 = min(h, np.int64(math.floor(rmax)) + 2)
+    box[0] = r0; box[1] = r1; box[2] = c0; box[3] = c1
+    if c1 <= c0 or r1 <= r0:
+        return False
+    sx = np.int32(np.rint((rc - 0.5 - c0) * scale))
+    sy = np.int32(np.rint((rr - 0.5 - r0) * scale))
+    for i in range(n + k):
+        seg[i, 0, 0] = sx
+        seg[i, 0, 1] = sy
+        seg[i, 1, 0] = np.int32(np.rint((ex[i] - 0.5 - c0) * scale))
+        seg[i, 1, 1] = np.int32(np.rint((ey[i] - 0.5 - r0) * scale))
+    return True
+
+
 _apply_compiled = None
+_segments_compiled = None
 
 
 def _apply_fn():
@@ -358,10 +425,24 @@ def _apply_fn():
     return _apply_compiled or None
 
 
+def _segments_fn():
+    """The compiled ``_segments_kernel`` (with ``_apply_kernel``), or None without numba."""
+    global _segments_compiled
+    if _segments_compiled is None:
+        from services.jit import compile_kernel  # noqa: PLC0415
+
+        fn = compile_kernel(_segments_kernel) if _apply_fn() is not None else None
+        _segments_compiled = fn if fn is not None else False
+    return _segments_compiled or None
+
+
 def warm_up() -> None:
     """Compile / load the integrate kernel now (not inside the first scan)."""
     fn = _apply_fn()
     if fn is not None:
+        g4 = GridMap(0.5, 0.0, 0.0, 4.0)
+        g4.compiled = True
+        g4.integrate(0.0, 0.0, np.array([[1.0, 0.5]]), np.array([[-1.0, 0.0]]), 0.1)   # _segments_kernel too
         g = np.zeros((4, 4), np.float32)
         fn(np.zeros((2, 2), np.uint8), np.ones(1), np.ones(1), 0, 0, g, np.zeros((4, 4), np.uint8), g.copy(), g.copy(),
            np.zeros((4, 4), np.uint8), True, np.ones(256, np.float32), np.zeros(256, np.float32), 4.0, 30)

@@ -115,6 +115,8 @@ def test_compiled_update_is_bit_identical_to_the_opencv_path(mode):
         r[::7] = 3.0 / np.maximum(np.abs(np.cos(a[::7])), 0.2)     # a wall seen from many poses
         hits = np.column_stack([x + r * np.cos(a + t), y + r * np.sin(a + t)])
         free = np.column_stack([x + 2 * np.cos(a[:20]), y + 2 * np.sin(a[:20])]) if k % 3 == 0 else None
+        if k == 6:
+            hits = hits[:0]                 # no-return beams only
         for g in grids:
             g.integrate(x, y, hits, free, free_stop_m=0.1 if k % 2 else 0.0)
     a, b = grids
