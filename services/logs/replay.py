@@ -186,7 +186,11 @@ def replay_slam(inp: ReplayInput, options, *, lidar_yaw_rad: float = 0.0, prior:
 
     scans = inp.scans[:max_scans] if max_scans > 0 else inp.scans
     prior_of = _prior_fn(inp, prior)
-    slam = Slam(options)      # compiles / loads the numba kernel: not part of the timed loop
+    slam = Slam(options)      # compiles / loads the numba kernels: not part of the timed loop
+    if slam.backend is not None and options.loop_matcher == "bnb" and options.refine_kernel != "numpy":
+        from services.slam.branch_bound import warm_up as warm_up_loop_search
+
+        warm_up_loop_search()  # else the back end's first search loads its kernels inside the loop, holding the GIL
     t0 = time.perf_counter()
     c0 = time.thread_time()
     stamps, poses, scores, ms = [], [], [], []
