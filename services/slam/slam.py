@@ -457,8 +457,14 @@ class Slam:
         o = self.options
         ang = np.arctan2(pts[:, 1], pts[:, 0])
         p = pts[np.argsort(ang)]
-        t = np.roll(p, -1, axis=0) - np.roll(p, 1, axis=0)
-        ln = np.sqrt((t * t).sum(axis=1))
+        if len(p) >= 3:     # t[i] = p[i + 1] - p[i - 1], cyclic (np.roll's values, without its copies)
+            t = np.empty_like(p)
+            np.subtract(p[2:], p[:-2], out=t[1:-1])
+            t[0] = p[1] - p[-1]
+            t[-1] = p[0] - p[-2]
+        else:
+            t = np.roll(p, -1, axis=0) - np.roll(p, 1, axis=0)
+        ln = np.sqrt(t[:, 0] * t[:, 0] + t[:, 1] * t[:, 1])
         ok = (ln > 1e-6) & (ln < 0.3)
         m = np.zeros((2, 2))
         if ok.sum() >= 3:
