@@ -35,3 +35,33 @@ def compile_kernel(fn: Callable, **options) -> Callable | None:
         return numba.njit(cache=True, nogil=True, **options)(fn)
     except RuntimeError:  # no writable cache location
         return numba.njit(cache=False, nogil=True, **options)(fn)
+
+
+_warmers: dict[str, "threading.Thread"] = {}
+
+
+def warm_in_background(name: str, fn: Callable[[], None]) -> None:
+    """Run ``fn`` (a module's kernel warm-up) once per process in a daemon thread. For kernels
+    whose results are bit-identical to their numpy path: callers use numpy until the warm-up
+    has marked them ready, so a cold numba cache (seconds of compiling) never delays a start."""
+    import logging  # noqa: PLC0415
+    import threading  # noqa: PLC0415
+
+    if name in _warmers:
+        return
+
+    def run() -> None:
+        try:
+            fn()
+        except Exception as exc:  # a compile failure leaves the numpy path in use
+            logging.getLogger("lasernav.jit").warning("kernel warm-up %s failed: %s", name, exc)
+
+    t = threading.Thread(target=run, name=f"warm-{name}", daemon=True)
+    _warmers[name] = t
+    t.start()
+
+
+def wait_warm(timeout_s: float = 600.0) -> None:
+    """Wait for the background warm-ups started so far (benchmarks: time the steady state)."""
+    for t in list(_warmers.values()):
+        t.join(timeout_s)

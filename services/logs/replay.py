@@ -187,6 +187,9 @@ def replay_slam(inp: ReplayInput, options, *, lidar_yaw_rad: float = 0.0, prior:
     scans = inp.scans[:max_scans] if max_scans > 0 else inp.scans
     prior_of = _prior_fn(inp, prior)
     slam = Slam(options)      # compiles / loads the numba kernels: not part of the timed loop
+    from services.jit import wait_warm
+
+    wait_warm()               # the front end's background warm-up too (steady state timed)
     if slam.backend is not None and options.loop_matcher == "bnb" and options.refine_kernel != "numpy":
         from services.slam.branch_bound import warm_up as warm_up_loop_search
 

@@ -144,8 +144,12 @@ def _kernels():
     return _compiled or None
 
 
+_ready = False      # the compiled path is used once warm_up() has run (bit-identical: numpy before)
+
+
 def warm_up() -> None:
-    """Compile / load from numba's cache the scoring kernel now (not inside the first match)."""
+    """Compile / load from numba's cache the search kernels; from then on the search uses them."""
+    global _ready
     k = _kernels()
     if k is not None:
         z = np.zeros(1, np.int64)
@@ -154,12 +158,13 @@ def warm_up() -> None:
         k[1](lv, np.zeros((1, 1), np.int64), np.zeros((1, 1), np.int64), z, z, z, True, 0.1, np.zeros(1), 1,
              np.zeros(1), np.zeros(1))
         k[2](z, z, z, z, 1, 2, np.zeros(4, np.int64), np.zeros(4, np.int64), np.zeros(4, np.int64))
+        _ready = True
 
 
 def _score_fast(level: np.ndarray, rows: np.ndarray, cols: np.ndarray, ai: np.ndarray, sx: np.ndarray,
                 sy: np.ndarray, kernel: str = "auto") -> np.ndarray:
     """``_score`` through the compiled kernel when allowed (kernel "auto"/"numba", float32 field)."""
-    fn = _scorer() if kernel != "numpy" and level.dtype == np.float32 and rows.shape[1] <= 2048 else None
+    fn = _scorer() if _ready and kernel != "numpy" and level.dtype == np.float32 and rows.shape[1] <= 2048 else None
     if fn is None:
         return _score(level, rows, cols, ai, sx, sy)
     out = np.empty(len(ai))
@@ -197,7 +202,7 @@ def match_correlative(patch: LikelihoodPatch, points: np.ndarray, x: float, y: f
     if use_cost:
         kt = 0.5 * translation_weight * (res / sigma_xy_m) ** 2       # per cell^2
         ang_cost = 0.5 * rotation_weight * ((thetas - theta) / sigma_theta_rad) ** 2
-    compiled = _kernels() if kernel != "numpy" and maps[0].dtype == np.float32 and n <= 2048 else None
+    compiled = _kernels() if _ready and kernel != "numpy" and maps[0].dtype == np.float32 and n <= 2048 else None
     if compiled is not None:        # the same steps, per level in two compiled loops
         _, level_fn, children_fn = compiled
         for h in range(levels - 1, -1, -1):

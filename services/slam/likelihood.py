@@ -104,7 +104,7 @@ def build_likelihood(grid: GridMap, x0: float, y0: float, x1: float, y1: float,
     occ = grid.occupied(r0, r1, c0, c1)
     h, w = occ.shape
     z = np.flatnonzero(occ)
-    fn = _field_fn() if len(z) and "numba" in sys.modules else None
+    fn = _field_fn() if _ready and len(z) and "numba" in sys.modules else None
     if fn is not None:          # the field from the distance transform in one compiled pass (same values)
         data = np.empty((h, w), np.float32)
         labels = np.empty(h * w, np.int64)
@@ -220,10 +220,15 @@ def _wall_lines(occ: np.ndarray, z: np.ndarray, zr: np.ndarray, zc: np.ndarray, 
     return out
 
 
+_ready = False      # the compiled field is used once warm_up() has run (same values: numpy before)
+
+
 def warm_up() -> None:
-    """Compile / load the field kernel now (not inside the first match)."""
+    """Compile / load the field kernel; from then on build_likelihood uses it."""
+    global _ready
     fn = _field_fn()
     if fn is not None:
         i = np.zeros(1, np.int64)
         fn(np.zeros(1, np.float32), np.ones(1, np.int32), i, i, i, np.zeros(1, np.float32), np.zeros(1, np.float32), 1,
            5.0, -0.3, np.zeros(1, np.float32), np.zeros(1, np.int64))
+        _ready = True

@@ -152,7 +152,7 @@ class GridMap:
         to ``free_ends_xy`` (K, 2) (no-return beams, miss only). Rays to hits mark free space
         only up to ``free_stop_m`` before the hit (keeps the near face of a wall)."""
         hits_xy = np.asarray(hits_xy, np.float64).reshape(-1, 2)
-        seg_fn = _segments_fn() if self.compiled else None
+        seg_fn = _segments_fn() if self.compiled and _ready else None
         if seg_fn is not None:      # the numpy steps below, from one compiled loop (same segments, same box)
             free = np.zeros((0, 2)) if free_ends_xy is None else np.asarray(free_ends_xy, np.float64).reshape(-1, 2)
             hits_c = np.ascontiguousarray(hits_xy)
@@ -303,6 +303,46 @@ class GridMap:
                              origin_y=self.origin_y + r0 * self.resolution, data=np.ascontiguousarray(data))
 
 
+def _stable_argsort(key):
+    """Indices sorting ``key`` ascending, equal keys in index order (``np.argsort(kind="stable")``):
+    a bottom-up merge sort (compiles in a fraction of numba's generic np.argsort)."""
+    n = key.shape[0]
+    idx = np.arange(n)
+    tmp = np.empty(n, np.int64)
+    width = 1
+    while width < n:
+        i = 0
+        while i < n:
+            mid = min(i + width, n)
+            hi = min(i + 2 * width, n)
+            a = i
+            b = mid
+            o = i
+            while a < mid and b < hi:
+                if key[idx[b]] < key[idx[a]]:
+                    tmp[o] = idx[b]
+                    b += 1
+                else:
+                    tmp[o] = idx[a]
+                    a += 1
+                o += 1
+            while a < mid:
+                tmp[o] = idx[a]
+                a += 1
+                o += 1
+            while b < hi:
+                tmp[o] = idx[b]
+                b += 1
+                o += 1
+            i += 2 * width
+        idx, tmp = tmp, idx
+        width *= 2
+    return idx
+
+
+_stable_argsort_nb = _stable_argsort     # rebound to the compiled version by _apply_fn
+
+
 def _apply_kernel(code, hfc, hfr, r0, c0, value, known, hit_x, hit_y, hit_n, logodds, mul_lut, add_lut, clamp, cap):
     """The per-cell part of ``GridMap.integrate`` after the rays are drawn into ``code`` (the
     patch at r0, c0): return cells get code 2 and their running mean position (sums in return
@@ -324,7 +364,7 @@ def _apply_kernel(code, hfc, hfr, r0, c0, value, known, hit_x, hit_y, hit_n, log
             offy[m] = hfr[k] - (r0 + hr)
             m += 1
     if m > 0:
-        order = np.argsort(keys[:m], kind="mergesort")     # stable: a cell's returns in order
+        order = _stable_argsort_nb(keys[:m])               # stable: a cell's returns in order
         i = 0
         while i < m:
             key = keys[order[i]]
@@ -416,11 +456,14 @@ _segments_compiled = None
 
 def _apply_fn():
     """The compiled ``_apply_kernel``, or None without numba."""
-    global _apply_compiled
+    global _apply_compiled, _stable_argsort_nb
     if _apply_compiled is None:
         from services.jit import compile_kernel, numba_error  # noqa: PLC0415
 
-        fn = compile_kernel(_apply_kernel) if numba_error() is None else None
+        srt = compile_kernel(_stable_argsort) if numba_error() is None else None
+        if srt is not None:
+            _stable_argsort_nb = srt
+        fn = compile_kernel(_apply_kernel) if srt is not None else None
         _apply_compiled = fn if fn is not None else False
     return _apply_compiled or None
 
@@ -436,13 +479,19 @@ def _segments_fn():
     return _segments_compiled or None
 
 
+_ready = False      # the compiled integrate is used once warm_up() has run (bit-identical: OpenCV before)
+
+
 def warm_up() -> None:
-    """Compile / load the integrate kernel now (not inside the first scan)."""
+    """Compile / load the integrate kernels; from then on compiled grids use them."""
+    global _ready
+    seg = _segments_fn()
     fn = _apply_fn()
-    if fn is not None:
-        g4 = GridMap(0.5, 0.0, 0.0, 4.0)
-        g4.compiled = True
-        g4.integrate(0.0, 0.0, np.array([[1.0, 0.5]]), np.array([[-1.0, 0.0]]), 0.1)   # _segments_kernel too
-        g = np.zeros((4, 4), np.float32)
-        fn(np.zeros((2, 2), np.uint8), np.ones(1), np.ones(1), 0, 0, g, np.zeros((4, 4), np.uint8), g.copy(), g.copy(),
-           np.zeros((4, 4), np.uint8), True, np.ones(256, np.float32), np.zeros(256, np.float32), 4.0, 30)
+    if seg is None or fn is None:
+        return
+    g = np.zeros((4, 4), np.float32)
+    seg(np.ones((1, 2)), np.ones((1, 2)), 0.0, 0.0, 0.1, 0.0, 0.0, 0.5, 4, 4, _SCALE, np.zeros((2, 2, 2), np.int32),
+        np.zeros(1), np.zeros(1), np.zeros(4, np.int64))
+    fn(np.zeros((2, 2), np.uint8), np.ones(1), np.ones(1), 0, 0, g, np.zeros((4, 4), np.uint8), g.copy(), g.copy(),
+       np.zeros((4, 4), np.uint8), True, np.ones(256, np.float32), np.zeros(256, np.float32), 4.0, 30)
+    _ready = True

@@ -101,11 +101,6 @@ def _sample_bilinear(patch: LikelihoodPatch, wx: np.ndarray, wy: np.ndarray) -> 
 def score_at(patch: LikelihoodPatch, points: np.ndarray, x: float, y: float, theta: float,
              extra_var_m2: np.ndarray | float = 0.0) -> float:
     """Mean bilinear likelihood (0..1) of robot-frame ``points`` at the pose."""
-    if (_numba_score is not None and patch.labels is not None and len(points) and isinstance(extra_var_m2, float)
-            and extra_var_m2 == 0.0 and points.dtype == np.float64):
-        ev = _CompiledEval(_numba_kernel, patch, points, 0.0)
-        a = ev.args
-        return float(_numba_score(ev.px, ev.py, float(x), float(y), float(theta), *a[:11], *a[12:]))
     c, s = math.cos(theta), math.sin(theta)
     wx = c * points[:, 0] - s * points[:, 1] + x
     wy = s * points[:, 0] + c * points[:, 1] + y
@@ -322,101 +317,8 @@ def _lm_kernel(px, py, var, x, y, theta, iterations, tol_m, tol_rad, p0, pw, use
         result[6 + k] = hg[k]
 
 
-def _block_sum(a, lo, n):
-    """numpy's pairwise-summation leaf (n <= 128: 8 accumulators), bit for bit."""
-    if n < 8:
-        r = a[lo]
-        for i in range(1, n):
-            r += a[lo + i]
-        return r
-    r0 = a[lo]; r1 = a[lo + 1]; r2 = a[lo + 2]; r3 = a[lo + 3]
-    r4 = a[lo + 4]; r5 = a[lo + 5]; r6 = a[lo + 6]; r7 = a[lo + 7]
-    i = 8
-    while i < n - (n % 8):
-        r0 += a[lo + i]; r1 += a[lo + i + 1]; r2 += a[lo + i + 2]; r3 += a[lo + i + 3]
-        r4 += a[lo + i + 4]; r5 += a[lo + i + 5]; r6 += a[lo + i + 6]; r7 += a[lo + i + 7]
-        i += 8
-    r = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < n:
-        r += a[lo + i]
-        i += 1
-    return r
-
-
-def _pairwise_sum(a, lo, n):
-    """numpy's pairwise summation of a[lo:lo + n] (``np.add.reduce`` of a contiguous float64
-    array), bit for bit: halves (rounded to 8) summed recursively down to 128-element leaves.
-    An explicit stack, not recursion (numba's cache does not keep recursive functions)."""
-    if n <= 128:
-        return _block_sum_nb(a, lo, n)
-    s_lo = np.empty(64, np.int64)
-    s_n = np.empty(64, np.int64)
-    s_state = np.empty(64, np.int64)
-    s_left = np.empty(64)
-    sp = 1
-    s_lo[0] = lo; s_n[0] = n; s_state[0] = 0
-    ret = 0.0
-    while sp > 0:
-        t = sp - 1
-        m = s_n[t]
-        if m <= 128:
-            ret = _block_sum_nb(a, s_lo[t], m)
-            sp -= 1
-            continue
-        n2 = m // 2
-        n2 -= n2 % 8
-        if s_state[t] == 0:
-            s_state[t] = 1
-            s_lo[sp] = s_lo[t]; s_n[sp] = n2; s_state[sp] = 0
-            sp += 1
-        elif s_state[t] == 1:
-            s_left[t] = ret
-            s_state[t] = 2
-            s_lo[sp] = s_lo[t] + n2; s_n[sp] = m - n2; s_state[sp] = 0
-            sp += 1
-        else:
-            ret = s_left[t] + ret
-            sp -= 1
-    return ret
-
-
-def _score_kernel(px, py, x, y, theta, labels, lines, done, h, w, r0, c0, origin_x, origin_y, res, sigma2,
-                  occ, z, zr, zc, oy, ox, tmp):
-    """``score_at`` (wall-line field, no extra variance) compiled: the same values as ``sample``,
-    averaged in numpy's summation order."""
-    c = math.cos(theta)
-    s = math.sin(theta)
-    n = px.shape[0]
-    vals = np.empty(n)
-    s2 = sigma2 / (res * res)
-    for k in range(n):
-        wx = c * px[k] - s * py[k] + x
-        wy = s * px[k] + c * py[k] + y
-        fr = (wy - origin_y) / res - r0
-        fc = (wx - origin_x) / res - c0
-        i = h - 1 if fr >= h else (int(fr) if fr > 0.0 else 0)
-        j = w - 1 if fc >= w else (int(fc) if fc > 0.0 else 0)
-        lab = labels[i * w + j]
-        if lab < 0:
-            lab = lines.shape[0] - 1
-        if not done[lab]:
-            _fit_line_nb(lab, occ, h, w, z, zr, zc, oy, ox, lines, tmp)
-            done[lab] = True
-        dr = fr - np.float64(lines[lab, 0])
-        dc = fc - np.float64(lines[lab, 1])
-        nr = np.float64(lines[lab, 2]); nc = np.float64(lines[lab, 3]); line = np.float64(lines[lab, 4])
-        d_line = dr * nr + dc * nc
-        d2 = line * (d_line * d_line) + (1.0 - line) * (dr * dr + dc * dc)
-        e = -0.5 * d2 / s2
-        vals[k] = math.exp(e if e > -50.0 else -50.0)
-    return _pairwise_sum_nb(vals, 0, n) / n
-
-
 _numba_kernel = None
 _numba_lm = None
-_numba_score = None
-_pairwise_sum_nb = _pairwise_sum
-_block_sum_nb = _block_sum
 _eval_nb = _eval_kernel     # rebound to the compiled versions by _get_numba_kernel
 _eval_prior_nb = _eval_prior
 _solve3_nb = _solve3
@@ -424,8 +326,7 @@ _solve3_nb = _solve3
 
 def _get_numba_kernel():
     """Compile (or load from numba's on-disk cache) the evaluation kernel; None without numba."""
-    global _numba_kernel, _numba_lm, _sum25_nb, _fit_line_nb, _eval_nb, _eval_prior_nb, _solve3_nb, _numba_score
-    global _pairwise_sum_nb, _block_sum_nb
+    global _numba_kernel, _numba_lm, _sum25_nb, _fit_line_nb, _eval_nb, _eval_prior_nb, _solve3_nb
     if _numba_kernel is None and numba_error() is None:
         sum25 = compile_kernel(_sum25)
         if sum25 is None:
@@ -438,9 +339,6 @@ def _get_numba_kernel():
         _solve3_nb = compile_kernel(_solve3)
         _eval_prior_nb = compile_kernel(_eval_prior)
         _numba_lm = compile_kernel(_lm_kernel)
-        _block_sum_nb = compile_kernel(_block_sum)
-        _pairwise_sum_nb = compile_kernel(_pairwise_sum)
-        _numba_score = compile_kernel(_score_kernel)
         _numba_kernel = kernel
     return _numba_kernel
 
@@ -466,9 +364,6 @@ def warm_up() -> float:
     _numba_lm(np.zeros(1), np.zeros(1), np.zeros(1), 0.075, 0.075, 0.0, 2, 5e-4, 5e-5, np.zeros(3), np.ones(3), True,
               np.zeros(15), np.zeros(9, np.int64), lines, done, 3, 3, 0, 0, 0.0, 0.0, 0.05, 0.0036, occ, 4 * i1, i1, i1,
               off, off, np.zeros((5, 25)))
-    done[0] = False
-    _numba_score(np.zeros(1), np.zeros(1), 0.075, 0.075, 0.0, np.zeros(9, np.int64), lines, done, 3, 3, 0, 0,
-                 0.0, 0.0, 0.05, 0.0036, occ, 4 * i1, i1, i1, off, off, np.zeros((5, 25)))
     return time.perf_counter() - t0
 
 

@@ -27,7 +27,6 @@ The first scan is integrated at the initial pose.
 from __future__ import annotations
 
 import math
-import sys
 import time
 from dataclasses import replace
 
@@ -82,7 +81,7 @@ def voxel_filter(points: np.ndarray, voxel_m: float) -> np.ndarray:
     one point per voxel would favour one end of it and bias the heading). 0: unchanged."""
     if voxel_m <= 0 or len(points) == 0:
         return points
-    fn = _voxel_fn() if "numba" in sys.modules and points.dtype == np.float64 and points.ndim == 2 else None
+    fn = _voxel_fn() if _voxel_ready and points.dtype == np.float64 and points.ndim == 2 else None
     if fn is not None:          # the same centroids, in the same (key) order, from one compiled loop
         out = np.empty((len(points), 2))
         m = fn(np.ascontiguousarray(points), float(voxel_m), out)
@@ -104,7 +103,7 @@ def _voxel_kernel(points, voxel_m, out):
         kx = np.int64(math.floor(points[i, 0] / voxel_m))
         ky = np.int64(math.floor(points[i, 1] / voxel_m))
         key[i] = (kx << 32) + (ky & 0xFFFFFFFF)
-    order = np.argsort(key, kind="mergesort")
+    order = _stable_argsort_nb(key)
     m = 0
     i = 0
     while i < n:
@@ -124,14 +123,37 @@ def _voxel_kernel(points, voxel_m, out):
 
 
 _voxel_compiled = None
+_voxel_ready = False          # set by warm_up_voxel (bit-identical: numpy before)
+
+
+def warm_up_voxel() -> None:
+    """Compile / load the voxel kernel; from then on voxel_filter uses it."""
+    global _voxel_ready
+    fn = _voxel_fn()
+    if fn is not None:
+        fn(np.zeros((2, 2)), 0.1, np.zeros((2, 2)))
+        _voxel_ready = True
+
+
+def warm_up_front_end() -> None:
+    """The bit-identical front-end kernels (search, grid, field, voxels), in the background."""
+    warm_up_matcher()
+    warm_up_grid()
+    warm_up_voxel()
+    warm_up_field()
+_stable_argsort_nb = None     # occupancy_grid's compiled stable sort, bound by _voxel_fn
 
 
 def _voxel_fn():
-    global _voxel_compiled
+    global _voxel_compiled, _stable_argsort_nb
     if _voxel_compiled is None:
         from services.jit import compile_kernel  # noqa: PLC0415
 
-        _voxel_compiled = compile_kernel(_voxel_kernel) or False
+        from . import occupancy_grid  # noqa: PLC0415
+
+        occupancy_grid._apply_fn()       # compiles the shared stable sort
+        _stable_argsort_nb = occupancy_grid._stable_argsort_nb
+        _voxel_compiled = (compile_kernel(_voxel_kernel) or False) if _stable_argsort_nb is not occupancy_grid._stable_argsort else False
     return _voxel_compiled or None
 
 
@@ -144,13 +166,11 @@ class Slam:
         # the first matched scan; once per process
         self.kernel_warm_up_s = warm_up() if self.options.uses_refinement and self.options.refine_kernel != "numpy" else 0.0
         if self.options.refine_kernel != "numpy":
-            t0 = time.perf_counter()
-            if self.options.matcher == "fast":
-                warm_up_matcher()
-            warm_up_grid()
-            voxel_filter(np.zeros((2, 2)), 0.1)
-            warm_up_field()
-            self.kernel_warm_up_s += time.perf_counter() - t0
+            # bit-identical to their numpy paths, so used once ready: a cold cache (a first run,
+            # seconds of compiling) does not delay the start; replay/benches wait (services.jit.wait_warm)
+            from services.jit import warm_in_background  # noqa: PLC0415
+
+            warm_in_background("slam-front-end", warm_up_front_end)
         self.reset()
 
     # --- state ---------------------------------------------------------------------------

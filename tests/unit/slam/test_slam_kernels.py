@@ -18,6 +18,7 @@ from tests.unit.slam.test_slam_matchers import clear_pose, mapped, points  # noq
 
 refine.warm_up()
 cm.warm_up()
+core.warm_up_voxel()
 
 
 def fresh(rng, pose):
@@ -26,32 +27,8 @@ def fresh(rng, pose):
     return lambda: build_likelihood(g, -1.0, -1.0, 11.0, 9.0, 0.06)
 
 
-def test_pairwise_sum_is_numpys():
-    rng = np.random.default_rng(0)
-    for n in [*range(1, 300), 511, 777, 1024, 1031, 2049, 5000]:
-        a = rng.random(n) * np.exp(5 * rng.normal(size=n))
-        assert refine._pairwise_sum_nb(a, 0, n) == a.sum(), n
-
-
-def test_score_at_compiled_equals_numpy(monkeypatch):
-    rng = np.random.default_rng(1)
-    for k in range(5):
-        pose = clear_pose(rng)
-        make = fresh(k, pose)
-        pts = points(pose, rng)
-        trials = [(pose[0] + rng.normal(0, 0.05), pose[1] + rng.normal(0, 0.05), pose[2] + rng.normal(0, 0.03))
-                  for _ in range(4)]
-        a_patch = make()
-        compiled = [refine.score_at(a_patch, pts, *t) for t in trials]
-        with monkeypatch.context() as m:
-            m.setattr(refine, "_numba_score", None)
-            b_patch = make()
-            ref = [refine.score_at(b_patch, pts, *t) for t in trials]
-        assert compiled == ref
-        np.testing.assert_array_equal(a_patch._lines, b_patch._lines)    # same lines fitted on the way
-
-
 def test_voxel_filter_compiled_equals_numpy(monkeypatch):
+    assert core._voxel_ready and cm._ready
     rng = np.random.default_rng(2)
     for _ in range(20):
         pts = rng.normal(0, 3, (rng.integers(1, 900), 2))
@@ -104,6 +81,8 @@ def test_lm_loop_compiled_matches_the_python_loop():
 def test_field_build_compiled_equals_numpy(monkeypatch):
     from services.slam import likelihood
 
+    likelihood.warm_up()
+    assert likelihood._ready
     rng = np.random.default_rng(5)
     for k in range(4):
         g, _ = mapped(clear_pose(rng), np.random.default_rng(k))

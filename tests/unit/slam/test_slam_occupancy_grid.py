@@ -105,6 +105,10 @@ def test_message_is_the_known_bounding_box_with_margin():
 @pytest.mark.parametrize("mode", ["logodds", "weighted"])
 def test_compiled_update_is_bit_identical_to_the_opencv_path(mode):
     pytest.importorskip("numba")
+    from services.slam import occupancy_grid
+
+    occupancy_grid.warm_up()
+    assert occupancy_grid._ready
     rng = np.random.default_rng(3)
     grids = [GridMap(0.05, 0.0, 0.0, 12.0, mode=mode, clamp=1.0) for _ in range(2)]
     grids[0].compiled, grids[1].compiled = False, True
