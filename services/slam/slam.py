@@ -141,6 +141,8 @@ def warm_up_front_end() -> None:
     warm_up_grid()
     warm_up_voxel()
     warm_up_field()
+
+
 _stable_argsort_nb = None     # occupancy_grid's compiled stable sort, bound by _voxel_fn
 
 
@@ -153,7 +155,8 @@ def _voxel_fn():
 
         occupancy_grid._apply_fn()       # compiles the shared stable sort
         _stable_argsort_nb = occupancy_grid._stable_argsort_nb
-        _voxel_compiled = (compile_kernel(_voxel_kernel) or False) if _stable_argsort_nb is not occupancy_grid._stable_argsort else False
+        sort_compiled = _stable_argsort_nb is not occupancy_grid._stable_argsort
+        _voxel_compiled = (compile_kernel(_voxel_kernel) or False) if sort_compiled else False
     return _voxel_compiled or None
 
 
