@@ -68,6 +68,36 @@ def _fallback_cache_dir() -> str | None:
     return path
 
 
+_warmers: dict[str, "threading.Thread"] = {}
+
+
+def warm_in_background(name: str, fn: Callable[[], None]) -> None:
+    """Run ``fn`` (a module's kernel warm-up) once per process in a daemon thread. For kernels
+    whose results are bit-identical to their numpy path: callers use numpy until the warm-up
+    has marked them ready, so a cold numba cache (seconds of compiling) never delays a start."""
+    import logging  # noqa: PLC0415
+    import threading  # noqa: PLC0415
+
+    if name in _warmers:
+        return
+
+    def run() -> None:
+        try:
+            fn()
+        except Exception as exc:  # a compile failure leaves the numpy path in use
+            logging.getLogger("lasernav.jit").warning("kernel warm-up %s failed: %s", name, exc)
+
+    t = threading.Thread(target=run, name=f"warm-{name}", daemon=True)
+    _warmers[name] = t
+    t.start()
+
+
+def wait_warm(timeout_s: float = 600.0) -> None:
+    """Wait for the background warm-ups started so far (benchmarks: time the steady state)."""
+    for t in list(_warmers.values()):
+        t.join(timeout_s)
+
+
 def warm_all() -> list[str]:
     """Compile / load every numba kernel of the services into the cache (``python -m
     services.jit``: the Docker build runs it so that containers load instead of compile).
@@ -75,10 +105,12 @@ def warm_all() -> list[str]:
     import importlib  # noqa: PLC0415
 
     failures = []
-    for module in ("services.slam.refine", "services.slam.branch_bound", "services.planner.astar",
-                   "services.planner.search", "services.planner.smooth", "services.explore.costmap"):
+    for module, name in (("services.slam.refine", "warm_up"), ("services.slam.slam", "warm_up_front_end"),
+                         ("services.slam.branch_bound", "warm_up"), ("services.planner.astar", "warm_up"),
+                         ("services.planner.search", "warm_up"), ("services.planner.smooth", "warm_up"),
+                         ("services.explore.costmap", "warm_up")):
         try:
-            importlib.import_module(module).warm_up()
+            getattr(importlib.import_module(module), name)()
         except Exception as exc:  # noqa: BLE001 - report every kernel, not only the first failure
             failures.append(f"{module}: {type(exc).__name__}: {exc}")
     return failures

@@ -187,12 +187,20 @@ def replay_slam(inp: ReplayInput, options, *, lidar_yaw_rad: float = 0.0, prior:
     scans = inp.scans[:max_scans] if max_scans > 0 else inp.scans
     prior_of = _prior_fn(inp, prior)
     slam = Slam(options)
-    slam.warm_up()            # compiles / loads the numba kernel: not part of the timed loop
+    slam.warm_up()            # compiles / loads the numba kernels: not part of the timed loop
+    from services.jit import wait_warm
+
+    wait_warm()               # the front end's background warm-up too (steady state timed)
+    if slam.backend is not None and options.loop_matcher == "bnb" and options.refine_kernel != "numpy":
+        from services.slam.branch_bound import warm_up as warm_up_loop_search
+
+        warm_up_loop_search()  # else the back end's first search loads its kernels inside the loop, holding the GIL
     t0 = time.perf_counter()
     c0 = time.thread_time()
     stamps, poses, scores, ms = [], [], [], []
     skipped = 0
     last_stamp = None
+    next_draw = -math.inf     # log time [s] of the next progress update (one per second of log)
     n = len(scans)
     for i, scan in enumerate(scans):
         angles = device_deg_to_robot_rad(scan.device_angles_deg(), lidar_yaw_rad)
@@ -207,9 +215,10 @@ def replay_slam(inp: ReplayInput, options, *, lidar_yaw_rad: float = 0.0, prior:
         poses.append((p.x, p.y, p.theta))
         scores.append(p.score)
         ms.append(p.update_ms)
-        if progress is not None:
-            el = time.perf_counter() - t0
+        if progress is not None and p.stamp >= next_draw:      # the bar redraws at most 5x/s anyway:
+            el = time.perf_counter() - t0                      # no per-scan formatting in between
             progress.update(i + 1, n, f"{i + 1}/{n} scans, {p.update_ms:5.1f} ms/scan, {el:5.1f} s")
+            next_draw = p.stamp + 1.0
     wall = time.perf_counter() - t0
     cpu = time.thread_time() - c0
     if progress is not None:

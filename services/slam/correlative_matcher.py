@@ -67,14 +67,122 @@ def _score(level: np.ndarray, rows: np.ndarray, cols: np.ndarray, ai: np.ndarray
     return level.ravel().take(r).sum(axis=1, dtype=np.float64)
 
 
+def _score_kernel(level, rows, cols, ai, sx, sy, out):
+    """``_score`` as one compiled loop (numba): no (candidates x points) temporaries. The sums
+    are bit-identical to numpy's whatever the order: float32 field values >= ~1e-5 (the field
+    is 0 beyond ~6 cells of a wall) summed in float64 are exact up to ~2^11 points."""
+    h, w = level.shape
+    n = rows.shape[1]
+    for k in range(ai.shape[0]):
+        a = ai[k]
+        dy = sy[k]
+        dx = sx[k]
+        t = 0.0
+        for i in range(n):
+            r = rows[a, i] + dy
+            c = cols[a, i] + dx
+            r = 0 if r < 0 else (h - 1 if r >= h else r)
+            c = 0 if c < 0 else (w - 1 if c >= w else c)
+            t += np.float64(level[r, c])
+        out[k] = t
+
+
+def _level_kernel(level, rows, cols, ai, sx, sy, use_cost, kt, ang_cost, span, raw, scores):
+    """One pyramid level of ``match_correlative``: raw = ``_score_kernel``; scores = raw x the prior
+    cost factor (the same operations as the numpy path, element by element)."""
+    _score_nb(level, rows, cols, ai, sx, sy, raw)
+    for k in range(ai.shape[0]):
+        if use_cost:
+            x = sx[k]
+            y = sy[k]
+            nx = max(0, max(x, -(x + span)))
+            ny = max(0, max(y, -(y + span)))
+            scores[k] = raw[k] * math.exp(-(kt * (nx * nx + ny * ny) + ang_cost[ai[k]]))
+        else:
+            scores[k] = raw[k]
+
+
+def _children_kernel(ai, sx, sy, best, half, wc, out_ai, out_sx, out_sy):
+    """The 4 children of each kept block (``best`` order, then (0,0), (h,0), (0,h), (h,h)) that
+    start inside the window, as the numpy path's repeat / tile / mask; returns their count."""
+    m = 0
+    for j in range(best.shape[0]):
+        b = best[j]
+        for d in range(4):
+            x = sx[b] + (half if d == 1 or d == 3 else 0)
+            y = sy[b] + (half if d >= 2 else 0)
+            if x <= wc and y <= wc:
+                out_ai[m] = ai[b]
+                out_sx[m] = x
+                out_sy[m] = y
+                m += 1
+    return m
+
+
+_score_nb = _score_kernel   # rebound to the compiled version by _scorer
+_compiled = None            # (score, level, children) kernels, or False without numba
+
+
+def _scorer():
+    """The compiled ``_score_kernel`` (None without numba: numpy ``_score``)."""
+    k = _kernels()
+    return k[0] if k else None
+
+
+def _kernels():
+    global _compiled, _score_nb
+    if _compiled is None:
+        from services.jit import compile_kernel, numba_error  # noqa: PLC0415
+
+        fn = compile_kernel(_score_kernel, error_model="numpy") if numba_error() is None else None
+        if fn is None:
+            _compiled = False
+        else:
+            _score_nb = fn      # _level_kernel calls it: bind before it compiles
+            _compiled = (fn, compile_kernel(_level_kernel, error_model="numpy"),
+                         compile_kernel(_children_kernel, error_model="numpy"))
+    return _compiled or None
+
+
+_ready = False      # the compiled path is used once warm_up() has run (bit-identical: numpy before)
+
+
+def warm_up() -> None:
+    """Compile / load from numba's cache the search kernels; from then on the search uses them."""
+    global _ready
+    k = _kernels()
+    if k is not None:
+        z = np.zeros(1, np.int64)
+        lv = np.zeros((2, 2), np.float32)
+        k[0](lv, np.zeros((1, 1), np.int64), np.zeros((1, 1), np.int64), z, z, z, np.zeros(1))
+        k[1](lv, np.zeros((1, 1), np.int64), np.zeros((1, 1), np.int64), z, z, z, True, 0.1, np.zeros(1), 1,
+             np.zeros(1), np.zeros(1))
+        k[2](z, z, z, z, 1, 2, np.zeros(4, np.int64), np.zeros(4, np.int64), np.zeros(4, np.int64))
+        _ready = True
+
+
+def _score_fast(level: np.ndarray, rows: np.ndarray, cols: np.ndarray, ai: np.ndarray, sx: np.ndarray,
+                sy: np.ndarray, kernel: str = "auto") -> np.ndarray:
+    """``_score`` through the compiled kernel when allowed (kernel "auto"/"numba", float32 field)."""
+    fn = _scorer() if _ready and kernel != "numpy" and level.dtype == np.float32 and rows.shape[1] <= 2048 else None
+    if fn is None:
+        return _score(level, rows, cols, ai, sx, sy)
+    out = np.empty(len(ai))
+    fn(level, rows, cols, ai, sx, sy, out)
+    return out
+
+
 def match_correlative(patch: LikelihoodPatch, points: np.ndarray, x: float, y: float, theta: float, *,
                       linear_window_m: float, angular_window_rad: float, angle_step_rad: float,
                       levels: int = 3, keep: int = 8, sigma_xy_m: float = 1.0, sigma_theta_rad: float = 1.0,
-                      translation_weight: float = 0.0, rotation_weight: float = 0.0) -> MatchResult:
+                      translation_weight: float = 0.0, rotation_weight: float = 0.0,
+                      kernel: str = "auto") -> MatchResult:
     """Best pose within +-linear_window_m (x and y) and +-angular_window_rad of (x, y, theta).
 
     ``points``: robot frame (N, 2) [m]. ``patch`` must cover the points over the window.
     ``sigma_*`` / ``*_weight``: the prior cost (module docstring; weights 0 = none).
+    ``kernel``: "auto" / "numba" score with the compiled loop when numba is importable, "numpy"
+    never imports numba (SlamOptions.refine_kernel; same scores either way).
     """
     n = len(points)
     ka = int(math.floor(angular_window_rad / angle_step_rad + 1e-9))
@@ -89,11 +197,29 @@ def match_correlative(patch: LikelihoodPatch, points: np.ndarray, x: float, y: f
     evaluated = 0
     res = patch.resolution
     use_cost = translation_weight > 0 or rotation_weight > 0
+    kt = 0.0
+    ang_cost = np.zeros(len(thetas))
     if use_cost:
         kt = 0.5 * translation_weight * (res / sigma_xy_m) ** 2       # per cell^2
         ang_cost = 0.5 * rotation_weight * ((thetas - theta) / sigma_theta_rad) ** 2
+    compiled = _kernels() if _ready and kernel != "numpy" and maps[0].dtype == np.float32 and n <= 2048 else None
+    if compiled is not None:        # the same steps, per level in two compiled loops
+        _, level_fn, children_fn = compiled
+        for h in range(levels - 1, -1, -1):
+            raw = np.empty(len(ai))
+            scores = np.empty(len(ai))
+            level_fn(maps[h], rows, cols, ai, sx, sy, use_cost, kt, ang_cost, (1 << h) - 1, raw, scores)
+            evaluated += len(ai)
+            if h == 0:
+                break
+            best = np.argpartition(-scores, keep - 1)[:keep] if len(scores) > keep else np.arange(len(scores))
+            out = np.empty((3, 4 * len(best)), np.int64)
+            m = children_fn(ai, sx, sy, best, 1 << (h - 1), wc, out[0], out[1], out[2])
+            ai, sx, sy = out[0, :m], out[1, :m], out[2, :m]
+        i = int(np.argmax(scores))
+        return MatchResult(x + sx[i] * res, y + sy[i] * res, float(thetas[ai[i]]), float(raw[i]) / max(n, 1), evaluated)
     for h in range(levels - 1, -1, -1):
-        scores = _score(maps[h], rows, cols, ai, sx, sy)
+        scores = _score_fast(maps[h], rows, cols, ai, sx, sy, kernel)
         evaluated += len(ai)
         if use_cost:
             span = (1 << h) - 1                       # the block covers offsets s .. s + span

@@ -18,6 +18,7 @@ contain a region outside it, so memory follows the mapped area.
 from __future__ import annotations
 
 import math
+import sys
 
 import cv2
 import numpy as np
@@ -78,6 +79,10 @@ class GridMap:
         if self._mul is not None:
             self._mul_lut[:4] = self._mul
         self.updates = 0
+        # integrate's per-cell pass through a numba kernel (bit-identical to the OpenCV / numpy
+        # path, which stays as the fallback) when numba is loaded already: the SLAM core loads it
+        # unless refine_kernel=numpy (~110 MB less RSS without LLVM), which this then respects
+        self.compiled = "numba" in sys.modules
 
     # --- geometry ------------------------------------------------------------------------
     @property
@@ -147,6 +152,29 @@ class GridMap:
         to ``free_ends_xy`` (K, 2) (no-return beams, miss only). Rays to hits mark free space
         only up to ``free_stop_m`` before the hit (keeps the near face of a wall)."""
         hits_xy = np.asarray(hits_xy, np.float64).reshape(-1, 2)
+        seg_fn = _segments_fn() if self.compiled and _ready else None
+        if seg_fn is not None:      # the numpy steps below, from one compiled loop (same segments, same box)
+            free = np.zeros((0, 2)) if free_ends_xy is None else np.asarray(free_ends_xy, np.float64).reshape(-1, 2)
+            hits_c = np.ascontiguousarray(hits_xy)
+            n = len(hits_c) + len(free)
+            if n == 0:
+                return
+            seg = np.empty((n, 2, 2), np.int32)
+            hfc = np.empty(len(hits_c))
+            hfr = np.empty(len(hits_c))
+            box = np.empty(4, np.int64)
+            h, w = self.value.shape
+            if not seg_fn(hits_c, np.ascontiguousarray(free), float(robot_x), float(robot_y), float(free_stop_m),
+                          float(self.origin_x), float(self.origin_y), float(self.resolution), h, w, _SCALE,
+                          seg, hfc, hfr, box):
+                return
+            r0, r1, c0, c1 = (int(v) for v in box)
+            code = np.zeros((r1 - r0, c1 - c0), np.uint8)
+            cv2.polylines(code, seg, False, 1, thickness=1, lineType=cv2.LINE_8, shift=_SHIFT)
+            _apply_fn()(code, hfc, hfr, r0, c0, self.value, self.known, self.hit_x, self.hit_y, self.hit_n,
+                        self._mul is None, self._mul_lut, self._add_lut, self._clamp, HIT_COUNT_CAP)
+            self._finish_update(r0, r1, c0, c1)
+            return
         ray_ends = hits_xy
         if free_stop_m > 0 and len(hits_xy):
             v = hits_xy - (robot_x, robot_y)
@@ -200,6 +228,9 @@ class GridMap:
             cv2.add(view, cv2.LUT(code, self._add_lut), dst=view)
         kv = self.known[r0:r1, c0:c1]
         cv2.max(kv, cv2.LUT(code, _KNOWN_LUT), dst=kv)
+        self._finish_update(r0, r1, c0, c1)
+
+    def _finish_update(self, r0: int, r1: int, c0: int, c1: int) -> None:
         if self._bbox is None:
             self._bbox = [r0, r1, c0, c1]
         else:
@@ -270,3 +301,197 @@ class GridMap:
         return OccupancyGrid(stamp=float(stamp), seq=int(seq), resolution=self.resolution, width=c1 - c0,
                              height=r1 - r0, origin_x=self.origin_x + c0 * self.resolution,
                              origin_y=self.origin_y + r0 * self.resolution, data=np.ascontiguousarray(data))
+
+
+def _stable_argsort(key):
+    """Indices sorting ``key`` ascending, equal keys in index order (``np.argsort(kind="stable")``):
+    a bottom-up merge sort (compiles in a fraction of numba's generic np.argsort)."""
+    n = key.shape[0]
+    idx = np.arange(n)
+    tmp = np.empty(n, np.int64)
+    width = 1
+    while width < n:
+        i = 0
+        while i < n:
+            mid = min(i + width, n)
+            hi = min(i + 2 * width, n)
+            a = i
+            b = mid
+            o = i
+            while a < mid and b < hi:
+                if key[idx[b]] < key[idx[a]]:
+                    tmp[o] = idx[b]
+                    b += 1
+                else:
+                    tmp[o] = idx[a]
+                    a += 1
+                o += 1
+            while a < mid:
+                tmp[o] = idx[a]
+                a += 1
+                o += 1
+            while b < hi:
+                tmp[o] = idx[b]
+                b += 1
+                o += 1
+            i += 2 * width
+        idx, tmp = tmp, idx
+        width *= 2
+    return idx
+
+
+_stable_argsort_nb = _stable_argsort     # rebound to the compiled version by _apply_fn
+
+
+def _apply_kernel(code, hfc, hfr, r0, c0, value, known, hit_x, hit_y, hit_n, logodds, mul_lut, add_lut, clamp, cap):
+    """The per-cell part of ``GridMap.integrate`` after the rays are drawn into ``code`` (the
+    patch at r0, c0): return cells get code 2 and their running mean position (sums in return
+    order, as ``np.bincount``), then value / known through the tables (float32, as OpenCV)."""
+    ph, pw = code.shape
+    width = value.shape[1]
+    n = hfc.shape[0]
+    keys = np.empty(n, np.int64)
+    offx = np.empty(n)
+    offy = np.empty(n)
+    m = 0
+    for k in range(n):
+        hc = np.int64(math.floor(hfc[k])) - c0
+        hr = np.int64(math.floor(hfr[k])) - r0
+        if hc >= 0 and hc < pw and hr >= 0 and hr < ph:
+            code[hr, hc] = 2
+            keys[m] = (r0 + hr) * width + (c0 + hc)
+            offx[m] = hfc[k] - (c0 + hc)
+            offy[m] = hfr[k] - (r0 + hr)
+            m += 1
+    if m > 0:
+        order = _stable_argsort_nb(keys[:m])               # stable: a cell's returns in order
+        i = 0
+        while i < m:
+            key = keys[order[i]]
+            sx = 0.0
+            sy = 0.0
+            cnt = 0
+            while i < m and keys[order[i]] == key:
+                sx += offx[order[i]]
+                sy += offy[order[i]]
+                cnt += 1
+                i += 1
+            r = key // width
+            c = key - r * width
+            n_old = np.float64(hit_n[r, c])
+            tot = n_old + cnt
+            hit_x[r, c] = np.float32((np.float64(hit_x[r, c]) * n_old + sx) / tot)
+            hit_y[r, c] = np.float32((np.float64(hit_y[r, c]) * n_old + sy) / tot)
+            hit_n[r, c] = np.uint8(min(tot, cap))
+    for i in range(ph):
+        for j in range(pw):
+            k = code[i, j]
+            if logodds:
+                v = value[r0 + i, c0 + j] + add_lut[k]
+                if v > clamp:
+                    v = np.float32(clamp)
+                if v < -clamp:
+                    v = np.float32(-clamp)
+                value[r0 + i, c0 + j] = v
+            else:
+                value[r0 + i, c0 + j] = value[r0 + i, c0 + j] * mul_lut[k] + add_lut[k]
+            if k > 0 and known[r0 + i, c0 + j] < 1:
+                known[r0 + i, c0 + j] = 1
+
+
+def _segments_kernel(hits, free, rx, ry, free_stop, origin_x, origin_y, res, h, w, scale, seg, hfc, hfr, box):
+    """``GridMap.integrate``'s geometry (numba; the numpy path's operations, element by element):
+    ray ends (``free_stop`` short of each hit, then the no-return ends), the patch box [r0, r1,
+    c0, c1) covering rays and hits, the fixed-point segments and the hits' fractional cells.
+    Returns False when the box is empty."""
+    n = hits.shape[0]
+    k = free.shape[0]
+    ex = np.empty(n + k)
+    ey = np.empty(n + k)
+    for i in range(n):
+        if free_stop > 0:
+            vx = hits[i, 0] - rx
+            vy = hits[i, 1] - ry
+            r = math.sqrt(vx * vx + vy * vy)
+            f = max(r - free_stop, 0.0) / max(r, 1e-9)
+            ex[i] = rx + vx * f
+            ey[i] = ry + vy * f
+        else:
+            ex[i] = hits[i, 0]
+            ey[i] = hits[i, 1]
+    for i in range(k):
+        ex[n + i] = free[i, 0]
+        ey[n + i] = free[i, 1]
+    rc = (rx - origin_x) / res
+    rr = (ry - origin_y) / res
+    cmin = rc; cmax = rc; rmin = rr; rmax = rr
+    for i in range(n + k):
+        ex[i] = (ex[i] - origin_x) / res
+        ey[i] = (ey[i] - origin_y) / res
+        cmin = min(cmin, ex[i]); cmax = max(cmax, ex[i]); rmin = min(rmin, ey[i]); rmax = max(rmax, ey[i])
+    for i in range(n):
+        hfc[i] = (hits[i, 0] - origin_x) / res
+        hfr[i] = (hits[i, 1] - origin_y) / res
+        cmin = min(cmin, hfc[i]); cmax = max(cmax, hfc[i]); rmin = min(rmin, hfr[i]); rmax = max(rmax, hfr[i])
+    c0 = max(0, np.int64(math.floor(cmin)) - 1)
+    c1 = min(w, np.int64(math.floor(cmax)) + 2)
+    r0 = max(0, np.int64(math.floor(rmin)) - 1)
+    r1 = min(h, np.int64(math.floor(rmax)) + 2)
+    box[0] = r0; box[1] = r1; box[2] = c0; box[3] = c1
+    if c1 <= c0 or r1 <= r0:
+        return False
+    sx = np.int32(np.rint((rc - 0.5 - c0) * scale))
+    sy = np.int32(np.rint((rr - 0.5 - r0) * scale))
+    for i in range(n + k):
+        seg[i, 0, 0] = sx
+        seg[i, 0, 1] = sy
+        seg[i, 1, 0] = np.int32(np.rint((ex[i] - 0.5 - c0) * scale))
+        seg[i, 1, 1] = np.int32(np.rint((ey[i] - 0.5 - r0) * scale))
+    return True
+
+
+_apply_compiled = None
+_segments_compiled = None
+
+
+def _apply_fn():
+    """The compiled ``_apply_kernel``, or None without numba."""
+    global _apply_compiled, _stable_argsort_nb
+    if _apply_compiled is None:
+        from services.jit import compile_kernel, numba_error  # noqa: PLC0415
+
+        srt = compile_kernel(_stable_argsort) if numba_error() is None else None
+        if srt is not None:
+            _stable_argsort_nb = srt
+        fn = compile_kernel(_apply_kernel) if srt is not None else None
+        _apply_compiled = fn if fn is not None else False
+    return _apply_compiled or None
+
+
+def _segments_fn():
+    """The compiled ``_segments_kernel`` (with ``_apply_kernel``), or None without numba."""
+    global _segments_compiled
+    if _segments_compiled is None:
+        from services.jit import compile_kernel  # noqa: PLC0415
+
+        fn = compile_kernel(_segments_kernel) if _apply_fn() is not None else None
+        _segments_compiled = fn if fn is not None else False
+    return _segments_compiled or None
+
+
+_ready = False      # the compiled integrate is used once warm_up() has run (bit-identical: OpenCV before)
+
+
+def warm_up() -> None:
+    """Compile / load the integrate kernels; from then on compiled grids use them."""
+    global _ready
+    seg = _segments_fn()
+    fn = _apply_fn()
+    if seg is None or fn is None:
+        return
+    g = np.zeros((4, 4), np.float32)
+    seg(np.ones((1, 2)), np.ones((1, 2)), 0.0, 0.0, 0.1, 0.0, 0.0, 0.5, 4, 4, _SCALE, np.zeros((2, 2, 2), np.int32),
+        np.zeros(1), np.zeros(1), np.zeros(4, np.int64))
+    fn(np.zeros((2, 2), np.uint8), np.ones(1), np.ones(1), 0, 0, g, np.zeros((4, 4), np.uint8), g.copy(), g.copy(),
+       np.zeros((4, 4), np.uint8), True, np.ones(256, np.float32), np.zeros(256, np.float32), 4.0, 30)
+    _ready = True

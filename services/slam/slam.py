@@ -36,9 +36,12 @@ from schemas import OccupancyGrid, Pose
 
 from .bruteforce_matcher import match_bruteforce
 from .correlative_matcher import match_correlative
+from .correlative_matcher import warm_up as warm_up_matcher
 from .likelihood import build_likelihood
+from .likelihood import warm_up as warm_up_field
 from .occupancy_grid import GridMap
 from .occupancy_grid import GridCapError
+from .occupancy_grid import warm_up as warm_up_grid
 from .options import SlamOptions
 from .refine import refine_lm, score_at, warm_up
 
@@ -78,12 +81,83 @@ def voxel_filter(points: np.ndarray, voxel_m: float) -> np.ndarray:
     one point per voxel would favour one end of it and bias the heading). 0: unchanged."""
     if voxel_m <= 0 or len(points) == 0:
         return points
+    fn = _voxel_fn() if _voxel_ready and points.dtype == np.float64 and points.ndim == 2 else None
+    if fn is not None:          # the same centroids, in the same (key) order, from one compiled loop
+        out = np.empty((len(points), 2))
+        m = fn(np.ascontiguousarray(points), float(voxel_m), out)
+        return out[:m]
     k = np.floor(points / voxel_m).astype(np.int64)
     key = (k[:, 0] << 32) + (k[:, 1] & 0xFFFFFFFF)
     _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
     inv = inv.ravel()
     return np.column_stack([np.bincount(inv, weights=points[:, 0]) / cnt,
                             np.bincount(inv, weights=points[:, 1]) / cnt])
+
+
+def _voxel_kernel(points, voxel_m, out):
+    """``voxel_filter`` compiled: keys as there, a stable sort groups them (ascending key, as
+    ``np.unique``) and each voxel's sums run in point order (as ``np.bincount``); returns the count."""
+    n = points.shape[0]
+    key = np.empty(n, np.int64)
+    for i in range(n):
+        kx = np.int64(math.floor(points[i, 0] / voxel_m))
+        ky = np.int64(math.floor(points[i, 1] / voxel_m))
+        key[i] = (kx << 32) + (ky & 0xFFFFFFFF)
+    order = _stable_argsort_nb(key)
+    m = 0
+    i = 0
+    while i < n:
+        k = key[order[i]]
+        sx = 0.0
+        sy = 0.0
+        c = 0
+        while i < n and key[order[i]] == k:
+            sx += points[order[i], 0]
+            sy += points[order[i], 1]
+            c += 1
+            i += 1
+        out[m, 0] = sx / c
+        out[m, 1] = sy / c
+        m += 1
+    return m
+
+
+_voxel_compiled = None
+_voxel_ready = False          # set by warm_up_voxel (bit-identical: numpy before)
+
+
+def warm_up_voxel() -> None:
+    """Compile / load the voxel kernel; from then on voxel_filter uses it."""
+    global _voxel_ready
+    fn = _voxel_fn()
+    if fn is not None:
+        fn(np.zeros((2, 2)), 0.1, np.zeros((2, 2)))
+        _voxel_ready = True
+
+
+def warm_up_front_end() -> None:
+    """The bit-identical front-end kernels (search, grid, field, voxels), in the background."""
+    warm_up_matcher()
+    warm_up_grid()
+    warm_up_voxel()
+    warm_up_field()
+
+
+_stable_argsort_nb = None     # occupancy_grid's compiled stable sort, bound by _voxel_fn
+
+
+def _voxel_fn():
+    global _voxel_compiled, _stable_argsort_nb
+    if _voxel_compiled is None:
+        from services.jit import compile_kernel  # noqa: PLC0415
+
+        from . import occupancy_grid  # noqa: PLC0415
+
+        occupancy_grid._apply_fn()       # compiles the shared stable sort
+        _stable_argsort_nb = occupancy_grid._stable_argsort_nb
+        sort_compiled = _stable_argsort_nb is not occupancy_grid._stable_argsort
+        _voxel_compiled = (compile_kernel(_voxel_kernel) or False) if sort_compiled else False
+    return _voxel_compiled or None
 
 
 class Slam:
@@ -103,6 +177,12 @@ class Slam:
         0 when the options use no kernel)."""
         if self.options.uses_refinement and self.options.refine_kernel != "numpy":
             self.kernel_warm_up_s = warm_up()
+        if self.options.refine_kernel != "numpy":
+            # bit-identical to their numpy paths, so used once ready: a cold cache (a first run,
+            # seconds of compiling) does not delay the start; replay/benches wait (services.jit.wait_warm)
+            from services.jit import warm_in_background  # noqa: PLC0415
+
+            warm_in_background("slam-front-end", warm_up_front_end)
         return self.kernel_warm_up_s
 
     # --- state ---------------------------------------------------------------------------
@@ -112,6 +192,7 @@ class Slam:
         self.grid = GridMap(o.resolution_m, o.initial_x_m, o.initial_y_m, o.initial_size_m, mode=o.grid_update,
                             w=o.w, hit_prob=o.hit_prob, miss_prob=o.miss_prob, clamp=o.logodds_clamp,
                             grow=o.grow, grow_step_m=o.grow_step_m, max_cells=o.max_grid_cells)
+        self.grid.compiled = o.refine_kernel != "numpy" and self.grid.compiled
         self.pose = (o.initial_x_m, o.initial_y_m, wrap(o.initial_theta_rad))
         self.seq = 0
         self.scans = 0              # scans integrated or matched
@@ -357,7 +438,7 @@ class Slam:
                                   angular_window_rad=ang_w, angle_step_rad=o.search_angle_step_rad,
                                   levels=o.search_levels, keep=o.search_keep, sigma_xy_m=sxy, sigma_theta_rad=sth,
                                   translation_weight=o.translation_delta_cost_weight,
-                                  rotation_weight=o.rotation_delta_cost_weight)
+                                  rotation_weight=o.rotation_delta_cost_weight, kernel=o.refine_kernel)
         pose = (m.x, m.y, m.theta)
         ref_pts = voxel_filter(pts, o.refine_voxel_m)
         if o.uses_refinement:
@@ -407,8 +488,14 @@ class Slam:
         a featureless corridor's axis is ~0."""
         ang = np.arctan2(pts[:, 1], pts[:, 0])
         p = pts[np.argsort(ang)]
-        t = np.roll(p, -1, axis=0) - np.roll(p, 1, axis=0)
-        ln = np.sqrt((t * t).sum(axis=1))
+        if len(p) >= 3:     # t[i] = p[i + 1] - p[i - 1], cyclic (np.roll's values, without its copies)
+            t = np.empty_like(p)
+            np.subtract(p[2:], p[:-2], out=t[1:-1])
+            t[0] = p[1] - p[-1]
+            t[-1] = p[0] - p[-2]
+        else:
+            t = np.roll(p, -1, axis=0) - np.roll(p, 1, axis=0)
+        ln = np.sqrt(t[:, 0] * t[:, 0] + t[:, 1] * t[:, 1])
         ok = (ln > 1e-6) & (ln < 0.3)
         m = np.zeros((2, 2))
         if ok.sum() >= 3:
