@@ -14,7 +14,8 @@ from services.slam import correlative_matcher as cm  # noqa: E402
 from services.slam import refine  # noqa: E402
 from services.slam import slam as core  # noqa: E402
 from services.slam.likelihood import build_likelihood  # noqa: E402
-from tests.unit.slam.test_slam_matchers import clear_pose, mapped, points  # noqa: E402
+from tests.unit.slam.room_scans import clear_pose, scan_points as points  # noqa: E402
+from tests.unit.slam.test_slam_matchers import mapped  # noqa: E402
 
 refine.warm_up()
 cm.warm_up()
