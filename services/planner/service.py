@@ -34,7 +34,9 @@ import time
 
 import numpy as np
 
-from services.planner.params import OPTIONS  # noqa: F401 - ranges of every option (the CLI checks them)
+from services.planner.params import OPTIONS  # ranges of every option (the CLI checks them)
+
+_DEFAULT = {name: spec.default for name, spec in OPTIONS.items()}  # flags take their defaults from there
 
 log = logging.getLogger("lasernav.planner")
 STALE_TELEOP_WINDOW_S = 1.0
@@ -52,51 +54,57 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from services.planner.navigator import PLANNERS
 
     g = parser.add_argument_group("planner options")
-    g.add_argument("--kinematics", choices=KINEMATICS, default="omni",
+    g.add_argument("--kinematics", choices=KINEMATICS, default=_DEFAULT["kinematics"],
                    help="omni: velocity towards a look-ahead point (the thesis's base); diff: regulated pure "
                         "pursuit, turning in place when needed")
-    g.add_argument("--planner", choices=PLANNERS, default="costmap",
+    g.add_argument("--planner", choices=PLANNERS, default=_DEFAULT["planner"],
                    help="costmap: A* on a costmap at the map's resolution (default); cells: the thesis's cell "
                         "decomposition")
-    g.add_argument("--unknown", choices=UNKNOWN_MODES, default="free",
+    g.add_argument("--unknown", choices=UNKNOWN_MODES, default=_DEFAULT["unknown"],
                    help="costmap: unknown space is free (the thesis; goals beyond the mapped area are accepted) "
                         "or lethal")
-    g.add_argument("--inflation-radius-m", type=float, default=0.70,
+    g.add_argument("--inflation-radius-m", type=float, default=_DEFAULT["inflation_radius_m"],
                    help="costmap: inflation cost reaches 0 at this distance from obstacles [m]")
-    g.add_argument("--cost-scaling-factor", type=float, default=6.0,
+    g.add_argument("--cost-scaling-factor", type=float, default=_DEFAULT["cost_scaling_factor"],
                    help="costmap: exponential decay of the inflation cost [1/m]")
-    g.add_argument("--cost-weight", type=float, default=3.0,
+    g.add_argument("--cost-weight", type=float, default=_DEFAULT["cost_weight"],
                    help="costmap: weight of the inflation cost against path length (0 = shortest)")
-    g.add_argument("--lethal-margin-m", type=float, default=0.02,
+    g.add_argument("--lethal-margin-m", type=float, default=_DEFAULT["lethal_margin_m"],
                    help="costmap: lethal clearance on top of the robot radius [m]")
-    g.add_argument("--pose-timeout-s", type=float, default=0.25,
+    g.add_argument("--pose-timeout-s", type=float, default=_DEFAULT["pose_timeout_s"],
                    help="no pose for this long stops the robot until one arrives [s]")
-    g.add_argument("--heuristic", choices=HEURISTICS, default="octile",
+    g.add_argument("--heuristic", choices=HEURISTICS, default=_DEFAULT["heuristic"],
                    help="A* heuristic (manhattan is not admissible on 8-connected grids)")
-    g.add_argument("--connectivity", type=int, choices=(4, 8), default=8,
+    g.add_argument("--connectivity", type=int, choices=(4, 8), default=_DEFAULT["connectivity"],
                    help="A* moves: 4 (thesis) or 8 (diagonals, no corner cutting)")
-    g.add_argument("--safety-distance-m", type=float, default=0.20, help="cell side of the decomposition [m]")
-    g.add_argument("--perc-occupancy", type=float, default=25.0,
+    g.add_argument("--safety-distance-m", type=float, default=_DEFAULT["safety_distance_m"],
+                   help="cell side of the decomposition [m]")
+    g.add_argument("--perc-occupancy", type=float, default=_DEFAULT["perc_occupancy"],
                    help="%% of occupied (or partially occupied) pixels that makes a cell occupied")
-    g.add_argument("--robot-radius-m", type=float, default=0.20,
+    g.add_argument("--robot-radius-m", type=float, default=_DEFAULT["robot_radius_m"],
                    help="robot disc radius [m]; cells keep it clear of obstacles (0 = point robot)")
-    g.add_argument("--max-speed-mps", type=float, default=0.40, help="translation speed limit [m/s]")
-    g.add_argument("--max-wz-radps", type=float, default=1.0, help="rotation speed limit [rad/s]")
-    g.add_argument("--lookahead-m", type=float, default=1.0, help="follower look-ahead distance [m]")
-    g.add_argument("--goal-tolerance-m", type=float, default=0.10, help="distance that counts as reached [m]")
-    g.add_argument("--stop-distance-m", type=float, default=0.35,
+    g.add_argument("--max-speed-mps", type=float, default=_DEFAULT["max_speed_mps"],
+                   help="translation speed limit [m/s]")
+    g.add_argument("--max-wz-radps", type=float, default=_DEFAULT["max_wz_radps"], help="rotation speed limit [rad/s]")
+    g.add_argument("--lookahead-m", type=float, default=_DEFAULT["lookahead_m"],
+                   help="follower look-ahead distance [m]")
+    g.add_argument("--goal-tolerance-m", type=float, default=_DEFAULT["goal_tolerance_m"],
+                   help="distance that counts as reached [m]")
+    g.add_argument("--stop-distance-m", type=float, default=_DEFAULT["stop_distance_m"],
                    help="obstacle stop: scan points within the robot radius of this much motion ahead [m]")
-    g.add_argument("--blocked-timeout-s", type=float, default=6.0,
+    g.add_argument("--blocked-timeout-s", type=float, default=_DEFAULT["blocked_timeout_s"],
                    help="no progress for this long runs a recovery, then reports blocked [s]")
-    g.add_argument("--outside-patience-m", type=float, default=8.0,
+    g.add_argument("--outside-patience-m", type=float, default=_DEFAULT["outside_patience_m"],
                    help="a goal outside the map: no_path once the robot drove this far without the map growing "
                         "towards it (it is behind walls); 0 = off [m]")
-    g.add_argument("--rate-hz", type=float, default=15.0, help="control loop / cmd_vel rate (10-20) [Hz]")
+    g.add_argument("--rate-hz", type=float, default=_DEFAULT["rate_hz"],
+                   help="control loop / cmd_vel rate (10-20) [Hz]")
     g.add_argument("--map-key", default="map",
                    help="key of the occupancy grid to plan on (sim/map = the simulator's true map)")
     g.add_argument("--pose-key", default="pose",
                    help="key of the robot pose: pose (SLAM's Pose) or sim/truth (the simulator's Truth)")
-    g.add_argument("--lidar-yaw-rad", type=float, default=0.0, help="lidar front vs robot +x, CCW [rad]")
+    g.add_argument("--lidar-yaw-rad", type=float, default=_DEFAULT["lidar_yaw_rad"],
+                   help="lidar front vs robot +x, CCW [rad]")
     g.add_argument("--cmd-vel-key", default="cmd_vel/planner",
                    help="key of the planner's Twists: cmd_vel/planner, which `lasernav safety` passes on "
                         "to cmd_vel (the base); cmd_vel drives a base directly, without the safety layer")
