@@ -28,7 +28,7 @@ COMMANDS: dict[str, tuple[str, str, bool]] = {
                 True),
     "tui": ("tui.app", "terminal UI: map, teleop with the arrow keys, goals", True),
     "a1m8": ("services.a1m8.service", "driver for a real Slamtec RPLIDAR A1M8 on a serial port", True),
-    "a1m8-emulator": ("services.a1m8.emulator", "emulate an A1M8 on a pseudo-terminal or TCP port", False),
+    "a1m8-emulator": ("services.a1m8.emulator", "emulate an A1M8 on a pseudo-terminal or TCP port", True),
     "status": ("services.tools.status", "alive services, and each key's rate and last-message age", True),
     "echo": ("services.tools.echo", "print messages on a key as JSON lines", True),
     "hz": ("services.tools.hz", "measure the publishing rate of a key", True),

@@ -5,8 +5,11 @@ serial number), GET_HEALTH, GET_SAMPLERATE, STOP, RESET (boot banner after a sho
 SCAN / FORCE_SCAN (5-byte nodes, every other scan-model sample: ~2000 samples/s) and
 EXPRESS_SCAN (legacy 84-byte capsules, every scan-model sample: 530-630 per revolution at 7 Hz,
 ~4000 samples/s); SET_MOTOR_PWM and unknown commands are ignored, as an A1 does. Revolutions
-come from the simulator's scan model (services.sim.scan_model) at a fixed pose on a map, paced
-in real time. Fault injection: random garbage bursts, lost or truncated packets, a link that
+come from the simulator's scan model (services.sim.scan_model) on a map, paced in real time,
+at a fixed pose (``--pose``) or at a moving one: ``--pose-key sim/truth`` follows the simulated
+robot (each revolution is cast from the latest Truth on the bus), so `lasernav sim --no-scan` +
+`lasernav a1m8-emulator --pose-key sim/truth` + `lasernav a1m8` feed SLAM with the real driver's
+scans while the simulator moves the robot. Fault injection: random garbage bursts, lost or truncated packets, a link that
 disconnects after a while (and comes back), and a health error that a RESET clears.
 
 ``EmulatedDevice`` is the pure core (bytes in, bytes out, time passed in), used by the tests
@@ -242,17 +245,47 @@ class EmulatedDevice:
 
 # ---------------------------------------------------------------- scan-model source
 
-def scan_model_source(map_path: str, pose: tuple[float, float, float], rate_hz: float, seed: int,
+class PoseFollower:
+    """The latest robot pose from the bus (``on_truth`` takes ``schemas.Truth``), thread-safe.
+
+    Calling it returns (x, y, theta): ``fallback`` until the first pose arrives. ``count`` is the
+    number of poses received (for logs and tests)."""
+
+    def __init__(self, fallback: tuple[float, float, float]) -> None:
+        import threading
+
+        self._lock = threading.Lock()
+        self._pose = tuple(float(v) for v in fallback)
+        self.count = 0
+
+    def on_truth(self, truth) -> None:
+        x, y, theta = float(truth.x), float(truth.y), float(truth.theta)
+        if not all(math.isfinite(v) for v in (x, y, theta)):
+            return
+        with self._lock:
+            self._pose = (x, y, theta)
+            self.count += 1
+
+    def __call__(self) -> tuple[float, float, float]:
+        with self._lock:
+            return self._pose
+
+
+def scan_model_source(map_path: str, pose, rate_hz: float, seed: int,
                       lidar_yaw_rad: float = 0.0) -> RevolutionSource:
-    """Revolutions cast by the simulator's scan model at a fixed pose (device degrees, mm, quality)."""
+    """Revolutions cast by the simulator's scan model (device degrees, mm, quality) at ``pose``:
+    a fixed (x, y, theta), or a callable returning the pose to cast the next revolution from
+    (a PoseFollower)."""
     from schemas import robot_rad_to_device_deg
     from services.maps.map_io import load_map
     from services.sim.scan_model import ScanModel, ScanModelOptions
 
     model = ScanModel(load_map(map_path), ScanModelOptions(rate_hz=rate_hz, lidar_yaw_rad=lidar_yaw_rad), seed=seed)
 
+    pose_now = pose if callable(pose) else (lambda: pose)
+
     def source() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        angles, ranges, quality = model.scan(*pose)
+        angles, ranges, quality = model.scan(*pose_now())
         deg = robot_rad_to_device_deg(angles, lidar_yaw_rad)
         # keep the measured order strictly increasing within [0, 360)
         deg = np.where(np.arange(deg.shape[0]) == 0, np.where(deg > 359.0, deg - 360.0, deg), deg)
@@ -395,7 +428,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(generic, maze, complex)")
     parser.add_argument("--pose", type=parse_pose, default=None, metavar="X,Y[,THETA]",
                         help="lidar pose in the map frame [m, m, rad] (default: where `lasernav sim` starts: the "
-                             "bundled map's start pose, else the free point farthest from walls)")
+                             "bundled map's start pose, else the free point farthest from walls); with --pose-key: "
+                             "the pose until the first message")
+    parser.add_argument("--pose-key", default=None, metavar="KEY",
+                        help="follow a moving robot: cast each revolution from the latest Truth on this bus key "
+                             "(sim/truth: `lasernav sim --no-scan`'s robot; needs the bus flags to reach the sim)")
     parser.add_argument("--tcp", type=parse_hostport, default=None, metavar="HOST:PORT",
                         help="listen on TCP for a pyserial socket:// client instead of opening a pseudo-terminal")
     parser.add_argument("--link", default=None, metavar="PATH",
@@ -414,7 +451,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--reconnect-after", type=float, default=1.0, metavar="S",
                         help="after an unplug, the device is back after S seconds [s]")
     parser.add_argument("--seed", type=int, default=0, help="random seed (scan noise and faults)")
-    parser.add_argument("--log-level", default="INFO", help="logging level")
+    # the shared bus flags (services/bus.py add_bus_arguments, --log-level among them) are added by the
+    # CLI; the bus is opened only with --pose-key
 
 
 def _resolve_map(name: str) -> tuple[str, tuple[float, float, float]]:
@@ -436,12 +474,28 @@ def run(args: argparse.Namespace) -> int:
     try:
         map_path, start = _resolve_map(args.map)
         pose = args.pose or start
-        source = scan_model_source(map_path, pose, args.rate_hz, args.seed)
+        follower = PoseFollower(pose) if getattr(args, "pose_key", None) else None
+        source = scan_model_source(map_path, follower or pose, args.rate_hz, args.seed)
         options = EmulatorOptions(rate_hz=args.rate_hz, health=args.health, health_sticky=args.health_sticky,
                                   garbage_rate=args.garbage_rate, drop_rate=args.drop_rate, seed=args.seed)
     except (MapError, ValueError, OSError) as exc:
         sys.stderr.write(f"lasernav a1m8-emulator: {exc}\n")
         return EXIT_USAGE
+    if follower is None:
+        return _serve(args, stop, map_path, pose, source, options)
+    from schemas import Truth
+    from services.bus import Bus
+
+    with Bus.open(args, "a1m8-emulator", stop) as bus:
+        bus.subscribe(args.pose_key, Truth, follower.on_truth)
+        log.info("following the robot pose on '%s' (%s until the first one)", bus.key(args.pose_key),
+                 "%.2f,%.2f,%.2f" % pose)
+        return _serve(args, stop, map_path, f"from {args.pose_key}", source, options)
+
+
+def _serve(args, stop, map_path: str, pose, source: RevolutionSource, options: EmulatorOptions) -> int:
+    """Serve the emulated device on a pty (reopened after each unplug) or a TCP port until stop."""
+    pose_text = pose if isinstance(pose, str) else "%.2f,%.2f,%.2f" % tuple(pose)
     server = None
     if args.tcp:
         try:
@@ -452,14 +506,14 @@ def run(args: argparse.Namespace) -> int:
         server.setblocking(False)
         host, port = server.getsockname()[:2]
         print(f"socket://{host}:{port}", flush=True)
-        log.info("emulated A1M8 listening on tcp %s:%d (map %s, pose %s)", host, port, map_path, pose)
+        log.info("emulated A1M8 listening on tcp %s:%d (map %s, pose %s)", host, port, map_path, pose_text)
     while not stop.is_set():
         link: _Link | None = None
         if server is None:
             link = PtyLink(args.link)
             print(args.link or link.path, flush=True)
-            log.info("emulated A1M8 on %s%s (map %s, pose %.2f,%.2f,%.2f)", link.path,
-                     f" (link {args.link})" if args.link else "", map_path, *pose)
+            log.info("emulated A1M8 on %s%s (map %s, pose %s)", link.path,
+                     f" (link {args.link})" if args.link else "", map_path, pose_text)
         else:
             while not stop.is_set():
                 r, _, _ = select.select([server], [], [], 0.1)

@@ -69,15 +69,15 @@ class LoopResult:
 
 
 def make_navigator(kinematics: str, robot_radius_m: float):
-    """The planner core with its defaults, for an omni or diff base (one place to adapt)."""
-    from services.planner.follower import FollowerOptions
-    from services.planner.navigator import Navigator, NavigatorOptions
+    """The planner core exactly as ``lasernav planner`` builds it with its default options (the
+    costmap planner, services/planner/params.py), for an omni or diff base and a robot radius."""
+    from services.planner.navigator import Navigator
+    from services.planner.params import OPTIONS
+    from services.planner.service import options_from_config
 
-    opts = NavigatorOptions(follower=FollowerOptions(kinematics=kinematics))
-    dec = getattr(opts, "decomposition", None)
-    if dec is not None and hasattr(dec, "robot_radius_m"):
-        opts = replace(opts, decomposition=replace(dec, robot_radius_m=robot_radius_m))
-    return Navigator(opts)
+    values = {name: spec.default for name, spec in OPTIONS.items()}
+    values.update(kinematics=kinematics, robot_radius_m=robot_radius_m)
+    return Navigator(options_from_config(values))
 
 
 def slam_grid_on(map_image: MapImage, grid) -> np.ndarray:

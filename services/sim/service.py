@@ -8,7 +8,8 @@ Bus wiring only (the physics and the scan model are in world.py / scan_model.py)
   SIM time after the last one;
 - publishes ``{ns}/scan`` (Scan, source "sim", one per revolution at ``--rate-hz`` of sim
   time, ``scan_time`` = 1 / rate) and ``{ns}/sim/truth`` (Truth at ``--truth-hz`` of sim
-  time; velocities robot frame, achieved, not commanded);
+  time; velocities robot frame, achieved, not commanded); with ``--no-scan`` truth only (an
+  A1M8 driver publishes the scans, e.g. reading ``a1m8-emulator --pose-key sim/truth``);
 - latched ``{ns}/sim/map``: the true map as an OccupancyGrid (ground truth for UIs);
 - queryable ``{ns}/sim/config`` (speed, rates, limits, radius, kinematics, noise; settable
   at run time) and ``{ns}/sim/pose`` (get -> JSON pose; get with ``{"x", "y", "theta"}`` ->
@@ -70,6 +71,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--yield-to", default=None, metavar="SERVICE",
                    help="publish no scans and no truth while SERVICE's liveliness token is present "
                         "(compose: a1m8, so the lidar profile replaces the simulator)")
+    g.add_argument("--no-scan", action="store_true",
+                   help="publish no scans, truth only: an A1M8 driver is the lidar (e.g. `lasernav a1m8` reading "
+                        "`lasernav a1m8-emulator --pose-key sim/truth`, which follows this robot)")
 
 
 def parse_pose(text: str) -> tuple[float, float, float]:
@@ -127,6 +131,7 @@ class SimService:
         self.scan_seq = 0
         self.commands = 0
         self.yielding = False  # --yield-to SERVICE is alive: the real sensor speaks, we stay quiet
+        self.publish_scans = True  # False with --no-scan: an A1M8 driver publishes the scans
 
     # -- time ------------------------------------------------------------------------------
     def sim_now(self) -> float:
@@ -218,7 +223,7 @@ class SimService:
     def publish_scan(self) -> None:
         from schemas import Scan, keys
 
-        if self.yielding:
+        if self.yielding or not self.publish_scans:
             return
         angles, ranges, quality = self.world.scan()
         opts = self.world.scan_model.options
@@ -302,6 +307,7 @@ def run(args: argparse.Namespace) -> int:
     stop = stop_event()
     with Bus.open(args, "sim", stop) as bus:
         service = SimService(world, bus, config, stop)
+        service.publish_scans = not getattr(args, "no_scan", False)
         if overrides:
             service.on_config_change(config.get())
         config.on_change = service.on_config_change
@@ -314,6 +320,8 @@ def run(args: argparse.Namespace) -> int:
         log.info("sim on map '%s' (%.1f x %.1f m, %s), start (%.2f, %.2f, %.2f), %s base, speed %g, scans %g Hz",
                  map_image.name, map_image.width_m, map_image.height_m, map_path, *world.pose,
                  world.options.kinematics, service.speed, service.rate_hz)
+        if not service.publish_scans:
+            log.info("--no-scan: publishing truth only; the scans come from an A1M8 driver")
         service.run()
     log.info("sim stopped after %.1f s sim time, %d scans, %d collisions", world.time_s, service.scan_seq,
              world.collisions)
