@@ -9,6 +9,8 @@
 #   docker compose --profile secure run --rm secure-init        once: credentials + ACL in ./secure
 #   LASERNAV_SECURE=/secure docker compose up -d                the same stack, authenticated (docs/security.md)
 #   LASERNAV_LOCALIZE=mine docker compose up -d      localize on a map saved with slam/save {"name": "mine"}
+#   docker compose --profile explore up -d          + autonomous mapping: press E in the TUI, or
+#   docker compose exec explore lasernav explore start --name lab      (docs/explore.md)
 #
 # Every service is the same image; the command is the `lasernav` subcommand. Services reach
 # the router at tcp/router:7447 through LASERNAV_* variables; the router's port 7447 is
@@ -135,6 +137,25 @@ services:
       <<: *bus
       TERM: xterm-256color
       COLORTERM: truecolor
+
+  # Autonomous mapping (docs/explore.md): `docker compose --profile explore up -d` adds the frontier
+  # explorer, idle until started (TUI key E, `docker compose exec explore lasernav explore start
+  # --name lab`, or {ns}/explore/start on the bus); SLAM saves the finished map in its volume
+  # (/var/lib/lasernav/maps/lab.*). LASERNAV_EXPLORE_AUTOSTART=1 starts at once, saving as
+  # LASERNAV_EXPLORE_NAME; LASERNAV_EXPLORE_RETURN=1 drives back to the start when done. Goals go
+  # through the planner, so it works with either base and with the lidar profile.
+  explore:
+    <<: *service
+    profiles: ["explore"]
+    command: ["explore"]
+    environment:
+      <<: *bus
+      LASERNAV_AUTOSTART: ${LASERNAV_EXPLORE_AUTOSTART:-}
+      LASERNAV_NAME: ${LASERNAV_EXPLORE_NAME:-}
+      LASERNAV_RETURN_TO_START: ${LASERNAV_EXPLORE_RETURN:-}
+    healthcheck:
+      <<: *health
+      test: ["CMD", "lasernav", "status", "--check", "explore", "--connect-wait-s", "3"]
 
   # The real lidar: `docker compose --profile lidar up -d` (the sim then goes quiet, see above).
   # LASERNAV_LIDAR_DEVICE is the host's serial device (the udev rule in deploy/ makes /dev/rplidar).

@@ -40,7 +40,8 @@ INSTALL_COMMAND = "pip install -r requirements.txt && pip install --no-deps ."
 ROUTER_ENDPOINT = re.compile(r"tcp/(?:router|0\.0\.0\.0|127\.0\.0\.1|localhost):7447")
 ENV_REF = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_]*)(?:(:?-)([^}]*))?\}")
 CONTAINER_DEVICE = "/dev/rplidar"
-EXTRA_CHECK = {"sim": keys.SIM_TRUTH, "a1m8": keys.A1M8_STATUS, "safety": keys.SAFETY_STATUS}  # a message each service must publish
+EXTRA_CHECK = {"sim": keys.SIM_TRUTH, "a1m8": keys.A1M8_STATUS, "safety": keys.SAFETY_STATUS,
+               "explore": keys.EXPLORE_STATUS}  # a message each service must publish
 
 
 # ------------------------------------------------------------------ compose file as compose reads it
@@ -278,11 +279,36 @@ def compose_cli() -> list[str] | None:
     return None
 
 
+def test_compose_explore_profile_is_opt_in_and_its_variables_reach_the_service(monkeypatch):
+    """`--profile explore` adds an idle `lasernav explore`; LASERNAV_EXPLORE_* become its flags."""
+    from services.cli import _apply_env_and_config, build_parser
+
+    spec = load_compose()["services"]["explore"]
+    assert spec["profiles"] == ["explore"] and service_command(spec) == ["explore"]
+    def parsed(compose_env: dict[str, str]):
+        env = service_environment(load_compose(compose_env)["services"]["explore"])
+        for name in list(os.environ):
+            if name.startswith("LASERNAV_"):
+                monkeypatch.delenv(name)
+        for name, value in env.items():
+            monkeypatch.setenv(name, value)
+        parser, _module = build_parser("explore")  # the bus flags' defaults come from the environment
+        args = parser.parse_args([])
+        _apply_env_and_config(parser, args, [], "explore")
+        return args
+
+    idle = parsed({})
+    assert idle.verb == "run" and not idle.autostart and idle.name == "" and not idle.return_to_start
+    assert idle.mode == "client" and idle.connect == ["tcp/router:7447"]
+    going = parsed({"LASERNAV_EXPLORE_AUTOSTART": "1", "LASERNAV_EXPLORE_NAME": "lab", "LASERNAV_EXPLORE_RETURN": "1"})
+    assert going.autostart and going.name == "lab" and going.return_to_start
+
+
 def test_docker_compose_config_validates():
     cli = compose_cli()
     if cli is None:
         pytest.skip("no Docker client with compose here (`docker compose version` and `docker-compose version` fail)")
-    for profile_args in ([], ["--profile", "tui", "--profile", "lidar"]):
+    for profile_args in ([], ["--profile", "tui", "--profile", "lidar", "--profile", "explore"]):
         out = subprocess.run([*cli, "-f", str(COMPOSE_FILE), *profile_args, "config", "--quiet"],
                              capture_output=True, text=True, timeout=60, cwd=ROOT)
         assert out.returncode == 0, f"{' '.join(cli)} config: {out.stderr}"
@@ -338,7 +364,7 @@ def test_router_service_is_alive_and_healthy(compose_router):
     assert health.returncode == 0, health.stdout + health.stderr
 
 
-@pytest.mark.parametrize("name", ["sim", "safety", "slam", "planner", "tui", "a1m8"])
+@pytest.mark.parametrize("name", ["sim", "safety", "slam", "planner", "tui", "a1m8", "explore"])
 def test_compose_service_comes_alive_on_the_bus(compose_router, name, tmp_path):
     port, bus, _router, log_dir = compose_router
     spec = load_compose()["services"][name]
