@@ -17,7 +17,10 @@ Figures from ground truth per run: distance driven, coverage (share of the robot
 free space the final SLAM map knows; "+0.1m": of the space reachable with 0.1 m spare clearance),
 wall recall (true walls bordering it mapped occupied
 within 0.1 m), collisions, frontiers selected / blacklisted / deferred, re-selections (a
-frontier selected again after it was reached or blacklisted: oscillation), sim and wall time.
+frontier selected again after it was reached or blacklisted: oscillation), SLAM's loop
+closures ("loops"; the back end runs as in ``lasernav slam`` unless ``--no-loop-closure``) and
+its final position error ("err m"), sim and wall time. The planner is built exactly as
+``lasernav planner`` builds it with its defaults (the costmap planner; loop.make_navigator).
 Targets (issue 17): coverage >= 95 %, 0 collisions, 0 re-selections, >= 10 % less distance
 than the baseline, wall recall >= 95 %. Distances are compared only on worlds that both runs
 mapped to >= 95 % (a run that stopped early drove less); the others are listed as n/a. Runs go to ``--workers`` processes. The last line
@@ -47,6 +50,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="floor-plan door widths [m]; the current cell planner (0.2 m cells) does not pass "
                              "every 0.7 m door, so 0.8 is the default lower bound")
     parser.add_argument("--kinematics", choices=("omni", "diff"), default="omni", help="robot base")
+    parser.add_argument("--no-loop-closure", action="store_true",
+                        help="SLAM front end only (default: its back end with loop closure, as `lasernav slam` runs, "
+                             "inline so runs stay deterministic)")
     parser.add_argument("--max-time-s", type=float, default=1500.0, help="sim-time limit per run [s]")
     parser.add_argument("--no-glass", action="store_true", help="skip the glass-wall world")
     parser.add_argument("--workers", type=int, default=2, help="parallel processes (one run each)")
@@ -81,7 +87,7 @@ def run_one(job: dict) -> dict:
     else:
         options = ExplorerOptions()
     r = explore_closed_loop(m, start, options=options, kinematics=job["kinematics"], seed=job["seed"],
-                            max_time_s=job["max_time_s"], glass=glass)
+                            max_time_s=job["max_time_s"], glass=glass, loop_closure=job["loop_closure"])
     out = r.figures()
     out.update(world=job["world"]["label"], strategy=job["strategy"], message=r.message)
     return out
@@ -101,11 +107,11 @@ def _jobs(args) -> list[dict]:
         for k in range(args.plans):
             worlds.append({"kind": "plan", "label": f"plan{args.seed + k}", "seed": args.seed + k, "width_m": 20.0,
                            "height_m": 15.0, "door_m": door})
-    jobs = [{"world": w, "strategy": s, "kinematics": args.kinematics, "seed": args.seed,
-             "max_time_s": args.max_time_s} for w in worlds for s in ("cost", "nearest")]
+    common = {"kinematics": args.kinematics, "seed": args.seed, "max_time_s": args.max_time_s,
+              "loop_closure": not args.no_loop_closure}
+    jobs = [{"world": w, "strategy": s, **common} for w in worlds for s in ("cost", "nearest")]
     if not args.quick and not args.no_glass:
-        jobs.append({"world": {"kind": "glass", "label": "glass"}, "strategy": "cost", "kinematics": args.kinematics,
-                     "seed": args.seed, "max_time_s": args.max_time_s})
+        jobs.append({"world": {"kind": "glass", "label": "glass"}, "strategy": "cost", **common})
     return jobs
 
 
@@ -156,22 +162,30 @@ def run(args: argparse.Namespace) -> int:
         return 2
     t0 = time.perf_counter()
     workers = max(1, min(args.workers, len(jobs)))
-    print(f"== lasernav bench explore: {len(jobs)} runs on {workers} worker(s), {args.kinematics} base "
-          f"(sim + SLAM + planner + explorer cores, sim time) ==", flush=True)
-    if workers == 1:
-        rows = [run_one(j) for j in jobs]
-    else:
-        ctx = multiprocessing.get_context("spawn" if platform.system() != "Linux" else "fork")
-        with ctx.Pool(workers) as pool:
-            rows = pool.map(run_one, jobs, chunksize=1)
+    print(f"== lasernav bench explore: {len(jobs)} runs on {workers} worker(s), {args.kinematics} base, loop closure "
+          f"{'off' if args.no_loop_closure else 'on'} (sim + SLAM + planner + explorer cores, sim time) ==", flush=True)
     hdr = (f"{'world':13} {'strategy':8} {'state':8} {'dist m':>7} {'cover %':>7} {'+0.1m %':>7} {'walls %':>7} {'coll':>4} "
-           f"{'goals':>5} {'black':>5} {'defer':>5} {'resel':>5} {'sim s':>6} {'wall s':>6}")
-    print(hdr)
-    for r in rows:
+           f"{'goals':>5} {'black':>5} {'defer':>5} {'resel':>5} {'loops':>5} {'err m':>5} {'sim s':>6} {'wall s':>6}")
+    print(hdr, flush=True)
+
+    def show(r: dict) -> None:
         print(f"{r['world']:13} {r['strategy']:8} {r['state']:8} {r['distance_m']:7.1f} {100 * r['coverage']:7.2f} "
               f"{100 * r['coverage_margin']:7.2f} "
               f"{100 * r['wall_recall']:7.2f} {r['collisions']:4d} {r['goals']:5d} {r['blacklisted']:5d} "
-              f"{r['deferred']:5d} {r['reselected']:5d} {r['sim_time_s']:6.0f} {r['wall_time_s']:6.1f}")
+              f"{r['deferred']:5d} {r['reselected']:5d} {r['loop_closures'] if r['loop_closure'] else '-':>5} "
+              f"{r['slam_final_error_m']:5.2f} {r['sim_time_s']:6.0f} {r['wall_time_s']:6.1f}", flush=True)
+
+    rows = []
+    if workers == 1:
+        for j in jobs:
+            rows.append(run_one(j))
+            show(rows[-1])
+    else:
+        ctx = multiprocessing.get_context("spawn" if platform.system() != "Linux" else "fork")
+        with ctx.Pool(workers) as pool:
+            for r in pool.imap(run_one, jobs, chunksize=1):  # in job order, each as soon as it is done
+                rows.append(r)
+                show(r)
     s = summarise(rows)
     print("\ndistance saved vs the nearest-frontier baseline (same world, same seed; worlds both mapped >= 95 %):")
     for w, v in s["saving_per_world"].items():
@@ -190,6 +204,7 @@ def run(args: argparse.Namespace) -> int:
               f"blacklisted, {g['reselected']} re-selected")
     print("targets met: " + ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in s["targets_met"].items()))
     figures = {"bench": "explore", "quick": bool(args.quick), "kinematics": args.kinematics, "seed": args.seed,
+               "loop_closure": not args.no_loop_closure, "load_avg": list(os.getloadavg()),
                "workers": workers, "cpus": os.cpu_count(), "wall_s": round(time.perf_counter() - t0, 1),
                "runs": [{k: v for k, v in r.items() if k != "message"} for r in rows], "summary": s}
     print(json.dumps(figures, default=lambda v: None if isinstance(v, float) and not math.isfinite(v) else v))

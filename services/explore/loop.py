@@ -61,6 +61,9 @@ class LoopResult:
     explored_m2: float
     events: list[Event] = field(default_factory=list)
     slam_max_error_m: float = 0.0
+    loop_closure: bool = True  # SLAM's back end (pose graph + loop closure) was on
+    loop_closures: int = 0  # loop-closure edges SLAM accepted
+    slam_final_error_m: float = 0.0  # SLAM pose vs truth at the end [m]
     final_grid: object = None
 
     def figures(self) -> dict:
@@ -130,10 +133,12 @@ def explore_closed_loop(map_image: MapImage, start: tuple[float, float, float], 
                         options: ExplorerOptions | None = None, kinematics: str = "omni", seed: int = 0,
                         max_time_s: float = 900.0, glass: np.ndarray | None = None, robot_radius_m: float = 0.2,
                         scan_hz: float = SCAN_HZ, map_hz: float = MAP_HZ, control_hz: float = CONTROL_HZ,
-                        stop_at_s: float | None = None) -> LoopResult:
+                        stop_at_s: float | None = None, loop_closure: bool = True) -> LoopResult:
     """Explore ``map_image`` from ``start`` until the explorer ends (or ``max_time_s`` of sim time).
 
     ``stop_at_s``: ask the explorer to stop at this sim time (what ``{ns}/explore/stop`` does).
+    ``loop_closure``: SLAM's back end (pose graph, loop closure: ``lasernav slam``'s default), run
+    inline (``loop_background`` off) so a run stays deterministic for a seed; False = front end only.
     """
     from services.sim.scan_model import ScanModel, ScanModelOptions
     from services.sim.world import SimOptions, World
@@ -148,7 +153,8 @@ def explore_closed_loop(map_image: MapImage, start: tuple[float, float, float], 
     world = World(collide_map, start, SimOptions(kinematics=kinematics, robot_radius_m=robot_radius_m), seed=seed)
     if glass is not None:
         world.scan_model = ScanModel(map_image, ScanModelOptions(), seed=seed)  # sees through the glass
-    slam = Slam(SlamOptions(initial_x_m=start[0], initial_y_m=start[1], initial_theta_rad=start[2]))
+    slam = Slam(SlamOptions(initial_x_m=start[0], initial_y_m=start[1], initial_theta_rad=start[2],
+                            loop_closure=loop_closure, loop_background=False))
     nav = make_navigator(kinematics, robot_radius_m)
     ex = Explorer(o)
     reachable = reachable_free(collide_map, start[:2], robot_radius_m)
@@ -205,6 +211,11 @@ def explore_closed_loop(map_image: MapImage, start: tuple[float, float, float], 
         travelled += math.hypot(xy[0] - last_xy[0], xy[1] - last_xy[1])
         last_xy = xy
     final = slam.occupancy_grid(t)  # what a save would write now
+    closures = int(slam.loop_closures)
+    backend_on = slam.backend is not None
+    sx, sy = slam.pose[0], slam.pose[1]
+    final_err = math.hypot(sx - world.pose[0], sy - world.pose[1])
+    slam.close()
     coverage, recall = map_figures(map_image, final, reachable)
     coverage_margin, _ = map_figures(map_image, final, reachable_margin)
     events = list(ex.events)
@@ -216,7 +227,8 @@ def explore_closed_loop(map_image: MapImage, start: tuple[float, float, float], 
                       blacklisted=sum(e.kind == "blacklisted" for e in events),
                       deferred=sum(e.kind == "deferred" for e in events),
                       reselected=count_reselected(events, o.visited_radius_m), explored_m2=ex.explored_m2,
-                      events=events, slam_max_error_m=slam_err, final_grid=final)
+                      events=events, slam_max_error_m=slam_err, final_grid=final, loop_closure=backend_on,
+                      loop_closures=closures, slam_final_error_m=final_err)
 
 
 def glass_world(resolution_m: float = 0.05) -> tuple[MapImage, np.ndarray, tuple[float, float, float]]:
