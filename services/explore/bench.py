@@ -47,8 +47,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plans", type=int, default=2, help="random floor plans (20 x 15 m) to explore")
     parser.add_argument("--seed", type=int, default=0, help="seed of the first floor plan (and of the simulator)")
     parser.add_argument("--door-m", default="0.8,0.9", metavar="MIN,MAX",
-                        help="floor-plan door widths [m]; the current cell planner (0.2 m cells) does not pass "
-                             "every 0.7 m door, so 0.8 is the default lower bound")
+                        help="floor-plan door widths [m] (the generator's own default is 0.7,0.9; the bench keeps "
+                             "0.8,0.9, the worlds of its earlier figures)")
     parser.add_argument("--kinematics", choices=("omni", "diff"), default="omni", help="robot base")
     parser.add_argument("--no-loop-closure", action="store_true",
                         help="SLAM front end only (default: its back end with loop closure, as `lasernav slam` runs, "
