@@ -40,7 +40,7 @@ A ``canceled`` NavStatus for our goal (a teleop override) stops the exploration.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -82,6 +82,9 @@ class ExplorerOptions:
     return_to_start: bool = False  # drive back to the start pose when done
     area: tuple[float, float, float, float] | None = None  # (x0, y0, x1, y1) map frame [m]; None = anywhere
     max_pose_jump_m: float = 1.0  # pose steps larger than this do not count as distance driven [m]
+    remember_seen: bool = True  # cells once known stay "seen": SLAM's re-render after a loop closure
+    #                             (key frames only) reopens unknown holes in explored space; those
+    #                             are no frontiers and no gain (off: 2.2x the distance on maze)
 
     def __post_init__(self) -> None:
         if self.strategy not in STRATEGIES:
@@ -174,6 +177,8 @@ class Explorer:
         self._no_path_streak = 0  # no_path verdicts in a row from (about) there
         self._repositioned_xy: tuple[float, float] | None = None  # where the last reposition started
         self._return_goal: tuple[float, float] | None = None
+        self._seen: np.ndarray | None = None  # bool: cells ever known during this exploration
+        self._seen_at: tuple[int, int, float] = (0, 0, 0.0)  # (row, col) of _seen[0, 0] in cells, resolution
 
     # ----------------------------------------------------------------------------- inputs
     def set_map(self, data: np.ndarray, resolution_m: float, origin_x_m: float, origin_y_m: float,
@@ -217,6 +222,7 @@ class Explorer:
         self._deferred = []
         self.events = []
         self.distance_m = 0.0
+        self._seen = None
         self._empty_maps = 0
         self._evaluated_seq = -1
         self._travel_dir = None
@@ -346,6 +352,8 @@ class Explorer:
         self._evaluated_t = now
         data, res, ox, oy = self._map
         cm = Costmap.from_grid(data, res, ox, oy, o.costmap)
+        if o.remember_seen:
+            cm = replace(cm, unknown=cm.unknown & ~self._remember_seen(cm))
         self.costmap = cm
         self._evaluated_seq = self._map_seq
         self.explored_m2 = cm.known_free_area_m2()
@@ -381,6 +389,37 @@ class Explorer:
         cands.sort(key=lambda c: c.cost)
         self.candidates = cands
         self.frontiers_left = len(cands)
+
+    def _remember_seen(self, cm: Costmap) -> np.ndarray:
+        """bool[H, W]: cells unknown in this map but known in an earlier one (and remember the
+        known ones). The memory is kept in whole cells of the map frame, so a grid that grows
+        (new origin) lines up; a new resolution, or a map that lost most of what was seen (SLAM
+        reset or a new map), starts it afresh."""
+        res = cm.resolution_m
+        h, w = cm.shape
+        r0, c0 = int(round(cm.origin_y_m / res)), int(round(cm.origin_x_m / res))
+        known = ~cm.unknown
+        if self._seen is not None and abs(self._seen_at[2] - res) > 1e-9:
+            self._seen = None
+        if self._seen is None:
+            self._seen, self._seen_at = known.copy(), (r0, c0, res)
+            return np.zeros_like(known)
+        sr, sc, _ = self._seen_at
+        sh, sw = self._seen.shape
+        nr0, nc0 = min(sr, r0), min(sc, c0)
+        nr1, nc1 = max(sr + sh, r0 + h), max(sc + sw, c0 + w)
+        if (nr0, nc0, nr1, nc1) != (sr, sc, sr + sh, sc + sw):
+            grown = np.zeros((nr1 - nr0, nc1 - nc0), dtype=bool)
+            grown[sr - nr0:sr - nr0 + sh, sc - nc0:sc - nc0 + sw] = self._seen
+            self._seen, self._seen_at = grown, (nr0, nc0, res)
+            sr, sc = nr0, nc0
+        window = self._seen[r0 - sr:r0 - sr + h, c0 - sc:c0 - sc + w]
+        ghost = window & cm.unknown
+        if ghost.sum() > known.sum():  # most of what was seen is gone: a new map, not a re-render
+            self._seen, self._seen_at = known.copy(), (r0, c0, res)
+            return np.zeros_like(known)
+        window |= known
+        return ghost
 
     def _reposition_candidate(self) -> Candidate | None:
         """A roomy reachable spot within 2 m of path (the most clearance, then the nearest)."""

@@ -202,3 +202,34 @@ def test_no_path_twice_from_one_spot_repositions_without_charging_the_frontiers(
     ex.update(5.1)  # arrived: back to the frontiers once their retry time comes
     assert ex.target is None
     assert not any(e.kind == "blacklisted" for e in ex.events)
+
+
+def test_a_hole_reopened_in_explored_space_is_no_frontier_but_a_new_map_is():
+    """SLAM's re-render after a loop closure (key frames only) can turn explored cells unknown
+    again: remembered as seen, they make no frontier. A map that lost most of it is a new map."""
+    explored = two_pockets(left_unknown=False, right_unknown=False)  # all known: nothing to explore
+    holed = explored.copy()
+    holed[20:40, 50:70] = -1  # a 1 x 1 m hole in the middle of the explored room
+    for remember, frontiers in ((True, 0), (False, 1)):
+        ex = started(ExplorerOptions(remember_seen=remember), grid=explored)
+        ex.update(0.1)
+        assert ex.frontiers_left == 0
+        ex.set_map(holed, RES, 0.0, 0.0, 1.0)
+        ex.update(1.1)
+        assert ex.frontiers_left == frontiers, remember
+    # the same room on a grid grown by 1 m to the left (new origin): the memory lines up
+    grown = np.full((60, 140), -1, dtype=np.int8)
+    grown[:, 20:] = holed
+    ex = started(ExplorerOptions(), grid=explored)
+    ex.update(0.1)
+    ex.set_map(grown, RES, -1.0, 0.0, 1.0)
+    ex.update(1.1)
+    assert ex.frontiers_left == 0  # the hole is remembered; the new strip left of the wall has no free cell
+    # a fresh map (SLAM reset): mostly unknown, so the memory starts afresh and its frontier counts
+    fresh = np.full((60, 120), -1, dtype=np.int8)
+    fresh[15:45, 10:70] = 0  # 3 x 1.5 m seen around the robot
+    ex = started(ExplorerOptions(), grid=explored)
+    ex.update(0.1)
+    ex.set_map(fresh, RES, 0.0, 0.0, 1.0)
+    ex.update(1.1)
+    assert ex.state == "exploring" and ex.frontiers_left >= 1
