@@ -178,6 +178,7 @@ class Explorer:
         self._repositioned_xy: tuple[float, float] | None = None  # where the last reposition started
         self._return_goal: tuple[float, float] | None = None
         self._seen: np.ndarray | None = None  # bool: cells ever known during this exploration
+        self._seen_free: np.ndarray | None = None  # bool: ... and free when last known
         self._seen_at: tuple[int, int, float] = (0, 0, 0.0)  # (row, col) of _seen[0, 0] in cells, resolution
 
     # ----------------------------------------------------------------------------- inputs
@@ -353,7 +354,8 @@ class Explorer:
         data, res, ox, oy = self._map
         cm = Costmap.from_grid(data, res, ox, oy, o.costmap)
         if o.remember_seen:
-            cm = replace(cm, unknown=cm.unknown & ~self._remember_seen(cm))
+            ghost, ghost_free = self._remember_seen(cm)
+            cm = replace(cm, unknown=cm.unknown & ~ghost, free=cm.free | ghost_free)
         self.costmap = cm
         self._evaluated_seq = self._map_seq
         self.explored_m2 = cm.known_free_area_m2()
@@ -390,9 +392,13 @@ class Explorer:
         self.candidates = cands
         self.frontiers_left = len(cands)
 
-    def _remember_seen(self, cm: Costmap) -> np.ndarray:
-        """bool[H, W]: cells unknown in this map but known in an earlier one (and remember the
-        known ones). The memory is kept in whole cells of the map frame, so a grid that grows
+    def _remember_seen(self, cm: Costmap) -> tuple[np.ndarray, np.ndarray]:
+        """(ghost, ghost_free) bool[H, W]: cells unknown in this map but known in an earlier one,
+        and those of them last seen free (remembering the known ones and whether they were free).
+        Ghosts are no unknown space (no frontier, no gain); ghost-free cells still border the
+        never-seen space, so the frontier at the edge of what was seen stays where it was when
+        a re-render drops the latest scans (frontiers only: the distances and goals use the
+        current map). The memory is kept in whole cells of the map frame, so a grid that grows
         (new origin) lines up; a new resolution, or a map that lost most of what was seen (SLAM
         reset or a new map), starts it afresh."""
         res = cm.resolution_m
@@ -401,25 +407,31 @@ class Explorer:
         known = ~cm.unknown
         if self._seen is not None and abs(self._seen_at[2] - res) > 1e-9:
             self._seen = None
+        none = np.zeros_like(known)
         if self._seen is None:
-            self._seen, self._seen_at = known.copy(), (r0, c0, res)
-            return np.zeros_like(known)
+            self._seen, self._seen_free, self._seen_at = known.copy(), cm.free.copy(), (r0, c0, res)
+            return none, none
         sr, sc, _ = self._seen_at
         sh, sw = self._seen.shape
         nr0, nc0 = min(sr, r0), min(sc, c0)
         nr1, nc1 = max(sr + sh, r0 + h), max(sc + sw, c0 + w)
         if (nr0, nc0, nr1, nc1) != (sr, sc, sr + sh, sc + sw):
             grown = np.zeros((nr1 - nr0, nc1 - nc0), dtype=bool)
+            grown_free = np.zeros_like(grown)
             grown[sr - nr0:sr - nr0 + sh, sc - nc0:sc - nc0 + sw] = self._seen
-            self._seen, self._seen_at = grown, (nr0, nc0, res)
+            grown_free[sr - nr0:sr - nr0 + sh, sc - nc0:sc - nc0 + sw] = self._seen_free
+            self._seen, self._seen_free, self._seen_at = grown, grown_free, (nr0, nc0, res)
             sr, sc = nr0, nc0
         window = self._seen[r0 - sr:r0 - sr + h, c0 - sc:c0 - sc + w]
+        window_free = self._seen_free[r0 - sr:r0 - sr + h, c0 - sc:c0 - sc + w]
         ghost = window & cm.unknown
         if ghost.sum() > known.sum():  # most of what was seen is gone: a new map, not a re-render
-            self._seen, self._seen_at = known.copy(), (r0, c0, res)
-            return np.zeros_like(known)
+            self._seen, self._seen_free, self._seen_at = known.copy(), cm.free.copy(), (r0, c0, res)
+            return none, none
+        ghost_free = ghost & window_free
         window |= known
-        return ghost
+        window_free[known] = cm.free[known]
+        return ghost, ghost_free
 
     def _reposition_candidate(self) -> Candidate | None:
         """A roomy reachable spot within 2 m of path (the most clearance, then the nearest)."""
