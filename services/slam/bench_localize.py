@@ -1,17 +1,24 @@
 """``lasernav bench localize``: global relocalization, localize-mode tracking, restart from an autosave.
 
     lasernav bench localize                   # 3 bundled maps + a SLAM-saved map, 50 poses each, 50 m tours
+    lasernav bench localize --still           # relocalization with the robot standing still
     lasernav bench localize --quick           # CI: 10 poses per map, 15 m tours
     lasernav bench localize --sections reloc --maps maze --poses 20
 
 Sections (each on the simulator's World and A1M8 scan model, seeded):
 
-- ``reloc``: ``--poses`` random poses per map (>= 0.3 m clearance, any heading), robot standing
-  still; the Localizer (``--localize`` mode, no pose given) gets scan after scan until it accepts
-  a fix or ``--budget-s`` of CPU time is spent. Found = a fix within 0.1 m / 3 deg of the truth;
-  wrong = an accepted fix farther than that (target 0). Maps: the bundled maps (map_server
-  images) and a map made by SLAM itself on a generic-map tour (saved with slam/save's files and
-  loaded back, as ``lasernav slam --localize maps/mine.yaml`` would).
+- ``reloc``: ``--poses`` random poses per map (>= 0.3 m clearance, any heading); the Localizer
+  (``--localize`` mode, no pose given) gets scan after scan until it accepts a fix or ``--budget-s``
+  of CPU time (all of the Localizer's, the search and the hypothesis tracking) is spent. The robot
+  drives meanwhile (``--still``: it stands): what an operator does with a lost robot, as a
+  reactive rule on the scan alone (``wander``: 0.3 m/s straight while the way is clear, else turn
+  on the spot at 30 deg/s), and it does not wait for the localizer - the sim advances by the CPU
+  time each scan took (at least one scan period, 1/7 s; the scans meanwhile are missed), so a
+  long search costs distance, not free scans. Found = a fix within 0.1 m / 3 deg of the truth and
+  within the budget; wrong = an accepted fix farther than that (target 0). The table gives the
+  sim time and distance driven until the fixes. Maps: the bundled maps (map_server images) and
+  a map made by SLAM itself on a generic-map tour (saved with slam/save's files and loaded back,
+  as ``lasernav slam --localize maps/mine.yaml`` would).
 - ``track``: localize mode along a ``--tour-m`` tour (bench slam's scripted drive), started from
   a global fix; per-scan pose error and thread CPU time of ``Localizer.update``.
 - ``restart``: mapping along the tour with an autosave every 10 s and the pose file every 0.5 s
@@ -50,8 +57,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="random poses and scan noise seed")
     parser.add_argument("--autosave-s", type=float, default=3.0, help="restart: autosave period [s] (slam default)")
     parser.add_argument("--still", action="store_true",
-                        help="reloc: the robot stands still (default: it drives slowly, 0.3 m/s turning 25 deg/s, "
-                             "until the fix, so look-alike places can be told apart)")
+                        help="reloc: the robot stands still (default: it wanders slowly, 0.3 m/s, turning on the spot "
+                             "before obstacles, until the fix, so look-alike places can be told apart)")
 
 
 # --- maps -------------------------------------------------------------------------------------
@@ -119,6 +126,26 @@ def _any_free(m) -> tuple[float, float, float]:
     return float(x), float(y), 0.0
 
 
+SCAN_PERIOD_S = 1.0 / 7.0      # A1M8 default: 7 revolutions per second
+
+
+def wander(angles_rad: np.ndarray, ranges_m: np.ndarray, speed_m_s: float = 0.3,
+           turn_rad_s: float = math.radians(30.0)) -> tuple[float, float, float]:
+    """What an operator does with a lost robot, as a reactive rule on the scan alone (no map, no
+    pose): drive straight at ``speed_m_s`` while the way ahead is clear, else turn on the spot
+    towards the more open side. (vx, vy, wz) command."""
+    a = np.asarray(angles_rad, np.float64)
+    r = np.where(np.isfinite(ranges_m) & (np.asarray(ranges_m) > 0), ranges_m, 8.0)
+    d = np.remainder(a + math.pi, 2 * math.pi) - math.pi
+    ahead = np.abs(d) < math.radians(35.0)
+    if not ahead.any() or float(r[ahead].min()) > 0.8:
+        return speed_m_s, 0.0, 0.0
+    left = r[(d > 0) & (d < math.pi / 2)]
+    right = r[(d < 0) & (d > -math.pi / 2)]
+    side = 1.0 if (left.mean() if len(left) else 0.0) >= (right.mean() if len(right) else 0.0) else -1.0
+    return 0.0, 0.0, side * turn_rad_s
+
+
 # --- sections -----------------------------------------------------------------------------------
 def reloc_section(name: str, map_path: str, poses: int, budget_s: float, seed: int, still: bool = False) -> dict:
     from services.sim.world import World
@@ -130,6 +157,8 @@ def reloc_section(name: str, map_path: str, poses: int, budget_s: float, seed: i
     targets = _random_poses(truth_map, probe, poses, rng)
     world = World(truth_map, targets[0], seed=seed)
     found, wrong, cpu_found, scans_found, cpus, reasons = 0, 0, [], [], [], {}
+    sim_found: list[float] = []
+    driven_found: list[float] = []
     wrong_details: list[dict] = []
     for pose in targets:
         loc = _localizer(map_path)
@@ -138,26 +167,36 @@ def reloc_section(name: str, map_path: str, poses: int, budget_s: float, seed: i
         n = 0
         fix = None
         last_pose = world.pose
+        stamp = 0.0
+        driven = 0.0
         while time.process_time() - c0 < budget_s:
             a, r, _q = world.scan()
             n += 1
+            u0 = time.process_time()
             try:
-                p = loc.update(a, r, n * 0.15)
+                p = loc.update(a, r, stamp)
             except SlamInputError:
-                continue
-            if p.status == "matched":
+                p = None
+            if p is not None and p.status == "matched":
                 fix = p
                 break
-            if not still:       # what an operator does with a lost robot: drive it a little
-                world.command(0.3, 0.0, math.radians(25.0))
-                world.step(1.0 / 7.0)
-                if world.pose == last_pose:             # blocked: turn on the spot
-                    world.command(0.0, 0.0, math.radians(60.0))
-                    world.step(1.0 / 7.0)
-                last_pose = world.pose
+            # the robot does not wait for the localizer: it moves on during the CPU time the scan
+            # took (at least one scan period; the scans meanwhile are missed)
+            periods = 1 if still else max(1, math.ceil((time.process_time() - u0) / SCAN_PERIOD_S))
+            for _ in range(periods):
+                if not still:
+                    before = world.pose
+                    world.command(*wander(a, r))
+                    world.step(SCAN_PERIOD_S)
+                    driven += math.hypot(world.pose[0] - before[0], world.pose[1] - before[1])
+                    a, r, _q = world.scan()
+                stamp += SCAN_PERIOD_S
         truth = world.pose
         cpu = time.process_time() - c0
         cpus.append(cpu)
+        if fix is not None and cpu > budget_s:           # the scan that gave it ended past the budget
+            reasons["over budget"] = reasons.get("over budget", 0) + 1
+            continue
         if fix is None:
             why = loc.message.split(" (")[1].split(":")[0] if " (" in loc.message else loc.message
             reasons[why] = reasons.get(why, 0) + 1
@@ -169,6 +208,8 @@ def reloc_section(name: str, map_path: str, poses: int, budget_s: float, seed: i
             found += 1
             cpu_found.append(cpu)
             scans_found.append(n)
+            sim_found.append(stamp)
+            driven_found.append(driven)
         else:
             wrong += 1
             f = loc.last_fix
@@ -179,6 +220,10 @@ def reloc_section(name: str, map_path: str, poses: int, budget_s: float, seed: i
             "wrong": wrong, "cpu_median_s": round(float(np.median(cpu_found)), 3) if cpu_found else None,
             "cpu_max_s": round(float(np.max(cpu_found)), 3) if cpu_found else None,
             "scans_median": float(np.median(scans_found)) if scans_found else None,
+            "sim_s_median": round(float(np.median(sim_found)), 1) if sim_found else None,
+            "sim_s_max": round(float(np.max(sim_found)), 1) if sim_found else None,
+            "driven_m_median": round(float(np.median(driven_found)), 2) if driven_found else None,
+            "driven_m_max": round(float(np.max(driven_found)), 2) if driven_found else None,
             "not_found_reasons": reasons, "wrong_fixes": wrong_details}
 
 
@@ -321,10 +366,12 @@ def run(args: argparse.Namespace) -> int:
 
                 paths[m] = bundled_map_path(m)
         if "reloc" in sections:
-            how = "robot still" if args.still else "robot driving slowly"
+            how = "robot still" if args.still else ("robot wandering at 0.3 m/s (scan-only obstacle rule), the sim "
+                                                    "advancing by the CPU time each scan took")
             print(f"\nglobal relocalization ({poses} random poses, {how}, scan after scan until a fix or "
                   f"{args.budget_s:g} s CPU)")
-            print(f"{'map':<13} {'found':>6} {'%':>6} {'wrong':>5} {'cpu med s':>9} {'cpu max s':>9} {'scans':>5}  not found")
+            print(f"{'map':<13} {'found':>6} {'%':>6} {'wrong':>5} {'cpu med s':>9} {'cpu max s':>9} {'scans':>5} "
+                  f"{'sim med/max s':>13} {'driven med/max m':>16}  not found")
             rows = []
             for m in maps:
                 res = reloc_section(m, paths[m], poses, args.budget_s, args.seed, args.still)
@@ -332,7 +379,9 @@ def run(args: argparse.Namespace) -> int:
                 print(f"{m:<13} {res['found']:>6} {res['found_pct']:>6.1f} {res['wrong']:>5} "
                       f"{res['cpu_median_s'] if res['cpu_median_s'] is not None else '-':>9} "
                       f"{res['cpu_max_s'] if res['cpu_max_s'] is not None else '-':>9} "
-                      f"{res['scans_median'] if res['scans_median'] is not None else '-':>5}  "
+                      f"{res['scans_median'] if res['scans_median'] is not None else '-':>5} "
+                      f"{str(res['sim_s_median']) + '/' + str(res['sim_s_max']):>13} "
+                      f"{str(res['driven_m_median']) + '/' + str(res['driven_m_max']):>16}  "
                       f"{res['not_found_reasons'] or ''}", flush=True)
                 for w in res["wrong_fixes"]:
                     print(f"{'':<13} wrong fix: {w}")

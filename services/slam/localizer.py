@@ -20,6 +20,25 @@ A fix is accepted only when it passes verification (so a wrong fix is not accept
 3. the Slam's own match + refinement from that pose scores at least ``verify_min_score`` and does
    not move it by more than ``verify_max_shift_m``.
 
+When one view fits several places (a symmetric building, look-alike corridors), the search does
+not guess: the candidates that agree well enough become *hypotheses*, tracked as the robot moves
+(multi-hypothesis global localization, as AMCL's particle clusters do with motion):
+
+- the motion between scans comes from scan-to-scan matching on a small scratch map of its own (or
+  the odometry prior); after a gap (scans missed during a long search) an exact branch-and-bound
+  search over the motion possible in that time (``max_speed_m_s``, ``max_turn_rad_s``);
+- one scan per ``hyp_period_s``: each hypothesis is moved by that motion, matched to the map in a
+  small window (the Slam's matcher) and the scan ray-cast there; the share of its beams that
+  disagree is added up (``Hypothesis.disagreement``, ~0 at the right place on an exact map);
+  ``hyp_kill_after`` bad scans in a row (agreement < ``hyp_min_agreement``, beams through walls)
+  drop it, and so does falling ``hyp_drop_margin`` behind the best;
+- a fix: the best hypothesis passes the single-view checks over its scans, every other one
+  disagrees at least ``hyp_margin`` scans' worth more, and - in case the right place was never
+  among the candidates - the best places elsewhere in the search window for the path's key scans
+  together (branch and bound, ``elsewhere_searches``) all agree at least ``path_margin`` less
+  along the path; one that does not becomes a hypothesis too, and nothing is accepted yet.
+A robot that stands still, or a perfect look-alike, stays refused ("ambiguous") however long.
+
 In ``mapping`` mode the Localizer only matters after a resume (``--load``, autosave) or an
 initial pose: the first scan must be placed on the existing map before mapping continues.
 If no fix comes within ``give_up_scans`` scans, ``mapping`` mode starts a new map at the hint
@@ -71,23 +90,48 @@ class LocalizerOptions:
     track_min_score: float = 0.35       # localizing: a tracked scan below this is a miss (0..1)
     lost_after: int = 3                 # misses in a row -> lost, global search
     give_up_scans: int = 30             # mapping: scans without a fix before starting a new map
-    history_scans: int = 8              # while lost, the last scans (placed by scan-to-scan tracking) are
+    history_scans: int = 8              # while lost, key scans of the path (placed by scan-to-scan tracking) are
     #                                     matched together: a robot that moves disambiguates look-alike places
+    keyscan_m: float = 0.3              # ... one key scan per this much motion [m]
+    keyscan_rad: float = 0.35           # ... or this much rotation [rad]
+    hyp_seed_agreement: float = 0.7     # an ambiguous search's candidates agreeing this much are tracked
+    max_hypotheses: int = 12            # hypotheses tracked at most
+    hyp_min_agreement: float = 0.75     # a tracked scan agreeing less is a miss for that hypothesis
+    hyp_max_see_through: float = 0.1    # ... and one with more beams seeing through walls
+    hyp_margin: float = 0.5             # a tracked fix: every other hypothesis disagrees more by this many
+    #                                     scans' worth of beams (summed shares of disagreeing beams)
+    hyp_drop_margin: float = 2.0        # a hypothesis disagreeing this many scans' worth more than the best is dropped
+    hyp_kill_after: int = 2             # misses in a row drop a hypothesis
+    hyp_beams: int = 180                # beams ray-cast per hypothesis and tracked scan
+    hyp_window_m: float = 0.1           # hypothesis tracking: +- translation window of the match [m]
+    hyp_window_rad: float = math.radians(6.0)  # ... and rotation [rad]
+    hyp_merge_m: float = 0.25           # hypotheses closer than this (and hyp_merge_rad) are one [m]
+    hyp_merge_rad: float = 0.2          # [rad]
+    elsewhere_searches: int = 2         # before a tracked fix: places elsewhere compared (the best first) ...
+    path_margin: float = 0.02           # ... each must agree this much less than the fix over the path's key scans
+    hyp_period_s: float = 0.6           # hypotheses are tracked with one scan per this period [s]
+    odometry_gap_s: float = 0.9         # scans further apart than this (missed during a long search) ...
+    max_speed_m_s: float = 0.5          # ... are matched scan-to-scan within the motion possible at this speed
+    max_turn_rad_s: float = 1.0         # ... and turn rate
 
     def __post_init__(self) -> None:
-        for name in ("sigma_m", "voxel_m", "ambiguity_radius_m", "hint_window_m", "verify_max_shift_m"):
+        for name in ("sigma_m", "voxel_m", "ambiguity_radius_m", "hint_window_m", "verify_max_shift_m", "keyscan_m",
+                     "keyscan_rad", "hyp_merge_m", "hyp_window_m", "hyp_window_rad", "hyp_merge_rad", "odometry_gap_s", "hyp_period_s", "max_speed_m_s", "max_turn_rad_s", "hyp_margin",
+                     "hyp_drop_margin"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"localizer option {name}={v!r}: must be > 0")
         for name in ("global_min_score", "ambiguity_ratio", "verify_min_score", "track_min_score", "min_agreement",
                      "agreement_margin", "min_counted", "max_see_through", "max_next_agreement",
-                     "close_next_agreement", "close_min_agreement"):
+                     "close_next_agreement", "close_min_agreement", "hyp_seed_agreement", "hyp_min_agreement", "path_margin",
+                     "hyp_max_see_through"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0 <= v <= 1):
                 raise ValueError(f"localizer option {name}={v!r}: must be in [0, 1]")
         if not 0 <= self.hint_window_rad <= math.pi:
             raise ValueError(f"localizer option hint_window_rad={self.hint_window_rad!r}: must be in [0, pi]")
-        for name in ("depth", "hint_scans", "lost_after", "give_up_scans", "max_candidates", "history_scans"):
+        for name in ("depth", "hint_scans", "lost_after", "give_up_scans", "max_candidates", "history_scans",
+                     "max_hypotheses", "hyp_kill_after", "hyp_beams", "elsewhere_searches"):
             if getattr(self, name) < 1:
                 raise ValueError(f"localizer option {name}={getattr(self, name)!r}: must be >= 1")
 
@@ -223,9 +267,43 @@ class Fix:
     refined_score: float    # Slam's refined score
     agreement: float        # share of beams whose range agrees with the map (ray casting)
     next_agreement: float   # the same for the runner-up candidate (0 = none)
-    candidates: int         # distinct candidates compared
-    cpu_s: float
+    candidates: int         # distinct candidates (or hypotheses) compared
+    cpu_s: float            # CPU of the scan that gave the fix [s]
     evaluated: int
+    tracked: int = 0        # scans the hypotheses were tracked before the fix (0: one view sufficed)
+
+
+@dataclass
+class Hypothesis:
+    """A pose the robot may be at while relocalizing [m, m, rad, map frame], with the ray-casting
+    beam counts summed over the scans it was checked with (the search's, then each tracked one)."""
+
+    x: float
+    y: float
+    theta: float
+    score: float = 0.0          # last refined score (Slam's field)
+    bnb_score: float = 0.0      # branch-and-bound score at the search
+    good: float = 0.0           # beams agreeing with the map
+    counted: float = 0.0        # beams meeting mapped space
+    total: float = 0.0          # valid beams
+    through: float = 0.0        # beams seeing past a mapped obstacle
+    scans: int = 0              # scans tracked since the search
+    misses: int = 0             # tracked scans in a row that disagreed
+    disagreement: float = 0.0   # sum over the scans (the search's, then each tracked one) of the share of
+    #                             counted beams that disagree: ~0 at the right place on an exact map
+    lf: object = None           # the Slam's likelihood-field cache around it
+
+    @property
+    def agreement(self) -> float:
+        return self.good / self.counted if self.counted else 0.0
+
+    @property
+    def counted_share(self) -> float:
+        return self.counted / self.total if self.total else 0.0
+
+    @property
+    def see_through(self) -> float:
+        return self.through / self.counted if self.counted else 0.0
 
 
 class Localizer:
@@ -254,7 +332,13 @@ class Localizer:
         self._beam: BeamModel | None = None
         self._beam_key = None
         self._scratch: Slam | None = None    # while lost: a small map of its own, to place the recent scans
-        self._history: list = []             # (angles, ranges, points, scratch pose) of the recent scans
+        self._history: list = []             # (angles, ranges, points, scratch pose) of the key scans
+        self._scratch_pose = None            # the last scan's pose on the scratch map
+        self._hyps: list[Hypothesis] = []    # while lost: the places the robot may be, tracked as it moves
+        self._hyp_window = None              # the search window they came from
+        self.seeds: list[Hypothesis] = []    # the last search's candidates worth tracking
+        self._hyp_stamp = -math.inf          # stamp of the last scan the hypotheses were tracked with
+        self._track_options = None           # (Slam options, their small-window copy for hypotheses)
         self.gave_up = False
 
     # --- inputs -------------------------------------------------------------------------------
@@ -343,90 +427,92 @@ class Localizer:
             self._beam_key = key
         return self._beam
 
-    def search(self, angles_rad: np.ndarray, ranges_m: np.ndarray, points: np.ndarray,
-               hint: tuple[float, float, float] | None = None, history=None) -> tuple[Fix | None, str]:
-        """Verified fix for one scan (robot-frame beams and their valid points (N, 2)) on the
-        known map, or (None, why). Candidates: the exact best pose, then the best outside discs
-        around those found so far, while they score >= ambiguity_ratio x the best; each is
-        checked by ray casting; the fix must agree clearly better than every other candidate.
-
-        history: earlier scans [(angles, ranges, points, pose relative to the current robot
-        frame)], matched and ray-cast together with this one (their poses follow the candidate's)."""
-        t0 = time.process_time()
+    def _cloud(self, scans) -> np.ndarray:
+        """The scans' points (each thinned, placed by its pose relative to the current robot frame)
+        in the current robot frame, thinned together."""
         o = self.options
-        m = self.matcher()
-        if m is None:
-            return None, "the map is empty"
-        scans = [(angles_rad, ranges_m, points, (0.0, 0.0, 0.0))] + list(history or [])
         clouds = []
         for _a, _r, p, (dx, dy, dt) in scans:
             q = voxel_filter(p, o.voxel_m)
             c, sn = math.cos(dt), math.sin(dt)
             clouds.append(np.column_stack([c * q[:, 0] - sn * q[:, 1] + dx, sn * q[:, 0] + c * q[:, 1] + dy]))
-        pts = voxel_filter(np.vstack(clouds), o.voxel_m) if len(clouds) > 1 else clouds[0]
-        if hint is not None:
-            cx, cy, ct = hint
-            win, win_t = self._hint_window_m, o.hint_window_rad
-        else:
-            h, w = m.quantized.shape
-            res = m.resolution_m
-            cx, cy, ct = m.origin_x_m + w * res / 2, m.origin_y_m + h * res / 2, 0.0
-            win, win_t = max(w, h) * res / 2, math.pi
-        best = m.match(pts, cx, cy, ct, win, win_t, o.global_min_score)
-        if best is None:
-            return None, f"no pose scores >= {o.global_min_score:g}"
-        cands = [best]
-        evaluated = best.evaluated
-        discs = [(best.x, best.y, o.ambiguity_radius_m)]
-        while len(cands) < o.max_candidates:
-            c = m.match(pts, cx, cy, ct, win, win_t, o.ambiguity_ratio * best.score, exclude=discs)
-            if c is None:
-                break
-            evaluated += c.evaluated
-            cands.append(c)
-            discs.append((c.x, c.y, o.ambiguity_radius_m))
+        return voxel_filter(np.vstack(clouds), o.voxel_m) if len(clouds) > 1 else clouds[0]
+
+    def _ray_cast(self, pose, scans, per_scan: int) -> tuple[float, float, float, float]:
+        """Beam counts (agreeing, counted, valid, seeing through) of the scans placed at ``pose``
+        (each scan's pose relative to the current robot frame composed with it)."""
         beam = self.beam_model()
-        refined = [self._refine(points, c) for c in cands]            # (pose, score) per candidate
-        stats, through = [], []
-        per_scan = max(60, 360 // len(scans))
-        for pose, _score in refined:
-            good = counted = through_n = total = 0.0
-            for a_j, r_j, _p, rel in scans:
-                agree_j, counted_j = beam.agreement(a_j, r_j, compose(pose, rel), max_beams=per_scan)
-                n_valid = beam.last_valid
-                n_counted = counted_j * n_valid
-                good += agree_j * n_counted
-                through_n += beam.see_through() * n_counted
-                counted += n_counted
-                total += n_valid
-            stats.append((good / counted if counted else 0.0, counted / total if total else 0.0))
-            through.append(through_n / counted if counted else 0.0)
-        # a candidate counts when the refinement held, and enough of its beams fall on known map
-        agree = [a if (score >= o.verify_min_score and counted >= o.min_counted) else 0.0
-                 for (a, counted), (_pose, score) in zip(stats, refined)]
-        order = np.argsort(agree)[::-1]
-        i_top = int(order[0])
-        top, (rpose, rscore), a_top = cands[i_top], refined[i_top], agree[i_top]
-        a_next = agree[int(order[1])] if len(cands) > 1 else 0.0
-        if rscore < o.verify_min_score:
-            return None, f"refined score {rscore:.2f} < {o.verify_min_score:g} at ({top.x:.2f}, {top.y:.2f})"
-        if through[i_top] > o.max_see_through:
-            return None, (f"best candidate ({rpose[0]:.2f}, {rpose[1]:.2f}): {through[i_top]:.0%} of the beams see "
-                          f"through mapped obstacles (> {o.max_see_through:.0%})")
-        if stats[i_top][1] < o.min_counted:
-            return None, (f"best candidate ({rpose[0]:.2f}, {rpose[1]:.2f}): only {stats[i_top][1]:.0%} of the beams "
-                          f"see mapped space (< {o.min_counted:.0%})")
-        if a_top < o.min_agreement:
-            return None, (f"best candidate ({rpose[0]:.2f}, {rpose[1]:.2f}) agrees with only {a_top:.0%} of the beams "
-                          f"(< {o.min_agreement:.0%})")
-        if a_next > min(a_top - o.agreement_margin, o.max_next_agreement) or (
-                a_next >= o.close_next_agreement and a_top < o.close_min_agreement):
-            second = refined[int(order[1])][0]
-            return None, (f"ambiguous: ({rpose[0]:.2f}, {rpose[1]:.2f}) agrees {a_top:.0%}, ({second[0]:.2f}, "
-                          f"{second[1]:.2f}) {a_next:.0%} ({len(cands)} candidates)")
+        good = counted = total = through = 0.0
+        for a_j, r_j, _p, rel in scans:
+            agree_j, counted_j = beam.agreement(a_j, r_j, compose(pose, rel), max_beams=per_scan)
+            n_counted = counted_j * beam.last_valid
+            good += agree_j * n_counted
+            through += beam.see_through() * n_counted
+            counted += n_counted
+            total += beam.last_valid
+        return good, counted, total, through
+
+    def _hypothesis(self, points, c, scans, per_scan: int) -> Hypothesis:
+        pose, score = self._refine(points, c)
+        g, n, tot, th = self._ray_cast(pose, scans, per_scan)
+        return Hypothesis(pose[0], pose[1], pose[2], score=score, bnb_score=float(getattr(c, "score", 0.0)),
+                          good=g, counted=n, total=tot, through=th, disagreement=1.0 - (g / n if n else 0.0))
+
+    def _window(self, m: BranchAndBoundMatcher, hint) -> tuple[float, float, float, float, float]:
+        """Search window (centre x, y, theta, +- translation [m], +- rotation [rad]): around the hint, else the map."""
+        if hint is not None:
+            return hint[0], hint[1], hint[2], self._hint_window_m, self.options.hint_window_rad
+        h, w = m.quantized.shape
+        res = m.resolution_m
+        return m.origin_x_m + w * res / 2, m.origin_y_m + h * res / 2, 0.0, max(w, h) * res / 2, math.pi
+
+    def _decide(self, hyps: list[Hypothesis]) -> tuple[Hypothesis | None, float, str]:
+        """The hypothesis that clearly agrees best with the map, the runner-up's agreement, or (None, why)."""
+        o = self.options
+        agree = [h.agreement if (h.score >= o.verify_min_score and h.counted_share >= o.min_counted) else 0.0
+                 for h in hyps]
+        order = np.argsort(agree, kind="stable")[::-1]
+        top, a_top = hyps[int(order[0])], agree[int(order[0])]
+        a_next = agree[int(order[1])] if len(hyps) > 1 else 0.0
+        why = self._check(top)
+        if why:
+            return None, a_next, why
+        if self._too_close(a_top, a_next):
+            second = hyps[int(order[1])]
+            return None, a_next, (f"ambiguous: ({top.x:.2f}, {top.y:.2f}) agrees {a_top:.0%}, ({second.x:.2f}, "
+                                  f"{second.y:.2f}) {a_next:.0%} ({len(hyps)} candidates)")
+        return top, a_next, ""
+
+    def _check(self, top: Hypothesis) -> str:
+        """"" when the best candidate is good enough on its own (refined score, see-through, mapped
+        space, agreement), else why not."""
+        o = self.options
+        if top.score < o.verify_min_score:
+            return f"refined score {top.score:.2f} < {o.verify_min_score:g} at ({top.x:.2f}, {top.y:.2f})"
+        if top.see_through > o.max_see_through:
+            return (f"best candidate ({top.x:.2f}, {top.y:.2f}): {top.see_through:.0%} of the beams see "
+                    f"through mapped obstacles (> {o.max_see_through:.0%})")
+        if top.counted_share < o.min_counted:
+            return (f"best candidate ({top.x:.2f}, {top.y:.2f}): only {top.counted_share:.0%} of the "
+                    f"beams see mapped space (< {o.min_counted:.0%})")
+        if top.agreement < o.min_agreement:
+            return (f"best candidate ({top.x:.2f}, {top.y:.2f}) agrees with only {top.agreement:.0%} of the "
+                    f"beams (< {o.min_agreement:.0%})")
+        return ""
+
+    def _too_close(self, a_top: float, a_other: float) -> bool:
+        o = self.options
+        return a_other > min(a_top - o.agreement_margin, o.max_next_agreement) or (
+            a_other >= o.close_next_agreement and a_top < o.close_min_agreement)
+
+    def _finish(self, top: Hypothesis, points: np.ndarray, pts: np.ndarray, m: BranchAndBoundMatcher,
+                a_next: float, candidates: int, t0: float, evaluated: int) -> tuple[Fix | None, str]:
+        """Refinement restarts around the chosen pose, then the corridor (under-constrained) test."""
+        o = self.options
         # refinement can stop in a shallow local optimum along a corridor: restart it from a few
         # nearby poses and keep the best refined score
-        (rx, ry, rt), refined = rpose, rscore
+        rpose = (top.x, top.y, top.theta)
+        (rx, ry, rt), refined = rpose, top.score
         step = 2 * self.slam.options.resolution_m
         for dx, dy in ((step, 0.0), (-step, 0.0), (0.0, step), (0.0, -step)):
             start = _Start(rpose[0] + dx, rpose[1] + dy, rpose[2])
@@ -440,8 +526,171 @@ class Localizer:
             if m.score(pts, rx + dx, ry + dy, rt) >= o.degenerate_ratio * here:
                 return None, (f"under-constrained: ({rx:.2f}, {ry:.2f}) scores as well shifted by "
                               f"({dx:+.2f}, {dy:+.2f}) m (a corridor?)")
-        return Fix(rx, ry, wrap(rt), top.score, refined, a_top, a_next, len(cands),
-                   time.process_time() - t0, evaluated), ""
+        return Fix(rx, ry, wrap(rt), top.bnb_score, refined, top.agreement, a_next, candidates,
+                   time.process_time() - t0, evaluated, top.scans), ""
+
+    def search(self, angles_rad: np.ndarray, ranges_m: np.ndarray, points: np.ndarray,
+               hint: tuple[float, float, float] | None = None, history=None) -> tuple[Fix | None, str]:
+        """Verified fix for one scan (robot-frame beams and their valid points (N, 2)) on the
+        known map, or (None, why). Candidates: the exact best pose, then the best outside discs
+        around those found so far, while they score >= ambiguity_ratio x the best; each is
+        checked by ray casting; the fix must agree clearly better than every other candidate.
+        When none does, the candidates that agree well enough are left in ``self.seeds``: the
+        hypotheses the motion will tell apart (:meth:`_track_hypotheses`).
+
+        history: earlier scans [(angles, ranges, points, pose relative to the current robot
+        frame)], matched and ray-cast together with this one (their poses follow the candidate's)."""
+        t0 = time.process_time()
+        o = self.options
+        self.seeds = []
+        m = self.matcher()
+        if m is None:
+            return None, "the map is empty"
+        scans = [(angles_rad, ranges_m, points, (0.0, 0.0, 0.0))] + list(history or [])
+        pts = self._cloud(scans)
+        cx, cy, ct, win, win_t = self._hyp_window = self._window(m, hint)
+        best = m.match(pts, cx, cy, ct, win, win_t, o.global_min_score)
+        if best is None:
+            return None, f"no pose scores >= {o.global_min_score:g}"
+        cands = [best]
+        evaluated = best.evaluated
+        discs = [(best.x, best.y, o.ambiguity_radius_m)]
+        while len(cands) < o.max_candidates:
+            c = m.match(pts, cx, cy, ct, win, win_t, o.ambiguity_ratio * best.score, exclude=discs)
+            if c is None:
+                break
+            evaluated += c.evaluated
+            cands.append(c)
+            discs.append((c.x, c.y, o.ambiguity_radius_m))
+        per_scan = max(60, 360 // len(scans))
+        hyps = [self._hypothesis(points, c, scans, per_scan) for c in cands]
+        self.seeds = self._seeds(hyps)
+        top, a_next, why = self._decide(hyps)
+        if top is None:
+            return None, why
+        return self._finish(top, points, pts, m, a_next, len(cands), t0, evaluated)
+
+    def _seeds(self, hyps: list[Hypothesis]) -> list[Hypothesis]:
+        o = self.options
+        ok = [h for h in hyps if h.score >= o.verify_min_score and h.counted_share >= o.min_counted
+              and h.agreement >= o.hyp_seed_agreement and h.see_through <= o.hyp_max_see_through]
+        ok.sort(key=lambda h: -h.agreement)
+        return ok[:o.max_hypotheses]
+
+    # --- multi-hypothesis tracking ------------------------------------------------------------------
+    def _track_hypotheses(self, angles: np.ndarray, ranges: np.ndarray, points: np.ndarray,
+                          delta: tuple[float, float, float], history) -> tuple[Fix | None, str]:
+        """Move every hypothesis by the scan-to-scan motion, match it to the map (the Slam's
+        matcher, a small window around the prediction), ray-cast the scan there; a hypothesis
+        that disagrees ``hyp_kill_after`` scans in a row is dropped. A fix is the hypothesis that
+        agrees clearly best over the scans since the search (the same rule as a single scan's),
+        checked once more over the whole search window with the path's scans together: a place
+        elsewhere that fits the path as well becomes a hypothesis too, and nothing is accepted."""
+        t0 = time.process_time()
+        o = self.options
+        s = self.slam
+        before = len(self._hyps)
+        live: list[Hypothesis] = []
+        current = [(angles, ranges, points, (0.0, 0.0, 0.0))]
+        # the motion comes from scan-to-scan matching: a small window around each prediction suffices
+        saved = s.options
+        if self._track_options is None or self._track_options[0] is not saved:
+            self._track_options = (saved, saved.with_changes(
+                search_linear_m=min(saved.search_linear_m, o.hyp_window_m),
+                search_angular_rad=min(saved.search_angular_rad, o.hyp_window_rad)))
+        s.options = self._track_options[1]
+        try:
+            for h in self._hyps:
+                pred = compose((h.x, h.y, h.theta), delta)
+                s._lf = h.lf                      # each hypothesis keeps the likelihood field around it
+                pose, score = self._refine(points, _Start(*pred))
+                h.lf = s._lf
+                self._update_hypothesis(h, pose, score, pred, current, live)
+        finally:
+            s.options = saved
+        s._lf = None
+        # hypotheses that converged on the same place are one
+        live.sort(key=lambda h: -h.agreement)
+        merged: list[Hypothesis] = []
+        for h in live:
+            if all(math.hypot(h.x - k.x, h.y - k.y) > o.hyp_merge_m or abs(wrap(h.theta - k.theta)) > o.hyp_merge_rad
+                   for k in merged):
+                merged.append(h)
+        self._hyps = merged
+        if not merged:
+            return None, f"all {before} hypotheses ruled out as the robot moved; searching again"
+        merged.sort(key=lambda h: h.disagreement)
+        top = merged[0]
+        # a hypothesis far behind the best will not catch up: stop spending CPU on it
+        merged = [h for h in merged if h.disagreement - top.disagreement <= o.hyp_drop_margin]
+        self._hyps = merged
+        why = self._check(top)
+        if why:
+            return None, f"{why}; tracking {len(merged)} hypotheses"
+        if top.misses:
+            return None, f"best hypothesis ({top.x:.2f}, {top.y:.2f}) disagrees with this scan; tracking {len(merged)}"
+        if len(merged) > 1 and merged[1].disagreement - top.disagreement < o.hyp_margin:
+            k = merged[1]
+            return None, (f"ambiguous: ({top.x:.2f}, {top.y:.2f}) and ({k.x:.2f}, {k.y:.2f}) disagree with "
+                          f"{top.disagreement:.2f} and {k.disagreement:.2f} scans' worth of beams over {top.scans} "
+                          f"scans (< {o.hyp_margin:g} apart); tracking {len(merged)} hypotheses")
+        a_next = merged[1].agreement if len(merged) > 1 else 0.0
+        m = self.matcher()
+        scans = current + list(history or [])
+        pts = self._cloud(scans)
+        why = self._elsewhere(top, points, pts, scans, m)
+        if why:
+            return None, why
+        return self._finish(top, points, pts, m, a_next, before, t0, 0)
+
+    def _update_hypothesis(self, h: Hypothesis, pose, score: float, pred, current, live: list) -> None:
+        """Ray-cast the current scan at a hypothesis's matched pose; add up its evidence; keep it in
+        ``live`` unless it disagreed ``hyp_kill_after`` scans in a row."""
+        o = self.options
+        if score <= 0.0:
+            pose = pred
+        g, n, tot, th = self._ray_cast(pose, current, o.hyp_beams)
+        a = g / n if n else 0.0
+        ok = (score >= o.verify_min_score and a >= o.hyp_min_agreement and (n / tot if tot else 0.0) >= o.min_counted
+              and (th / n if n else 1.0) <= o.hyp_max_see_through)
+        h.x, h.y, h.theta, h.score = pose[0], pose[1], wrap(pose[2]), score
+        h.good += g
+        h.counted += n
+        h.total += tot
+        h.through += th
+        h.scans += 1
+        h.disagreement += 1.0 - a
+        h.misses = 0 if ok else h.misses + 1
+        if h.misses < o.hyp_kill_after:
+            live.append(h)
+
+    def _elsewhere(self, top: Hypothesis, points: np.ndarray, pts: np.ndarray, scans, m) -> str:
+        """"" when no place of the search window outside the hypotheses fits the path's scans about
+        as well as ``top``; else why (and the look-alike is tracked as a new hypothesis)."""
+        o = self.options
+        cx, cy, ct, win, win_t = self._hyp_window
+        per_scan = max(60, 360 // len(scans))
+        g, n, _tot, _th = self._ray_cast((top.x, top.y, top.theta), scans, per_scan)
+        a_top = g / n if n else 0.0
+        here = m.score(pts, top.x, top.y, top.theta)
+        discs = [(h.x, h.y, o.ambiguity_radius_m) for h in self._hyps]
+        for _ in range(o.elsewhere_searches):
+            c = m.match(pts, cx, cy, ct, win, win_t, o.ambiguity_ratio * here, exclude=discs)
+            if c is None:
+                return ""
+            h = self._hypothesis(points, c, scans, per_scan)
+            # a rival when, over the path's key scans, it does not agree clearly less than top
+            if (h.score >= o.verify_min_score and h.counted_share >= o.min_counted
+                    and a_top - h.agreement < o.path_margin):
+                if len(self._hyps) < o.max_hypotheses:
+                    # its share of disagreeing beams along the path, as if tracked since the search
+                    h.scans = top.scans
+                    h.disagreement = (1.0 - h.agreement) * (top.scans + 1)
+                    self._hyps.append(h)
+                return (f"ambiguous: ({top.x:.2f}, {top.y:.2f}) agrees {a_top:.0%} along the path, "
+                        f"({h.x:.2f}, {h.y:.2f}) {h.agreement:.0%}; tracking {len(self._hyps)} hypotheses")
+            discs.append((c.x, c.y, o.ambiguity_radius_m))
+        return ""      # the best places elsewhere (by branch-and-bound score) all agree clearly less
 
     def _refine(self, points: np.ndarray, c) -> tuple[tuple[float, float, float], float]:
         """The Slam's own match + refinement from a candidate: (pose, refined score); score 0 when
@@ -460,23 +709,65 @@ class Localizer:
     def _forget_history(self) -> None:
         self._scratch = None
         self._history = []
+        self._hyps = []
+        self._scratch_pose = None
 
-    def _place_in_history(self, angles, ranges, pts, stamp, motion_prior) -> list:
-        """Track this scan on the scratch map (scan-to-scan, its own frame); the earlier scans'
-        poses relative to this one: [(angles, ranges, points, relative pose)]."""
+    def _odometry(self, angles, ranges, pts, stamp, motion_prior) -> tuple[tuple[float, float, float], list]:
+        """Track this scan on the scratch map (scan-to-scan, its own frame): (motion since the
+        previous scan, robot frame; the key scans of the path so far, placed relative to this one:
+        [(angles, ranges, points, relative pose)]). Key scans: one per ``keyscan_m`` / ``keyscan_rad``
+        of motion, the last ``history_scans``."""
+        o = self.options
         if self._scratch is None:
-            o = self.slam.options
-            self._scratch = Slam(o.with_changes(initial_x_m=0.0, initial_y_m=0.0, initial_theta_rad=0.0,
-                                                initial_size_m=max(20.0, 2.5 * o.range_max_m), grow=True))
+            so = self.slam.options
+            # scans hyp_period_s apart: a window for the motion of that time (constant velocity predicted)
+            self._scratch = Slam(so.with_changes(initial_x_m=0.0, initial_y_m=0.0, initial_theta_rad=0.0,
+                                                 initial_size_m=max(20.0, 2.5 * so.range_max_m), grow=True,
+                                                 search_linear_m=max(so.search_linear_m, 0.3),
+                                                 search_angular_rad=max(so.search_angular_rad, math.radians(25.0))))
+        sc = self._scratch
+        sigma = None
+        if motion_prior is None and sc._last_stamp is not None and sc.scans > 0:
+            dt = stamp - sc._last_stamp
+            if dt > o.odometry_gap_s:          # scans were missed (a long search): the motion is unknown
+                motion_prior, sigma = self._gap_motion(sc, pts, dt)
+        prev = sc.pose
         try:
-            self._scratch.update(angles, ranges, stamp, motion_prior)
+            sc.update(angles, ranges, stamp, motion_prior, sigma)
         except SlamInputError:
-            return []
-        here = self._scratch.pose
+            return (0.0, 0.0, 0.0), []
+        here = sc.pose
+        delta = relative(prev, here) if self._scratch_pose is not None else (0.0, 0.0, 0.0)
+        self._scratch_pose = here
         out = [(a, r, p, relative(here, pose)) for a, r, p, pose in self._history]
-        self._history.append((angles, ranges, pts, here))
-        del self._history[:-self.options.history_scans]
-        return out[-(self.options.history_scans - 1):] if self.options.history_scans > 1 else []
+        last = self._history[-1][3] if self._history else None
+        if last is None or (lambda d: math.hypot(d[0], d[1]) >= o.keyscan_m or abs(d[2]) >= o.keyscan_rad)(
+                relative(last, here)):
+            self._history.append((angles, ranges, pts, here))
+            del self._history[:-o.history_scans]
+        return delta, out[-o.history_scans:]
+
+    def _gap_motion(self, sc: Slam, pts: np.ndarray, dt: float):
+        """(motion prior, its stds) across a gap of ``dt`` seconds on the scratch map: the exact
+        branch-and-bound search over the motion possible in that time (max_speed_m_s,
+        max_turn_rad_s), which a correlative window around a constant-velocity guess would miss."""
+        o = self.options
+        g = sc.grid
+        bbox = g.known_bbox()
+        reach_m, reach_rad = o.max_speed_m_s * dt, min(math.pi, o.max_turn_rad_s * dt)
+        if bbox is not None:
+            r0, r1, c0, c1 = bbox
+            prob = g.probability(r0, r1, c0, c1)
+            prob[g.known[r0:r1, c0:c1] == 0] = np.nan
+            m = BranchAndBoundMatcher.from_probability(
+                prob, g.resolution, g.origin_x + c0 * g.resolution, g.origin_y + r0 * g.resolution,
+                occupied_threshold=0.5 + 1e-6, sigma_m=o.sigma_m, depth=5)
+            x, y, t = sc.pose
+            r = m.match(voxel_filter(pts, o.voxel_m), x, y, t, reach_m, reach_rad, o.global_min_score)
+            if r is not None:
+                res = g.resolution
+                return relative(sc.pose, (r.x, r.y, r.theta)), (2 * res, math.radians(3.0))
+        return (0.0, 0.0, 0.0), (reach_m / 3.0, reach_rad / 3.0)
 
     def _relocalize_scan(self, angles_rad, ranges_m, stamp, motion_prior=None) -> Pose:
         t0 = time.perf_counter()
@@ -485,17 +776,30 @@ class Localizer:
         hint = self.hint if self._hint_left > 0 else None
         if self._hint_left > 0:
             self._hint_left -= 1
+        if self._hyps and hint is None and float(stamp) - self._hyp_stamp < self.options.hyp_period_s:
+            # tracking hypotheses: one scan per hyp_period_s is enough (the robot moves on meanwhile)
+            s.seq += 1
+            x, y, t = s.pose
+            return Pose(stamp=float(stamp), seq=s.seq, x=x, y=y, theta=t, score=0.0,
+                        update_ms=(time.perf_counter() - t0) * 1e3, status="lost")
+        self._hyp_stamp = float(stamp)
         angles = np.asarray(angles_rad, np.float64)
         ranges = np.asarray(ranges_m, np.float64)
-        history = self._place_in_history(angles, ranges, pts, float(stamp), motion_prior)
-        fix, why = self.search(angles, ranges, pts, hint, history)
+        delta, history = self._odometry(angles, ranges, pts, float(stamp), motion_prior)
+        if self._hyps:
+            fix, why = self._track_hypotheses(angles, ranges, pts, delta, history)
+        else:
+            fix, why = self.search(angles, ranges, pts, hint, history)
+            self._hyps = self.seeds if fix is None else []
+            if fix is None and len(self._hyps) > 1:
+                why += f"; tracking {len(self._hyps)} hypotheses as the robot moves"
         self.attempts += 1
         stamp = float(stamp)
         s.seq += 1
         if fix is None:
             self.state = "lost"
             where = "around the hint" if hint is not None else "on the whole map"
-            self.message = f"no fix {where} ({why}); {self.attempts} searches"
+            self.message = f"no fix {where} ({why}); {self.attempts} scans"
             if self.mode == "mapping" and self.attempts >= self.options.give_up_scans:
                 self._give_up()
             x, y, t = s.pose
@@ -516,8 +820,9 @@ class Localizer:
         self.hint = None
         self._hint_left = 0
         self._forget_history()
+        after = f", {fix.tracked} scans of motion" if fix.tracked else ""
         self.message = (f"relocalized at ({fix.x:.2f}, {fix.y:.2f}, {fix.theta:.2f}) score {fix.refined_score:.2f} "
-                        f"after {self.attempts} searches ({fix.cpu_s * 1e3:.0f} ms CPU)")
+                        f"after {self.attempts} scans{after} ({fix.cpu_s * 1e3:.0f} ms CPU)")
         self.attempts = 0
         return Pose(stamp=stamp, seq=s.seq, x=fix.x, y=fix.y, theta=fix.theta, score=fix.refined_score,
                     update_ms=(time.perf_counter() - t0) * 1e3, status="matched")

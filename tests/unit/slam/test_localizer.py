@@ -112,3 +112,80 @@ def test_options_are_validated():
         LocalizerOptions(lost_after=0)
     with pytest.raises(ValueError, match="mode"):
         Localizer(Slam(), "dancing")
+
+
+# --- multi-hypothesis relocalization: a view that matches two places ------------------------------
+def _symmetric_hall(clue: bool) -> "MapImage":
+    """A 24 x 6 m hall whose two ends are the same under a half turn about its centre (pillars at
+    (3, 2) and (21, 4)); with ``clue``, one pillar at (12, 1) (its mirror place (12, 5) is empty),
+    out of the lidar's 8 m reach from the ends: only driving towards the middle tells them apart."""
+    from services.maps.map_io import MapImage
+
+    res = 0.05
+    occ = np.zeros((120, 480), bool)
+    occ[:2, :] = occ[-2:, :] = True
+    occ[:, :2] = occ[:, -2:] = True
+
+    def pillar(x, y, half=0.25):
+        occ[int((y - half) / res):int((y + half) / res), int((x - half) / res):int((x + half) / res)] = True
+
+    pillar(3.0, 2.0)
+    pillar(21.0, 4.0)
+    if clue:
+        pillar(12.0, 1.0)
+    return MapImage(occupied=occ, unknown=np.zeros_like(occ), resolution=res, name="hall")
+
+
+def _drive(loc: Localizer, world: World, scans: int):
+    """Drive +x at 0.3 m/s, one scan per 1/7 s; the statuses, the first fix (or None) and the truth then."""
+    statuses = []
+    for k in range(scans):
+        a, r, _q = world.scan()
+        p = loc.update(a, r, k / 7.0)
+        statuses.append(p.status)
+        if p.status == "matched":
+            return statuses, p, world.pose
+        world.command(0.3, 0.0, 0.0)
+        world.step(1.0 / 7.0)
+    return statuses, None, world.pose
+
+
+def _hall_localizer(hall) -> Localizer:
+    opts = SlamOptions(grow=False)
+    slam = Slam(opts)
+    slam.import_state(grid_state_from_map(hall, opts))
+    return Localizer(slam, "localizing", need_fix=True)
+
+
+def test_look_alike_places_are_told_apart_as_the_robot_moves():
+    hall = _symmetric_hall(clue=True)
+    world = World(hall, (3.5, 3.0, 0.0), seed=5)
+    loc = _hall_localizer(hall)
+    a, r, _q = world.scan()
+    first = loc.update(a, r, 0.0)
+    # one view fits both ends: refused, both kept as hypotheses
+    assert first.status == "lost" and "ambiguous" in loc.message, loc.message
+    assert len(loc._hyps) >= 2
+    ends = sorted((h.x, h.y) for h in loc._hyps[:2])
+    assert math.hypot(ends[0][0] - 3.5, ends[0][1] - 3.0) < 0.1, ends       # the truth ...
+    assert math.hypot(ends[1][0] - 20.5, ends[1][1] - 3.0) < 0.1, ends      # ... and its mirror
+    world.command(0.3, 0.0, 0.0)
+    world.step(1.0 / 7.0)
+    statuses, fix, truth = _drive(loc, world, 120)
+    assert fix is not None, loc.message
+    assert math.hypot(fix.x - truth[0], fix.y - truth[1]) < 0.05, (fix, truth)
+    assert abs(math.remainder(fix.theta - truth[2], 2 * math.pi)) < math.radians(2)
+    assert loc.state == "tracking" and loc.last_fix.tracked > 0
+    assert truth[0] > 4.0                      # it took driving towards the clue
+
+
+def test_a_perfect_look_alike_is_never_accepted():
+    hall = _symmetric_hall(clue=False)
+    world = World(hall, (3.5, 3.0, 0.0), seed=6)
+    loc = _hall_localizer(hall)
+    statuses, fix, truth = _drive(loc, world, 70)
+    assert fix is None, (fix, truth, loc.message)     # both ends fit all along: no fix, not a guess
+    assert set(statuses) == {"lost"} and loc.state == "lost"
+    assert len(loc._hyps) >= 2 and "ambiguous" in loc.message, loc.message
+    xs = sorted(h.x for h in loc._hyps[:2])
+    assert abs(xs[0] - truth[0]) < 0.1 and abs(xs[1] - (24.0 - truth[0])) < 0.1   # the truth and its mirror, tracked
