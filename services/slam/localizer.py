@@ -109,6 +109,9 @@ class LocalizerOptions:
     hyp_merge_rad: float = 0.2          # [rad]
     elsewhere_searches: int = 2         # before a tracked fix: places elsewhere compared (the best first) ...
     path_margin: float = 0.02           # ... each must agree this much less than the fix over the path's key scans
+    elsewhere_ratio: float = 0.7        # ... places scoring >= this x the fix (unknown space neutral) are compared
+    unknown_likelihood: float = 0.5     # ... the score of a point in unknown space there (0..1)
+    rival_min_counted: float = 0.3      # ... one contradicting no more than the fix is a rival if this share is mapped
     hyp_period_s: float = 0.6           # hypotheses are tracked with one scan per this period [s]
     odometry_gap_s: float = 0.9         # scans further apart than this (missed during a long search) ...
     max_speed_m_s: float = 0.5          # ... are matched scan-to-scan within the motion possible at this speed
@@ -123,7 +126,8 @@ class LocalizerOptions:
                 raise ValueError(f"localizer option {name}={v!r}: must be > 0")
         for name in ("global_min_score", "ambiguity_ratio", "verify_min_score", "track_min_score", "min_agreement",
                      "agreement_margin", "min_counted", "max_see_through", "max_next_agreement",
-                     "close_next_agreement", "close_min_agreement", "hyp_seed_agreement", "hyp_min_agreement", "path_margin",
+                     "close_next_agreement", "close_min_agreement", "hyp_seed_agreement", "hyp_min_agreement", "path_margin", "elsewhere_ratio",
+                     "unknown_likelihood", "rival_min_counted",
                      "hyp_max_see_through"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0 <= v <= 1):
@@ -329,6 +333,8 @@ class Localizer:
         self.message = "waiting for the first scan" if need_fix else ""
         self._matcher: BranchAndBoundMatcher | None = None
         self._matcher_key = None
+        self._open: BranchAndBoundMatcher | None = None
+        self._open_key = None
         self._beam: BeamModel | None = None
         self._beam_key = None
         self._scratch: Slam | None = None    # while lost: a small map of its own, to place the recent scans
@@ -412,6 +418,26 @@ class Localizer:
             occupied_threshold=threshold, sigma_m=self.options.sigma_m, depth=self.options.depth)
         self._matcher_key = key
         return self._matcher
+
+    def open_matcher(self) -> BranchAndBoundMatcher | None:
+        """Branch and bound on a field where unknown space scores ``unknown_likelihood``: a place the
+        map saw only partly (a corner a SLAM tour never visited) still scores for the points that
+        fall where the map knows nothing - the completeness check of a tracked fix uses it."""
+        g = self.slam.grid
+        key = (id(g), g.generation, g.updates)
+        if self._open is not None and key == self._open_key:
+            return self._open
+        m = self.matcher()
+        if m is None:
+            return None
+        bbox = g.known_bbox()
+        r0, r1, c0, c1 = bbox
+        known = g.known[r0:r1, c0:c1] > 0
+        lik = m.quantized.astype(np.float32) / 255.0
+        lik = np.where(known, lik, np.maximum(lik, self.options.unknown_likelihood))
+        self._open = BranchAndBoundMatcher(lik, m.resolution_m, m.origin_x_m, m.origin_y_m, depth=self.options.depth)
+        self._open_key = key
+        return self._open
 
     def beam_model(self) -> BeamModel:
         """Ray caster of the Slam's map (rebuilt when the map changed)."""
@@ -666,31 +692,40 @@ class Localizer:
 
     def _elsewhere(self, top: Hypothesis, points: np.ndarray, pts: np.ndarray, scans, m) -> str:
         """"" when no place of the search window outside the hypotheses fits the path's scans about
-        as well as ``top``; else why (and the look-alike is tracked as a new hypothesis)."""
+        as well as ``top``; else why (and the look-alike is tracked as a new hypothesis).
+
+        The places are the best by branch and bound on the field where unknown space is neutral
+        (:meth:`open_matcher`, >= ``elsewhere_ratio`` x top's score); a rival agrees within
+        ``path_margin`` of top along the path's key scans, or contradicts (beams disagreeing with
+        mapped space, per valid beam: unknown space is no evidence) no more than top + ``path_margin``."""
         o = self.options
         cx, cy, ct, win, win_t = self._hyp_window
         per_scan = max(60, 360 // len(scans))
-        g, n, _tot, _th = self._ray_cast((top.x, top.y, top.theta), scans, per_scan)
+        g, n, tot, _th = self._ray_cast((top.x, top.y, top.theta), scans, per_scan)
         a_top = g / n if n else 0.0
-        here = m.score(pts, top.x, top.y, top.theta)
+        c_top = (n - g) / tot if tot else 1.0
+        mo = self.open_matcher()
+        here = mo.score(pts, top.x, top.y, top.theta)
         discs = [(h.x, h.y, o.ambiguity_radius_m) for h in self._hyps]
         for _ in range(o.elsewhere_searches):
-            c = m.match(pts, cx, cy, ct, win, win_t, o.ambiguity_ratio * here, exclude=discs)
+            c = mo.match(pts, cx, cy, ct, win, win_t, o.elsewhere_ratio * here, exclude=discs)
             if c is None:
                 return ""
             h = self._hypothesis(points, c, scans, per_scan)
-            # a rival when, over the path's key scans, it does not agree clearly less than top
-            if (h.score >= o.verify_min_score and h.counted_share >= o.min_counted
-                    and a_top - h.agreement < o.path_margin):
+            contradicts = (h.counted - h.good) / h.total if h.total else 1.0
+            if h.score >= o.verify_min_score and (
+                    (h.counted_share >= o.min_counted and a_top - h.agreement < o.path_margin)
+                    or (h.counted_share >= o.rival_min_counted and contradicts <= c_top + o.path_margin)):
                 if len(self._hyps) < o.max_hypotheses:
                     # its share of disagreeing beams along the path, as if tracked since the search
                     h.scans = top.scans
                     h.disagreement = (1.0 - h.agreement) * (top.scans + 1)
                     self._hyps.append(h)
                 return (f"ambiguous: ({top.x:.2f}, {top.y:.2f}) agrees {a_top:.0%} along the path, "
-                        f"({h.x:.2f}, {h.y:.2f}) {h.agreement:.0%}; tracking {len(self._hyps)} hypotheses")
+                        f"({h.x:.2f}, {h.y:.2f}) {h.agreement:.0%} of {h.counted_share:.0%} mapped; "
+                        f"tracking {len(self._hyps)} hypotheses")
             discs.append((c.x, c.y, o.ambiguity_radius_m))
-        return ""      # the best places elsewhere (by branch-and-bound score) all agree clearly less
+        return ""      # the best places elsewhere all fit clearly worse
 
     def _refine(self, points: np.ndarray, c) -> tuple[tuple[float, float, float], float]:
         """The Slam's own match + refinement from a candidate: (pose, refined score); score 0 when

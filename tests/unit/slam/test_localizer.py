@@ -117,7 +117,7 @@ def test_options_are_validated():
 # --- multi-hypothesis relocalization: a view that matches two places ------------------------------
 def _symmetric_hall(clue: bool) -> "MapImage":
     """A 24 x 6 m hall whose two ends are the same under a half turn about its centre (pillars at
-    (3, 2) and (21, 4)); with ``clue``, one pillar at (12, 1) (its mirror place (12, 5) is empty),
+    (3, 2) and (21, 4)); with ``clue``, one pillar at (12, 1.2) (its mirror place (12, 4.8) is empty),
     out of the lidar's 8 m reach from the ends: only driving towards the middle tells them apart."""
     from services.maps.map_io import MapImage
 
@@ -132,7 +132,7 @@ def _symmetric_hall(clue: bool) -> "MapImage":
     pillar(3.0, 2.0)
     pillar(21.0, 4.0)
     if clue:
-        pillar(12.0, 1.0)
+        pillar(12.0, 1.2, half=0.4)
     return MapImage(occupied=occ, unknown=np.zeros_like(occ), resolution=res, name="hall")
 
 
@@ -171,7 +171,7 @@ def test_look_alike_places_are_told_apart_as_the_robot_moves():
     assert math.hypot(ends[1][0] - 20.5, ends[1][1] - 3.0) < 0.1, ends      # ... and its mirror
     world.command(0.3, 0.0, 0.0)
     world.step(1.0 / 7.0)
-    statuses, fix, truth = _drive(loc, world, 120)
+    statuses, fix, truth = _drive(loc, world, 200)
     assert fix is not None, loc.message
     assert math.hypot(fix.x - truth[0], fix.y - truth[1]) < 0.05, (fix, truth)
     assert abs(math.remainder(fix.theta - truth[2], 2 * math.pi)) < math.radians(2)
