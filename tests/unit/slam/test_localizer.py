@@ -188,4 +188,6 @@ def test_a_perfect_look_alike_is_never_accepted():
     assert set(statuses) == {"lost"} and loc.state == "lost"
     assert len(loc._hyps) >= 2 and "ambiguous" in loc.message, loc.message
     xs = sorted(h.x for h in loc._hyps[:2])
-    assert abs(xs[0] - truth[0]) < 0.1 and abs(xs[1] - (24.0 - truth[0])) < 0.1   # the truth and its mirror, tracked
+    # the truth and its mirror, tracked (as of the last scan used: one per hyp_period_s, 0.18 m of driving)
+    lag = 0.3 * loc.options.hyp_period_s + 0.05
+    assert abs(xs[0] - truth[0]) < lag and abs(xs[1] - (24.0 - truth[0])) < lag, (xs, truth)
