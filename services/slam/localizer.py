@@ -100,6 +100,8 @@ class LocalizerOptions:
     hyp_max_see_through: float = 0.1    # ... and one with more beams seeing through walls
     hyp_margin: float = 0.5             # a tracked fix: every other hypothesis disagrees more by this many
     #                                     scans' worth of beams (summed shares of disagreeing beams)
+    hyp_margin_ratio: float = 2.0       # ... and at least this many times as much as the fix
+    hyp_min_travel_m: float = 1.0       # a tracked fix needs the robot to have moved this far since the search [m]
     hyp_drop_margin: float = 2.0        # a hypothesis disagreeing this many scans' worth more than the best is dropped
     hyp_kill_after: int = 2             # misses in a row drop a hypothesis
     hyp_beams: int = 180                # beams ray-cast per hypothesis and tracked scan
@@ -120,7 +122,7 @@ class LocalizerOptions:
     def __post_init__(self) -> None:
         for name in ("sigma_m", "voxel_m", "ambiguity_radius_m", "hint_window_m", "verify_max_shift_m", "keyscan_m",
                      "keyscan_rad", "hyp_merge_m", "hyp_window_m", "hyp_window_rad", "hyp_merge_rad", "odometry_gap_s", "hyp_period_s", "max_speed_m_s", "max_turn_rad_s", "hyp_margin",
-                     "hyp_drop_margin"):
+                     "hyp_drop_margin", "hyp_margin_ratio", "hyp_min_travel_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"localizer option {name}={v!r}: must be > 0")
@@ -343,6 +345,7 @@ class Localizer:
         self._hyps: list[Hypothesis] = []    # while lost: the places the robot may be, tracked as it moves
         self._hyp_window = None              # the search window they came from
         self.seeds: list[Hypothesis] = []    # the last search's candidates worth tracking
+        self._travel = 0.0                   # distance moved since the search that seeded the hypotheses [m]
         self._hyp_stamp = -math.inf          # stamp of the last scan the hypotheses were tracked with
         self._track_options = None           # (Slam options, their small-window copy for hypotheses)
         self.gave_up = False
@@ -655,11 +658,16 @@ class Localizer:
             return None, f"{why}; tracking {len(merged)} hypotheses"
         if top.misses:
             return None, f"best hypothesis ({top.x:.2f}, {top.y:.2f}) disagrees with this scan; tracking {len(merged)}"
-        if len(merged) > 1 and merged[1].disagreement - top.disagreement < o.hyp_margin:
+        if self._travel < o.hyp_min_travel_m:
+            # a 360 deg lidar turning on the spot sees nothing new: only moving tells places apart
+            return None, (f"ambiguous: {len(merged)} hypotheses, the robot moved {self._travel:.2f} m since the "
+                          f"search (< {o.hyp_min_travel_m:g} m)")
+        if len(merged) > 1 and (merged[1].disagreement - top.disagreement < o.hyp_margin
+                                or merged[1].disagreement < o.hyp_margin_ratio * top.disagreement):
             k = merged[1]
             return None, (f"ambiguous: ({top.x:.2f}, {top.y:.2f}) and ({k.x:.2f}, {k.y:.2f}) disagree with "
                           f"{top.disagreement:.2f} and {k.disagreement:.2f} scans' worth of beams over {top.scans} "
-                          f"scans (< {o.hyp_margin:g} apart); tracking {len(merged)} hypotheses")
+                          f"scans (< {o.hyp_margin:g} or x{o.hyp_margin_ratio:g} apart); tracking {len(merged)} hypotheses")
         a_next = merged[1].agreement if len(merged) > 1 else 0.0
         m = self.matcher()
         scans = current + list(history or [])
@@ -773,6 +781,7 @@ class Localizer:
             return (0.0, 0.0, 0.0), []
         here = sc.pose
         delta = relative(prev, here) if self._scratch_pose is not None else (0.0, 0.0, 0.0)
+        self._travel += math.hypot(delta[0], delta[1])
         self._scratch_pose = here
         out = [(a, r, p, relative(here, pose)) for a, r, p, pose in self._history]
         last = self._history[-1][3] if self._history else None
@@ -826,6 +835,7 @@ class Localizer:
         else:
             fix, why = self.search(angles, ranges, pts, hint, history)
             self._hyps = self.seeds if fix is None else []
+            self._travel = 0.0
             if fix is None and len(self._hyps) > 1:
                 why += f"; tracking {len(self._hyps)} hypotheses as the robot moves"
         self.attempts += 1
