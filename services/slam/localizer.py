@@ -32,11 +32,14 @@ not guess: the candidates that agree well enough become *hypotheses*, tracked as
   disagree is added up (``Hypothesis.disagreement``, ~0 at the right place on an exact map);
   ``hyp_kill_after`` bad scans in a row (agreement < ``hyp_min_agreement``, beams through walls)
   drop it, and so does falling ``hyp_drop_margin`` behind the best;
-- a fix: the best hypothesis passes the single-view checks over its scans, every other one
-  disagrees at least ``hyp_margin`` scans' worth more, and - in case the right place was never
+- a fix: the robot moved at least ``hyp_min_travel_m`` since the search (a 360 deg lidar turning
+  on the spot sees nothing new), the best hypothesis passes the single-view checks over its
+  scans, every other one disagrees at least ``hyp_margin`` scans' worth and ``hyp_margin_ratio``
+  times as much, and - in case the right place was never
   among the candidates - the best places elsewhere in the search window for the path's key scans
-  together (branch and bound, ``elsewhere_searches``) all agree at least ``path_margin`` less
-  along the path; one that does not becomes a hypothesis too, and nothing is accepted yet.
+  together (branch and bound on a field where unknown space is neutral, ``elsewhere_searches``)
+  all agree at least ``path_margin`` less along the path and contradict more mapped space; one
+  that does not becomes a hypothesis too, and nothing is accepted yet.
 A robot that stands still, or a perfect look-alike, stays refused ("ambiguous") however long.
 
 In ``mapping`` mode the Localizer only matters after a resume (``--load``, autosave) or an
