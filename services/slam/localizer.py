@@ -124,15 +124,16 @@ class LocalizerOptions:
 
     def __post_init__(self) -> None:
         for name in ("sigma_m", "voxel_m", "ambiguity_radius_m", "hint_window_m", "verify_max_shift_m", "keyscan_m",
-                     "keyscan_rad", "hyp_merge_m", "hyp_window_m", "hyp_window_rad", "hyp_merge_rad", "odometry_gap_s", "hyp_period_s", "max_speed_m_s", "max_turn_rad_s", "hyp_margin",
-                     "hyp_drop_margin", "hyp_margin_ratio", "hyp_min_travel_m"):
+                     "keyscan_rad", "hyp_merge_m", "hyp_window_m", "hyp_window_rad", "hyp_merge_rad", "odometry_gap_s",
+                     "hyp_period_s", "max_speed_m_s", "max_turn_rad_s", "hyp_margin", "hyp_drop_margin",
+                     "hyp_margin_ratio", "hyp_min_travel_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"localizer option {name}={v!r}: must be > 0")
         for name in ("global_min_score", "ambiguity_ratio", "verify_min_score", "track_min_score", "min_agreement",
                      "agreement_margin", "min_counted", "max_see_through", "max_next_agreement",
-                     "close_next_agreement", "close_min_agreement", "hyp_seed_agreement", "hyp_min_agreement", "path_margin", "elsewhere_ratio",
-                     "unknown_likelihood", "rival_min_counted",
+                     "close_next_agreement", "close_min_agreement", "hyp_seed_agreement", "hyp_min_agreement",
+                     "path_margin", "elsewhere_ratio", "unknown_likelihood", "rival_min_counted",
                      "hyp_max_see_through"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0 <= v <= 1):
@@ -670,7 +671,8 @@ class Localizer:
             k = merged[1]
             return None, (f"ambiguous: ({top.x:.2f}, {top.y:.2f}) and ({k.x:.2f}, {k.y:.2f}) disagree with "
                           f"{top.disagreement:.2f} and {k.disagreement:.2f} scans' worth of beams over {top.scans} "
-                          f"scans (< {o.hyp_margin:g} or x{o.hyp_margin_ratio:g} apart); tracking {len(merged)} hypotheses")
+                          f"scans (< {o.hyp_margin:g} or x{o.hyp_margin_ratio:g} apart); "
+                          f"tracking {len(merged)} hypotheses")
         a_next = merged[1].agreement if len(merged) > 1 else 0.0
         m = self.matcher()
         scans = current + list(history or [])
