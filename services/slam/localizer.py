@@ -52,7 +52,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -601,7 +601,21 @@ class Localizer:
         top, a_next, why = self._decide(hyps)
         if top is None:
             return None, why
-        return self._finish(top, points, pts, m, a_next, len(cands), t0, evaluated)
+        fix, why = self._finish(top, points, pts, m, a_next, len(cands), t0, evaluated)
+        if fix is None:
+            return None, why
+        # the candidates above all score >= ambiguity_ratio x the best on the known map; a place the
+        # map saw only partly can score less and still be where the robot is: the completeness check
+        self._hyps = list(hyps)
+        try:
+            why = self._elsewhere(top, points, pts, scans, m)
+            extra = self._hyps[len(hyps):]
+        finally:
+            self._hyps = []
+        if why:
+            self.seeds = self._seeds(hyps) + extra
+            return None, why
+        return replace(fix, cpu_s=time.process_time() - t0), ""
 
     def _seeds(self, hyps: list[Hypothesis]) -> list[Hypothesis]:
         o = self.options
