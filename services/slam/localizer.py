@@ -604,6 +604,8 @@ class Localizer:
         fix, why = self._finish(top, points, pts, m, a_next, len(cands), t0, evaluated)
         if fix is None:
             return None, why
+        if hint is not None:        # a hint (initialpose, the autosave's pose) vouches for the area
+            return fix, ""
         # the candidates above all score >= ambiguity_ratio x the best on the known map; a place the
         # map saw only partly can score less and still be where the robot is: the completeness check
         self._hyps = list(hyps)
