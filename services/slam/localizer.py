@@ -112,11 +112,12 @@ class LocalizerOptions:
     hyp_window_rad: float = math.radians(6.0)  # ... and rotation [rad]
     hyp_merge_m: float = 0.25           # hypotheses closer than this (and hyp_merge_rad) are one [m]
     hyp_merge_rad: float = 0.2          # [rad]
-    elsewhere_searches: int = 2         # before a tracked fix: places elsewhere compared (the best first) ...
+    elsewhere_searches: int = 3         # before a tracked fix: places elsewhere compared (the best first) ...
     path_margin: float = 0.02           # ... each must agree this much less than the fix over the path's key scans
-    elsewhere_ratio: float = 0.7        # ... places scoring >= this x the fix (unknown space neutral) are compared
+    elsewhere_ratio: float = 0.6        # ... places scoring >= this x the fix (unknown space neutral) are compared
     unknown_likelihood: float = 0.5     # ... the score of a point in unknown space there (0..1)
     rival_min_counted: float = 0.3      # ... one contradicting no more than the fix is a rival if this share is mapped
+    rival_contradiction_margin: float = 0.05  # ... "no more": up to this share of the valid beams more
     hyp_period_s: float = 0.6           # hypotheses are tracked with one scan per this period [s]
     odometry_gap_s: float = 0.9         # scans further apart than this (missed during a long search) ...
     max_speed_m_s: float = 0.5          # ... are matched scan-to-scan within the motion possible at this speed
@@ -134,6 +135,7 @@ class LocalizerOptions:
                      "agreement_margin", "min_counted", "max_see_through", "max_next_agreement",
                      "close_next_agreement", "close_min_agreement", "hyp_seed_agreement", "hyp_min_agreement",
                      "path_margin", "elsewhere_ratio", "unknown_likelihood", "rival_min_counted",
+                     "rival_contradiction_margin",
                      "hyp_max_see_through"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0 <= v <= 1):
@@ -744,7 +746,8 @@ class Localizer:
             contradicts = (h.counted - h.good) / h.total if h.total else 1.0
             if h.score >= o.verify_min_score and (
                     (h.counted_share >= o.min_counted and a_top - h.agreement < o.path_margin)
-                    or (h.counted_share >= o.rival_min_counted and contradicts <= c_top + o.path_margin)):
+                    or (h.counted_share >= o.rival_min_counted
+                        and contradicts <= c_top + o.rival_contradiction_margin)):
                 if len(self._hyps) < o.max_hypotheses:
                     # its share of disagreeing beams along the path, as if tracked since the search
                     h.scans = top.scans
