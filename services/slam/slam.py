@@ -504,21 +504,25 @@ class Slam:
         return m
 
     def _prior_weights(self, m: np.ndarray, theta: float, n: int, sxy: float, sth: float) -> np.ndarray:
-        """LM prior weight matrix (3x3, map-frame axes): ``refine_prior_weight * n / sxy^2`` on
+        """LM prior weights (map-frame axes; the diagonal (3,) when the degenerate term is off, else
+        the 3x3 matrix): ``refine_prior_weight * n / sxy^2`` on
         translation, ``refine_prior_rotation_weight * n / sth^2`` on rotation, plus
         ``refine_prior_degenerate_weight * n / sxy^2`` along the directions the walls leave
         unconstrained (eigen-directions of ``m`` weighted by ``1 / (1 + (lambda /
         refine_prior_degenerate_info)^2)``): the prior holds a corridor's axis, not its width."""
         o = self.options
+        wxy, wth = o.refine_prior_weight * n / (sxy * sxy), o.refine_prior_rotation_weight * n / (sth * sth)
+        if o.refine_prior_degenerate_weight <= 0:  # diagonal: refine_lm runs its whole loop compiled
+            return np.array([wxy, wxy, wth])
         c, s = math.cos(theta), math.sin(theta)
         r = np.array([[c, -s], [s, c]])
         w = np.zeros((3, 3))
-        w[:2, :2] = np.eye(2) * (o.refine_prior_weight * n / (sxy * sxy))
+        w[:2, :2] = np.eye(2) * wxy
         if o.refine_prior_degenerate_weight > 0:
             lam, vec = np.linalg.eigh(r @ m @ r.T)
             g = 1.0 / (1.0 + (np.maximum(lam, 0.0) / o.refine_prior_degenerate_info) ** 2)
             w[:2, :2] += (vec * g) @ vec.T * (o.refine_prior_degenerate_weight * n / (sxy * sxy))
-        w[2, 2] = o.refine_prior_rotation_weight * n / (sth * sth)
+        w[2, 2] = wth
         return w
 
     def _match_covariance(self, m: np.ndarray, theta: float, sxy: float, sth: float) -> np.ndarray:

@@ -149,5 +149,6 @@ def test_refinement_prior_holds_a_corridor_axis_not_its_width():
     box = np.column_stack([room * np.cos(ang), room * np.sin(ang)])
     wr = slam._prior_weights(slam._wall_information(box), 0.0, 100, 0.1, 0.05)
     assert np.all(np.linalg.eigvalsh(wr[:2, :2]) < base + 0.02 * extra)   # walls every way: ~the base
-    off = _slam()                    # the default: off
-    assert off._prior_weights(m, 0.0, 100, 0.1, 0.05)[0, 0] == pytest.approx(base)
+    off = _slam()                    # the default: off, a diagonal (refine_lm's compiled loop takes it)
+    assert off._prior_weights(m, 0.0, 100, 0.1, 0.05) == pytest.approx(
+        [base, base, o.refine_prior_rotation_weight * 100 / 0.05 ** 2])
