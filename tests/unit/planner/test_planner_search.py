@@ -52,6 +52,23 @@ def _valid_path(cells: np.ndarray, free: np.ndarray) -> bool:
     return True
 
 
+def _assert_answers_match_dijkstra(search, free, cost, goal, cells, rng, queries):
+    """``queries`` answers of ``search`` from random starts among ``cells``: each the Dijkstra
+    optimum for ``free`` / ``cost`` (None where unreachable), along a valid path costing that."""
+    costs = np.where(free, cost, 0.0)
+    ref = dijkstra(free, costs, goal)
+    for _ in range(queries):
+        start = tuple(int(v) for v in cells[rng.integers(len(cells))])
+        found = search.path_from(start)
+        if not np.isfinite(ref[start]):
+            assert found is None
+        else:
+            assert found is not None and found[1] == pytest.approx(ref[start], abs=1e-9)
+            assert _valid_path(found[0], free)
+            assert path_cost(found[0], costs) == pytest.approx(found[1], abs=1e-9)
+
+
+
 @pytest.mark.parametrize("seed", range(40))
 def test_exact_against_dijkstra_on_random_costmaps_with_reuse(seed):
     rng = np.random.default_rng(seed)
@@ -134,14 +151,7 @@ def test_search_kept_after_costs_rise_where_it_never_reached_stays_exact(seed):
     new_free[rr[block], cc[block]] = False
     new_cost[rr, cc] += rng.random(len(rr)) * 5.0
     grid.update(rr, cc, new_free[rr, cc], new_cost[rr, cc])
-    ref = dijkstra(new_free, np.where(new_free, new_cost, 0.0), goal)
-    for _ in range(10):
-        start = tuple(int(v) for v in cells[rng.integers(len(cells))])
-        found = search.path_from(start)
-        if not np.isfinite(ref[start]):
-            assert found is None
-        else:
-            assert found is not None and found[1] == pytest.approx(ref[start], abs=1e-9)
+    _assert_answers_match_dijkstra(search, new_free, new_cost, goal, cells, rng, 10)
 
 
 @pytest.mark.parametrize("seed", range(25))
@@ -172,15 +182,7 @@ def test_repaired_search_after_costs_rise_where_it_went_stays_exact(seed):
         grid.update(rr, cc, new_free[rr, cc], new_cost[rr, cc])
         assert search.repair(grid.flat_many(rr, cc))
         search.path_from(tuple(int(v) for v in cells[rng.integers(len(cells))]))  # partly re-expands
-    ref = dijkstra(new_free, np.where(new_free, new_cost, 0.0), goal)
-    for _ in range(10):
-        start = tuple(int(v) for v in cells[rng.integers(len(cells))])
-        found = search.path_from(start)
-        if not np.isfinite(ref[start]):
-            assert found is None
-        else:
-            assert found is not None and found[1] == pytest.approx(ref[start], abs=1e-9)
-            assert path_cost(found[0], np.where(new_free, new_cost, 0.0)) == pytest.approx(found[1], abs=1e-9)
+    _assert_answers_match_dijkstra(search, new_free, new_cost, goal, cells, rng, 10)
 
 
 @pytest.mark.parametrize("seed", range(25))
@@ -223,14 +225,4 @@ def test_search_after_costs_fall_and_rise_stays_exact(seed):
         dr, dc = np.nonzero(down)
         assert search.relax(grid.flat_many(dr, dc))
         search.path_from(tuple(int(v) for v in cells[rng.integers(len(cells))]))
-    ref = dijkstra(new_free, np.where(new_free, new_cost, 0.0), goal)
-    cells = np.argwhere(new_free)
-    for _ in range(12):
-        start = tuple(int(v) for v in cells[rng.integers(len(cells))])
-        found = search.path_from(start)
-        if not np.isfinite(ref[start]):
-            assert found is None
-        else:
-            assert found is not None and found[1] == pytest.approx(ref[start], abs=1e-9)
-            assert _valid_path(found[0], new_free)
-            assert path_cost(found[0], np.where(new_free, new_cost, 0.0)) == pytest.approx(found[1], abs=1e-9)
+    _assert_answers_match_dijkstra(search, new_free, new_cost, goal, np.argwhere(new_free), rng, 12)
