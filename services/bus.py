@@ -2,7 +2,9 @@
 latched topics, liveliness and the config queryable.
 
 Every process opens one :class:`Bus` (``with Bus.open(args, "sim") as bus:``). Keys are
-namespaced (``{ns}/{name}``). Callbacks run on Zenoh threads: keep them short.
+namespaced (``{ns}/{name}``). Subscriber callbacks run on Zenoh's receive thread itself
+(:func:`subscriber_handler`): keep them short, never block on anything slow, and never query
+the bus from them (:meth:`Bus.query` refuses: the reply would need the very thread that waits).
 """
 
 from __future__ import annotations
@@ -52,6 +54,43 @@ def payload_filter(limit_bytes: int = MAX_MESSAGE_BYTES) -> list[dict[str, Any]]
 
 class BusError(RuntimeError):
     """The Zenoh session could not be opened or used."""
+
+
+_in_callback = threading.local()  # .depth: direct subscriber callbacks this thread is running (nested:
+# a put to a key its own session subscribes runs that callback inline, in the putting thread)
+
+
+def subscriber_handler(callback: Callable[[Any], None], direct: bool = True) -> Any:
+    """The Zenoh handler of a Bus subscriber: with ``direct``, ``callback`` runs on Zenoh's receive
+    thread (zenoh-python's ``Callback(indirect=False)``) instead of the Python thread zenoh-python
+    starts per subscriber by default, one thread hand-off less per sample: a Scan through the
+    router arrives 40-85 us sooner on this VM (docs/bus.md, ``lasernav bench bus --variants
+    stack,stack+indirect``). The price: while the callback runs, that session receives nothing
+    else (so keep it short), and a query from it could never get its reply (Bus.query refuses).
+    Zenoh delivers a put to a key its own session subscribes inline, in the putting thread: never
+    publish such a key while holding a lock that key's callback takes.
+    ``direct=False`` (or a zenoh-python without the option) is zenoh-python's default."""
+    if not direct:
+        return callback
+
+    def run(sample: Any) -> None:
+        _in_callback.depth = getattr(_in_callback, "depth", 0) + 1
+        try:
+            callback(sample)
+        finally:
+            _in_callback.depth -= 1
+
+    try:
+        return zenoh.handlers.Callback(run, indirect=False)
+    except TypeError:  # a zenoh-python before the (unstable) indirect option
+        return callback
+
+
+def _refuse_query_in_callback(what: str) -> None:
+    if getattr(_in_callback, "depth", 0):
+        raise BusError(f"{what} from inside a subscriber callback: its reply would arrive on the thread "
+                       "running the callback, so it could only time out; query from another thread "
+                       "(or subscribe with direct=False)")
 
 
 def _env_list(name: str) -> list[str]:
@@ -305,8 +344,10 @@ class Bus:
             sn = self._sequence[name] = (self._sequence.get(name, 0) + 1) & 0xFFFFFFFF
         pub.put(bytes(payload), source_info=zenoh.SourceInfo(pub.id, sn))
 
-    def subscribe(self, name: str, msg_cls: type[M], callback: Callable[[M], None]) -> None:
-        """Decode each sample on ``{ns}/{name}`` as ``msg_cls``; a bad payload is logged and dropped."""
+    def subscribe(self, name: str, msg_cls: type[M], callback: Callable[[M], None], direct: bool = True) -> None:
+        """Decode each sample on ``{ns}/{name}`` as ``msg_cls``; a bad payload is logged and dropped.
+
+        ``callback`` runs on Zenoh's receive thread (``direct``, :func:`subscriber_handler`): keep it short."""
         key = self.key(name)
 
         def on_bytes(payload: bytes) -> None:
@@ -317,13 +358,13 @@ class Bus:
                 return
             callback(msg)
 
-        self._subscribe_bytes(key, on_bytes)
+        self._subscribe_bytes(key, on_bytes, direct)
 
-    def subscribe_raw(self, name: str, callback: Callable[[bytes], None]) -> None:
+    def subscribe_raw(self, name: str, callback: Callable[[bytes], None], direct: bool = True) -> None:
         """Raw payload bytes of every sample on ``{ns}/{name}`` (wildcards allowed)."""
-        self._subscribe_bytes(self.key(name), callback)
+        self._subscribe_bytes(self.key(name), callback, direct)
 
-    def subscribe_samples(self, name: str, callback: Callable[[str, bytes], None]) -> None:
+    def subscribe_samples(self, name: str, callback: Callable[[str, bytes], None], direct: bool = True) -> None:
         """(key, payload) of every sample on ``{ns}/{name}``; use with wildcards like ``**``."""
         key = self.key(name)
 
@@ -336,9 +377,9 @@ class Bus:
             except Exception:
                 self.bad.logger.exception("handler for '%s' failed", key)
 
-        self._entities.append(self.session.declare_subscriber(key, on_sample))
+        self._entities.append(self.session.declare_subscriber(key, subscriber_handler(on_sample, direct)))
 
-    def watch_publishers(self, name: str, callback: Callable[[str, str | None], None]) -> None:
+    def watch_publishers(self, name: str, callback: Callable[[str, str | None], None], direct: bool = True) -> None:
         """(key, publisher id) of every sample on ``{ns}/{name}``, payload untouched (cheap on big maps).
 
         The id is the publishing session's Zenoh id (one per process), from the sample's source info;
@@ -353,9 +394,9 @@ class Bus:
             except Exception:
                 self.bad.logger.exception("publisher watch on '%s' failed", key)
 
-        self._entities.append(self.session.declare_subscriber(key, on_sample))
+        self._entities.append(self.session.declare_subscriber(key, subscriber_handler(on_sample, direct)))
 
-    def _subscribe_bytes(self, key: str, callback: Callable[[bytes], None]) -> None:
+    def _subscribe_bytes(self, key: str, callback: Callable[[bytes], None], direct: bool = True) -> None:
         def on_sample(sample: zenoh.Sample) -> None:
             size = len(sample.payload)
             if size > MAX_PAYLOAD_BYTES:  # never copied into Python, never decoded
@@ -367,7 +408,7 @@ class Bus:
             except Exception as exc:  # a bug in a handler must not kill the Zenoh thread silently
                 self.bad.warning(f"handler:{key}", f"handler for '{key}' failed: {type(exc).__name__}: {exc}")
 
-        self._entities.append(self.session.declare_subscriber(key, on_sample))
+        self._entities.append(self.session.declare_subscriber(key, subscriber_handler(on_sample, direct)))
 
     def latched(self, name: str) -> Latched:
         latched = Latched(self, name)
@@ -378,6 +419,7 @@ class Bus:
 
     def query(self, name: str, payload: bytes | None = None, timeout_s: float = 2.0) -> list[Reply]:
         """All replies (ok and error) to a get on ``{ns}/{name}``."""
+        _refuse_query_in_callback(f"query on '{self.key(name)}'")
         replies = []
         kwargs: dict[str, Any] = {"timeout": timeout_s}
         if payload is not None:
@@ -445,6 +487,7 @@ class Bus:
 
     def alive_services(self, timeout_s: float = 1.0) -> set[str]:
         """Names of the services whose liveliness token is present now."""
+        _refuse_query_in_callback("alive_services()")
         prefix = self.key(keys.ALIVE) + "/"
         names = set()
         for reply in self.session.liveliness().get(prefix + "*", timeout=timeout_s):

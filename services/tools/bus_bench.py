@@ -42,7 +42,8 @@ import zlib
 
 import numpy as np
 
-CASES = ("socket", "socket-relay", "peer-tcp", "peer-udp", "peer-unix", "peer-shm", "router-tcp")
+CASES = ("socket", "socket-relay", "peer-tcp", "peer-udp", "peer-unix", "peer-shm", "router-tcp", "router-unix")
+ROUTER_CASES = ("router-tcp", "router-unix")
 SOCKET_CASES = ("socket", "socket-relay")
 KEY = "bench/bus"  # + "/<n>": one key per measured pair (pairs through one router must not hear each other)
 HEADER = struct.Struct("<BIQ")  # message index, sequence number, send time [ns, monotonic]
@@ -69,21 +70,32 @@ VARIANTS: dict[str, dict] = {
     # the low-latency transport: no tx queue and its thread, the caller writes to the socket; needs QoS off
     "lowlatency": {"config": {"transport/unicast/lowlatency": True, "transport/unicast/qos/enabled": False}},
     "channel": {"handler": "channel"},  # subscriber: a FIFO channel read by the main thread, no callback
+    # subscriber: the callback runs on Zenoh's receive thread (zenoh-python's Callback(indirect=False)),
+    # not on the Python thread zenoh-python starts per subscriber by default (one hand-off less)
+    "direct": {"handler": "direct"},
+    "indirect": {"handler": "indirect"},  # with stack: zenoh-python's default callback thread, as before
     "thread": {"handler": "thread"},  # socket baseline: a reader thread (as the Zenoh callback thread)
     # the stack's own sessions and calls: services.bus (low-pass filter, shared memory as Zenoh's
-    # default, Bus.publish: default publisher, source info; Bus subscribe: size check, to_bytes)
+    # default, Bus.publish: default publisher, source info; Bus subscribe: size check, to_bytes, the
+    # callback on Zenoh's receive thread: services.bus.subscriber_handler)
     "stack": {"stack": True},
+    # Zenoh's tokio runtimes (env ZENOH_RUNTIME, RON) in the subscriber and the router: the tx tasks
+    # handed over to the rx runtime, so a router's forward (rx task -> tx task) can stay on one thread;
+    # rtapp: every runtime on the one app thread. Measured, rejected: the router then loses most of a
+    # burst (its rx task blocks on a full tx queue whose tx task can only run on that same thread)
+    "rtrx": {"runtime": "(tx: (handover: rx))"},
+    "rtapp": {"runtime": "(rx: (handover: app), tx: (handover: app), net: (handover: app), acc: (handover: app))"},
     "noshm": {"config": {"transport/shared_memory/enabled": False}},  # with stack: no shared memory
     "nofilter": {"config": {"low_pass_filter": []}},  # with stack: no payload size filter (services.bus)
     "nosource": {"source_info": False},  # with stack: Bus.publish's put without its source info
 }
-ZENOH_KEYS = ("express", "congestion", "priority", "config", "stack", "source_info")
+ZENOH_KEYS = ("express", "congestion", "priority", "config", "stack", "source_info", "runtime")
 
 
 def parse_variant(name: str) -> dict:
     """``express+lowlatency`` -> the merged settings (ValueError for an unknown part)."""
     out: dict = {"config": {}}
-    for part in name.split("+"):
+    for part in name.partition("#")[0].split("+"):  # "#2": the same settings once more (another --fanout group)
         if part not in VARIANTS:
             raise ValueError(part)
         for k, v in VARIANTS[part].items():
@@ -159,7 +171,7 @@ def _endpoints(case: str, port: int, tmp: str) -> tuple[str, list[str] | None, l
         ep = f"udp/127.0.0.1:{port}"
         return "peer", [ep], [ep], False
     if case == "peer-unix":
-        ep = f"unixsock-stream/{os.path.join(tmp, 'bus.sock')}"
+        ep = f"unixsock-stream/{os.path.join(tmp, f'bus-{port}.sock')}"
         return "peer", [ep], [ep], False
     if case == "peer-shm":
         ep = f"tcp/127.0.0.1:{port}"
@@ -179,6 +191,7 @@ class _Collector:
     def __init__(self, names: list[str]) -> None:
         self.names = names
         self.lat: dict[str, list[float]] = {n: [] for n in names}
+        self.seq: dict[str, list[int]] = {n: [] for n in names}  # the sequence number of each latency
         self.burst: dict[str, list[int]] = {n: [] for n in names}  # receive times [ns]
         self.burst_lat: dict[str, list[float]] = {n: [] for n in names}
         self.shm = 0
@@ -199,9 +212,10 @@ class _Collector:
             self.burst_lat[name].append((now - sent) / 1e3)
         elif seq >= WARMUP:
             self.lat[name].append((now - sent) / 1e3)
+            self.seq[name].append(seq)
 
     def summary(self) -> dict:
-        return {"lat": self.lat, "burst": {n: [len(t), (t[-1] - t[0]) / 1e9 if len(t) > 1 else 0.0]
+        return {"lat": self.lat, "seq": self.seq, "burst": {n: [len(t), (t[-1] - t[0]) / 1e9 if len(t) > 1 else 0.0]
                                            for n, t in self.burst.items()},
                 "burst_p50_us": {n: float(np.median(v)) if v else None for n, v in self.burst_lat.items()},
                 "shm": self.shm}
@@ -248,7 +262,8 @@ def worker(case: str, endpoint_arg: str, names: list[str], timeout_s: float, var
     faulthandler.register(signal.SIGUSR1)  # `kill -USR1 PID` prints every thread's stack (a stall)
     col = _Collector(names)
     end = time.monotonic() + timeout_s
-    handler = variant.get("handler", "callback")
+    # the stack's subscriber is services.bus.subscriber_handler's (direct); the others' zenoh-python's default
+    handler = variant.get("handler") or ("stack" if variant.get("stack") else "callback")
     if case == "socket":
         srv = socket.socket()
         srv.bind(("127.0.0.1", 0))
@@ -305,8 +320,15 @@ def worker(case: str, endpoint_arg: str, names: list[str], timeout_s: float, var
                 except Exception:  # the watchdog undeclared the subscriber
                     break
                 on_sample(sample)
-        else:  # a callback on Zenoh's receive thread, the main thread idle
-            sub = session.declare_subscriber(key, on_sample)
+        else:  # a callback (zenoh-python's own thread, or Zenoh's receive thread: direct), the main thread idle
+            if handler == "stack":
+                from services.bus import subscriber_handler
+                callback = subscriber_handler(on_sample)
+            elif handler == "direct":
+                callback = zenoh.handlers.Callback(on_sample, indirect=False)
+            else:  # "callback" / "indirect": a Python callable, zenoh-python's own thread per subscriber
+                callback = on_sample
+            sub = session.declare_subscriber(key, callback)
             print("ready", flush=True)
             _wait_done(col, end)
         try:
@@ -404,8 +426,13 @@ class _Pair:
     """One measured (case, variant): its subscriber process and this process's publisher."""
 
     def __init__(self, label: str, case: str, variant: dict, names: list[str], router_endpoint: str | None,
-                 tmp: str, key: str = KEY) -> None:
+                 tmp: str, key: str = KEY, publish: bool = True) -> None:
+        """``publish=False``: a fan-out follower (``--fanout``): its subscriber hears another pair's
+        publisher on the same key, so the two measure the very same messages."""
         self.label, self.case, self.variant = label, case, variant
+        self.publish, self.key = publish, key
+        self.leader: _Pair | None = None  # --fanout: the pair whose publisher this one's subscriber hears
+        self.raw: dict | None = None  # the subscriber's own figures
         self.pub: _Publisher | None = None
         self.relay: subprocess.Popen | None = None
         self.error: str | None = None
@@ -415,7 +442,7 @@ class _Pair:
         cmd = [sys.executable, "-m", "services.tools.bus_bench", "--worker", sub_case, "--names", ",".join(names),
                "--variant", json.dumps(variant), "--key", key]
         pub_connect, pub_mode = None, "peer"
-        if case == "router-tcp":
+        if case in ROUTER_CASES:
             cmd += ["--endpoint", json.dumps(["client", None, [router_endpoint]])]
             pub_connect, pub_mode = [router_endpoint], "client"
         elif case not in SOCKET_CASES:
@@ -424,6 +451,8 @@ class _Pair:
             cmd += ["--endpoint", json.dumps([mode, listen, None])]
             pub_connect = connect
         env = dict(os.environ, PYTHONUNBUFFERED="1")
+        if variant.get("runtime"):
+            env["ZENOH_RUNTIME"] = variant["runtime"]
         # the subscriber's stderr goes to a file: a pipe nobody reads until the end could fill and stall it
         self.errf = open(os.path.join(tmp, f"{case}-{_free_port()}.stderr"), "w+")
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self.errf, text=True, env=env)
@@ -438,7 +467,8 @@ class _Pair:
                 line = self.relay.stdout.readline().strip()
                 if not line:
                     raise RuntimeError(f"relay did not start: {self.err_tail()}")
-            self.pub = _Publisher(sub_case, line, pub_connect, pub_mode, variant, key)
+            if publish:
+                self.pub = _Publisher(sub_case, line, pub_connect, pub_mode, variant, key)
         except (OSError, RuntimeError) as exc:
             self.fail(exc)
 
@@ -464,7 +494,7 @@ class _Pair:
                                        f"{self.err_tail()}"))
 
     def send(self, data: bytes, cpu_name: str | None = None) -> None:
-        if not self.ok or self.ended is not None:
+        if not self.ok or self.ended is not None or not self.publish:
             return
         try:
             if cpu_name is None:
@@ -481,11 +511,12 @@ class _Pair:
         res = None
         if self.ok:
             try:
-                for _ in range(0 if self.ended else 1 if self.case in SOCKET_CASES else 5):
-                    self.pub.send(HEADER.pack(DONE, 0, 0))  # 5 on Zenoh: best effort (UDP) may lose one
-                    time.sleep(0.02)
-                self.pub.close()
-                self.pub = None
+                if self.publish:  # a fan-out follower's subscriber ends on its leader's marker
+                    for _ in range(0 if self.ended else 1 if self.case in SOCKET_CASES else 5):
+                        self.pub.send(HEADER.pack(DONE, 0, 0))  # 5 on Zenoh: best effort (UDP) may lose one
+                        time.sleep(0.02)
+                    self.pub.close()
+                    self.pub = None
                 out, _ = self.proc.communicate(timeout=60)
                 last = out.strip().splitlines()[-1] if out.strip() else ""
                 if not last.startswith("{"):
@@ -522,19 +553,37 @@ def run_pairs(pairs: list[_Pair], messages: dict[str, bytes], latency: int, burs
     for i, (name, payload) in enumerate(messages.items()):
         for pair in pairs:
             pair.check(name)
+        senders = [pair for pair in pairs if pair.publish]
         for k in range(WARMUP + latency):  # the first WARMUP: connection, routes, allocations, not counted
-            for pair in pairs:
+            for pair in senders:
                 pair.send(_stamp(2 * i, k, payload), name if k >= WARMUP else None)
                 _pace(gap_s)
-        for pair in pairs:
+        for pair in senders:
             for k in range(burst):
                 pair.send(_stamp(2 * i + 1, k, payload))
             time.sleep(0.2)  # let the burst drain before the next pair's burst and the next latency phase
     out = {}
     for pair in pairs:
-        res = pair.finish()
+        res = pair.raw = pair.finish()
         out[pair.label] = {"error": pair.error} if res is None else _figures(res, pair, messages, latency, burst)
+    for pair in pairs:  # --fanout: the same messages, so compare message by message
+        if pair.leader is not None and pair.raw is not None and pair.leader.raw is not None:
+            for name in messages:
+                out[pair.label][name]["paired"] = _paired(pair.raw, pair.leader.raw, name, pair.leader.label)
     return out
+
+
+def _paired(res: dict, lead: dict, name: str, lead_label: str) -> dict:
+    """A fan-out follower against its leader, message by message (both heard the same put at the
+    same moment of machine load): the median of (follower - leader) latency and how often the
+    follower was first."""
+    mine = dict(zip(res["seq"][name], res["lat"][name]))
+    theirs = dict(zip(lead["seq"][name], lead["lat"][name]))
+    common = sorted(set(mine) & set(theirs))
+    diff = np.array([mine[k] - theirs[k] for k in common])
+    return {"vs": lead_label, "n": len(common),
+            "median_diff_us": float(np.median(diff)) if diff.size else None,
+            "first_frac": float(np.mean(diff < 0)) if diff.size else None}
 
 
 def _figures(res: dict, pair: _Pair, messages: dict[str, bytes], latency: int, burst: int) -> dict:
@@ -637,18 +686,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--variants", default="default",
                         help="comma-separated Zenoh settings to measure side by side, each a '+'-joined set of "
                              f"{', '.join(VARIANTS)} (e.g. default,express,lowlatency+express)")
+    parser.add_argument("--fanout", action="store_true",
+                        help="router cases: variants that differ only in the subscriber (direct, indirect, channel) "
+                             "share one publisher and key, so every message reaches their subscribers at once and "
+                             "they are compared message by message; a '#tag' suffix (stack#2) starts another group")
     parser.add_argument("--express", action="store_true",
                         help="add the express variant to --variants (no batching: lower latency, lower throughput)")
 
 
-def _start_router(tmp: str, variant: dict | None = None) -> tuple[subprocess.Popen, str]:
-    """A real ``lasernav router`` on a free port; a variant's transport settings go in its config file
-    (with the size limits the router has without one)."""
+def _start_router(tmp: str, variant: dict | None = None) -> tuple[subprocess.Popen, str, str]:
+    """A real ``lasernav router`` on a free port and a Unix socket (``router-tcp`` and ``router-unix``
+    go through the same router); a variant's transport settings go in its config file (with the size
+    limits the router has without one). Returns (process, TCP endpoint, Unix endpoint)."""
     from services.bus import bounded_config
     port = _free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
+    unix = f"unixsock-stream/{os.path.join(tmp, f'router-{port}.sock')}"
     log = open(os.path.join(tmp, f"router-{port}.log"), "w")
-    cmd = [sys.executable, "-m", "services.cli", "router", "--listen", endpoint, "--no-multicast-scouting"]
+    cmd = [sys.executable, "-m", "services.cli", "router", "--listen", endpoint, "--listen", unix,
+           "--no-multicast-scouting"]
     config = dict((variant or {}).get("config", {}))
     if config:
         tree = bounded_config()
@@ -662,12 +718,15 @@ def _start_router(tmp: str, variant: dict | None = None) -> tuple[subprocess.Pop
         with open(path, "w") as f:
             json.dump(tree, f)
         cmd += ["--zenoh-config", path]
-    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+    env = dict(os.environ)
+    if (variant or {}).get("runtime"):
+        env["ZENOH_RUNTIME"] = variant["runtime"]
+    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
     end = time.monotonic() + 15.0
     while time.monotonic() < end and proc.poll() is None:
         with socket.socket() as s:
             if s.connect_ex(("127.0.0.1", port)) == 0:
-                return proc, endpoint
+                return proc, endpoint, unix
         time.sleep(0.05)
     raise RuntimeError(f"lasernav router did not open {endpoint} (see {log.name})")
 
@@ -694,12 +753,13 @@ def run(args: argparse.Namespace) -> int:
             sys.stderr.write(f"lasernav bench bus: --messages from {', '.join(messages)}\n")
             return 2
         messages = {m: messages[m] for m in wanted}
-    results: dict = {"bench": "bus", "variants": names, "express": args.express,
+    results: dict = {"bench": "bus", "variants": names, "express": args.express, "fanout": bool(args.fanout),
                      "machine": f"{platform.machine()} {os.cpu_count()} cpus, python "
                      f"{platform.python_version()}", "load_avg_1m": os.getloadavg()[0], "cases": {}}
     with tempfile.TemporaryDirectory(prefix="lasernav-bench-bus-") as tmp:
-        routers: dict[str, tuple[subprocess.Popen, str]] = {}  # one per distinct transport config
+        routers: dict[str, tuple[subprocess.Popen, str, str]] = {}  # one per distinct transport config
         pairs: list[_Pair] = []
+        leaders: dict[str, _Pair] = {}  # --fanout group (case, publisher-side settings) -> its first pair
         try:
             for case in cases:
                 for name, variant in variants.items():
@@ -707,23 +767,33 @@ def run(args: argparse.Namespace) -> int:
                         continue
                     label = case if name == "default" else f"{case}/{name}"
                     endpoint = None
-                    if case == "router-tcp":
-                        conf_key = json.dumps(variant.get("config", {}), sort_keys=True)
+                    if case in ROUTER_CASES:
+                        conf_key = json.dumps([variant.get("config", {}), variant.get("runtime")], sort_keys=True)
                         try:
                             if conf_key not in routers:
                                 routers[conf_key] = _start_router(tmp, variant)
                         except RuntimeError as exc:
                             results["cases"][label] = {"error": str(exc)}
                             continue
-                        endpoint = routers[conf_key][1]
-                    pairs.append(_Pair(label, case, variant, list(messages), endpoint, tmp, f"{KEY}/{len(pairs)}"))
+                        endpoint = routers[conf_key][1 if case == "router-tcp" else 2]
+                    # a fan-out group: one case, one publisher side, one "#tag" (a second group in mirrored
+                    # order, e.g. "stack,stack+indirect,stack+indirect#2,stack#2", cancels the fan-out order)
+                    group = json.dumps([case, name.partition("#")[2], {k: v for k, v in variant.items()
+                                                                       if k != "handler"}], sort_keys=True)
+                    leader = leaders.get(group) if getattr(args, "fanout", False) and case in ROUTER_CASES else None
+                    pair = _Pair(label, case, variant, list(messages), endpoint, tmp,
+                                 leader.key if leader else f"{KEY}/{len(pairs)}", publish=leader is None)
+                    pair.leader = leader
+                    if pair.ok:
+                        leaders.setdefault(group, pair)
+                    pairs.append(pair)
             measured = run_pairs(pairs, messages, args.latency, args.burst, args.gap_ms / 1e3)
             for pair in pairs:  # in the order asked
                 results["cases"][pair.label] = measured[pair.label]
         finally:
             for pair in pairs:  # idempotent: whatever an error left running
                 pair.stop()
-            for router, _ in routers.values():
+            for router, *_ in routers.values():
                 router.send_signal(signal.SIGTERM)
                 try:
                     router.wait(5)
@@ -761,6 +831,14 @@ def _print_tables(results: dict, messages: dict[str, bytes]) -> None:
             print(f"{'':<{w}}(samples delivered through shared memory: {figs['shm_samples']})")
         if "note" in figs:
             print(f"{'':<{w}}({figs['note']})")
+    paired = [(case, name, figs[name]["paired"]) for case, figs in results["cases"].items() if "error" not in figs
+              for name in messages if "paired" in figs.get(name, {})]
+    if paired:
+        print("\nfan-out, message by message (the same puts): follower - leader latency, median [us], "
+              "and how often the follower was first")
+        for case, name, p in paired:
+            print(f"  {case:<{w}}{name:<14}vs {p['vs']:<{w}}{_fmt(p['median_diff_us'], '+.0f'):>7} us"
+                  f"  first {_fmt(p['first_frac'], '.0%'):>5}  n={p['n']}")
     print("\nencode + decode in one process [us] (and payload bytes)")
     print(f"{'message':<14}{'msgpack':>9}{'json':>9}{'raw numpy':>11}{'msgpack B':>11}{'json B':>10}")
     for name, row in results["codecs"].items():
@@ -776,15 +854,16 @@ def _verdict(results: dict) -> None:
     for label, figs in cases.items():
         case, _, variant = label.partition("/")
         scan = figs.get("scan600", {})
-        if scan.get("median_us") is None or case not in ("router-tcp", "peer-tcp"):
+        if scan.get("median_us") is None or case not in ROUTER_CASES + ("peer-tcp",):
             continue
         tag = f"[{variant}]" if variant else ""
-        if case == "router-tcp":
+        if case in ROUTER_CASES:
+            tag = tag if case == "router-tcp" else f"[unix{'+' + variant if variant else ''}]"
             checks[f"scan_router_median_us{tag}"] = (scan["median_us"], scan["median_us"] <= TARGET_SCAN_MEDIAN_US)
             checks[f"scan_router_p99_us{tag}"] = (scan["p99_us"], scan["p99_us"] <= TARGET_SCAN_P99_US)
         if base:
             ratio = scan["median_us"] / base
-            kind = "router" if case == "router-tcp" else "peer"
+            kind = "router" if case in ROUTER_CASES else "peer"
             checks[f"scan_{kind}_over_socket{tag}"] = (ratio, ratio <= TARGET_BUS_OVER_SOCKET)
     if "scan600" in results["codecs"]:
         codec = results["codecs"]["scan600"]["msgpack"]
@@ -797,7 +876,7 @@ def _verdict(results: dict) -> None:
     relay = cases.get("socket-relay", {}).get("scan600", {}).get("median_us")
     if relay:  # like for like: one relay process in the path, as the router is (not a target of the issue)
         ratios = {label: figs["scan600"]["median_us"] / relay for label, figs in cases.items()
-                  if label.startswith("router-tcp") and figs.get("scan600", {}).get("median_us")}
+                  if label.startswith("router-") and figs.get("scan600", {}).get("median_us")}
         ratios["socket-relay/socket"] = relay / base if base else None
         print("Scan median over a plain TCP relay (the same topology as the router): "
               + ", ".join(f"{k} {_fmt(v, '.2f')}" for k, v in ratios.items()))

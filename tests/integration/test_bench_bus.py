@@ -92,3 +92,24 @@ def test_shared_memory_case_outlasts_its_pool():
     figs = json.loads(proc.stdout.strip().splitlines()[-1])["cases"]["peer-shm"]
     assert "error" not in figs, figs.get("error")
     assert figs["grid400"]["received"] == 450 and figs["shm_samples"] >= 470
+
+
+def test_fanout_compares_subscribers_message_by_message():
+    """--fanout: variants that differ only in the subscriber share one publisher, so each hears every
+    message and is paired with its group's first; a '#tag' starts a second group (mirrored order)."""
+    proc = subprocess.run(lasernav_cmd("bench", "bus", "--cases", "router-tcp", "--messages", "scan600", "--fanout",
+                                       "--variants", "stack,stack+indirect,stack+indirect#2,stack#2",
+                                       "--latency", "12", "--burst", "12", "--gap-ms", "1"),
+                          capture_output=True, text=True, env=_env(), timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    cases = json.loads(proc.stdout.strip().splitlines()[-1])["cases"]
+    assert set(cases) == {"router-tcp/stack", "router-tcp/stack+indirect", "router-tcp/stack+indirect#2",
+                          "router-tcp/stack#2"}
+    for label, figs in cases.items():
+        assert "error" not in figs, f"{label}: {figs.get('error')}"
+        scan = figs["scan600"]
+        assert scan["received"] == 12 and scan["burst_received"] == 12, (label, scan)
+    assert cases["router-tcp/stack+indirect"]["scan600"]["paired"]["vs"] == "router-tcp/stack"
+    assert cases["router-tcp/stack#2"]["scan600"]["paired"]["vs"] == "router-tcp/stack+indirect#2"
+    assert all(cases[f]["scan600"]["paired"]["n"] == 12 for f in ("router-tcp/stack+indirect", "router-tcp/stack#2"))
+    assert "paired" not in cases["router-tcp/stack"]["scan600"]

@@ -120,3 +120,47 @@ def test_bad_namespace_rejected():
         with pytest.raises(BusError):
             validate_namespace(bad)
     assert validate_namespace("lab/robot1") == "lab/robot1"
+
+
+def _native_thread_name() -> str:
+    import threading
+
+    with open(f"/proc/self/task/{threading.get_native_id()}/comm") as f:
+        return f.read().strip()
+
+
+def test_callbacks_run_on_zenohs_receive_thread_and_refuse_queries(router, client):
+    """Bus subscribers run on Zenoh's receive thread ('rx-N': no hand-off to a Python thread); a query
+    from there could only time out (its reply needs that thread), so it raises at once; with
+    direct=False the callback has zenoh-python's own thread, and a query from it is answered."""
+    from services.bus import BusError
+
+    client.bus.latched("probe/latched").put(b"answer")
+    other = open_client_bus(router, name="other")
+    try:
+        direct: list = []
+        indirect: list = []
+
+        def on_direct(_payload: bytes) -> None:
+            try:
+                answer = other.get("probe/latched", timeout_s=2.0)
+            except BusError as exc:
+                answer = exc
+            direct.append((_native_thread_name(), answer))
+
+        def on_indirect(_payload: bytes) -> None:
+            indirect.append((_native_thread_name(), other.get("probe/latched", timeout_s=2.0)))
+
+        other.subscribe_raw("probe/direct", on_direct)
+        other.subscribe_raw("probe/indirect", on_indirect, direct=False)
+        wait_for(lambda: (client.bus.publish("probe/direct", b"x") or True) and direct, 5.0, what="direct sample")
+        wait_for(lambda: (client.bus.publish("probe/indirect", b"x") or True) and indirect, 10.0,
+                 what="indirect sample")
+        thread, answer = direct[0]
+        assert thread.startswith("rx-"), thread
+        assert isinstance(answer, BusError) and "subscriber callback" in str(answer)
+        thread, answer = indirect[0]
+        assert not thread.startswith("rx-"), thread
+        assert answer == [b"answer"]
+    finally:
+        other.close()
