@@ -56,8 +56,11 @@ class BusError(RuntimeError):
     """The Zenoh session could not be opened or used."""
 
 
-_in_callback = threading.local()  # .depth: direct subscriber callbacks this thread is running (nested:
-# a put to a key its own session subscribes runs that callback inline, in the putting thread)
+# thread id -> the direct subscriber callbacks it is running (nested: a put to a key its own session
+# subscribes runs that callback inline, in the putting thread). A plain dict, not threading.local:
+# Zenoh's thread gets a fresh Python thread state for every callback, and a threading.local
+# lookup on a fresh state cost a Scan ~45 us through the router (bench bus, stack vs stack+direct)
+_callback_depth: dict[int, int] = {}
 
 
 def subscriber_handler(callback: Callable[[Any], None], direct: bool = True) -> Any:
@@ -74,11 +77,14 @@ def subscriber_handler(callback: Callable[[Any], None], direct: bool = True) -> 
         return callback
 
     def run(sample: Any) -> None:
-        _in_callback.depth = getattr(_in_callback, "depth", 0) + 1
+        ident = threading.get_ident()
+        _callback_depth[ident] = _callback_depth.get(ident, 0) + 1
         try:
             callback(sample)
         finally:
-            _in_callback.depth -= 1
+            depth = _callback_depth.pop(ident) - 1
+            if depth:
+                _callback_depth[ident] = depth
 
     try:
         return zenoh.handlers.Callback(run, indirect=False)
@@ -87,7 +93,7 @@ def subscriber_handler(callback: Callable[[Any], None], direct: bool = True) -> 
 
 
 def _refuse_query_in_callback(what: str) -> None:
-    if getattr(_in_callback, "depth", 0):
+    if _callback_depth.get(threading.get_ident()):
         raise BusError(f"{what} from inside a subscriber callback: its reply would arrive on the thread "
                        "running the callback, so it could only time out; query from another thread "
                        "(or subscribe with direct=False)")

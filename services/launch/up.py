@@ -7,7 +7,10 @@
 
 Starts ``lasernav router`` on ``tcp/127.0.0.1:PORT``, then ``lasernav sim`` and every other
 service module present in this installation (``safety``, ``slam``, ``planner``, ``explore``) as client processes
-of that router. SLAM gets the simulator's start pose as ``--initial-pose``, so SLAM's map,
+of that router. Without ``--secure`` the router also listens on a Unix socket in a private
+(0700) temporary directory, and the stack's own processes connect through it: a Scan through
+the router arrives ~10 % sooner than over loopback TCP (docs/bus.md); other tools still
+connect to the TCP port. SLAM gets the simulator's start pose as ``--initial-pose``, so SLAM's map,
 the true map and goals share one frame. Once every liveliness token is up it runs the TUI
 in the foreground (``lasernav tui --connect tcp/127.0.0.1:PORT``) or, with ``--headless``
 (or without a TUI), prints a live status line: true pose, scan rate, alive services.
@@ -30,6 +33,7 @@ import json
 import logging
 import math
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -364,7 +368,12 @@ def run(args: argparse.Namespace) -> int:
     env["PYTHONPATH"] = repo + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     env["PYTHONUNBUFFERED"] = "1"
     endpoint = f"tcp/127.0.0.1:{args.port}"
-    common = ["--mode", "client", "--connect", endpoint, "--namespace", args.namespace, "--no-multicast-scouting",
+    # the stack's own processes reach the router over a Unix socket (a shorter path than loopback
+    # TCP); in a 0700 directory of its own, short enough for the 107-byte socket path limit.
+    # Not with --secure: its profiles' ACL and credentials are written for the TCP endpoint.
+    run_dir = None if args.secure else tempfile.mkdtemp(prefix="lasernav-up-sock-")
+    local = f"unixsock-stream/{os.path.join(run_dir, 'router.sock')}" if run_dir else endpoint
+    common = ["--mode", "client", "--connect", local, "--namespace", args.namespace, "--no-multicast-scouting",
               "--log-level", args.log_level]
     pose_text = ",".join(f"{v:.4f}" for v in start)
     services = ["sim", *available_services()]
@@ -373,7 +382,8 @@ def run(args: argparse.Namespace) -> int:
     rc = 0
     bus = None
     try:
-        router = stack.start("router", ["router", "--listen", endpoint, "--namespace", args.namespace,
+        router = stack.start("router", ["router", "--listen", endpoint, *(["--listen", local] if run_dir else []),
+                                        "--namespace", args.namespace,
                                         "--no-multicast-scouting", "--log-level", args.log_level, *secure["router"]])
         deadline = time.monotonic() + 15.0
         while not _port_open(args.port):
@@ -396,7 +406,7 @@ def run(args: argparse.Namespace) -> int:
 
         from services.bus import Bus
 
-        bus_args = argparse.Namespace(mode="client", connect=[endpoint], listen=None, namespace=args.namespace,
+        bus_args = argparse.Namespace(mode="client", connect=[local], listen=None, namespace=args.namespace,
                                       zenoh_config=(secure["up"] or [None, None])[1], no_multicast_scouting=True,
                                       connect_wait_s=10.0)
         bus = Bus.open(bus_args, "up", stop)
@@ -443,7 +453,7 @@ def run(args: argparse.Namespace) -> int:
         if not args.headless and tui_available() and not interactive:
             log.info("not on a terminal; running headless (no TUI)")
         if not args.headless and tui_available() and interactive:
-            tui = stack.start("tui", ["tui", "--mode", "client", "--connect", endpoint, "--namespace",
+            tui = stack.start("tui", ["tui", "--mode", "client", "--connect", local, "--namespace",
                                       args.namespace, "--no-multicast-scouting", *secure["tui"]], foreground=True)
             while not stop.is_set():
                 if tui.popen.poll() is not None:
@@ -483,6 +493,8 @@ def run(args: argparse.Namespace) -> int:
             except Exception:  # the router may be gone already
                 pass
         stack.stop_all(args.stop_timeout_s)
+        if run_dir:
+            shutil.rmtree(run_dir, ignore_errors=True)
         log.info("stopped %s", ", ".join(c.name for c in stack.children) or "nothing")
 
 

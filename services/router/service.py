@@ -41,6 +41,9 @@ def _file_listens(path: str | None) -> bool:
 
 
 def _loopback(endpoint: str) -> bool:
+    """True for an endpoint only this machine can reach: loopback addresses and Unix sockets."""
+    if endpoint.startswith(("unixsock-stream/", "unixpipe/")):
+        return True
     host = endpoint.partition("/")[2].rsplit(":", 1)[0].strip("[]").split("#")[0]
     if host == "localhost":
         return True
