@@ -548,14 +548,19 @@ class _Pair:
 
 def run_pairs(pairs: list[_Pair], messages: dict[str, bytes], latency: int, burst: int, gap_s: float) -> dict:
     """Measure every pair side by side: the paced messages go round-robin over the pairs (one in
-    flight at a time, ``gap_s`` apart), so a change of machine load hits every pair alike; then
+    flight at a time, ``gap_s`` apart, each round rotated by one), so a change of machine load hits
+    every pair alike; then
     each pair's burst on its own. Returns label -> figures (or {"error": ...})."""
     for i, (name, payload) in enumerate(messages.items()):
         for pair in pairs:
             pair.check(name)
         senders = [pair for pair in pairs if pair.publish]
         for k in range(WARMUP + latency):  # the first WARMUP: connection, routes, allocations, not counted
-            for pair in senders:
+            # each round starts one pair further on: every pair is as often first (just after the
+            # burst of the others' wake-ups) as last, else the order itself biases the medians
+            # (two identical pairs differed by up to 46 us in a fixed order)
+            start = k % len(senders) if senders else 0
+            for pair in senders[start:] + senders[:start]:
                 pair.send(_stamp(2 * i, k, payload), name if k >= WARMUP else None)
                 _pace(gap_s)
         for pair in senders:
