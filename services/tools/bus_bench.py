@@ -301,7 +301,7 @@ def worker(case: str, endpoint_arg: str, names: list[str], timeout_s: float, var
             payload = sample.payload
             if variant.get("stack") and len(payload) > MAX_PAYLOAD_BYTES:  # as Bus._subscribe_bytes
                 return
-            col.on_payload(payload.to_bytes(), is_shm=shm and payload.as_shm() is not None)
+            col.on_payload(payload.to_bytes(), is_shm=(shm or bool(variant.get("stack"))) and payload.as_shm() is not None)
 
         if handler == "channel":  # the main thread blocks on a FIFO channel
             sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(4096))
@@ -832,7 +832,7 @@ def _print_tables(results: dict, messages: dict[str, bytes]) -> None:
             print(f"{case:<{w}}{name:<14}{f['bytes']:>8}{_fmt(f['median_us'], '.0f'):>11}{_fmt(f['p99_us'], '.0f'):>9}"
                   f"{f['received']:>5}/{f['sent']:<3}{_fmt(f['msgs_per_s'], '.0f'):>9}{_fmt(f['mb_per_s'], '.1f'):>8}"
                   f"{_fmt(f['publisher_cpu_us'], '.0f'):>11}{_fmt(ratio, '.2f'):>10}")
-        if case.startswith("peer-shm"):
+        if case.startswith("peer-shm") or figs.get("shm_samples"):
             print(f"{'':<{w}}(samples delivered through shared memory: {figs['shm_samples']})")
         if "note" in figs:
             print(f"{'':<{w}}({figs['note']})")
