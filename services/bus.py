@@ -40,6 +40,16 @@ alone still let a 10 MB put through a router in our measurement, zenoh 1.10), so
 never see them. ``lasernav bench flood`` measures both."""
 
 
+SHM_THRESHOLD_BYTES = 64 * 1024
+"""Smallest payload a lasernav session puts through Zenoh's shared memory (to a peer or router on
+the same machine) [bytes]; Zenoh's default is 3 kB, which sends every Scan through it. Through the
+router on loopback a Scan arrives no sooner that way (with this threshold: -39..+4 us, four runs)
+and costs its publisher 1-19 us more CPU per put, while raw grids (160 kB) arrive 1.4-1.6x sooner
+with it: so only payloads over one batch (64 kB) take it (``lasernav bench bus --cases
+socket,router-unix --messages scan600,grid400 --variants default,stack,stack+shm3k,stack+noshm``,
+docs/bus.md). A process that never puts such a payload never maps the 16 MB pool either."""
+
+
 def bounded_config(limit_bytes: int = MAX_MESSAGE_BYTES) -> dict[str, Any]:
     """Zenoh config sections that bound message sizes (merged into every lasernav session)."""
     return {"transport": {"link": {"rx": {"max_message_size": int(limit_bytes)}}},
@@ -178,6 +188,8 @@ def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
         if not path:  # a config file states its own limit (secure profiles do)
             conf.insert_json5("low_pass_filter", json.dumps(payload_filter()))
             conf.insert_json5("transport/link/rx/max_message_size", str(MAX_MESSAGE_BYTES))
+            conf.insert_json5("transport/shared_memory/transport_optimization/message_size_threshold",
+                              str(SHM_THRESHOLD_BYTES))
     except Exception as exc:
         raise BusError(f"invalid Zenoh option ({exc}); endpoints look like tcp/127.0.0.1:7447") from exc
     return conf

@@ -75,8 +75,8 @@ VARIANTS: dict[str, dict] = {
     "direct": {"handler": "direct"},
     "indirect": {"handler": "indirect"},  # with stack: zenoh-python's default callback thread, as before
     "thread": {"handler": "thread"},  # socket baseline: a reader thread (as the Zenoh callback thread)
-    # the stack's own sessions and calls: services.bus (low-pass filter, shared memory as Zenoh's
-    # default, Bus.publish: default publisher, source info; Bus subscribe: size check, to_bytes, the
+    # the stack's own sessions and calls: services.bus (low-pass filter, shared memory over 64 kB,
+    # Bus.publish: default publisher, source info; Bus subscribe: size check, to_bytes, the
     # callback on Zenoh's receive thread: services.bus.subscriber_handler)
     "stack": {"stack": True},
     # Zenoh's tokio runtimes (env ZENOH_RUNTIME, RON) in the subscriber and the router: the tx tasks
@@ -86,6 +86,8 @@ VARIANTS: dict[str, dict] = {
     "rtrx": {"runtime": "(tx: (handover: rx))"},
     "rtapp": {"runtime": "(rx: (handover: app), tx: (handover: app), net: (handover: app), acc: (handover: app))"},
     "noshm": {"config": {"transport/shared_memory/enabled": False}},  # with stack: no shared memory
+    # with stack: Zenoh's default shared-memory threshold (3 kB: scans too) instead of services.bus's 64 kB
+    "shm3k": {"config": {"transport/shared_memory/transport_optimization/message_size_threshold": 3072}},
     "nofilter": {"config": {"low_pass_filter": []}},  # with stack: no payload size filter (services.bus)
     "nosource": {"source_info": False},  # with stack: Bus.publish's put without its source info
 }

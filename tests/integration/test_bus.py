@@ -164,3 +164,25 @@ def test_callbacks_run_on_zenohs_receive_thread_and_refuse_queries(router, clien
         assert answer == [b"answer"]
     finally:
         other.close()
+
+
+def test_only_payloads_over_64_kb_go_through_shared_memory(router, client):
+    """services.bus raises Zenoh's shared-memory threshold (3 kB) to SHM_THRESHOLD_BYTES: a Scan-sized
+    payload crosses the socket, a raw-grid-sized one goes through shared memory (via the router; the
+    pool is made lazily, so the first big ones may still be copied)."""
+    from services.bus import SHM_THRESHOLD_BYTES
+
+    other = open_client_bus(router, name="other")
+    seen: list[tuple[int, bool]] = []
+    try:
+        sub = other.session.declare_subscriber(
+            other.key("probe/shm"), lambda s: seen.append((len(s.payload), s.payload.as_shm() is not None)))
+        small, big = 5000, SHM_THRESHOLD_BYTES + 40_000
+        wait_for(lambda: (client.bus.publish("probe/shm", bytes(small)) or True) and len(seen) >= 20, 10.0,
+                 what="20 small samples")
+        wait_for(lambda: (client.bus.publish("probe/shm", bytes(big)) or True) and (big, True) in seen, 10.0,
+                 what="a big sample through shared memory")
+        assert {shm for size, shm in seen if size == small} == {False}
+        sub.undeclare()
+    finally:
+        other.close()
