@@ -681,6 +681,49 @@ def codec_figures(repeats: int = 300) -> dict:
     return out
 
 
+# ------------------------------------------------------------------ Zenoh in one process
+
+def inprocess_figures(count: int = 1500, gap_s: float = 0.0005) -> dict:
+    """A Scan-sized put to a subscriber of the same session, no network: Zenoh's own cost per
+    message (Python -> Rust, key routing, the sample, the Python callback, ``to_bytes``) [us,
+    median]. ``direct``: the callback runs inline in the putting thread (Callback(indirect=False));
+    ``thread``: zenoh-python's default, handed to its per-subscriber Python thread (one wake-up)."""
+    import threading
+    import zenoh
+    conf = zenoh.Config()
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("transport/shared_memory/enabled", "false")
+    session = zenoh.open(conf)
+    data = bytes(len(sample_messages()["scan600"]))
+    out = {}
+    try:
+        for label, indirect in (("direct", False), ("thread", True)):
+            lat: list[float] = []
+            got = threading.Event()
+            sent = [0]
+
+            def on_sample(sample, lat=lat, got=got) -> None:
+                lat.append((time.perf_counter_ns() - sent[0]) / 1e3)
+                sample.payload.to_bytes()
+                got.set()
+
+            key = f"{KEY}/inprocess/{label}"
+            sub = session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=indirect))
+            pub = session.declare_publisher(key)
+            for _ in range(WARMUP + count):
+                got.clear()
+                sent[0] = time.perf_counter_ns()
+                pub.put(data)
+                got.wait(1.0)
+                _pace(gap_s)
+            pub.undeclare()
+            sub.undeclare()
+            out[f"{label}_median_us"] = float(np.median(lat[WARMUP:])) if len(lat) > WARMUP else None
+    finally:
+        session.close()
+    return out
+
+
 # ------------------------------------------------------------------ CLI
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -807,6 +850,7 @@ def run(args: argparse.Namespace) -> int:
                 except subprocess.TimeoutExpired:
                     router.kill()
     results["codecs"] = codec_figures()
+    results["inprocess"] = inprocess_figures()
     _print_tables(results, messages)
     _verdict(results)
     print(json.dumps(results, sort_keys=True))
@@ -846,6 +890,11 @@ def _print_tables(results: dict, messages: dict[str, bytes]) -> None:
         for case, name, p in paired:
             print(f"  {case:<{w}}{name:<14}vs {p['vs']:<{w}}{_fmt(p['median_diff_us'], '+.0f'):>7} us"
                   f"  first {_fmt(p['first_frac'], '.0%'):>5}  n={p['n']}")
+    inproc = results.get("inprocess", {})
+    if inproc:
+        print(f"\nZenoh in one process, a Scan-sized put to the same session's subscriber (no network), median: "
+              f"{_fmt(inproc.get('direct_median_us'), '.1f')} us with the callback inline (direct), "
+              f"{_fmt(inproc.get('thread_median_us'), '.1f')} us through zenoh-python's subscriber thread")
     print("\nencode + decode in one process [us] (and payload bytes)")
     print(f"{'message':<14}{'msgpack':>9}{'json':>9}{'raw numpy':>11}{'msgpack B':>11}{'json B':>10}")
     for name, row in results["codecs"].items():

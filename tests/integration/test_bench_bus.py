@@ -48,6 +48,7 @@ def test_bench_bus_delivers_every_paced_message_on_every_reliable_transport(tmp_
     assert result["cases"]["peer-shm"]["shm_samples"] > 0  # the payloads really went through shared memory
     assert result["cases"]["socket"]["shm_samples"] == 0
     assert "scan_router_median_us" in result["targets"]
+    assert result["inprocess"]["direct_median_us"] > 0 and result["inprocess"]["thread_median_us"] > 0
 
 
 def test_variants_parse_and_apply_to_the_right_cases():
