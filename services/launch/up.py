@@ -372,13 +372,17 @@ def run(args: argparse.Namespace) -> int:
     # TCP); in a 0700 directory of its own, short enough for the 107-byte socket path limit.
     # Not with --secure: its profiles' ACL and credentials are written for the TCP endpoint.
     run_dir = None if args.secure else tempfile.mkdtemp(prefix="lasernav-up-sock-")
+    if run_dir and len(os.path.join(run_dir, "router.sock").encode()) > 100:  # a long TMPDIR: stay on TCP
+        shutil.rmtree(run_dir, ignore_errors=True)
+        run_dir = None
     local = f"unixsock-stream/{os.path.join(run_dir, 'router.sock')}" if run_dir else endpoint
     common = ["--mode", "client", "--connect", local, "--namespace", args.namespace, "--no-multicast-scouting",
               "--log-level", args.log_level]
     pose_text = ",".join(f"{v:.4f}" for v in start)
     services = ["sim", *available_services()]
     stack = Stack(log_dir, env)
-    log.info("starting router on %s and %s (logs in %s)", endpoint, ", ".join(services), log_dir)
+    log.info("starting router on %s%s and %s (logs in %s)", endpoint,
+             f" (the stack's own processes: {local})" if run_dir else "", ", ".join(services), log_dir)
     rc = 0
     bus = None
     try:
