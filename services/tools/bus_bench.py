@@ -303,7 +303,8 @@ def worker(case: str, endpoint_arg: str, names: list[str], timeout_s: float, var
             payload = sample.payload
             if variant.get("stack") and len(payload) > MAX_PAYLOAD_BYTES:  # as Bus._subscribe_bytes
                 return
-            col.on_payload(payload.to_bytes(), is_shm=(shm or bool(variant.get("stack"))) and payload.as_shm() is not None)
+            via_shm = (shm or bool(variant.get("stack"))) and payload.as_shm() is not None
+            col.on_payload(payload.to_bytes(), is_shm=via_shm)
 
         if handler == "channel":  # the main thread blocks on a FIFO channel
             sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(4096))
