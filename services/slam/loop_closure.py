@@ -10,9 +10,13 @@ are rendered into a submap at their current poses; the new key frame's scan is s
 the whole window with the exact branch-and-bound matcher (services/slam/branch_bound.py,
 Cartographer's fast_correlative_scan_matcher_2d; ``loop_matcher="correlative"``: the beam
 search of services/slam/correlative_matcher.py with a deep pyramid) and refined by
-Levenberg-Marquardt. Verification: score >= ``loop_min_score``; not ambiguous (branch and bound
-again with the best pose's 0.5 m disc excluded: no other pose may reach ``loop_ambiguity_ratio``
-of its score - a corridor's along-axis aliases are refused); the implied correction consistent
+Levenberg-Marquardt. Verification: at least ``loop_min_overlap`` of the scan's points land on
+cells the submap observed, and their score is >= ``loop_min_score`` (points beyond the submap's
+coverage say nothing about the fit: counted in the score, a true closure that half leaves the
+submap looked as bad as a false one; orebro's return to its start was refused so); not ambiguous
+(branch and bound again with the best pose's 0.5 m disc excluded: no other pose may reach
+``loop_ambiguity_ratio`` of its score - a corridor's along-axis aliases are refused); the implied
+correction consistent
 with the uncertainty accumulated along the chain (chi^2 <= ``loop_chi2_gate``); the optimiser
 then checks the closure once more against the whole graph (pose_graph.PoseGraph.optimise).
 """
@@ -34,11 +38,13 @@ from .refine import refine_lm, score_at
 
 @dataclass(frozen=True)
 class Closure:
-    """A verified closure: the edge, its score and its chi^2 against the chain."""
+    """A verified closure: the edge, its score (on the submap's observed cells), its chi^2
+    against the chain and the share of its points on observed cells."""
 
     edge: Edge
     score: float
     chi2: float
+    overlap: float = 1.0
 
 
 def candidates(o: SlamOptions, poses: np.ndarray, n: int) -> list[tuple[int, float]]:
@@ -66,19 +72,24 @@ def candidates(o: SlamOptions, poses: np.ndarray, n: int) -> list[tuple[int, flo
 
 
 def match_submap(o: SlamOptions, poses: np.ndarray, frames: list[KeyFrame], graph: PoseGraph, n: int,
-                 cand: int, radius_m: float) -> Closure | None:
-    """Match key frame n against the submap around key frame ``cand``; a verified Closure or None."""
+                 cand: int, radius_m: float, why: list | None = None) -> Closure | None:
+    """Match key frame n against the submap around key frame ``cand``; a verified Closure or None
+    (``why``, when given, gets the reason of a refusal appended)."""
+    def refuse(reason: str) -> None:
+        if why is not None:
+            why.append(reason)
+
     lo = max(0, cand - o.loop_submap_keyframes)
     hi = min(cand + o.loop_submap_keyframes + 1, n)
     s = path_lengths(poses[:n + 1])
     idx = [k for k in range(lo, hi) if s[n] - s[k] >= o.loop_min_travel_m]
     if not idx:
-        return None
+        return refuse("no submap")
     sub = render(o, poses, frames, idx, size_m=2 * o.range_max_m + 4, cap=False)
     kf = frames[n]
     pts = kf.points.astype(np.float64)
     if len(pts) < o.min_valid_points:
-        return None
+        return refuse("few points")
     from .slam import voxel_filter
 
     search_pts = voxel_filter(pts, max(o.search_voxel_m, 0.05))
@@ -95,11 +106,11 @@ def match_submap(o: SlamOptions, poses: np.ndarray, frames: list[KeyFrame], grap
                                     depth=levels + 1)
         m = bnb.match(search_pts, x, y, th, radius_m, o.loop_search_angular_rad, 0.6 * o.loop_min_score)
         if m is None:
-            return None
+            return refuse("no match")
         alt = bnb.match(search_pts, x, y, th, radius_m, o.loop_search_angular_rad,
                         max(0.6 * o.loop_min_score, o.loop_ambiguity_ratio * m.score), exclude=(m.x, m.y, 0.5))
         if alt is not None:
-            return None                         # another pose of the window fits about as well
+            return refuse("ambiguous")          # another pose of the window fits about as well
     else:
         m = match_correlative(lf, search_pts, x, y, th, linear_window_m=radius_m,
                               angular_window_rad=o.loop_search_angular_rad, angle_step_rad=o.search_angle_step_rad,
@@ -109,10 +120,16 @@ def match_submap(o: SlamOptions, poses: np.ndarray, frames: list[KeyFrame], grap
         r = refine_lm(replace(lf, sigma_m=o.refine_final_sigma_m), ref_pts, r.x, r.y, r.theta,
                       iterations=o.refine_iterations, kernel=o.refine_kernel)
     if math.hypot(r.x - m.x, r.y - m.y) > o.max_correction_m:
-        return None
-    score = score_at(lf, ref_pts, r.x, r.y, r.theta)
+        return refuse("refinement ran away")
+    # scored where the submap can judge: points on cells its key frames observed (a scan that
+    # half leaves the submap is not a worse fit for it), with a minimum share of such points
+    seen = _seen(sub, ref_pts, r.x, r.y, r.theta)
+    overlap = float(seen.mean())
+    if overlap < o.loop_min_overlap:
+        return refuse(f"overlap {overlap:.2f}")
+    score = score_at(lf, ref_pts[seen], r.x, r.y, r.theta)
     if score < o.loop_min_score:
-        return None
+        return refuse(f"score {score:.2f} on the submap's observed cells (overlap {overlap:.2f})")
     # the measured pose of n seen from cand, vs the chain's estimate
     pc = poses[cand]
     c, si = math.cos(pc[2]), math.sin(pc[2])
@@ -125,8 +142,20 @@ def match_submap(o: SlamOptions, poses: np.ndarray, frames: list[KeyFrame], grap
     vth += o.loop_sigma_theta_rad ** 2
     chi2 = (ex * ex + ey * ey) / vxy + eth * eth / vth
     if chi2 > o.loop_chi2_gate:
-        return None
-    return Closure(Edge(cand, n, *meas, o.loop_sigma_xy_m, o.loop_sigma_theta_rad, "loop"), score, chi2)
+        return refuse(f"chi2 {chi2:.1f}")
+    return Closure(Edge(cand, n, *meas, o.loop_sigma_xy_m, o.loop_sigma_theta_rad, "loop"), score, chi2, overlap)
+
+
+def _seen(grid, points: np.ndarray, x: float, y: float, theta: float) -> np.ndarray:
+    """Mask of the robot-frame ``points`` that land, at the pose, on cells the grid observed."""
+    c, s = math.cos(theta), math.sin(theta)
+    fr, fc = grid.world_to_cell(c * points[:, 0] - s * points[:, 1] + x, s * points[:, 0] + c * points[:, 1] + y)
+    i, j = np.floor(fr).astype(np.int64), np.floor(fc).astype(np.int64)
+    h, w = grid.known.shape
+    ok = (i >= 0) & (i < h) & (j >= 0) & (j < w)
+    out = np.zeros(len(points), bool)
+    out[ok] = grid.known[i[ok], j[ok]] > 0
+    return out
 
 
 def search(o: SlamOptions, poses: np.ndarray, frames: list[KeyFrame], graph: PoseGraph, n: int) -> list[Closure]:

@@ -129,7 +129,8 @@ class SlamOptions:
     loop_search_angular_rad: float = math.radians(20.0)  # +- rotation window of the loop search [rad]
     loop_matcher: str = "bnb"             # loop search: bnb (exact branch and bound) | correlative (beam)
     loop_ambiguity_ratio: float = 0.9     # bnb: refused when a pose 0.5 m+ away reaches this share of the best score
-    loop_min_score: float = 0.55          # a closure candidate needs at least this score (sharper field) ...
+    loop_min_score: float = 0.55          # a closure candidate needs at least this score on the submap's observed cells ...
+    loop_min_overlap: float = 0.4         # ... with at least this share of its points on them [1]
     loop_chi2_gate: float = 16.3          # ... and a correction inside the chain's uncertainty (chi^2, 3 dof, 99.9 %)
     loop_submap_keyframes: int = 10       # key frames either side of the candidate in its submap
     loop_every_keyframes: int = 2         # search from every n-th key frame
@@ -217,6 +218,7 @@ class SlamOptions:
                      "prior_override_margin", "loop_min_travel_m", "loop_search_growth", "edge_sigma_xy_frac"):
             check(getattr(self, name) >= 0, name, "must be >= 0")
         check(0 <= self.loop_min_score <= 1, "loop_min_score", "must be in [0, 1]")
+        check(0 <= self.loop_min_overlap <= 1, "loop_min_overlap", "must be in [0, 1]")
         check(self.loop_matcher in ("bnb", "correlative"), "loop_matcher", "must be bnb or correlative")
         check(0 < self.loop_ambiguity_ratio <= 1, "loop_ambiguity_ratio", "must be in (0, 1]")
         for name in ("loop_submap_keyframes", "loop_every_keyframes", "loop_max_candidates"):

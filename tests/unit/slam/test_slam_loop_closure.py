@@ -163,3 +163,63 @@ def test_export_state_carries_the_pose_graph_through_a_state_file(runs):
     assert np.allclose(other.backend.graph.poses, slam.backend.graph.poses)
     assert [e.kind for e in other.backend.graph.edges].count("loop") == [e.kind for e in slam.backend.graph.edges].count("loop")
     assert other._last_kf == pytest.approx(tuple(slam.backend.graph.poses[-1]))
+
+
+def _partial_overlap_closure():
+    """Key frames looking +x along y = 3.6 of a 16 m x 8 m room (x 2..5, 180 deg FOV, 8 m), a
+    detour, then back looking -x to x = 7: the last key frame sees the room's west part, which the
+    old key frames never saw (fewer than half its points land on their observed cells). Its
+    estimate drifted 0.25 / -0.15 m, 3 deg. Returns (options, estimated poses, frames, graph,
+    true poses)."""
+    from services.slam.keyframes import KeyFrame
+    from services.slam.pose_graph import PoseGraph
+
+    world = syn.room(16.0, 8.0, seed=3, boxes=12)
+    fov = np.radians(np.arange(-90.0, 90.5, 1.0))
+    rng = np.random.default_rng(0)
+
+    def frame(pose):
+        r = syn.noisy_scan(world, pose, fov, rng, 0.01)
+        v = (r > 0) & (r < 8.0)
+        return KeyFrame(np.column_stack([r[v] * np.cos(fov[v]), r[v] * np.sin(fov[v])]).astype(np.float32),
+                        fov[~v].astype(np.float32), (0.0, 0.0), 0.0)
+
+    truth = [(x, 3.6, 0.0) for x in np.arange(2.0, 5.01, 0.3)] + [(11.5, 3.8, math.pi / 2)]
+    truth += [(x, 3.6, math.pi) for x in np.arange(10.0, 6.99, -0.5)]
+    est = np.array(truth, float)
+    est[-1] += (0.25, -0.15, math.radians(3.0))
+    frames = [frame(p) for p in truth]
+    g = PoseGraph()
+    for k, p in enumerate(est):
+        g.add_node(p, float(k))
+        if k:
+            g.add_edge(Edge(k - 1, k, 0.0, 0.0, 0.0, 0.05, math.radians(1.0), "seq"))
+    o = SlamOptions(range_max_m=8.0, loop_min_travel_m=3.0, loop_submap_keyframes=4)
+    return o, est, frames, g, truth
+
+
+def test_a_closure_is_scored_on_the_submaps_observed_cells():
+    """A true closure whose scan half leaves the submap: its score over all points is below
+    loop_min_score (the old rule refused it); over the points on observed cells it passes and
+    the measured pose is the true one; a higher loop_min_overlap refuses it, saying why."""
+    from services.slam.keyframes import render
+    from services.slam.likelihood import build_likelihood
+    from services.slam.loop_closure import _seen, match_submap
+    from services.slam.refine import score_at
+
+    o, est, frames, g, truth = _partial_overlap_closure()
+    n, cand = len(est) - 1, 4
+    sub = render(o, est, frames, range(0, 9), size_m=20.0, cap=False)
+    lf = build_likelihood(sub, -2.0, -4.0, 18.0, 12.0, o.likelihood_sigma_m)
+    pts = frames[n].points.astype(np.float64)
+    overlap = float(_seen(sub, pts, *truth[n]).mean())
+    assert 0.4 <= overlap < 0.5 and score_at(lf, pts, *truth[n]) < o.loop_min_score
+    why: list = []
+    c = match_submap(o, est, frames, g, n, cand, 1.0, why=why)
+    assert c is not None, why
+    true_rel = relative(truth[cand], truth[n])
+    assert math.hypot(c.edge.dx - true_rel[0], c.edge.dy - true_rel[1]) < 0.03
+    assert abs(math.atan2(math.sin(c.edge.dth - true_rel[2]), math.cos(c.edge.dth - true_rel[2]))) < math.radians(1.0)
+    why = []
+    assert match_submap(o.with_changes(loop_min_overlap=0.9), est, frames, g, n, cand, 1.0, why=why) is None
+    assert why and why[0].startswith("overlap")
