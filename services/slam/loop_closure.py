@@ -149,11 +149,12 @@ def match_submap(o: SlamOptions, poses: np.ndarray, frames: list[KeyFrame], grap
 
 def loop_covariance(o: SlamOptions, hessian, heading_rad: float) -> tuple | None:
     """A loop edge's covariance (9 floats, row-major, the candidate's frame) shaped by the match:
-    the LM Hessian's translation block (rotation marginalised) gives the directions, scaled so the
-    mean translation variance is ``loop_sigma_xy_m^2`` (the magnitude measured against fhw's
-    reference: the Hessian of a sum of non-independent squared residuals is far too confident)
-    and the rotation variance ``loop_sigma_theta_rad^2``. A corridor's axis gets the larger
-    share; a room ~the fixed std. None when the Hessian is singular."""
+    the LM Hessian's translation block (rotation marginalised) gives the directions; the best-seen
+    direction keeps ``loop_sigma_xy_m`` (the magnitude measured against fhw's reference: the
+    Hessian of a sum of non-independent squared residuals is far too confident), a weaker one
+    ``loop_sigma_xy_m^2 * lambda_max / lambda`` (at most 100x); rotation ``loop_sigma_theta_rad^2``.
+    A corridor's axis gets loose, nothing gets tighter than the fixed std. None when the Hessian
+    is singular."""
     if hessian is None:
         return None
     h = np.asarray(hessian, np.float64)
@@ -163,8 +164,7 @@ def loop_covariance(o: SlamOptions, hessian, heading_rad: float) -> tuple | None
     lam, vec = np.linalg.eigh(0.5 * (sxy + sxy.T))
     if not (lam[0] > 0):
         return None
-    var = 1.0 / lam
-    var *= 2.0 * o.loop_sigma_xy_m ** 2 / var.sum()
+    var = o.loop_sigma_xy_m ** 2 * np.minimum(lam[1] / lam, 100.0)
     c, s = math.cos(heading_rad), math.sin(heading_rad)
     rot = np.array([[c, s], [-s, c]])           # map frame -> candidate frame
     cxy = rot @ (vec * var) @ vec.T @ rot.T

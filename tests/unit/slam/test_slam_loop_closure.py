@@ -225,7 +225,7 @@ def test_a_closure_is_scored_on_the_submaps_observed_cells():
     assert why and why[0].startswith("overlap")
 
 
-def test_loop_covariance_from_the_match_keeps_the_magnitude_and_loosens_a_corridor_axis():
+def test_loop_covariance_from_the_match_keeps_the_fixed_std_and_loosens_a_corridor_axis():
     from services.slam.loop_closure import loop_covariance
 
     o = SlamOptions(loop_covariance="match")
@@ -233,7 +233,7 @@ def test_loop_covariance_from_the_match_keeps_the_magnitude_and_loosens_a_corrid
     h = np.array([[40.0, 0.0, 5.0], [0.0, 1000.0, 0.0], [5.0, 0.0, 300.0]])
     for heading in (0.0, math.pi / 2, 0.7):
         cov = np.array(loop_covariance(o, h, heading)).reshape(3, 3)
-        assert np.trace(cov[:2, :2]) == pytest.approx(2 * o.loop_sigma_xy_m ** 2)
+        assert np.linalg.eigvalsh(cov[:2, :2])[0] == pytest.approx(o.loop_sigma_xy_m ** 2)   # never tighter
         assert cov[2, 2] == pytest.approx(o.loop_sigma_theta_rad ** 2) and not cov[:2, 2].any()
         c, s = math.cos(heading), math.sin(heading)
         along = np.array([c, -s])                 # map x seen from the candidate's frame
