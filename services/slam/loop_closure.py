@@ -143,35 +143,7 @@ def match_submap(o: SlamOptions, poses: np.ndarray, frames: list[KeyFrame], grap
     chi2 = (ex * ex + ey * ey) / vxy + eth * eth / vth
     if chi2 > o.loop_chi2_gate:
         return refuse(f"chi2 {chi2:.1f}")
-    cov = loop_covariance(o, r.hessian, pc[2]) if o.loop_covariance == "match" else None
-    return Closure(Edge(cand, n, *meas, o.loop_sigma_xy_m, o.loop_sigma_theta_rad, "loop", cov), score, chi2, overlap)
-
-
-def loop_covariance(o: SlamOptions, hessian, heading_rad: float) -> tuple | None:
-    """A loop edge's covariance (9 floats, row-major, the candidate's frame) shaped by the match:
-    the LM Hessian's translation block (rotation marginalised) gives the directions; the best-seen
-    direction keeps ``loop_sigma_xy_m`` (the magnitude measured against fhw's reference: the
-    Hessian of a sum of non-independent squared residuals is far too confident), a weaker one
-    ``loop_sigma_xy_m^2 * lambda_max / lambda`` (at most 100x); rotation ``loop_sigma_theta_rad^2``.
-    A corridor's axis gets loose, nothing gets tighter than the fixed std. None when the Hessian
-    is singular."""
-    if hessian is None:
-        return None
-    h = np.asarray(hessian, np.float64)
-    if not (h[2, 2] > 0):
-        return None
-    sxy = h[:2, :2] - np.outer(h[:2, 2], h[:2, 2]) / h[2, 2]
-    lam, vec = np.linalg.eigh(0.5 * (sxy + sxy.T))
-    if not (lam[0] > 0):
-        return None
-    var = o.loop_sigma_xy_m ** 2 * np.minimum(lam[1] / lam, 100.0)
-    c, s = math.cos(heading_rad), math.sin(heading_rad)
-    rot = np.array([[c, s], [-s, c]])           # map frame -> candidate frame
-    cxy = rot @ (vec * var) @ vec.T @ rot.T
-    out = np.zeros((3, 3))
-    out[:2, :2] = 0.5 * (cxy + cxy.T)
-    out[2, 2] = o.loop_sigma_theta_rad ** 2
-    return tuple(float(v) for v in out.ravel())
+    return Closure(Edge(cand, n, *meas, o.loop_sigma_xy_m, o.loop_sigma_theta_rad, "loop"), score, chi2, overlap)
 
 
 def _seen(grid, points: np.ndarray, x: float, y: float, theta: float) -> np.ndarray:

@@ -140,8 +140,6 @@ class SlamOptions:
     edge_sigma_theta_rad: float = math.radians(0.1)  # [rad]
     loop_sigma_xy_m: float = 0.05         # std of a loop-closure edge [m]
     loop_sigma_theta_rad: float = math.radians(1.0)  # [rad]
-    loop_covariance: str = "fixed"        # loop edge covariance: fixed (the stds above) | match (the LM Hessian's
-                                          # shape at the stds' magnitude, loop_closure.loop_covariance)
     match_sigma_m: float = 0.01           # a match's translation std along well-seen wall normals [m]
     match_sigma_rad: float = math.radians(0.1)  # a match's rotation std [rad]
     match_points_ref: float = 20.0        # search points (10 cm voxels) that count as one independent normal [1]
@@ -222,7 +220,6 @@ class SlamOptions:
         check(0 <= self.loop_min_score <= 1, "loop_min_score", "must be in [0, 1]")
         check(0 <= self.loop_min_overlap <= 1, "loop_min_overlap", "must be in [0, 1]")
         check(self.loop_matcher in ("bnb", "correlative"), "loop_matcher", "must be bnb or correlative")
-        check(self.loop_covariance in ("fixed", "match"), "loop_covariance", "must be fixed or match")
         check(0 < self.loop_ambiguity_ratio <= 1, "loop_ambiguity_ratio", "must be in (0, 1]")
         for name in ("loop_submap_keyframes", "loop_every_keyframes", "loop_max_candidates"):
             check(getattr(self, name) >= 1, name, "must be >= 1")

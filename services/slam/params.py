@@ -154,8 +154,6 @@ FIELDS: dict[str, Param] = {
     "loop_sigma_xy_m": Param(0.05, float, min=0.0001, max=5.0, unit="m", help="loop edge translation std"),
     "loop_sigma_theta_rad": Param(math.radians(1.0), float, min=0.00001, max=_PI, unit="rad",
                                   help="loop edge rotation std"),
-    "loop_covariance": Param("fixed", str, choices=("fixed", "match"),
-                             help="loop edge covariance: fixed stds or shaped by the match's Hessian"),
     "match_sigma_m": Param(0.01, float, min=0.0001, max=5.0, unit="m", help="match std along wall normals"),
     "match_sigma_rad": Param(math.radians(0.1), float, min=0.00001, max=_PI, unit="rad", help="match rotation std"),
     "match_points_ref": Param(20.0, float, min=1.0, max=10000.0, unit="points", help="points per independent normal"),

@@ -223,23 +223,3 @@ def test_a_closure_is_scored_on_the_submaps_observed_cells():
     why = []
     assert match_submap(o.with_changes(loop_min_overlap=0.9), est, frames, g, n, cand, 1.0, why=why) is None
     assert why and why[0].startswith("overlap")
-
-
-def test_loop_covariance_from_the_match_keeps_the_fixed_std_and_loosens_a_corridor_axis():
-    from services.slam.loop_closure import loop_covariance
-
-    o = SlamOptions(loop_covariance="match")
-    # map-frame Hessian of a corridor along map x: x 25x weaker than y, a little x-theta coupling
-    h = np.array([[40.0, 0.0, 5.0], [0.0, 1000.0, 0.0], [5.0, 0.0, 300.0]])
-    for heading in (0.0, math.pi / 2, 0.7):
-        cov = np.array(loop_covariance(o, h, heading)).reshape(3, 3)
-        assert np.linalg.eigvalsh(cov[:2, :2])[0] == pytest.approx(o.loop_sigma_xy_m ** 2)   # never tighter
-        assert cov[2, 2] == pytest.approx(o.loop_sigma_theta_rad ** 2) and not cov[:2, 2].any()
-        c, s = math.cos(heading), math.sin(heading)
-        along = np.array([c, -s])                 # map x seen from the candidate's frame
-        across = np.array([s, c])
-        assert along @ cov[:2, :2] @ along > 20 * (across @ cov[:2, :2] @ across)
-    room = np.diag([800.0, 1000.0, 300.0])
-    cov = np.array(loop_covariance(o, room, 0.0)).reshape(3, 3)
-    assert np.sqrt(np.diag(cov)[:2]) == pytest.approx([o.loop_sigma_xy_m] * 2, rel=0.15)
-    assert loop_covariance(o, np.diag([0.0, 1000.0, 300.0]), 0.0) is None     # singular: the fixed stds
