@@ -59,7 +59,7 @@ def candidates(o: SlamOptions, poses: np.ndarray, n: int) -> list[tuple[int, flo
         return []
     radius = np.minimum(o.loop_search_radius_m + o.loop_search_growth * travel[old], o.loop_search_max_m)
     d = np.hypot(poses[old, 0] - poses[n, 0], poses[old, 1] - poses[n, 1])
-    ok = d <= radius
+    ok = d <= np.maximum(radius, o.loop_candidate_distance_m)   # the window stays radius, around key frame n
     old, radius, d = old[ok], radius[ok], d[ok]
     out: list[tuple[int, float]] = []
     for k in np.argsort(d):

@@ -126,6 +126,8 @@ class SlamOptions:
     loop_search_radius_m: float = 1.0     # base search radius around the current estimate [m] ...
     loop_search_growth: float = 0.03      # ... + this fraction of the path travelled since the candidate
     loop_search_max_m: float = 4.0        # ... capped [m]
+    loop_candidate_distance_m: float = 0.0  # candidates up to this far away too (their submap may see where
+                                          # n is; Cartographer: max_constraint_distance 15 m) [m] (0: the radius)
     loop_search_angular_rad: float = math.radians(20.0)  # +- rotation window of the loop search [rad]
     loop_matcher: str = "bnb"             # loop search: bnb (exact branch and bound) | correlative (beam)
     loop_ambiguity_ratio: float = 0.9     # bnb: refused when a pose 0.5 m+ away reaches this share of the best score
@@ -215,7 +217,8 @@ class SlamOptions:
         for name in ("prior_sigma_xy_frac", "prior_sigma_theta_frac", "prior_sigma_theta_per_m_rad",
                      "translation_delta_cost_weight", "rotation_delta_cost_weight", "refine_prior_weight",
                      "refine_prior_rotation_weight", "refine_prior_degenerate_weight",
-                     "prior_override_margin", "loop_min_travel_m", "loop_search_growth", "edge_sigma_xy_frac"):
+                     "prior_override_margin", "loop_min_travel_m", "loop_search_growth", "edge_sigma_xy_frac",
+                     "loop_candidate_distance_m"):
             check(getattr(self, name) >= 0, name, "must be >= 0")
         check(0 <= self.loop_min_score <= 1, "loop_min_score", "must be in [0, 1]")
         check(0 <= self.loop_min_overlap <= 1, "loop_min_overlap", "must be in [0, 1]")

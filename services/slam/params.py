@@ -135,6 +135,8 @@ FIELDS: dict[str, Param] = {
     "loop_search_radius_m": Param(1.0, float, min=0.0, max=20.0, unit="m", help="loop search radius, base"),
     "loop_search_growth": Param(0.03, float, min=0.0, max=1.0, unit="1", help="... + fraction of the path since"),
     "loop_search_max_m": Param(4.0, float, min=0.0, max=50.0, unit="m", help="... capped"),
+    "loop_candidate_distance_m": Param(0.0, float, min=0.0, max=100.0, unit="m",
+                                       help="loop candidates up to this far away too (0 = the search radius)"),
     "loop_search_angular_rad": Param(math.radians(20.0), float, min=0.0, max=_PI, unit="rad",
                                      help="loop search +- rotation"),
     "loop_matcher": Param("bnb", str, choices=("bnb", "correlative"), help="loop search matcher"),

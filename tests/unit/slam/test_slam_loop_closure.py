@@ -223,3 +223,25 @@ def test_a_closure_is_scored_on_the_submaps_observed_cells():
     why = []
     assert match_submap(o.with_changes(loop_min_overlap=0.9), est, frames, g, n, cand, 1.0, why=why) is None
     assert why and why[0].startswith("overlap")
+
+
+def test_candidates_up_to_loop_candidate_distance():
+    """A key frame 10 m away is a candidate only with loop_candidate_distance_m >= 10 m; the
+    search radius stays the travel-grown one (the window is around the new key frame)."""
+    from services.slam.loop_closure import candidates
+
+    # out along x for 30 m, then back up a parallel line 10 m north
+    poses = np.array([(x, 0.0, 0.0) for x in np.arange(0.0, 30.01, 0.3)] +
+                     [(30.0, y, math.pi / 2) for y in np.arange(0.3, 10.01, 0.3)] +
+                     [(x, 10.0, math.pi) for x in np.arange(29.7, 14.99, -0.3)])
+    n = len(poses) - 1
+    o = SlamOptions()
+    assert candidates(o, poses, n) == []                           # nothing within 4 m
+    far = candidates(o.with_changes(loop_candidate_distance_m=15.0), poses, n)
+    from services.slam.pose_graph import path_lengths
+
+    first = [(i, r) for i, r in far if abs(poses[i, 1]) < 1e-9]      # the first leg, 10 m south
+    assert first and math.hypot(*(poses[first[0][0], :2] - poses[n, :2])) == pytest.approx(10.0, abs=0.2)
+    s = path_lengths(poses)
+    for i, r in first:                   # the window: the travel-grown radius, not the distance
+        assert r == pytest.approx(min(o.loop_search_radius_m + o.loop_search_growth * (s[n] - s[i]), o.loop_search_max_m))
