@@ -49,6 +49,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--door-m", default="0.8,0.9", metavar="MIN,MAX",
                         help="floor-plan door widths [m] (the generator's own default is 0.7,0.9; the bench keeps "
                              "0.8,0.9, the worlds of its earlier figures)")
+    parser.add_argument("--strategy", choices=("tour", "cost"), default="tour",
+                        help="ours: tour (first frontier of the shortest tour, the default) or cost (the greedy "
+                             "distance-against-gain rule of the earlier figures); the baseline is always nearest")
     parser.add_argument("--kinematics", choices=("omni", "diff"), default="omni", help="robot base")
     parser.add_argument("--no-loop-closure", action="store_true",
                         help="SLAM front end only (default: its back end with loop closure, as `lasernav slam` runs, "
@@ -85,7 +88,7 @@ def run_one(job: dict) -> dict:
     if job["strategy"] == "nearest":
         options = ExplorerOptions(strategy="nearest", switch_on_vanish=False)
     else:
-        options = ExplorerOptions()
+        options = ExplorerOptions(strategy=job["strategy"])
     r = explore_closed_loop(m, start, options=options, kinematics=job["kinematics"], seed=job["seed"],
                             max_time_s=job["max_time_s"], glass=glass, loop_closure=job["loop_closure"])
     out = r.figures()
@@ -109,15 +112,15 @@ def _jobs(args) -> list[dict]:
                            "height_m": 15.0, "door_m": door})
     common = {"kinematics": args.kinematics, "seed": args.seed, "max_time_s": args.max_time_s,
               "loop_closure": not args.no_loop_closure}
-    jobs = [{"world": w, "strategy": s, **common} for w in worlds for s in ("cost", "nearest")]
+    jobs = [{"world": w, "strategy": s, **common} for w in worlds for s in (args.strategy, "nearest")]
     if not args.quick and not args.no_glass:
-        jobs.append({"world": {"kind": "glass", "label": "glass"}, "strategy": "cost", **common})
+        jobs.append({"world": {"kind": "glass", "label": "glass"}, "strategy": args.strategy, **common})
     return jobs
 
 
 def summarise(rows: list[dict]) -> dict:
     """Per-world savings and the target checks."""
-    ours = {r["world"]: r for r in rows if r["strategy"] == "cost"}
+    ours = {r["world"]: r for r in rows if r["strategy"] != "nearest"}
     base = {r["world"]: r for r in rows if r["strategy"] == "nearest"}
     # distance is only comparable when both runs mapped the world (a run that stopped early drove less)
     paired = [w for w in ours if w in base and min(ours[w]["coverage"], base[w]["coverage"]) >= TARGETS["coverage"]]

@@ -46,8 +46,9 @@ import numpy as np
 
 from .costmap import Costmap, CostmapOptions
 from .frontiers import Frontier, FrontierOptions, find_frontiers
+from .tour import open_tour, path_matrix
 
-STRATEGIES = ("cost", "nearest")
+STRATEGIES = ("tour", "cost", "nearest")
 ACTIVE = ("exploring", "returning")
 CLOSING = ("reached", "blacklisted")  # event kinds after which a frontier is never selected again
 
@@ -58,7 +59,8 @@ class ExplorerOptions:
 
     costmap: CostmapOptions = field(default_factory=CostmapOptions)
     frontiers: FrontierOptions = field(default_factory=FrontierOptions)
-    strategy: str = "cost"  # "cost" (path distance vs gain) | "nearest" (Yamauchi baseline)
+    strategy: str = "tour"  # "tour" (first of a shortest tour) | "cost" (path distance vs gain) | "nearest" (Yamauchi)
+    tour_nodes: int = 16  # the tour orders the nearest this many candidates (by path distance)
     gain_weight: float = 0.5  # metres of path one m^2 of expected gain is worth [m / m^2]
     gain_cap_m2: float = 4.0  # gain above this counts as this [m^2]
     turn_weight_m: float = 0.0  # metres of path one radian of turning away is worth [m / rad] (off:
@@ -98,6 +100,8 @@ class ExplorerOptions:
                 raise ValueError(f"explore: {name} must be a finite number >= 0, got {value!r}")
         if self.goal_timeout_speed_mps <= 0:
             raise ValueError("explore: goal_timeout_speed_mps must be > 0")
+        if self.tour_nodes < 1:
+            raise ValueError("explore: tour_nodes must be >= 1")
         if self.done_confirm_maps < 1:
             raise ValueError("explore: done_confirm_maps must be >= 1")
         if self.area is not None:
@@ -153,6 +157,7 @@ class Explorer:
         self.frontiers_left = 0
         self.costmap: Costmap | None = None
         self.candidates: list[Candidate] = []
+        self.tour: list[Candidate] = []  # the planned visiting order at the last selection (first = target)
         self._last_frontiers: list[Frontier] = []
         self.target: Candidate | None = None
         self.start_pose: tuple[float, float, float] | None = None
@@ -296,7 +301,7 @@ class Explorer:
         # arrive after the new goal on the bus)
         if self.candidates:
             self._empty_maps = 0
-            self._select(self.candidates[0], now)
+            self._select(self._next_candidate(), now)
             if self.target is not None:
                 return ExplorerOutput(goal=self.target.goal)
         if fresh:
@@ -451,9 +456,25 @@ class Explorer:
                      middle_cell=(int(r), int(c)), gain_m2=0.0)
         return Candidate(f, (gx, gy), float(dist[r, c]), 0.0, reposition=True)
 
+    def _next_candidate(self) -> Candidate:
+        """The candidate to go to now: the best by cost, or (``tour``) the first of the shortest
+        open tour from the robot through the ``tour_nodes`` nearest candidates (tour.py)."""
+        o = self.options
+        cands = self.candidates
+        if o.strategy != "tour" or len(cands) <= 1 or self.costmap is None:
+            self.tour = list(cands[:1])
+            return cands[0]
+        cm = self.costmap
+        pool = sorted(cands, key=lambda c: (c.path_m, c.goal))[:o.tour_nodes]
+        cells = [cm.world_to_cell(*c.goal) for c in pool]
+        between = path_matrix(cm.traversable, cells) * cm.resolution_m
+        order = open_tour(np.array([c.path_m for c in pool]), between)
+        self.tour = [pool[k] for k in order]
+        return self.tour[0]
+
     def _cost(self, f: Frontier, goal: tuple[float, float], path_m: float, robot_xy) -> float:
         o = self.options
-        if o.strategy == "nearest":
+        if o.strategy in ("nearest", "tour"):
             return path_m
         cost = path_m - o.gain_weight * min(f.gain_m2, o.gain_cap_m2)
         if self._travel_dir is not None and o.turn_weight_m > 0:
@@ -486,7 +507,7 @@ class Explorer:
             self._drop_target(now, "reached", "at the goal already")
             self._evaluate(now)
             if self.candidates:
-                return self._select(self.candidates[0], now)
+                return self._select(self._next_candidate(), now)
             self.target = None
             return None
         self.target = cand

@@ -69,7 +69,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="explore only frontiers inside this rectangle (map frame, m)")
     g.add_argument("--autostart", action="store_true", help="(service) start exploring at once")
     g.add_argument("--strategy", choices=STRATEGIES, default=d.strategy,
-                   help="cost: path distance against expected gain; nearest: Yamauchi's nearest frontier")
+                   help="tour: the first frontier of the shortest tour through the nearest ones (default); cost: path "
+                        "distance against expected gain; nearest: Yamauchi's nearest frontier")
     g.add_argument("--robot-radius-m", type=float, default=d.costmap.robot_radius_m,
                    help="robot disc radius [m]: frontiers are reachable through gaps wider than the robot")
     g.add_argument("--gain-weight", type=float, default=d.gain_weight,
@@ -86,7 +87,7 @@ def options_from_values(values: dict):
     from services.explore.explorer import ExplorerOptions
 
     return ExplorerOptions(costmap=CostmapOptions(robot_radius_m=values["robot_radius_m"]),
-                           strategy=values["strategy"], switch_on_vanish=values["strategy"] == "cost",
+                           strategy=values["strategy"], switch_on_vanish=values["strategy"] != "nearest",
                            gain_weight=values["gain_weight"], turn_weight_m=values["turn_weight_m"],
                            stall_timeout_s=values["stall_timeout_s"], visited_radius_m=values["visited_radius_m"],
                            return_to_start=values["return_to_start"])
@@ -98,7 +99,7 @@ def build_config(args):
 
     d = ExplorerOptions()
     return ServiceConfig({
-        "strategy": Param(args.strategy, str, choices=STRATEGIES, help="cost | nearest (Yamauchi)"),
+        "strategy": Param(args.strategy, str, choices=STRATEGIES, help="tour | cost | nearest (Yamauchi)"),
         "robot_radius_m": Param(args.robot_radius_m, float, min=0.0, max=2.0, help="robot disc radius [m]"),
         "gain_weight": Param(args.gain_weight, float, min=0.0, max=100.0, help="metres of path per m^2 of gain"),
         "turn_weight_m": Param(d.turn_weight_m, float, min=0.0, max=100.0, help="metres of path per rad of turn"),
@@ -318,6 +319,7 @@ def run(args: argparse.Namespace) -> int:
     from services.bus import Bus
     from services.config import ConfigError
     from services.explore.costmap import warm_up
+    from services.explore.tour import warm_up as warm_up_tour
     from services.explore.explorer import Explorer
     from services.runtime import stop_event
 
@@ -339,7 +341,8 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_USAGE
 
     stop = stop_event()
-    warm_up()  # compile / load the Dijkstra kernel before announcing ourselves
+    warm_up()  # compile / load the Dijkstra kernels before announcing ourselves
+    warm_up_tour()
     with Bus.open(args, "explore", stop) as bus:
         service = ExploreService(Explorer(options), bus, config, stop, name=args.name, area=area,
                                  rate_hz=args.rate_hz)

@@ -17,7 +17,7 @@ def test_quick_bench_prints_a_table_then_one_json_line(capsys):
     figures = json.loads(lines[-1])
     assert figures["bench"] == "explore" and figures["quick"] is True
     runs = figures["runs"]
-    assert {r["strategy"] for r in runs} == {"cost", "nearest"}
+    assert {r["strategy"] for r in runs} == {"tour", "nearest"}
     for r in runs:
         assert r["state"] == "done" and r["coverage"] >= 0.9 and r["collisions"] == 0 and r["reselected"] == 0
     s = figures["summary"]

@@ -130,7 +130,7 @@ def test_cost_strategy_trades_distance_for_gain():
     near_small = ExplorerOptions(strategy="nearest", switch_on_vanish=False)
     ex = started(near_small, pose=(2.4, 1.5, 0.0), grid=grid)
     assert ex.update(0.1).goal[0] < 1.0
-    ex = started(ExplorerOptions(gain_weight=2.0, turn_weight_m=0.0), pose=(2.4, 1.5, 0.0), grid=grid)
+    ex = started(ExplorerOptions(strategy="cost", gain_weight=2.0, turn_weight_m=0.0), pose=(2.4, 1.5, 0.0), grid=grid)
     assert ex.update(0.1).goal[0] > 4.5
 
 
