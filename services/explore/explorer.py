@@ -60,7 +60,9 @@ class ExplorerOptions:
     costmap: CostmapOptions = field(default_factory=CostmapOptions)
     frontiers: FrontierOptions = field(default_factory=FrontierOptions)
     strategy: str = "tour"  # "tour" (first of a shortest tour) | "cost" (path distance vs gain) | "nearest" (Yamauchi)
-    tour_nodes: int = 16  # the tour orders the nearest this many candidates (by path distance)
+    tour_nodes: int = 10  # the tour orders at most this many candidates, the nearest by path distance ...
+    tour_radius_m: float = 4.0  # ... within this much more path than the nearest one (0 = no bound); it
+    #                             ends towards the nearest of the others (finish this region, then move on)
     gain_weight: float = 0.5  # metres of path one m^2 of expected gain is worth [m / m^2]
     gain_cap_m2: float = 4.0  # gain above this counts as this [m^2]
     turn_weight_m: float = 0.0  # metres of path one radian of turning away is worth [m / rad] (off:
@@ -71,6 +73,8 @@ class ExplorerOptions:
     #                               (0.15 lengthened the generic map's tour by 17 % in bench explore)
     visited_radius_m: float = 0.8  # frontiers this close to a reached / blacklisted goal are never selected [m]
     vanish_radius_m: float = 0.5  # the target is gone when no frontier cell lies this close to its middle [m]
+    observed_radius_m: float = 0.5  # a frontier whose middle lies this close to an observed target's middle
+    #                                 is never selected (0 = off; the baseline never drops a target as observed)
     reach_m: float = 0.35  # the robot this close to the goal: done [m]
     min_goal_m: float = 0.3  # a frontier whose goal is this close to the robot is done at once [m]
     stall_timeout_s: float = 15.0  # no stall_progress_m of motion for this long: blacklist [s]
@@ -92,7 +96,7 @@ class ExplorerOptions:
         if self.strategy not in STRATEGIES:
             raise ValueError(f"explore: strategy must be one of {', '.join(STRATEGIES)}, got {self.strategy!r}")
         for name in ("gain_weight", "gain_cap_m2", "turn_weight_m", "goal_search_m", "visited_radius_m",
-                     "vanish_radius_m", "reach_m", "min_goal_m", "stall_timeout_s", "stall_progress_m",
+                     "vanish_radius_m", "observed_radius_m", "tour_radius_m", "reach_m", "min_goal_m", "stall_timeout_s", "stall_progress_m",
                      "goal_timeout_base_s", "goal_timeout_speed_mps", "max_pose_jump_m", "retry_after_s", "goal_clearance_m",
                      "status_grace_s"):
             value = getattr(self, name)
@@ -168,6 +172,7 @@ class Explorer:
         self._evaluated_seq = -1
         self._empty_maps = 0
         self._excluded: list[tuple[float, float]] = []  # goals and middles of reached / blacklisted frontiers
+        self._observed: list[tuple[float, float]] = []  # middles of target frontiers observed on the way
         # goals the planner found no path to: (x, y, retry_after_time, tries, settled)
         self._deferred: list[tuple[float, float, float, int, bool]] = []
         self._evaluated_t = -math.inf
@@ -225,6 +230,7 @@ class Explorer:
         self._return_goal = None
         self._nav = None
         self._excluded = []
+        self._observed = []
         self._deferred = []
         self.events = []
         self.distance_m = 0.0
@@ -387,7 +393,7 @@ class Explorer:
                 if goal_cell is None:
                     continue
                 gx, gy = cm.cell_to_world(*goal_cell)
-                if self._is_excluded((gx, gy)) or self._is_excluded(f.middle):
+                if self._is_excluded((gx, gy)) or self._is_excluded(f.middle) or self._was_observed(f.middle):
                     continue
                 if self._is_deferred((gx, gy), now) or self._is_deferred(f.middle, now):
                     continue
@@ -465,10 +471,20 @@ class Explorer:
             self.tour = list(cands[:1])
             return cands[0]
         cm = self.costmap
-        pool = sorted(cands, key=lambda c: (c.path_m, c.goal))[:o.tour_nodes]
-        cells = [cm.world_to_cell(*c.goal) for c in pool]
-        between = path_matrix(cm.traversable, cells) * cm.resolution_m
-        order = open_tour(np.array([c.path_m for c in pool]), between)
+        ranked = sorted(cands, key=lambda c: (c.path_m, c.goal))
+        if o.tour_radius_m > 0:
+            near = [c for c in ranked if c.path_m <= ranked[0].path_m + o.tour_radius_m][:o.tour_nodes]
+            rest = ranked[len(near):len(near) + 2 * o.tour_nodes]
+        else:
+            near, rest = ranked[:o.tour_nodes], []
+        pool = near
+        if len(pool) == 1:
+            self.tour = list(pool)
+            return pool[0]
+        cells = [cm.world_to_cell(*c.goal) for c in near + rest]
+        between = path_matrix(cm.traversable, cells, sources=len(near)) * cm.resolution_m
+        end = between[:, len(near):].min(axis=1) if rest else None
+        order = open_tour(np.array([c.path_m for c in near]), between[:, :len(near)], end)
         self.tour = [pool[k] for k in order]
         return self.tour[0]
 
@@ -493,6 +509,12 @@ class Explorer:
     def _is_deferred(self, xy: tuple[float, float], now: float) -> bool:
         i = self._deferral(xy)
         return i is not None and self._deferred[i][2] > now
+
+    def _was_observed(self, xy: tuple[float, float]) -> bool:
+        """A frontier middle within ``observed_radius_m`` of an observed target's middle: the same
+        place seen already (a re-render or a wall cell flickering brings it back), not new space."""
+        r2 = self.options.observed_radius_m ** 2
+        return any((xy[0] - ox) ** 2 + (xy[1] - oy) ** 2 <= r2 for ox, oy in self._observed)
 
     def _is_excluded(self, xy: tuple[float, float]) -> bool:
         r2 = self.options.visited_radius_m ** 2
@@ -592,9 +614,11 @@ class Explorer:
         if kind == "canceled":
             self._set_state("stopped", "stopped: the planner's goal was canceled (manual override?)")
             return
-        if kind in CLOSING:  # an observed (vanished) frontier is gone: nothing to exclude
+        if kind in CLOSING:
             self._excluded.append(t.goal)
             self._excluded.append(t.frontier.middle)
+        elif kind == "observed" and self.options.observed_radius_m > 0:  # its place only, not its goal
+            self._observed.append(t.frontier.middle)
         if kind == "repositioned":
             return
         i = self._deferral(t.goal)

@@ -77,44 +77,51 @@ def _kernel():
     return _KERNEL
 
 
-def path_matrix(traversable: np.ndarray, cells: list[tuple[int, int]], use_kernel: bool = True) -> np.ndarray:
-    """f8[N, N] grid path distance [cells] between the given (row, col) cells over ``traversable``
-    (inf = not connected); symmetric, zero diagonal. Cells that are not traversable are treated
-    as traversable for their own sake (a goal is always a traversable cell in practice)."""
+def path_matrix(traversable: np.ndarray, cells: list[tuple[int, int]], use_kernel: bool = True,
+                sources: int | None = None) -> np.ndarray:
+    """f8[S, N] grid path distance [cells] from the first S = ``sources`` (default all N) of the
+    given (row, col) cells to every one of them over ``traversable`` (inf = not connected); the
+    square part is symmetrised (minimum of both directions), zero diagonal. Each Dijkstra stops
+    once every cell is settled. The cells themselves count as traversable."""
     n = len(cells)
-    out = np.full((n, n), np.inf)
-    if n == 0:
+    m = n if sources is None else max(0, min(int(sources), n))
+    out = np.full((m, n), np.inf)
+    if n == 0 or m == 0:
         return out
     trav = np.ascontiguousarray(traversable, dtype=np.bool_).copy()
     slot = np.full(trav.shape, -1, dtype=np.int64)
+    first: dict[tuple[int, int], int] = {}  # duplicate cells share the first one's slot
     for k, (r, c) in enumerate(cells):
         trav[r, c] = True
-        if slot[r, c] < 0:
-            slot[r, c] = k
+        first.setdefault((int(r), int(c)), k)
+    for (r, c), k in first.items():
+        slot[r, c] = k
     kernel = _kernel() if use_kernel else None
     fn = kernel if kernel is not None else _targets_py
-    first = {}  # duplicate cells share their slot's row
-    for k, (r, c) in enumerate(cells):
-        first.setdefault((r, c), k)
-    for k, (r, c) in enumerate(cells):
+    cols = [first[(int(r), int(c))] for r, c in cells]
+    for k in range(m):
+        r, c = cells[k]
         row = fn(trav, int(r), int(c), slot, n)
-        out[k] = [row[first[cell]] for cell in cells]
-    out = np.minimum(out, out.T)
-    np.fill_diagonal(out, 0.0)
+        out[k] = row[cols]
+    square = np.minimum(out[:, :m], out[:, :m].T)
+    np.fill_diagonal(square, 0.0)
+    out[:, :m] = square
     return out
 
 
-def tour_length(start: np.ndarray, between: np.ndarray, order) -> float:
-    """start[o0] + sum between[o_k, o_k+1]."""
+def tour_length(start: np.ndarray, between: np.ndarray, order, end=None) -> float:
+    """start[o0] + sum between[o_k, o_k+1] (+ end[o_last])."""
     if len(order) == 0:
         return 0.0
     total = float(start[order[0]])
     for a, b in zip(order[:-1], order[1:]):
         total += float(between[a, b])
+    if end is not None:
+        total += float(end[order[-1]])
     return total
 
 
-def _held_karp(start: np.ndarray, between: np.ndarray) -> list[int]:
+def _held_karp(start: np.ndarray, between: np.ndarray, end: np.ndarray) -> list[int]:
     n = len(start)
     full = 1 << n
     cost = np.full((full, n), np.inf)
@@ -136,7 +143,7 @@ def _held_karp(start: np.ndarray, between: np.ndarray) -> list[int]:
                     cost[nm, k] = v
                     parent[nm, k] = j
     mask = full - 1
-    j = int(np.argmin(cost[mask]))
+    j = int(np.argmin(cost[mask] + end))
     order = []
     while j >= 0:
         order.append(j)
@@ -146,14 +153,15 @@ def _held_karp(start: np.ndarray, between: np.ndarray) -> list[int]:
     return order[::-1]
 
 
-def _improve(start: np.ndarray, between: np.ndarray, order: list[int]) -> list[int]:
+def _improve(start: np.ndarray, between: np.ndarray, order: list[int], end: np.ndarray) -> list[int]:
     """2-opt (reverse a stretch) and or-opt (move a run of 1-3 nodes, either way round) until no
     move shortens the path; O(1) length change per move on the path [S] + order + [E], where S is
-    the start and E a free end (distance 0 from every node)."""
+    the start and E the end (``end``: distance from every node; zeros = a free end)."""
     n = len(order)
     a = np.zeros((n + 2, n + 2))
     a[1:n + 1, 1:n + 1] = between
     a[0, 1:n + 1] = a[1:n + 1, 0] = start
+    a[1:n + 1, n + 1] = a[n + 1, 1:n + 1] = end
     a[0, n + 1] = a[n + 1, 0] = np.inf
     p = [0] + [k + 1 for k in order] + [n + 1]
     eps = 1e-9
@@ -193,19 +201,29 @@ def _improve(start: np.ndarray, between: np.ndarray, order: list[int]) -> list[i
     return [k - 1 for k in p[1:-1]]
 
 
-def open_tour(start, between) -> list[int]:
-    """Visiting order of N nodes for an open path from a fixed start: ``start`` f8[N] distance
-    start -> node, ``between`` f8[N, N] symmetric distances (inf = use start[i] + start[j], the way
-    through the start). Exact up to EXACT_MAX nodes, else greedy + 2-opt / or-opt."""
+def open_tour(start, between, end=None) -> list[int]:
+    """Visiting order of N nodes for a path from a fixed start: ``start`` f8[N] distance start ->
+    node, ``between`` f8[N, N] symmetric distances (inf = use start[i] + start[j], the way through
+    the start), ``end`` f8[N] the distance from each node to where the path must end (None: it
+    may end anywhere; inf = through the start). Exact up to EXACT_MAX nodes, else greedy +
+    2-opt / or-opt."""
     start = np.asarray(start, dtype=np.float64)
     between = np.asarray(between, dtype=np.float64).copy()
     n = len(start)
+    if end is None:
+        end = np.zeros(n)
+    else:
+        end = np.asarray(end, dtype=np.float64)
+        finite = np.isfinite(end)
+        if not finite.all():  # i -> start -> j -> end bounds the way from i to the end
+            through = float(np.min(start[finite] + end[finite])) if finite.any() else 0.0
+            end = np.where(finite, end, start + through)
     if n <= 1:
         return list(range(n))
     via = start[:, None] + start[None, :]
     between = np.where(np.isfinite(between), np.minimum(between, via), via)
     if n <= EXACT_MAX:
-        return _held_karp(start, between)
+        return _held_karp(start, between, end)
     order = [int(np.argmin(start))]
     left = set(range(n)) - {order[0]}
     while left:
@@ -213,7 +231,7 @@ def open_tour(start, between) -> list[int]:
         nxt = min(left, key=lambda k: (between[last, k], k))
         order.append(nxt)
         left.remove(nxt)
-    return _improve(start, between, order)
+    return _improve(start, between, order, end)
 
 
 def warm_up() -> None:

@@ -123,6 +123,29 @@ def test_vanished_frontier_is_done_on_the_way():
     assert out.goal is not None and out.goal[0] > 4.5
 
 
+@pytest.mark.parametrize("radius", [0.5, 0.0])
+def test_an_observed_place_that_comes_back_is_not_selected_again(radius):
+    # the observed left pocket's frontier comes back (cells at its edge flicker between free and
+    # wall; here without the seen-cells memory, which alone would hide a re-rendered hole): with
+    # the observed radius on it is the same place, not new space; off, it is selected again
+    ex = started(ExplorerOptions(observed_radius_m=radius, remember_seen=False))
+    first = ex.update(0.1).goal
+    assert first[0] < 1.0
+    ex.set_map(two_pockets(left_unknown=False), RES, 0.0, 0.0, 1.0)
+    second = ex.update(1.1).goal
+    assert ex.events[1].kind == "observed" and second[0] > 4.5
+    ex.set_map(two_pockets(), RES, 0.0, 0.0, 2.0)  # the left pocket is back
+    ex.update(2.1)
+    verdict(ex, "reached", second, 3.0)
+    ex.set_pose(second[0], second[1], 0.0, 3.0)
+    ex.set_map(two_pockets(), RES, 0.0, 0.0, 3.0)
+    third = ex.update(3.1).goal
+    if radius > 0:
+        assert third is None and ex.frontiers_left == 0
+    else:
+        assert third is not None and third[0] < 1.0
+
+
 def test_cost_strategy_trades_distance_for_gain():
     grid = two_pockets()
     grid[2:-2, 2:10] = 0  # left pocket only 2 cells wide: little unknown around it
