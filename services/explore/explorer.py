@@ -46,7 +46,7 @@ import numpy as np
 
 from .costmap import Costmap, CostmapOptions
 from .frontiers import Frontier, FrontierOptions, find_frontiers
-from .tour import open_tour, path_matrix
+from .tour import open_tour, path_matrix, tour_length
 
 STRATEGIES = ("tour", "cost", "nearest")
 ACTIVE = ("exploring", "returning")
@@ -61,8 +61,9 @@ class ExplorerOptions:
     frontiers: FrontierOptions = field(default_factory=FrontierOptions)
     strategy: str = "tour"  # "tour" (first of a shortest tour) | "cost" (path distance vs gain) | "nearest" (Yamauchi)
     tour_nodes: int = 10  # the tour orders at most this many candidates, the nearest by path distance ...
-    tour_radius_m: float = 4.0  # ... within this much more path than the nearest one (0 = no bound); it
+    tour_radius_m: float = 2.0  # ... within this much more path than the nearest one (0 = no bound); it
     #                             ends towards the nearest of the others (finish this region, then move on)
+    tour_hysteresis_m: float = 1.0  # keep the previous tour's next frontier unless a new tour is this much shorter [m]
     gain_weight: float = 0.5  # metres of path one m^2 of expected gain is worth [m / m^2]
     gain_cap_m2: float = 4.0  # gain above this counts as this [m^2]
     turn_weight_m: float = 0.0  # metres of path one radian of turning away is worth [m / rad] (off:
@@ -96,7 +97,7 @@ class ExplorerOptions:
         if self.strategy not in STRATEGIES:
             raise ValueError(f"explore: strategy must be one of {', '.join(STRATEGIES)}, got {self.strategy!r}")
         for name in ("gain_weight", "gain_cap_m2", "turn_weight_m", "goal_search_m", "visited_radius_m",
-                     "vanish_radius_m", "observed_radius_m", "tour_radius_m", "reach_m", "min_goal_m", "stall_timeout_s", "stall_progress_m",
+                     "vanish_radius_m", "observed_radius_m", "tour_radius_m", "tour_hysteresis_m", "reach_m", "min_goal_m", "stall_timeout_s", "stall_progress_m",
                      "goal_timeout_base_s", "goal_timeout_speed_mps", "max_pose_jump_m", "retry_after_s", "goal_clearance_m",
                      "status_grace_s"):
             value = getattr(self, name)
@@ -162,6 +163,7 @@ class Explorer:
         self.costmap: Costmap | None = None
         self.candidates: list[Candidate] = []
         self.tour: list[Candidate] = []  # the planned visiting order at the last selection (first = target)
+        self._plan: list[tuple[float, float]] = []  # middles of the rest of that tour
         self._last_frontiers: list[Frontier] = []
         self.target: Candidate | None = None
         self.start_pose: tuple[float, float, float] | None = None
@@ -231,6 +233,7 @@ class Explorer:
         self._nav = None
         self._excluded = []
         self._observed = []
+        self._plan = []
         self._deferred = []
         self.events = []
         self.distance_m = 0.0
@@ -484,9 +487,36 @@ class Explorer:
         cells = [cm.world_to_cell(*c.goal) for c in near + rest]
         between = path_matrix(cm.traversable, cells, sources=len(near)) * cm.resolution_m
         end = between[:, len(near):].min(axis=1) if rest else None
-        order = open_tour(np.array([c.path_m for c in near]), between[:, :len(near)], end)
+        start = np.array([c.path_m for c in near])
+        square = between[:, :len(near)]
+        order = open_tour(start, square, end)
+        keep = self._plan_next(near)
+        if keep is not None and keep != order[0] and o.tour_hysteresis_m > 0:
+            # the previous plan's next frontier first, the rest re-ordered: kept unless the new
+            # tour is shorter by more than the hysteresis (no flip-flopping between directions)
+            rest_idx = [k for k in range(len(near)) if k != keep]
+            sub = open_tour(square[keep, rest_idx], square[np.ix_(rest_idx, rest_idx)],
+                            None if end is None else end[rest_idx])
+            kept = [keep] + [rest_idx[k] for k in sub]
+            if tour_length(start, square, kept, end) <= tour_length(start, square, order, end) + o.tour_hysteresis_m:
+                order = kept
         self.tour = [pool[k] for k in order]
+        self._plan = [c.frontier.middle for c in self.tour[1:]]
         return self.tour[0]
+
+    def _plan_next(self, pool: list[Candidate]) -> int | None:
+        """Index in ``pool`` of the first frontier of the previous tour (after its target) that is
+        still a candidate (its middle within vanish_radius_m of one), else None."""
+        r2 = self.options.vanish_radius_m ** 2
+        for mx, my in self._plan:
+            best, where = r2, None
+            for k, c in enumerate(pool):
+                d2 = (c.frontier.middle[0] - mx) ** 2 + (c.frontier.middle[1] - my) ** 2
+                if d2 <= best:
+                    best, where = d2, k
+            if where is not None:
+                return where
+        return None
 
     def _cost(self, f: Frontier, goal: tuple[float, float], path_m: float, robot_xy) -> float:
         o = self.options

@@ -100,18 +100,35 @@ def corridor_with_notch():
     return d
 
 
-def test_tour_strategy_goes_to_the_far_end_first_when_that_saves_the_way_back():
+@pytest.mark.parametrize("radius", [2.0, 0.0])
+def test_tour_strategy_goes_to_the_far_end_first_when_that_saves_the_way_back(radius):
+    # radius 2 m: left (3 m) and notch (2.5 m) are ordered, the tour ending towards the right end
+    # (5 m, outside the region); radius 0: all three ordered
     grid = corridor_with_notch()
     firsts = {}
     for strategy in ("nearest", "tour"):
-        ex = Explorer(ExplorerOptions(strategy=strategy, switch_on_vanish=strategy != "nearest"))
+        ex = Explorer(ExplorerOptions(strategy=strategy, switch_on_vanish=strategy != "nearest", tour_radius_m=radius))
         ex.set_pose(4.0, 1.5, 0.0, 0.0)
         ex.set_map(grid, RES, 0.0, 0.0, 0.0)
         assert ex.start(0.0)
         firsts[strategy] = ex.update(0.1).goal
         if strategy == "tour":
-            assert len(ex.tour) == ex.frontiers_left >= 3
             assert ex.tour[0].goal == firsts["tour"]
-            assert ex.tour[-1].goal[0] > 8.5  # the right end last
+            assert 6.0 < ex.tour[1].goal[0] < 7.0  # then the notch
+            if radius == 0.0:
+                assert len(ex.tour) == ex.frontiers_left == 3
+                assert ex.tour[-1].goal[0] > 8.5  # the right end last
+            else:
+                assert len(ex.tour) == 2 and ex.frontiers_left == 3
     assert 6.0 < firsts["nearest"][0] < 7.0  # the notch, 2.5 m away
     assert firsts["tour"][0] < 1.5  # the left end: then notch and right end on the way
+
+
+def test_open_tour_with_an_end_finishes_next_to_it():
+    # nodes at -1 and +1 from the robot, the rest of the world beyond +3: -1 first, then +1
+    start, between = line(0.0, [1.0, -1.0])
+    end = np.array([2.0, 4.0])
+    assert open_tour(start, between, end) == [1, 0]
+    assert open_tour(start, between, np.array([4.0, 2.0])) == [0, 1]  # the rest beyond -3
+    # +1 has no way to the end: through the start (1 + 1 + 4 = 6 m), so the tour ends at -1
+    assert open_tour(start, between, np.array([np.inf, 4.0])) == [0, 1]
