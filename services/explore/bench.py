@@ -4,8 +4,10 @@
     lasernav bench explore --quick         # CI-sized: one small floor plan, both strategies (~20 s)
     lasernav bench explore --plans 5 --seed 7 --kinematics diff
 
-Each world is explored twice, side by side with the same seed: by our explorer (``cost``:
-grid path distance against expected gain, targets dropped once observed) and by the
+Each world is explored twice, side by side with the same seed: by our explorer (``--strategy
+tour``, the default: the first frontier of a short tour over grid path distances through the
+region near the robot; ``cost``: path distance against expected gain; targets dropped once
+observed either way) and by the
 nearest-frontier baseline (Yamauchi 1997: the nearest frontier by path distance, driven to
 until reached), in the closed loop of loop.py (simulator + SLAM + planner + explorer cores,
 sim time, no bus). Worlds: the bundled maps from their suggested start, and seeded random

@@ -5,7 +5,7 @@ the planner's NavStatus for the goal it sent; ``update(now)`` says what to do (a
 a cancel, the exploration finished). The service (service.py) and the benchmark (bench.py)
 drive it the same way.
 
-Selecting the next frontier (``strategy="cost"``, ours): every candidate frontier gets a goal
+Selecting the next frontier (``strategy="cost"``, the greedy rule): every candidate frontier gets a goal
 - the reachable, traversable cell nearest its middle (within ``goal_search_m``) - and a
 path distance ``d`` [m] along the grid from the robot (one Dijkstra, costmap.py). The
 chosen one minimises
@@ -15,13 +15,23 @@ chosen one minimises
 ``gain`` is the unknown area [m^2] around the frontier (its expected information gain,
 frontiers.py), ``turn`` the angle [rad] between the direction the robot travelled to its
 last goal and the direction to the new one (keeps it sweeping on instead of zig-zagging).
+``strategy="tour"`` (ours, the default) orders the candidates as a tour instead (tour.py,
+after Kulich et al. 2011 and the global tour of TARE / FUEL): the candidates within
+``tour_radius_m`` more path than the nearest one (at most ``tour_nodes``) are visited in the
+order of the shortest open path from the robot over costmap path distances (one bounded
+Dijkstra per candidate) that ends towards the nearest of the other candidates - finish the
+region the robot is in, then move on - and the robot drives to the first of them. The tour
+is re-planned at every selection; the previous tour's next frontier is kept unless the new
+tour is ``tour_hysteresis_m`` shorter (no flip-flopping between directions).
 ``strategy="nearest"`` is Yamauchi's (1997) nearest-frontier rule: ``cost = d``, and the
 robot drives to its frontier until it arrives (``switch_on_vanish`` off), the baseline of
 ``lasernav bench explore``.
 
 Giving a frontier up: the target is *reached* when the planner reports ``reached`` or the
 robot comes within ``reach_m`` of the goal; it is *observed* (``switch_on_vanish``) when the
-frontier disappeared from the map - seen on the way, no need to drive there. It is
+frontier disappeared from the map - seen on the way, no need to drive there; a frontier
+whose middle comes back within ``observed_radius_m`` of an observed target's middle (edge
+cells flickering between free and wall) is the same place and not selected again. It is
 *deferred* when the planner reports ``no_path`` (a SLAM map still being built can close a
 door for a moment): it is not selected for ``retry_after_s``, and the exploration does not end
 while one waits; the ``max_no_path``-th no_path blacklists it. It is *blacklisted* when the
