@@ -132,3 +132,24 @@ def test_open_tour_with_an_end_finishes_next_to_it():
     assert open_tour(start, between, np.array([4.0, 2.0])) == [0, 1]  # the rest beyond -3
     # +1 has no way to the end: through the start (1 + 1 + 4 = 6 m), so the tour ends at -1
     assert open_tour(start, between, np.array([np.inf, 4.0])) == [0, 1]
+
+
+@pytest.mark.parametrize("hysteresis, first_x", [(1.0, (0.0, 1.5)), (3.0, (6.0, 7.0))])
+def test_hysteresis_keeps_the_previous_tours_next_frontier_unless_the_new_tour_is_shorter(hysteresis, first_x):
+    # from (4, 1.5) the best tour is left, notch, right (11 m); starting with the notch, as a
+    # previous tour planned, costs 2 m more: kept with a 3 m hysteresis, not with 1 m
+    grid = corridor_with_notch()
+    options = ExplorerOptions(tour_radius_m=0.0, tour_hysteresis_m=hysteresis)
+    probe = Explorer(options)
+    probe.set_pose(4.0, 1.5, 0.0, 0.0)
+    probe.set_map(grid, RES, 0.0, 0.0, 0.0)
+    probe.start(0.0)
+    probe.update(0.1)
+    notch = next(c for c in probe.tour if 6.0 < c.goal[0] < 7.0)
+    ex = Explorer(options)
+    ex.set_pose(4.0, 1.5, 0.0, 0.0)
+    ex.set_map(grid, RES, 0.0, 0.0, 0.0)
+    ex.start(0.0)
+    ex._plan = [notch.frontier.middle]  # what the previous selection planned next
+    goal = ex.update(0.1).goal
+    assert first_x[0] < goal[0] < first_x[1]
