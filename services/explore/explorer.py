@@ -5,7 +5,7 @@ the planner's NavStatus for the goal it sent; ``update(now)`` says what to do (a
 a cancel, the exploration finished). The service (service.py) and the benchmark (bench.py)
 drive it the same way.
 
-Selecting the next frontier (``strategy="cost"``, ours): every candidate frontier gets a goal
+Selecting the next frontier (``strategy="cost"``, the greedy rule): every candidate frontier gets a goal
 - the reachable, traversable cell nearest its middle (within ``goal_search_m``) - and a
 path distance ``d`` [m] along the grid from the robot (one Dijkstra, costmap.py). The
 chosen one minimises
@@ -15,13 +15,23 @@ chosen one minimises
 ``gain`` is the unknown area [m^2] around the frontier (its expected information gain,
 frontiers.py), ``turn`` the angle [rad] between the direction the robot travelled to its
 last goal and the direction to the new one (keeps it sweeping on instead of zig-zagging).
+``strategy="tour"`` (ours, the default) orders the candidates as a tour instead (tour.py,
+after Kulich et al. 2011 and the global tour of TARE / FUEL): the candidates within
+``tour_radius_m`` more path than the nearest one (at most ``tour_nodes``) are visited in the
+order of the shortest open path from the robot over costmap path distances (one bounded
+Dijkstra per candidate) that ends towards the nearest of the other candidates - finish the
+region the robot is in, then move on - and the robot drives to the first of them. The tour
+is re-planned at every selection; the previous tour's next frontier is kept unless the new
+tour is ``tour_hysteresis_m`` shorter (no flip-flopping between directions).
 ``strategy="nearest"`` is Yamauchi's (1997) nearest-frontier rule: ``cost = d``, and the
 robot drives to its frontier until it arrives (``switch_on_vanish`` off), the baseline of
 ``lasernav bench explore``.
 
 Giving a frontier up: the target is *reached* when the planner reports ``reached`` or the
 robot comes within ``reach_m`` of the goal; it is *observed* (``switch_on_vanish``) when the
-frontier disappeared from the map - seen on the way, no need to drive there. It is
+frontier disappeared from the map - seen on the way, no need to drive there; a frontier
+whose middle comes back within ``observed_radius_m`` of an observed target's middle (edge
+cells flickering between free and wall) is the same place and not selected again. It is
 *deferred* when the planner reports ``no_path`` (a SLAM map still being built can close a
 door for a moment): it is not selected for ``retry_after_s``, and the exploration does not end
 while one waits; the ``max_no_path``-th no_path blacklists it. It is *blacklisted* when the
@@ -46,8 +56,9 @@ import numpy as np
 
 from .costmap import Costmap, CostmapOptions
 from .frontiers import Frontier, FrontierOptions, find_frontiers
+from .tour import open_tour, path_matrix, tour_length
 
-STRATEGIES = ("cost", "nearest")
+STRATEGIES = ("tour", "cost", "nearest")
 ACTIVE = ("exploring", "returning")
 CLOSING = ("reached", "blacklisted")  # event kinds after which a frontier is never selected again
 
@@ -58,7 +69,11 @@ class ExplorerOptions:
 
     costmap: CostmapOptions = field(default_factory=CostmapOptions)
     frontiers: FrontierOptions = field(default_factory=FrontierOptions)
-    strategy: str = "cost"  # "cost" (path distance vs gain) | "nearest" (Yamauchi baseline)
+    strategy: str = "tour"  # "tour" (first of a shortest tour) | "cost" (path distance vs gain) | "nearest" (Yamauchi)
+    tour_nodes: int = 10  # the tour orders at most this many candidates, the nearest by path distance ...
+    tour_radius_m: float = 2.0  # ... within this much more path than the nearest one (0 = no bound); it
+    #                             ends towards the nearest of the others (finish this region, then move on)
+    tour_hysteresis_m: float = 1.0  # keep the previous tour's next frontier unless a new tour is this much shorter [m]
     gain_weight: float = 0.5  # metres of path one m^2 of expected gain is worth [m / m^2]
     gain_cap_m2: float = 4.0  # gain above this counts as this [m^2]
     turn_weight_m: float = 0.0  # metres of path one radian of turning away is worth [m / rad] (off:
@@ -69,6 +84,8 @@ class ExplorerOptions:
     #                               (0.15 lengthened the generic map's tour by 17 % in bench explore)
     visited_radius_m: float = 0.8  # frontiers this close to a reached / blacklisted goal are never selected [m]
     vanish_radius_m: float = 0.5  # the target is gone when no frontier cell lies this close to its middle [m]
+    observed_radius_m: float = 0.5  # a frontier whose middle lies this close to an observed target's middle
+    #                                 is never selected (0 = off; the baseline never drops a target as observed)
     reach_m: float = 0.35  # the robot this close to the goal: done [m]
     min_goal_m: float = 0.3  # a frontier whose goal is this close to the robot is done at once [m]
     stall_timeout_s: float = 15.0  # no stall_progress_m of motion for this long: blacklist [s]
@@ -90,7 +107,7 @@ class ExplorerOptions:
         if self.strategy not in STRATEGIES:
             raise ValueError(f"explore: strategy must be one of {', '.join(STRATEGIES)}, got {self.strategy!r}")
         for name in ("gain_weight", "gain_cap_m2", "turn_weight_m", "goal_search_m", "visited_radius_m",
-                     "vanish_radius_m", "reach_m", "min_goal_m", "stall_timeout_s", "stall_progress_m",
+                     "vanish_radius_m", "observed_radius_m", "tour_radius_m", "tour_hysteresis_m", "reach_m", "min_goal_m", "stall_timeout_s", "stall_progress_m",
                      "goal_timeout_base_s", "goal_timeout_speed_mps", "max_pose_jump_m", "retry_after_s", "goal_clearance_m",
                      "status_grace_s"):
             value = getattr(self, name)
@@ -98,6 +115,8 @@ class ExplorerOptions:
                 raise ValueError(f"explore: {name} must be a finite number >= 0, got {value!r}")
         if self.goal_timeout_speed_mps <= 0:
             raise ValueError("explore: goal_timeout_speed_mps must be > 0")
+        if self.tour_nodes < 1:
+            raise ValueError("explore: tour_nodes must be >= 1")
         if self.done_confirm_maps < 1:
             raise ValueError("explore: done_confirm_maps must be >= 1")
         if self.area is not None:
@@ -153,6 +172,8 @@ class Explorer:
         self.frontiers_left = 0
         self.costmap: Costmap | None = None
         self.candidates: list[Candidate] = []
+        self.tour: list[Candidate] = []  # the planned visiting order at the last selection (first = target)
+        self._plan: list[tuple[float, float]] = []  # middles of the rest of that tour
         self._last_frontiers: list[Frontier] = []
         self.target: Candidate | None = None
         self.start_pose: tuple[float, float, float] | None = None
@@ -163,6 +184,7 @@ class Explorer:
         self._evaluated_seq = -1
         self._empty_maps = 0
         self._excluded: list[tuple[float, float]] = []  # goals and middles of reached / blacklisted frontiers
+        self._observed: list[tuple[float, float]] = []  # middles of target frontiers observed on the way
         # goals the planner found no path to: (x, y, retry_after_time, tries, settled)
         self._deferred: list[tuple[float, float, float, int, bool]] = []
         self._evaluated_t = -math.inf
@@ -220,6 +242,8 @@ class Explorer:
         self._return_goal = None
         self._nav = None
         self._excluded = []
+        self._observed = []
+        self._plan = []
         self._deferred = []
         self.events = []
         self.distance_m = 0.0
@@ -296,7 +320,7 @@ class Explorer:
         # arrive after the new goal on the bus)
         if self.candidates:
             self._empty_maps = 0
-            self._select(self.candidates[0], now)
+            self._select(self._next_candidate(), now)
             if self.target is not None:
                 return ExplorerOutput(goal=self.target.goal)
         if fresh:
@@ -382,7 +406,7 @@ class Explorer:
                 if goal_cell is None:
                     continue
                 gx, gy = cm.cell_to_world(*goal_cell)
-                if self._is_excluded((gx, gy)) or self._is_excluded(f.middle):
+                if self._is_excluded((gx, gy)) or self._is_excluded(f.middle) or self._was_observed(f.middle):
                     continue
                 if self._is_deferred((gx, gy), now) or self._is_deferred(f.middle, now):
                     continue
@@ -451,9 +475,62 @@ class Explorer:
                      middle_cell=(int(r), int(c)), gain_m2=0.0)
         return Candidate(f, (gx, gy), float(dist[r, c]), 0.0, reposition=True)
 
+    def _next_candidate(self) -> Candidate:
+        """The candidate to go to now: the best by cost, or (``tour``) the first of the shortest
+        open tour from the robot through the ``tour_nodes`` nearest candidates (tour.py)."""
+        o = self.options
+        cands = self.candidates
+        if o.strategy != "tour" or len(cands) <= 1 or self.costmap is None:
+            self.tour = list(cands[:1])
+            return cands[0]
+        cm = self.costmap
+        ranked = sorted(cands, key=lambda c: (c.path_m, c.goal))
+        if o.tour_radius_m > 0:
+            near = [c for c in ranked if c.path_m <= ranked[0].path_m + o.tour_radius_m][:o.tour_nodes]
+            rest = ranked[len(near):len(near) + 2 * o.tour_nodes]
+        else:
+            near, rest = ranked[:o.tour_nodes], []
+        pool = near
+        if len(pool) == 1:
+            self.tour = list(pool)
+            return pool[0]
+        cells = [cm.world_to_cell(*c.goal) for c in near + rest]
+        between = path_matrix(cm.traversable, cells, sources=len(near)) * cm.resolution_m
+        end = between[:, len(near):].min(axis=1) if rest else None
+        start = np.array([c.path_m for c in near])
+        square = between[:, :len(near)]
+        order = open_tour(start, square, end)
+        keep = self._plan_next(near)
+        if keep is not None and keep != order[0] and o.tour_hysteresis_m > 0:
+            # the previous plan's next frontier first, the rest re-ordered: kept unless the new
+            # tour is shorter by more than the hysteresis (no flip-flopping between directions)
+            rest_idx = [k for k in range(len(near)) if k != keep]
+            sub = open_tour(square[keep, rest_idx], square[np.ix_(rest_idx, rest_idx)],
+                            None if end is None else end[rest_idx])
+            kept = [keep] + [rest_idx[k] for k in sub]
+            if tour_length(start, square, kept, end) <= tour_length(start, square, order, end) + o.tour_hysteresis_m:
+                order = kept
+        self.tour = [pool[k] for k in order]
+        self._plan = [c.frontier.middle for c in self.tour[1:]]
+        return self.tour[0]
+
+    def _plan_next(self, pool: list[Candidate]) -> int | None:
+        """Index in ``pool`` of the first frontier of the previous tour (after its target) that is
+        still a candidate (its middle within vanish_radius_m of one), else None."""
+        r2 = self.options.vanish_radius_m ** 2
+        for mx, my in self._plan:
+            best, where = r2, None
+            for k, c in enumerate(pool):
+                d2 = (c.frontier.middle[0] - mx) ** 2 + (c.frontier.middle[1] - my) ** 2
+                if d2 <= best:
+                    best, where = d2, k
+            if where is not None:
+                return where
+        return None
+
     def _cost(self, f: Frontier, goal: tuple[float, float], path_m: float, robot_xy) -> float:
         o = self.options
-        if o.strategy == "nearest":
+        if o.strategy in ("nearest", "tour"):
             return path_m
         cost = path_m - o.gain_weight * min(f.gain_m2, o.gain_cap_m2)
         if self._travel_dir is not None and o.turn_weight_m > 0:
@@ -473,6 +550,12 @@ class Explorer:
         i = self._deferral(xy)
         return i is not None and self._deferred[i][2] > now
 
+    def _was_observed(self, xy: tuple[float, float]) -> bool:
+        """A frontier middle within ``observed_radius_m`` of an observed target's middle: the same
+        place seen already (a re-render or a wall cell flickering brings it back), not new space."""
+        r2 = self.options.observed_radius_m ** 2
+        return any((xy[0] - ox) ** 2 + (xy[1] - oy) ** 2 <= r2 for ox, oy in self._observed)
+
     def _is_excluded(self, xy: tuple[float, float]) -> bool:
         r2 = self.options.visited_radius_m ** 2
         return any((xy[0] - ex) ** 2 + (xy[1] - ey) ** 2 <= r2 for ex, ey in self._excluded)
@@ -486,7 +569,7 @@ class Explorer:
             self._drop_target(now, "reached", "at the goal already")
             self._evaluate(now)
             if self.candidates:
-                return self._select(self.candidates[0], now)
+                return self._select(self._next_candidate(), now)
             self.target = None
             return None
         self.target = cand
@@ -571,9 +654,11 @@ class Explorer:
         if kind == "canceled":
             self._set_state("stopped", "stopped: the planner's goal was canceled (manual override?)")
             return
-        if kind in CLOSING:  # an observed (vanished) frontier is gone: nothing to exclude
+        if kind in CLOSING:
             self._excluded.append(t.goal)
             self._excluded.append(t.frontier.middle)
+        elif kind == "observed" and self.options.observed_radius_m > 0:  # its place only, not its goal
+            self._observed.append(t.frontier.middle)
         if kind == "repositioned":
             return
         i = self._deferral(t.goal)
