@@ -10,11 +10,22 @@ shortcuts never cut a corner into a wall.
   robot frame (vx, vy); heading held (wz = 0), which suits a 360-degree lidar.
 - diff: regulated pure pursuit (Coulter, "Implementation of the Pure Pursuit Path Tracking
   Algorithm", CMU-RI-TR-92-01, 1992; Macenski et al., "Regulated Pure Pursuit for Robot
-  Path Tracking", 2023, Nav2's controller): curvature 2*y_L / L^2 towards the look-ahead
-  point, wz = v * curvature; the speed is regulated down on tight arcs (radius below
-  ``regulated_min_radius_m``: v scales with radius / that) and never lets wz exceed its
-  limit; rotation in place when the point is more than ``rotate_in_place_rad`` off the
-  heading (a diff base cannot move sideways: it turns first, then drives).
+  Path Tracking", 2023, Nav2's controller) on the same shortcut: the local path is the
+  straight line robot -> look-ahead point, and the robot steers onto it with pure pursuit
+  at a *steering look-ahead* scaled with speed (Nav2's velocity-scaled look-ahead:
+  ``speed * steer_lookahead_s``, at least ``min_steer_lookahead_m``, at most the point's
+  distance): curvature 2 sin(alpha) / l, alpha the point's bearing, wz = v * curvature. The
+  speed is regulated down on tight arcs (radius below ``regulated_min_radius_m``: v scales
+  with radius / that) and never lets wz exceed its limit; rotation in place when the point
+  is more than ``rotate_in_place_rad`` off the heading (Nav2's rotate-to-heading: a diff
+  base cannot move sideways, it turns first, then drives).
+  Why the two look-aheads: with one (curvature 2 sin(alpha) / L to the 1 m point) the robot
+  turns onto a new shortcut along a wide arc tangent to its heading, which is longer than
+  the shortcut (L alpha / sin(alpha)) and, at every corner of a maze, gave back most of what
+  the shortcut saved: +5.6 % over the optimum on the maze against +0.4 % for omni, the same
+  plans (``lasernav bench planner --parts costmap --no-slam --kinematics diff``). Steering
+  at l = 0.2 m (0.4 m/s x 0.5 s) joins the shortcut within ~l: +1.0 %, no turns in place
+  on the way, the same time.
 
 Speed: ``max_speed_mps``, scaled down linearly within ``slow_down_m`` of the goal
 (never below ``min_speed_mps``), and zero inside ``goal_tolerance_m`` (``at_goal``), so
@@ -46,6 +57,8 @@ class FollowerOptions:
     slow_down_m: float = 0.60  # ramp speed down within this distance of the goal [m]
     rotate_in_place_rad: float = 0.9  # diff: turn in place above this heading error [rad]
     regulated_min_radius_m: float = 0.9  # diff: arcs tighter than this slow down proportionally [m]
+    steer_lookahead_s: float = 0.5  # diff: steering look-ahead = speed x this (Nav2's lookahead_time) [s]
+    min_steer_lookahead_m: float = 0.15  # diff: ... but never shorter than this [m]
 
     def __post_init__(self) -> None:
         if self.kinematics not in KINEMATICS:
@@ -55,6 +68,9 @@ class FollowerOptions:
                 raise ValueError(f"{name} must be > 0")
         if not (0 <= self.min_speed_mps <= self.max_speed_mps):
             raise ValueError("min_speed_mps must be within 0..max_speed_mps")
+        for name in ("steer_lookahead_s", "min_steer_lookahead_m"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise ValueError(f"{name} must be > 0")
 
 
 @dataclass(frozen=True)
@@ -152,7 +168,10 @@ def follow(
     if abs(alpha) > options.rotate_in_place_rad:
         wz = math.copysign(options.max_wz_radps, alpha)
         return FollowCommand(0.0, 0.0, wz, target, remaining, False)
-    curvature = 2.0 * ly / max(dist * dist, 1e-9)
+    # steer onto the straight line robot -> look-ahead point (the shortcut omni drives) with a
+    # look-ahead along it scaled with speed: curvature 2 sin(alpha) / l (module docstring)
+    steer = min(dist, max(options.min_steer_lookahead_m, speed * options.steer_lookahead_s))
+    curvature = 2.0 * math.sin(alpha) / max(steer, 1e-9)
     v = speed
     radius = 1.0 / abs(curvature) if abs(curvature) > 1e-9 else math.inf
     if radius < options.regulated_min_radius_m:  # regulated: slower on tight arcs
