@@ -260,13 +260,16 @@ def _scale_drive(size_px: int, seed: int, steps: int, map_every: int, mode: str)
     sealed[r - 20:r + 21, c - 20:c + 21] = 100
     sealed[r - 17:r + 18, c - 17:c + 18] = 0
     cp.set_map(sealed, grid.resolution, grid.origin_x, grid.origin_y)
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.thread_time()
     try:
         cp.plan(start, goal)
         unreachable_msg = "planned (unexpected)"
     except NoPath as exc:
         unreachable_msg = str(exc)
     unreachable_ms = (time.perf_counter() - t1) * 1e3
+    # the thread's CPU time beside the wall time: on a shared machine the wall time is mostly
+    # waiting for a core (at load 19: 49 ms wall for 5.4 ms of CPU)
+    unreachable_cpu_ms = (time.thread_time() - c1) * 1e3
     t1 = time.perf_counter()
     try:
         cp.plan(start, goal)
@@ -281,7 +284,8 @@ def _scale_drive(size_px: int, seed: int, steps: int, map_every: int, mode: str)
            "pose_only_median_ms": statistics.median(pose_only_ms) if pose_only_ms else math.nan,
            "with_map_change_median_ms": statistics.median(with_map_ms) if with_map_ms else math.nan,
            "rebuild_median_ms": statistics.median(rebuild_ms) if rebuild_ms else math.nan,
-           "unreachable_ms": unreachable_ms, "unreachable_after_build_ms": unreachable_cached_ms,
+           "unreachable_ms": unreachable_ms, "unreachable_cpu_ms": unreachable_cpu_ms,
+           "unreachable_after_build_ms": unreachable_cached_ms,
            "unreachable_message": unreachable_msg}
     print(f"building generated in {gen_s:.1f} s; path {first.length_m:.1f} m; costmap build {build_ms:.1f} ms; "
           f"first plan {first_ms:.1f} ms ({first.expanded} nodes)")
@@ -290,6 +294,7 @@ def _scale_drive(size_px: int, seed: int, steps: int, map_every: int, mode: str)
           f"p90 {out['replan_total_p90_ms']:.1f} ms, max {out['replan_total_max_ms']:.1f} ms; pose only median "
           f"{out['pose_only_median_ms']:.3f} ms; with a map change median {out['with_map_change_median_ms']:.1f} ms "
           f"(costmap rebuild {out['rebuild_median_ms']:.1f} ms)")
-    print(f"unreachable goal: {unreachable_ms:.1f} ms including the costmap rebuild, {unreachable_cached_ms:.2f} ms "
+    print(f"unreachable goal: {unreachable_ms:.1f} ms ({unreachable_cpu_ms:.1f} ms CPU) including the costmap update, "
+          f"{unreachable_cached_ms:.2f} ms "
           f"on the built costmap ({unreachable_msg})")
     return out
