@@ -195,6 +195,8 @@ def replay_slam(inp: ReplayInput, options, *, lidar_yaw_rad: float = 0.0, prior:
         from services.slam.branch_bound import warm_up as warm_up_loop_search
 
         warm_up_loop_search()  # else the back end's first search loads its kernels inside the loop, holding the GIL
+    if slam.backend is not None:
+        import gtsam  # noqa: F401, PLC0415 - else the first optimisation imports it (0.15 s holding the GIL) in the loop
     t0 = time.perf_counter()
     c0 = time.thread_time()
     stamps, poses, scores, ms = [], [], [], []

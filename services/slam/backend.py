@@ -100,6 +100,11 @@ class Backend:
             self._run_job()
         return n
 
+    @property
+    def result_ready(self) -> bool:
+        """An optimisation finished and waits for ``take_result`` (a hint: take_result decides)."""
+        return self._result is not None
+
     def take_result(self, current_grid):
         """(grid, correct) when an optimisation finished since the last call, else None.
         ``correct(pose)`` moves a front-end pose into the optimised frame."""

@@ -44,6 +44,13 @@ def rotated_cells(patch: LikelihoodPatch, points: np.ndarray, x: float, y: float
                   thetas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Integer patch cells (rows, cols), each (A, N) int64, of robot-frame ``points`` (N, 2)
     placed at (x, y, thetas[a])."""
+    k = _kernels() if _ready and points.dtype == np.float64 and points.ndim == 2 else None
+    if k is not None:       # the same operations per element, in one compiled loop
+        rows = np.empty((len(thetas), len(points)), np.int64)
+        cols = np.empty((len(thetas), len(points)), np.int64)
+        k[3](np.cos(thetas), np.sin(thetas), np.ascontiguousarray(points), float(x), float(y),
+             float(patch.origin_x), float(patch.origin_y), float(patch.resolution), patch.r0, patch.c0, rows, cols)
+        return rows, cols
     c = np.cos(thetas)[:, None]
     s = np.sin(thetas)[:, None]
     px, py = points[None, :, 0], points[None, :, 1]
@@ -51,6 +58,21 @@ def rotated_cells(patch: LikelihoodPatch, points: np.ndarray, x: float, y: float
     wy = s * px + c * py + y
     fr, fc = patch.to_patch(wx, wy)
     return np.floor(fr).astype(np.int64), np.floor(fc).astype(np.int64)
+
+
+def _cells_kernel(c, s, points, x, y, origin_x, origin_y, res, r0, c0, rows, cols):
+    """``rotated_cells`` (numba): the numpy expression's operations, element by element."""
+    n = points.shape[0]
+    for a in range(c.shape[0]):
+        ca = c[a]
+        sa = s[a]
+        for i in range(n):
+            px = points[i, 0]
+            py = points[i, 1]
+            wx = ca * px - sa * py + x
+            wy = sa * px + ca * py + y
+            rows[a, i] = np.int64(math.floor((wy - origin_y) / res - r0))
+            cols[a, i] = np.int64(math.floor((wx - origin_x) / res - c0))
 
 
 def _score(level: np.ndarray, rows: np.ndarray, cols: np.ndarray, ai: np.ndarray, sx: np.ndarray,
@@ -140,7 +162,7 @@ def _kernels():
         else:
             _score_nb = fn      # _level_kernel calls it: bind before it compiles
             _compiled = (fn, compile_kernel(_level_kernel, error_model="numpy"),
-                         compile_kernel(_children_kernel, error_model="numpy"))
+                         compile_kernel(_children_kernel, error_model="numpy"), compile_kernel(_cells_kernel))
     return _compiled or None
 
 
@@ -158,6 +180,8 @@ def warm_up() -> None:
         k[1](lv, np.zeros((1, 1), np.int64), np.zeros((1, 1), np.int64), z, z, z, True, 0.1, np.zeros(1), 1,
              np.zeros(1), np.zeros(1))
         k[2](z, z, z, z, 1, 2, np.zeros(4, np.int64), np.zeros(4, np.int64), np.zeros(4, np.int64))
+        k[3](np.ones(1), np.zeros(1), np.zeros((1, 2)), 0.0, 0.0, 0.0, 0.0, 0.05, 0, 0, np.zeros((1, 1), np.int64),
+             np.zeros((1, 1), np.int64))
         _ready = True
 
 
@@ -204,7 +228,7 @@ def match_correlative(patch: LikelihoodPatch, points: np.ndarray, x: float, y: f
         ang_cost = 0.5 * rotation_weight * ((thetas - theta) / sigma_theta_rad) ** 2
     compiled = _kernels() if _ready and kernel != "numpy" and maps[0].dtype == np.float32 and n <= 2048 else None
     if compiled is not None:        # the same steps, per level in two compiled loops
-        _, level_fn, children_fn = compiled
+        _, level_fn, children_fn = compiled[:3]
         for h in range(levels - 1, -1, -1):
             raw = np.empty(len(ai))
             scores = np.empty(len(ai))

@@ -81,6 +81,13 @@ class LikelihoodPatch:
             return self.cache[key]
         out = [self.data]
         self.cache[key] = out
+        fn = _pool_fn() if _ready and self.data.dtype == np.float32 and "numba" in sys.modules else None
+        if fn is not None:       # the same maxima from one compiled pass per level
+            for h in range(1, levels):
+                nxt = np.empty_like(self.data)
+                fn(out[-1], 1 << (h - 1), nxt)
+                out.append(nxt)
+            return out
         for h in range(1, levels):
             b = 1 << h
             out.append(cv2.dilate(self.data, np.ones((b, b), np.uint8), anchor=(0, 0),
@@ -89,11 +96,16 @@ class LikelihoodPatch:
 
 
 def build_likelihood(grid: GridMap, x0: float, y0: float, x1: float, y1: float,
-                     sigma_m: float) -> LikelihoodPatch:
+                     sigma_m: float, submit=None) -> LikelihoodPatch:
     """Likelihood field over the map-frame box [x0, x1] x [y0, y1] (plus a 3-sigma margin).
 
     Distances are measured to the mean position of the returns in the nearest occupied
     cell (sub-cell), so a wall that thickened to two cells still peaks where it is.
+
+    ``submit(fn, *args) -> job`` (``job.wait()``), e.g. the SLAM's grid worker: the top half of
+    the patch is computed there while this thread does the bottom half (the same values: a pixel's
+    field only depends on occupied cells within ``near`` cells, and each half's distance transform
+    covers its rows plus a margin beyond that, its labels shifted to the whole patch's numbering).
     """
     res = grid.resolution
     margin = int(math.ceil(3.0 * sigma_m / res)) + 1
@@ -101,20 +113,42 @@ def build_likelihood(grid: GridMap, x0: float, y0: float, x1: float, y1: float,
     c1 = int(math.floor((x1 - grid.origin_x) / res)) + 1 + margin
     r0 = int(math.floor((y0 - grid.origin_y) / res)) - margin
     r1 = int(math.floor((y1 - grid.origin_y) / res)) + 1 + margin
-    occ = grid.occupied(r0, r1, c0, c1)
-    h, w = occ.shape
-    z = np.flatnonzero(occ)
+    window = _window_fn() if _ready and "numba" in sys.modules else None
+    if window is not None:      # occupied(), hit_offsets(), flatnonzero and divmod in one compiled pass
+        h, w = r1 - r0, c1 - c0
+        occ = np.empty((h, w), np.uint8)
+        ox = np.empty((h, w), np.float32)
+        oy = np.empty((h, w), np.float32)
+        zbuf = np.empty((3, h * w), np.int64)
+        m = window(grid.value, grid.hit_x, grid.hit_y, r0, c0, 0.0 if grid.mode == "logodds" else 0.5, occ, ox, oy,
+                   zbuf)
+        z, zr, zc = zbuf[0, :m].copy(), zbuf[1, :m].copy(), zbuf[2, :m].copy()
+    else:
+        occ = grid.occupied(r0, r1, c0, c1)
+        h, w = occ.shape
+        z = np.flatnonzero(occ)
     fn = _field_fn() if _ready and len(z) and "numba" in sys.modules else None
     if fn is not None:          # the field from the distance transform in one compiled pass (same values)
         data = np.empty((h, w), np.float32)
         labels = np.empty(h * w, np.int64)
         patch = LikelihoodPatch(data, r0, c0, res, grid.origin_x, grid.origin_y, sigma_m, labels)
-        dist, lab_img = cv2.distanceTransformWithLabels(1 - occ, cv2.DIST_L2, cv2.DIST_MASK_5,
-                                                        labelType=cv2.DIST_LABEL_PIXEL)
-        ox, oy = grid.hit_offsets(r0, r1, c0, c1)
-        zr, zc = np.divmod(z, w)
-        fn(dist.ravel(), lab_img.ravel(), z, zr, zc, oy.ravel(), ox.ravel(), w, 3.0 * sigma_m / res + 1.5,
-           -0.5 * (res / sigma_m) ** 2, data.ravel(), labels)
+        if window is None:
+            ox, oy = grid.hit_offsets(r0, r1, c0, c1)
+            zr, zc = np.divmod(z, w)
+        near = 3.0 * sigma_m / res + 1.5
+        k2 = -0.5 * (res / sigma_m) ** 2
+        rows_fn = _rows_fn() if submit is not None and window is not None else None
+        margin_rows = int(math.ceil(near)) + 4          # beyond near, plus the 5x5 mask's reach
+        if rows_fn is not None and h >= 4 * margin_rows:
+            mid = h // 2
+            args = (occ, z, zr, zc, oy.ravel(), ox.ravel(), w, near, k2, data.ravel(), labels, rows_fn)
+            job = submit(_field_rows, 0, mid + margin_rows, 0, mid, *args)
+            _field_rows(mid - margin_rows, h, mid, h, *args)
+            job.wait()
+        else:
+            dist, lab_img = cv2.distanceTransformWithLabels(1 - occ, cv2.DIST_L2, cv2.DIST_MASK_5,
+                                                            labelType=cv2.DIST_LABEL_PIXEL)
+            fn(dist.ravel(), lab_img.ravel(), z, zr, zc, oy.ravel(), ox.ravel(), w, near, k2, data.ravel(), labels)
         patch._occ_ctx = (occ, z, zr, zc, oy, ox)
         return _finish(patch, len(z))
     data = np.zeros((h, w), np.float32)
@@ -170,7 +204,122 @@ def _field_kernel(dist, lab_img, z, zr, zc, oy, ox, w, near_cells, k2, data, lab
             labels[k] = -1
 
 
+def _field_rows(s, e, o0, o1, occ, z, zr, zc, oy, ox, w, near, k2, data, labels, rows_fn):
+    """Rows o0:o1 of the field from the distance transform of rows s:e (s <= o0 <= o1 <= e)."""
+    dist, lab_img = cv2.distanceTransformWithLabels(1 - occ[s:e], cv2.DIST_L2, cv2.DIST_MASK_5,
+                                                    labelType=cv2.DIST_LABEL_PIXEL)
+    off = int(np.searchsorted(z, s * w))       # occupied cells before row s: the label shift
+    rows_fn(dist.ravel(), lab_img.ravel(), s, o0, o1, off, z, zr, zc, oy, ox, w, near, k2, data, labels)
+
+
+def _field_rows_kernel(dist, lab_img, s, o0, o1, off, z, zr, zc, oy, ox, w, near_cells, k2, data, labels):
+    """``_field_kernel`` for patch rows o0:o1 from the transform of rows s:e (numba): the same
+    operations per pixel; a sub-image label L is occupied cell L - 1 + off of the patch."""
+    for r in range(o0, o1):
+        for c in range(w):
+            ks = (r - s) * w + c
+            k = r * w + c
+            if np.float64(dist[ks]) <= near_cells:
+                lab = np.int64(lab_img[ks]) - 1 + off
+                zk = z[lab]
+                a = r + 0.5 - (zr[lab] + np.float64(oy[zk]))
+                b = c + 0.5 - (zc[lab] + np.float64(ox[zk]))
+                data[k] = np.float32(math.exp((a * a + b * b) * k2))
+                labels[k] = lab
+            else:
+                data[k] = 0.0
+                labels[k] = -1
+
+
 _field_compiled = None
+_rows_compiled = None
+
+
+def _rows_fn():
+    global _rows_compiled
+    if _rows_compiled is None:
+        from services.jit import compile_kernel  # noqa: PLC0415
+
+        _rows_compiled = compile_kernel(_field_rows_kernel) or False
+    return _rows_compiled or None
+
+
+_pool_compiled = None
+_window_compiled = None
+
+
+def _window_kernel(value, hit_x, hit_y, r0, c0, thr, occ, ox, oy, zbuf):
+    """``GridMap.occupied`` and ``hit_offsets`` of the patch [r0, r0 + h) x [c0, c0 + w) (numba; cells
+    outside the allocation: free, offsets 0.5), plus ``np.flatnonzero(occ)`` and its ``divmod`` by w in
+    zbuf[0], zbuf[1], zbuf[2]; returns the number of occupied cells."""
+    gh, gw = value.shape
+    h, w = occ.shape
+    m = 0
+    for i in range(h):
+        r = r0 + i
+        for j in range(w):
+            c = c0 + j
+            if r >= 0 and r < gh and c >= 0 and c < gw:
+                o = value[r, c] > thr
+                ox[i, j] = hit_x[r, c]
+                oy[i, j] = hit_y[r, c]
+            else:
+                o = False
+                ox[i, j] = 0.5
+                oy[i, j] = 0.5
+            if o:
+                occ[i, j] = 1
+                zbuf[0, m] = i * w + j
+                zbuf[1, m] = i
+                zbuf[2, m] = j
+                m += 1
+            else:
+                occ[i, j] = 0
+    return m
+
+
+def _window_fn():
+    global _window_compiled
+    if _window_compiled is None:
+        from services.jit import compile_kernel  # noqa: PLC0415
+
+        _window_compiled = compile_kernel(_window_kernel) or False
+    return _window_compiled or None
+
+
+def _pool_kernel(prev, half, out):
+    """Pyramid level h from level h - 1 (numba): out[i, j] = the max of prev at (i, j), (i, j + half),
+    (i + half, j), (i + half, j + half), 0 outside: the max over data[i:i + 2^h, j:j + 2^h] (as
+    ``cv2.dilate`` with a 2^h box anchored at (0, 0) and a 0 border; field values are >= 0)."""
+    h, w = prev.shape
+    ih = max(h - half, 0)
+    jw = max(w - half, 0)
+    for i in range(ih):
+        a = prev[i]
+        b = prev[i + half]
+        o = out[i]
+        for j in range(jw):
+            m1 = a[j] if a[j] > a[j + half] else a[j + half]
+            m2 = b[j] if b[j] > b[j + half] else b[j + half]
+            o[j] = m1 if m1 > m2 else m2
+        for j in range(jw, w):
+            o[j] = a[j] if a[j] > b[j] else b[j]
+    for i in range(ih, h):
+        a = prev[i]
+        o = out[i]
+        for j in range(jw):
+            o[j] = a[j] if a[j] > a[j + half] else a[j + half]
+        for j in range(jw, w):
+            o[j] = a[j]
+
+
+def _pool_fn():
+    global _pool_compiled
+    if _pool_compiled is None:
+        from services.jit import compile_kernel  # noqa: PLC0415
+
+        _pool_compiled = compile_kernel(_pool_kernel) or False
+    return _pool_compiled or None
 
 
 def _field_fn():
@@ -231,4 +380,15 @@ def warm_up() -> None:
         i = np.zeros(1, np.int64)
         fn(np.zeros(1, np.float32), np.ones(1, np.int32), i, i, i, np.zeros(1, np.float32), np.zeros(1, np.float32), 1,
            5.0, -0.3, np.zeros(1, np.float32), np.zeros(1, np.int64))
+        pool = _pool_fn()
+        if pool is not None:
+            pool(np.zeros((2, 2), np.float32), 1, np.zeros((2, 2), np.float32))
+        rows = _rows_fn()
+        if rows is not None:
+            rows(np.zeros(1, np.float32), np.ones(1, np.int32), 0, 0, 1, 0, i, i, i, np.zeros(1, np.float32),
+                 np.zeros(1, np.float32), 1, 5.0, -0.3, np.zeros(1, np.float32), np.zeros(1, np.int64))
+        window = _window_fn()
+        if window is not None:
+            f1 = np.zeros((2, 2), np.float32)
+            window(f1, f1, f1, 0, 0, 0.0, np.zeros((2, 2), np.uint8), f1.copy(), f1.copy(), np.zeros((3, 4), np.int64))
         _ready = True

@@ -100,7 +100,27 @@ def _sample_bilinear(patch: LikelihoodPatch, wx: np.ndarray, wy: np.ndarray) -> 
 
 def score_at(patch: LikelihoodPatch, points: np.ndarray, x: float, y: float, theta: float,
              extra_var_m2: np.ndarray | float = 0.0) -> float:
-    """Mean bilinear likelihood (0..1) of robot-frame ``points`` at the pose."""
+    """Mean bilinear likelihood (0..1) of robot-frame ``points`` at the pose.
+
+    Once the LM kernels are loaded (``warm_up``), a patch with wall labels and no extra variance
+    is scored by the compiled ``_score_kernel`` (bit-identical: same operations, numpy's pairwise
+    sum)."""
+    if (_numba_score is not None and patch.labels is not None and 0 < len(points) <= 8192
+            and isinstance(extra_var_m2, float) and extra_var_m2 == 0.0):
+        h, w = patch.data.shape
+        if patch._occ_ctx is not None:
+            occ, z, zr, zc, oy, ox = patch._occ_ctx
+            occ, oy, ox = occ.reshape(-1), oy.reshape(-1), ox.reshape(-1)
+        else:
+            z = zr = zc = np.zeros(1, np.int64)
+            occ, oy, ox = np.zeros(1, np.uint8), np.zeros(1, np.float32), np.zeros(1, np.float32)
+        pts = points if points.dtype == np.float64 else points.astype(np.float64)
+        s2 = (patch.sigma_m ** 2 + extra_var_m2) / patch.resolution ** 2
+        total = _numba_score(pts, float(x), float(y), float(theta), patch.labels, patch._lines, patch._done, h, w,
+                             patch.r0, patch.c0, float(patch.origin_x), float(patch.origin_y),
+                             float(patch.resolution), s2, occ, z, zr, zc, oy, ox, np.zeros((5, 25)),
+                             np.empty(len(points)))
+        return float(total / len(points))
     c, s = math.cos(theta), math.sin(theta)
     wx = c * points[:, 0] - s * points[:, 1] + x
     wy = s * points[:, 0] + c * points[:, 1] + y
@@ -218,6 +238,100 @@ def _eval_kernel(px, py, var, x, y, theta, labels, lines, done, h, w, r0, c0, or
     return nfit
 
 
+def _pairwise_block(a, lo, n):
+    """numpy's pairwise-sum leaf (n <= 128): 8 accumulators, then the rest in order."""
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[lo + i]
+        return res
+    r0 = a[lo]; r1 = a[lo + 1]; r2 = a[lo + 2]; r3 = a[lo + 3]
+    r4 = a[lo + 4]; r5 = a[lo + 5]; r6 = a[lo + 6]; r7 = a[lo + 7]
+    i = 8
+    while i < n - (n % 8):
+        r0 += a[lo + i]; r1 += a[lo + i + 1]; r2 += a[lo + i + 2]; r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]; r5 += a[lo + i + 5]; r6 += a[lo + i + 6]; r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+def _pairwise_sum(a, lo, n):
+    """numpy's pairwise sum of float64 a[lo:lo + n] (``numpy/_core/src/umath/loops_utils.h.src``:
+    leaves of <= 128 elements, halves rounded to multiples of 8 above), its recursion unrolled
+    onto a small stack (numba's cache does not handle recursive functions)."""
+    if n <= 128:
+        return _pairwise_block_nb(a, lo, n)
+    st_lo = np.empty(64, np.int64)
+    st_n = np.empty(64, np.int64)
+    st_phase = np.zeros(64, np.int64)
+    st_left = np.empty(64)
+    top = 0
+    st_lo[0] = lo
+    st_n[0] = n
+    ret = 0.0
+    while top >= 0:
+        m = st_n[top]
+        if m <= 128:
+            ret = _pairwise_block_nb(a, st_lo[top], m)
+            top -= 1
+            continue
+        n2 = m // 2
+        n2 -= n2 % 8
+        if st_phase[top] == 0:            # left half first
+            st_phase[top] = 1
+            st_lo[top + 1] = st_lo[top]
+            st_n[top + 1] = n2
+            st_phase[top + 1] = 0
+            top += 1
+        elif st_phase[top] == 1:          # left done: keep it, then the right half
+            st_left[top] = ret
+            st_phase[top] = 2
+            st_lo[top + 1] = st_lo[top] + n2
+            st_n[top + 1] = m - n2
+            st_phase[top + 1] = 0
+            top += 1
+        else:
+            ret = st_left[top] + ret
+            top -= 1
+    return ret
+
+
+def _score_kernel(pts, x, y, theta, labels, lines, done, h, w, r0, c0, origin_x, origin_y, res, s2,
+                  occ, z, zr, zc, oy, ox, tmp, vals):
+    """Sum of ``sample``'s field values at robot-frame ``pts`` (N >= 1) placed at the pose, in
+    numpy's order (``vals.sum()`` of a 1-D array: its pairwise sum); fits
+    missing wall lines on the way as ``_eval_kernel``. s2: (sigma^2 + 0) / res^2."""
+    c = math.cos(theta)
+    s = math.sin(theta)
+    n = pts.shape[0]
+    for k in range(n):
+        wx = c * pts[k, 0] - s * pts[k, 1] + x
+        wy = s * pts[k, 0] + c * pts[k, 1] + y
+        fr = (wy - origin_y) / res - r0
+        fc = (wx - origin_x) / res - c0
+        i = h - 1 if fr >= h else (int(fr) if fr > 0.0 else 0)
+        j = w - 1 if fc >= w else (int(fc) if fc > 0.0 else 0)
+        lab = labels[i * w + j]
+        if lab < 0:
+            lab = lines.shape[0] - 1
+        if not done[lab]:
+            _fit_line_nb(lab, occ, h, w, z, zr, zc, oy, ox, lines, tmp)
+            done[lab] = True
+        gr = np.float64(lines[lab, 0]); gc = np.float64(lines[lab, 1])
+        nr = np.float64(lines[lab, 2]); nc = np.float64(lines[lab, 3]); line = np.float64(lines[lab, 4])
+        dr = fr - gr
+        dc = fc - gc
+        d_line = dr * nr + dc * nc
+        d2 = line * (d_line * d_line) + (1.0 - line) * (dr * dr + dc * dc)
+        e = -0.5 * d2 / s2
+        vals[k] = math.exp(e if e > -50.0 else -50.0)
+    return _pairwise_sum_nb(vals, 0, n)
+
+
 def _solve3(a, b, out):
     """Solve the 3x3 system a x = b (Gaussian elimination, partial pivoting) into out; a and b
     are overwritten. Returns False for a singular matrix (an exactly zero pivot, as LAPACK)."""
@@ -319,6 +433,9 @@ def _lm_kernel(px, py, var, x, y, theta, iterations, tol_m, tol_rad, p0, pw, use
 
 _numba_kernel = None
 _numba_lm = None
+_numba_score = None         # the compiled _score_kernel (score_at uses it once loaded)
+_pairwise_sum_nb = _pairwise_sum
+_pairwise_block_nb = _pairwise_block
 _eval_nb = _eval_kernel     # rebound to the compiled versions by _get_numba_kernel
 _eval_prior_nb = _eval_prior
 _solve3_nb = _solve3
@@ -326,7 +443,8 @@ _solve3_nb = _solve3
 
 def _get_numba_kernel():
     """Compile (or load from numba's on-disk cache) the evaluation kernel; None without numba."""
-    global _numba_kernel, _numba_lm, _sum25_nb, _fit_line_nb, _eval_nb, _eval_prior_nb, _solve3_nb
+    global _numba_kernel, _numba_lm, _sum25_nb, _fit_line_nb, _eval_nb, _eval_prior_nb, _solve3_nb, _numba_score
+    global _pairwise_sum_nb, _pairwise_block_nb
     if _numba_kernel is None and numba_error() is None:
         sum25 = compile_kernel(_sum25)
         if sum25 is None:
@@ -339,8 +457,24 @@ def _get_numba_kernel():
         _solve3_nb = compile_kernel(_solve3)
         _eval_prior_nb = compile_kernel(_eval_prior)
         _numba_lm = compile_kernel(_lm_kernel)
+        _pairwise_block_nb = compile_kernel(_pairwise_block)
+        _pairwise_sum_nb = compile_kernel(_pairwise_sum)
+        score = compile_kernel(_score_kernel)
         _numba_kernel = kernel
+        _warm_score(score)
+        _numba_score = score
     return _numba_kernel
+
+
+def _warm_score(fn) -> None:
+    """Compile / load ``_score_kernel`` (and the recursive pairwise sum) before score_at uses it."""
+    occ = np.zeros(9, np.uint8)
+    occ[4] = 1
+    i1 = np.ones(1, np.int64)
+    off = np.full(9, 0.5, np.float32)
+    fn(np.zeros((200, 2)), 0.075, 0.075, 0.0, np.zeros(9, np.int64), np.zeros((2, 5), np.float32),
+       np.array([False, True]), 3, 3, 0, 0, 0.0, 0.0, 0.05, 1.44, occ, 4 * i1, i1, i1, off, off, np.zeros((5, 25)),
+       np.empty(200))
 
 
 def warm_up() -> float:

@@ -122,6 +122,46 @@ def _voxel_kernel(points, voxel_m, out):
     return m
 
 
+def _walls_kernel(pts, sums):
+    """``Slam._wall_information``'s sums (numba): points by bearing, each one's tangent from its
+    neighbours (cyclic), the unit normals of tangents 1e-6..0.3 m long summed as n n^T into
+    sums (xx, xy, yy); returns how many."""
+    n = pts.shape[0]
+    if n < 3:
+        return 0
+    ang = np.empty(n)
+    for i in range(n):
+        ang[i] = math.atan2(pts[i, 1], pts[i, 0])
+    order = np.argsort(ang)
+    cnt = 0
+    for i in range(n):
+        a = order[i - 1] if i > 0 else order[n - 1]
+        b = order[i + 1] if i < n - 1 else order[0]
+        tx = pts[b, 0] - pts[a, 0]
+        ty = pts[b, 1] - pts[a, 1]
+        ln = math.sqrt(tx * tx + ty * ty)
+        if ln > 1e-6 and ln < 0.3:
+            nx = -ty / ln
+            ny = tx / ln
+            sums[0] += nx * nx
+            sums[1] += nx * ny
+            sums[2] += ny * ny
+            cnt += 1
+    return cnt
+
+
+_walls_compiled = None
+
+
+def _walls_fn():
+    global _walls_compiled
+    if _walls_compiled is None:
+        from services.jit import compile_kernel  # noqa: PLC0415
+
+        _walls_compiled = compile_kernel(_walls_kernel) or False
+    return _walls_compiled or None
+
+
 _voxel_compiled = None
 _voxel_ready = False          # set by warm_up_voxel (bit-identical: numpy before)
 
@@ -132,6 +172,9 @@ def warm_up_voxel() -> None:
     fn = _voxel_fn()
     if fn is not None:
         fn(np.zeros((2, 2)), 0.1, np.zeros((2, 2)))
+        walls = _walls_fn()
+        if walls is not None:
+            walls(np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]]), np.zeros(3))
         _voxel_ready = True
 
 
@@ -160,11 +203,85 @@ def _voxel_fn():
     return _voxel_compiled or None
 
 
+class _GridWorker:
+    """One shared daemon thread that integrates scans into grids off the scan thread.
+
+    ``Slam.update`` hands the grid update of scan k here and returns; the match of scan k+1
+    (whose likelihood field is usually cached: it reads no grid cell) runs meanwhile on the
+    other core, as the grid kernels (numba nogil, OpenCV) release the GIL. Every read of
+    ``Slam.grid`` waits for the pending update first, so results are those of the serial order."""
+
+    def __init__(self) -> None:
+        import queue  # noqa: PLC0415
+        import threading  # noqa: PLC0415
+
+        self._jobs: queue.SimpleQueue = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._run, name="slam-grid-update", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            job = self._jobs.get()
+            try:
+                job.fn(*job.args)
+            except BaseException as exc:  # noqa: BLE001 - re-raised in the scan thread by wait()
+                job.error = exc
+            job.done.set()
+
+    def submit(self, fn, *args) -> "_GridJob":
+        job = _GridJob(fn, args)
+        self._jobs.put(job)
+        return job
+
+
+class _GridJob:
+    __slots__ = ("fn", "args", "done", "error")
+
+    def __init__(self, fn, args) -> None:
+        import threading  # noqa: PLC0415
+
+        self.fn, self.args, self.error = fn, args, None
+        self.done = threading.Event()
+
+    def wait(self) -> None:
+        self.done.wait()
+        if self.error is not None:
+            raise self.error
+
+
+_grid_worker: _GridWorker | None = None
+
+
+def _worker() -> _GridWorker:
+    global _grid_worker
+    if _grid_worker is None:
+        _grid_worker = _GridWorker()
+    return _grid_worker
+
+
+def _integrate_scan(grid: GridMap, o: SlamOptions, pose: tuple[float, float, float], pts: np.ndarray,
+                    no_ret: np.ndarray) -> None:
+    """Integrate robot-frame returns ``pts`` and no-return directions at ``pose`` (the grid
+    already contains the scan's reach: ``Slam._integrate``)."""
+    x, y, t = pose
+    c, s = math.cos(t), math.sin(t)
+    hits = np.column_stack([c * pts[:, 0] - s * pts[:, 1] + x, s * pts[:, 0] + c * pts[:, 1] + y])
+    sx = x + c * o.lidar_x_m - s * o.lidar_y_m       # rays start at the sensor
+    sy = y + s * o.lidar_x_m + c * o.lidar_y_m
+    free = None
+    if o.no_return_free_m > 0 and len(no_ret):
+        d = o.no_return_free_m
+        free = np.column_stack([sx + d * np.cos(no_ret + t), sy + d * np.sin(no_ret + t)])
+    grid.integrate(sx, sy, hits, free, o.free_stop_m)
+
+
 class Slam:
     """The SLAM core. Poses in the map frame; scans in the robot frame (CCW radians)."""
 
     def __init__(self, options: SlamOptions | None = None) -> None:
         self.options = options or SlamOptions()
+        self._pending_grid: _GridJob | None = None   # the last scan's grid update, running off-thread
+        self._updates_before = 0                     # grid.updates when it was handed over
         # numba (~60 MB with llvmlite) and the LM kernel (~50 MB more once loaded: numba's target
         # context and runtime) are not touched here: the kernel is compiled (first run, ~3 s) or
         # loaded from numba's cache (~0.4 s) by warm_up() or else on the first matched scan
@@ -183,7 +300,30 @@ class Slam:
             from services.jit import warm_in_background  # noqa: PLC0415
 
             warm_in_background("slam-front-end", warm_up_front_end)
+            import sys  # noqa: PLC0415
+
+            # a grid made before numba was loaded (Slam() does not load it) takes its kernels now
+            self._grid.compiled = "numba" in sys.modules
         return self.kernel_warm_up_s
+
+    # --- the grid (its update runs in the background: every read waits for it) --------------
+    @property
+    def grid(self) -> GridMap:
+        """The occupancy grid, with every integrated scan in it (waits for a pending update)."""
+        if self._pending_grid is not None:
+            self._sync_grid()
+        return self._grid
+
+    @grid.setter
+    def grid(self, grid: GridMap) -> None:
+        if self._pending_grid is not None:
+            self._sync_grid()
+        self._grid = grid
+
+    def _sync_grid(self) -> None:
+        job, self._pending_grid = self._pending_grid, None
+        if job is not None:
+            job.wait()
 
     # --- state ---------------------------------------------------------------------------
     def reset(self) -> None:
@@ -398,6 +538,8 @@ class Slam:
 
     def _apply_backend(self) -> None:
         """Take a finished optimisation: correct the pose and swap in the re-rendered grid."""
+        if not self.backend.result_ready:
+            return
         out = self.backend.take_result(self.grid)
         if out is None:
             return
@@ -486,6 +628,15 @@ class Slam:
         """The scan's wall normals as translation information, robot frame (2x2): ``M =
         sum(n n^T) / match_points_ref`` (correlated points count as fewer); its eigenvalue along
         a featureless corridor's axis is ~0."""
+        fn = _walls_fn() if _voxel_ready and self.options.refine_prior_degenerate_weight <= 0 else None
+        if fn is not None and pts.dtype == np.float64 and pts.ndim == 2:
+            # compiled (the covariance's only input while the degenerate prior is off: sums in
+            # point order rather than BLAS's, so the last bits may differ; poses do not depend on it)
+            sums = np.zeros(3)
+            if fn(np.ascontiguousarray(pts), sums) < 3:
+                return np.zeros((2, 2))
+            ref = self.options.match_points_ref
+            return np.array([[sums[0], sums[1]], [sums[1], sums[2]]]) / ref
         ang = np.arctan2(pts[:, 1], pts[:, 0])
         p = pts[np.argsort(ang)]
         if len(p) >= 3:     # t[i] = p[i + 1] - p[i - 1], cyclic (np.roll's values, without its copies)
@@ -531,10 +682,14 @@ class Slam:
         rotation: the prior's with ``match_sigma_rad``."""
         o = self.options
         c, s = math.cos(theta), math.sin(theta)
-        r = np.array([[c, -s], [s, c]])
-        info_xy = r @ m @ r.T / o.match_sigma_m ** 2 + np.eye(2) / sxy ** 2
+        a, b, d = float(m[0, 0]), float(m[0, 1]), float(m[1, 1])     # R m R^T / sigma^2 + I / sxy^2, in floats
+        k, f = 1.0 / o.match_sigma_m ** 2, 1.0 / sxy ** 2
+        i00 = (c * c * a - 2.0 * c * s * b + s * s * d) * k + f
+        i01 = (c * s * (a - d) + (c * c - s * s) * b) * k
+        i11 = (s * s * a + 2.0 * c * s * b + c * c * d) * k + f
+        det = i00 * i11 - i01 * i01
         out = np.zeros((3, 3))
-        out[:2, :2] = np.linalg.inv(info_xy)
+        out[0, 0], out[0, 1], out[1, 0], out[1, 1] = i11 / det, -i01 / det, -i01 / det, i00 / det
         out[2, 2] = 1.0 / (1.0 / o.match_sigma_rad ** 2 + 1.0 / sth ** 2)
         return out
 
@@ -546,32 +701,39 @@ class Slam:
         if c is not None:
             patch, (cx, cy, ct), creach, gen, scans_at = c
             moved = math.hypot(pred[0] - cx, pred[1] - cy)
-            if (gen == self.grid.generation and moved + reach <= creach
-                    and moved <= o.likelihood_refresh_m and abs(wrap(pred[2] - ct)) <= o.likelihood_refresh_rad
-                    and self.grid.updates - scans_at < o.likelihood_refresh_scans):
-                return patch
+            g = self._grid      # generation changes in this thread only; updates: see _integrate
+            if (gen == g.generation and moved + reach <= creach
+                    and moved <= o.likelihood_refresh_m and abs(wrap(pred[2] - ct)) <= o.likelihood_refresh_rad):
+                if self._pending_grid is None:
+                    if g.updates - scans_at < o.likelihood_refresh_scans:
+                        return patch
+                elif self._updates_before + 1 - scans_at < o.likelihood_refresh_scans:
+                    return patch        # fresh enough whether or not the pending update counts
+                elif self._updates_before - scans_at < o.likelihood_refresh_scans:
+                    self._sync_grid()   # it depends on whether the pending update counted
+                    if g.updates - scans_at < o.likelihood_refresh_scans:
+                        return patch
         creach = reach + o.likelihood_refresh_m
         x, y = pred[0], pred[1]
         self.grid.ensure_contains(x - creach, y - creach, x + creach, y + creach)
-        patch = build_likelihood(self.grid, x - creach, y - creach, x + creach, y + creach, o.likelihood_sigma_m)
+        g = self.grid
+        submit = _worker().submit if g.compiled and o.refine_kernel != "numpy" else None   # half on the worker
+        patch = build_likelihood(g, x - creach, y - creach, x + creach, y + creach, o.likelihood_sigma_m, submit)
         self._lf = (patch, pred, creach, self.grid.generation, self.grid.updates)
         self.lf_builds += 1
         return patch
 
     def _integrate(self, pose: tuple[float, float, float], pts: np.ndarray, no_ret: np.ndarray) -> None:
         o = self.options
-        x, y, t = pose
-        c, s = math.cos(t), math.sin(t)
-        hits = np.column_stack([c * pts[:, 0] - s * pts[:, 1] + x, s * pts[:, 0] + c * pts[:, 1] + y])
-        sx = x + c * o.lidar_x_m - s * o.lidar_y_m       # rays start at the sensor
-        sy = y + s * o.lidar_x_m + c * o.lidar_y_m
-        free = None
-        if o.no_return_free_m > 0 and len(no_ret):
-            d = o.no_return_free_m
-            free = np.column_stack([sx + d * np.cos(no_ret + t), sy + d * np.sin(no_ret + t)])
+        x, y = pose[0], pose[1]
         reach = max(o.range_max_m, o.no_return_free_m) + 1.0
-        self.grid.ensure_contains(x - reach, y - reach, x + reach, y + reach)
-        self.grid.integrate(sx, sy, hits, free, o.free_stop_m)
+        g = self.grid                                   # waits for the previous scan's update
+        g.ensure_contains(x - reach, y - reach, x + reach, y + reach)
+        if g.compiled and o.refine_kernel != "numpy":   # nogil kernels: overlap with the next match
+            self._updates_before = g.updates
+            self._pending_grid = _worker().submit(_integrate_scan, g, o, pose, pts, no_ret)
+        else:
+            _integrate_scan(g, o, pose, pts, no_ret)
 
     # --- pose graph state (for Slam.export_state / import_state) ------------------------------
     def graph_state(self) -> dict | None:
