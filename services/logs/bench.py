@@ -191,9 +191,10 @@ def run(args: argparse.Namespace) -> int:
     if "replay" not in skip:
         r = figures["replay"] = bench_replay(tour, args.map)
         print(f"\n{'slam --replay':<22} {'scans':>6} {'median ms':>9} {'p99 ms':>7} {'wall s':>7} {'x real':>7} "
-              f"{'x w/ load':>9} {'x cpu':>7} {'ATE m':>7}  target")
+              f"{'x w/ load':>9} {'x cpu':>7} {'x proc':>7} {'ATE m':>7}  target")
         print(f"{'fast, ' + args.map:<22} {r['scans']:>6} {r['median_ms']:>9.2f} {r['p99_ms']:>7.2f} {r['wall_s']:>7.2f} "
-              f"{r['x_real_time']:>7.1f} {r['x_real_time_with_load']:>9.1f} {r['x_real_time_cpu']:>7.1f} {r.get('ate_rmse_m', float('nan')):>7.4f}"
+              f"{r['x_real_time']:>7.1f} {r['x_real_time_with_load']:>9.1f} {r['x_real_time_cpu']:>7.1f} "
+              f"{r['x_real_time_process_cpu']:>7.1f} {r.get('ate_rmse_m', float('nan')):>7.4f}"
               f"  >= 50x: {'met' if r['x_real_time'] >= 50 else 'MISSED'}")
     if "record" not in skip:
         r = figures["record"] = bench_record(tour, record_s, workdir)

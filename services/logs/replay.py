@@ -130,6 +130,7 @@ class ReplayResult:
     prior: str                  # prior actually used
     slam: object                # the Slam, for its map
     cpu_s: float = 0.0          # CPU time of the replay loop's thread [s] (wall_s minus waiting on a loaded machine)
+    process_cpu_s: float = 0.0  # CPU time of the whole process meanwhile [s] (+ grid worker, back end)
 
 
 def _prior_fn(inp: ReplayInput, prior: str):
@@ -199,6 +200,7 @@ def replay_slam(inp: ReplayInput, options, *, lidar_yaw_rad: float = 0.0, prior:
         import gtsam  # noqa: F401, PLC0415 - else the first optimisation imports it (0.15 s holding the GIL) in the loop
     t0 = time.perf_counter()
     c0 = time.thread_time()
+    p0 = time.process_time()
     stamps, poses, scores, ms = [], [], [], []
     skipped = 0
     last_stamp = None
@@ -223,10 +225,11 @@ def replay_slam(inp: ReplayInput, options, *, lidar_yaw_rad: float = 0.0, prior:
             next_draw = p.stamp + 1.0
     wall = time.perf_counter() - t0
     cpu = time.thread_time() - c0
+    pcpu = time.process_time() - p0
     if progress is not None:
         progress.close(n, n, f"{n}/{n} scans in {wall:.1f} s")
     return ReplayResult(np.array(stamps), np.array(poses).reshape(-1, 3), np.array(scores), np.array(ms),
-                        skipped, wall, prior, slam, cpu)
+                        skipped, wall, prior, slam, cpu, pcpu)
 
 
 def accuracy(result: ReplayResult, reference: np.ndarray) -> dict:
@@ -254,7 +257,9 @@ def timing(result: ReplayResult, span_s: float) -> dict:
             "max_ms": round(float(t.max()), 3), "wall_s": round(result.wall_s, 3), "log_span_s": round(span_s, 3),
             "x_real_time": round(span_s / result.wall_s, 1) if result.wall_s > 0 else None,
             "cpu_s": round(result.cpu_s, 3),
-            "x_real_time_cpu": round(span_s / result.cpu_s, 1) if result.cpu_s > 0 else None}
+            "x_real_time_cpu": round(span_s / result.cpu_s, 1) if result.cpu_s > 0 else None,
+            "process_cpu_s": round(result.process_cpu_s, 3),
+            "x_real_time_process_cpu": round(span_s / result.process_cpu_s, 1) if result.process_cpu_s > 0 else None}
 
 
 def write_trajectory(path: str, result: ReplayResult) -> str:
@@ -314,7 +319,8 @@ def run_replay(args: argparse.Namespace, options) -> int:
     if n:
         print(f"per scan: median {tm['median_ms']:.2f} ms, p99 {tm['p99_ms']:.2f} ms, max {tm['max_ms']:.2f} ms; "
               f"{n} scans ({result.skipped} skipped) in {result.wall_s:.2f} s = {tm['x_real_time']}x real time "
-              f"(CPU {tm['cpu_s']:.2f} s = {tm['x_real_time_cpu']}x)")
+              f"(CPU: scan thread {tm['cpu_s']:.2f} s = {tm['x_real_time_cpu']}x, process "
+              f"{tm['process_cpu_s']:.2f} s = {tm['x_real_time_process_cpu']}x)")
     if inp.reference is not None and n:
         acc = accuracy(result, inp.reference)
         figures["accuracy"] = {"reference": inp.reference_key, **acc}

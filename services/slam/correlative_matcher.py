@@ -196,6 +196,26 @@ def _score_fast(level: np.ndarray, rows: np.ndarray, cols: np.ndarray, ai: np.nd
     return out
 
 
+_TOP: dict = {}      # (angles, wc, block) -> the top level's candidate arrays (read-only)
+
+
+def _top_candidates(n_angles: int, wc: int, b: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(angle index, sx, sy) of every top-level block, angle-major then sy then sx (np.meshgrid
+    "ij" order); cached: the same few windows come back every scan."""
+    key = (n_angles, wc, b)
+    out = _TOP.get(key)
+    if out is None:
+        starts = np.arange(-wc, wc + 1, b)
+        a_grid, sy_grid, sx_grid = np.meshgrid(np.arange(n_angles), starts, starts, indexing="ij")
+        out = tuple(np.ascontiguousarray(g.ravel()) for g in (a_grid, sx_grid, sy_grid))
+        for g in out:
+            g.flags.writeable = False
+        if len(_TOP) > 64:
+            _TOP.clear()
+        _TOP[key] = out
+    return out
+
+
 def match_correlative(patch: LikelihoodPatch, points: np.ndarray, x: float, y: float, theta: float, *,
                       linear_window_m: float, angular_window_rad: float, angle_step_rad: float,
                       levels: int = 3, keep: int = 8, sigma_xy_m: float = 1.0, sigma_theta_rad: float = 1.0,
@@ -215,9 +235,7 @@ def match_correlative(patch: LikelihoodPatch, points: np.ndarray, x: float, y: f
     wc = int(math.ceil(linear_window_m / patch.resolution - 1e-9))
     maps = patch.pyramid(levels)
     b = 1 << (levels - 1)
-    starts = np.arange(-wc, wc + 1, b)
-    a_grid, sy_grid, sx_grid = np.meshgrid(np.arange(len(thetas)), starts, starts, indexing="ij")
-    ai, sx, sy = a_grid.ravel(), sx_grid.ravel(), sy_grid.ravel()
+    ai, sx, sy = _top_candidates(len(thetas), wc, b)
     evaluated = 0
     res = patch.resolution
     use_cost = translation_weight > 0 or rotation_weight > 0

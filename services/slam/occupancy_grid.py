@@ -386,6 +386,10 @@ def _apply_kernel(code, hfc, hfr, r0, c0, value, known, hit_x, hit_y, hit_n, log
     for i in range(ph):
         for j in range(pw):
             k = code[i, j]
+            if k == 0:          # untouched: the tables add +0 (x1) there, so the value keeps its bits unless
+                v = value[r0 + i, c0 + j]       # it is -0 (+0 after adding) or (log-odds) beyond the clamp
+                if not (v == 0.0 and math.copysign(1.0, v) < 0.0) and (not logodds or -clamp <= v <= clamp):
+                    continue
             if logodds:
                 v = value[r0 + i, c0 + j] + add_lut[k]
                 if v > clamp:

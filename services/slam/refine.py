@@ -511,7 +511,11 @@ class _CompiledEval:
         self.px = np.ascontiguousarray(points[:, 0], np.float64)
         self.py = np.ascontiguousarray(points[:, 1], np.float64)
         n = len(self.px)
-        self.var = np.ascontiguousarray(np.broadcast_to(np.asarray(extra_var_m2, np.float64), (n,)))
+        v = extra_var_m2
+        if isinstance(v, np.ndarray) and v.shape == (n,) and v.dtype == np.float64 and v.flags.c_contiguous:
+            self.var = v
+        else:
+            self.var = np.ascontiguousarray(np.broadcast_to(np.asarray(v, np.float64), (n,)))
         self.out = np.zeros(14)
         h, w = patch.data.shape
         if patch._occ_ctx is not None:

@@ -567,6 +567,15 @@ class Slam:
             lin = lin_w + (1 << (o.search_levels - 1)) * res
             search_pts = voxel_filter(pts, o.search_voxel_m)
         reach = float(np.sqrt((pts * pts).sum(axis=1)).max()) + lin + 2 * res
+        # what needs no field first: a field rebuild waits for the previous scan's grid update
+        ref_pts = voxel_filter(pts, o.refine_voxel_m)
+
+        def noise_var(p: np.ndarray) -> np.ndarray:
+            return (o.range_noise_std_m + o.range_noise_frac * np.sqrt((p * p).sum(axis=1))) ** 2
+
+        if o.uses_refinement:
+            var = noise_var(ref_pts)
+            walls = self._wall_information(search_pts)
         lf = self._likelihood(pred, reach)
         if o.matcher == "bruteforce":
             if lf.cache.get("u8") is None:
@@ -582,14 +591,8 @@ class Slam:
                                   translation_weight=o.translation_delta_cost_weight,
                                   rotation_weight=o.rotation_delta_cost_weight, kernel=o.refine_kernel)
         pose = (m.x, m.y, m.theta)
-        ref_pts = voxel_filter(pts, o.refine_voxel_m)
         if o.uses_refinement:
-            def noise_var(p: np.ndarray) -> np.ndarray:
-                return (o.range_noise_std_m + o.range_noise_frac * np.sqrt((p * p).sum(axis=1))) ** 2
-
-            var = noise_var(ref_pts)
             kw = {"kernel": o.refine_kernel}
-            walls = self._wall_information(search_pts)
             if o.refine_prior_weight > 0 or o.refine_prior_rotation_weight > 0 or o.refine_prior_degenerate_weight > 0:
                 kw |= {"prior": pred, "prior_weight": self._prior_weights(walls, pred[2], len(ref_pts), sxy, sth)}
             if o.refine_final_sigma_m > 0 and o.refine_coarse_on_search_points:
@@ -598,7 +601,9 @@ class Slam:
             else:
                 r = refine_lm(lf, ref_pts, *pose, iterations=o.refine_iterations, extra_var_m2=var, **kw)
             if o.refine_final_sigma_m > 0:
-                sharp = replace(lf, sigma_m=o.refine_final_sigma_m)   # shares data and cache
+                sharp = lf.cache.get(("sharp", o.refine_final_sigma_m))
+                if sharp is None:       # shares data, wall lines and cache (one per field)
+                    sharp = lf.cache[("sharp", o.refine_final_sigma_m)] = replace(lf, sigma_m=o.refine_final_sigma_m)
                 r = refine_lm(sharp, ref_pts, r.x, r.y, r.theta, iterations=o.refine_iterations, extra_var_m2=var,
                               **kw)
                 r = replace(r, score=score_at(lf, ref_pts, r.x, r.y, r.theta))

@@ -97,3 +97,123 @@ def test_field_build_compiled_equals_numpy(monkeypatch):
         assert (a.r0, a.c0) == (b.r0, b.c0) and (a.labels >= 0).sum() > 100
         for x, y in zip(a._occ_ctx, b._occ_ctx):
             np.testing.assert_array_equal(x, y)
+
+
+def test_field_window_halves_and_pyramid_compiled_equal_numpy(monkeypatch):
+    """The compiled window pass, the field built in two halves (one on the grid worker) and the
+    compiled pyramid give the numpy / OpenCV path's arrays exactly."""
+    import cv2
+
+    from services.slam import likelihood
+
+    likelihood.warm_up()
+    rng = np.random.default_rng(6)
+    for k in range(4):
+        g, _ = mapped(clear_pose(rng), np.random.default_rng(10 + k))
+        box = (-1.0 + 0.2 * k, -1.5, 11.5, 9.0 - 0.4 * k)
+        a = likelihood.build_likelihood(g, *box, 0.06, core._worker().submit)
+        assert a.data.shape[0] >= 4 * (math.ceil(3 * 0.06 / 0.05 + 1.5) + 4)     # big enough to be split
+        with monkeypatch.context() as m:
+            for name in ("_field_fn", "_window_fn", "_rows_fn", "_pool_fn"):
+                m.setattr(likelihood, name, lambda: None)
+            b = likelihood.build_likelihood(g, *box, 0.06, core._worker().submit)
+            ref_pyr = b.pyramid(4)
+        np.testing.assert_array_equal(a.data, b.data)
+        np.testing.assert_array_equal(a.labels, b.labels)
+        for x, y in zip(a._occ_ctx, b._occ_ctx):
+            np.testing.assert_array_equal(x, y)
+        pyr = a.pyramid(4)
+        for h in range(1, 4):
+            np.testing.assert_array_equal(pyr[h], ref_pyr[h])
+            np.testing.assert_array_equal(pyr[h], cv2.dilate(a.data, np.ones((1 << h, 1 << h), np.uint8), anchor=(0, 0),
+                                                             borderType=cv2.BORDER_CONSTANT, borderValue=0))
+
+
+def test_score_and_cells_compiled_equal_numpy(monkeypatch):
+    rng = np.random.default_rng(7)
+    for k in range(5):
+        pose = clear_pose(rng)
+        pts = core.voxel_filter(points(pose, rng), 0.03)
+        at = (pose[0] + 0.01 * k, pose[1] - 0.02, pose[2] + 0.01)
+        a = refine.score_at(fresh(k, pose)(), pts, *at)
+        with monkeypatch.context() as m:
+            m.setattr(refine, "_numba_score", None)
+            b = refine.score_at(fresh(k, pose)(), pts, *at)
+        assert a == b and a > 0.3
+        patch = fresh(k, pose)()
+        thetas = pose[2] + np.linspace(-0.2, 0.2, 21)
+        rows, cols = cm.rotated_cells(patch, pts, *at[:2], thetas)
+        with monkeypatch.context() as m:
+            m.setattr(cm, "_ready", False)
+            rr, cc = cm.rotated_cells(patch, pts, *at[:2], thetas)
+        np.testing.assert_array_equal(rows, rr)
+        np.testing.assert_array_equal(cols, cc)
+
+
+def test_wall_sums_compiled_match_numpy(monkeypatch):
+    slam = core.Slam(core.SlamOptions(loop_closure=False))
+    rng = np.random.default_rng(8)
+    for _ in range(4):
+        pts = points(clear_pose(rng), rng)
+        a = slam._wall_information(pts)
+        with monkeypatch.context() as m:
+            m.setattr(core, "_voxel_ready", False)
+            b = slam._wall_information(pts)
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)
+        c = slam._match_covariance(a, 0.7, 0.05, 0.02)
+        r = np.array([[math.cos(0.7), -math.sin(0.7)], [math.sin(0.7), math.cos(0.7)]])
+        ref = np.linalg.inv(r @ b @ r.T / slam.options.match_sigma_m ** 2 + np.eye(2) / 0.05 ** 2)
+        np.testing.assert_allclose(c[:2, :2], ref, rtol=1e-12)
+
+
+class _Inline:
+    """A grid worker that runs each job at once, in the calling thread (the serial order)."""
+
+    def submit(self, fn, *args):
+        job = core._GridJob(fn, args)
+        fn(*args)
+        job.done.set()
+        return job
+
+
+def test_grid_update_off_the_scan_thread_gives_the_serial_results(monkeypatch):
+    """Slam.update hands the grid update to the worker thread; poses, scores and the grid are those
+    of the serial order (every read of Slam.grid waits for the pending update)."""
+    from services.slam import synthetic as syn
+    from tests.unit.slam.room_scans import ANGLES, ROOM
+
+    def run():
+        slam = core.Slam(core.SlamOptions(loop_closure=False, initial_x_m=2.0, initial_y_m=2.0))
+        slam.warm_up()
+        rng = np.random.default_rng(9)
+        out = []
+        for i in range(40):
+            truth = (2.0 + 0.06 * i, 2.0 + 0.02 * i, 0.01 * i)
+            r = syn.noisy_scan(ROOM, truth, ANGLES, rng, noise_std_m=0.01)
+            p = slam.update(ANGLES, r, 0.1 * i)
+            out.append((p.x, p.y, p.theta, p.score))
+        return out, slam
+
+    from services.jit import wait_warm
+
+    run()
+    wait_warm()
+    real = core._worker()
+    jobs = []
+
+    class Counting:
+        def submit(self, fn, *args):
+            jobs.append(fn)
+            return real.submit(fn, *args)
+
+    with monkeypatch.context() as m:
+        m.setattr(core, "_worker", lambda: Counting())
+        a, sa = run()
+    assert core._integrate_scan in jobs          # the updates did run on the worker thread
+    with monkeypatch.context() as m:
+        m.setattr(core, "_worker", lambda: _Inline())
+        b, sb = run()
+    assert a == b
+    for name in ("value", "known", "hit_x", "hit_y", "hit_n"):
+        np.testing.assert_array_equal(getattr(sa.grid, name), getattr(sb.grid, name))
+    assert sa.grid.updates == sb.grid.updates >= 35 and sa.lf_builds == sb.lf_builds

@@ -112,6 +112,9 @@ def test_compiled_update_is_bit_identical_to_the_opencv_path(mode):
     rng = np.random.default_rng(3)
     grids = [GridMap(0.05, 0.0, 0.0, 12.0, mode=mode, clamp=1.0) for _ in range(2)]
     grids[0].compiled, grids[1].compiled = False, True
+    for g in grids:                        # cells the rays leave alone keep their bits, the tables' +0 / x1 do
+        g.value[100:110, 100:200] = -0.0   # not: -0 becomes +0 and (log-odds) values beyond the clamp are clamped
+        g.value[150:160, 100:200] = 3.0
     for k in range(40):                    # repeated hits on the same walls (running means, clamp) + free rays
         x, y, t = rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(-math.pi, math.pi)
         a = np.linspace(-math.pi, math.pi, 300, endpoint=False)
@@ -126,6 +129,7 @@ def test_compiled_update_is_bit_identical_to_the_opencv_path(mode):
     a, b = grids
     for name in ("value", "known", "hit_x", "hit_y", "hit_n"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    np.testing.assert_array_equal(a.value.view(np.uint32), b.value.view(np.uint32))     # -0 vs +0 too
     assert a.known_bbox() == b.known_bbox() and a.updates == b.updates
     assert (b.hit_n > 1).sum() > 50                         # running means exercised
     if mode == "logodds":
