@@ -81,7 +81,7 @@ class LikelihoodPatch:
             return self.cache[key]
         out = [self.data]
         self.cache[key] = out
-        fn = _pool_fn() if _ready and self.data.dtype == np.float32 and "numba" in sys.modules else None
+        fn = _pool_fn() if _POOL_COMPILED and _ready and self.data.dtype == np.float32 and "numba" in sys.modules else None
         if fn is not None:       # the same maxima from one compiled pass per level
             for h in range(1, levels):
                 nxt = np.empty_like(self.data)
@@ -119,10 +119,8 @@ def build_likelihood(grid: GridMap, x0: float, y0: float, x1: float, y1: float,
         occ = np.empty((h, w), np.uint8)
         ox = np.empty((h, w), np.float32)
         oy = np.empty((h, w), np.float32)
-        zbuf = np.empty((3, h * w), np.int64)
-        m = window(grid.value, grid.hit_x, grid.hit_y, r0, c0, 0.0 if grid.mode == "logodds" else 0.5, occ, ox, oy,
-                   zbuf)
-        z, zr, zc = zbuf[0, :m].copy(), zbuf[1, :m].copy(), zbuf[2, :m].copy()
+        z, zr, zc = window(grid.value, grid.hit_x, grid.hit_y, r0, c0, 0.0 if grid.mode == "logodds" else 0.5,
+                           occ, ox, oy)
     else:
         occ = grid.occupied(r0, r1, c0, c1)
         h, w = occ.shape
@@ -245,15 +243,19 @@ def _rows_fn():
 
 
 _pool_compiled = None
+_POOL_COMPILED = False      # the compiled pyramid pass: no faster than cv2.dilate here, and its fresh
+                            # output arrays page-fault more on big (30 m range) patches; kept for tests
 _window_compiled = None
 
 
-def _window_kernel(value, hit_x, hit_y, r0, c0, thr, occ, ox, oy, zbuf):
+def _window_kernel(value, hit_x, hit_y, r0, c0, thr, occ, ox, oy):
     """``GridMap.occupied`` and ``hit_offsets`` of the patch [r0, r0 + h) x [c0, c0 + w) (numba; cells
-    outside the allocation: free, offsets 0.5), plus ``np.flatnonzero(occ)`` and its ``divmod`` by w in
-    zbuf[0], zbuf[1], zbuf[2]; returns the number of occupied cells."""
+    outside the allocation: free, offsets 0.5); returns ``np.flatnonzero(occ)`` and its ``divmod`` by w
+    (grown as needed: no patch-sized index buffer, whose fresh pages cost more than the pass)."""
     gh, gw = value.shape
     h, w = occ.shape
+    cap = 1024
+    zbuf = np.empty((3, cap), np.int64)
     m = 0
     for i in range(h):
         r = r0 + i
@@ -269,13 +271,18 @@ def _window_kernel(value, hit_x, hit_y, r0, c0, thr, occ, ox, oy, zbuf):
                 oy[i, j] = 0.5
             if o:
                 occ[i, j] = 1
+                if m == cap:
+                    big = np.empty((3, 2 * cap), np.int64)
+                    big[:, :cap] = zbuf
+                    zbuf = big
+                    cap *= 2
                 zbuf[0, m] = i * w + j
                 zbuf[1, m] = i
                 zbuf[2, m] = j
                 m += 1
             else:
                 occ[i, j] = 0
-    return m
+    return zbuf[0, :m].copy(), zbuf[1, :m].copy(), zbuf[2, :m].copy()
 
 
 def _window_fn():
@@ -390,5 +397,5 @@ def warm_up() -> None:
         window = _window_fn()
         if window is not None:
             f1 = np.zeros((2, 2), np.float32)
-            window(f1, f1, f1, 0, 0, 0.0, np.zeros((2, 2), np.uint8), f1.copy(), f1.copy(), np.zeros((3, 4), np.int64))
+            window(f1, f1, f1, 0, 0, 0.0, np.zeros((2, 2), np.uint8), f1.copy(), f1.copy())
         _ready = True

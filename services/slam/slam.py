@@ -344,6 +344,7 @@ class Slam:
         self._map_seq = 0
         self.last_score = 1.0
         self._lf = None             # cached likelihood field: (patch, pose, reach, generation, scans)
+        self._sharp = None          # (field, its refine_final_sigma_m copy)
         self.lf_builds = 0
         self.frozen = False         # True: the map is fixed (localization); scans are matched, never integrated
         self.trajectory: list[tuple[float, float, float, float]] = []   # (stamp, x, y, theta) per scan
@@ -601,9 +602,10 @@ class Slam:
             else:
                 r = refine_lm(lf, ref_pts, *pose, iterations=o.refine_iterations, extra_var_m2=var, **kw)
             if o.refine_final_sigma_m > 0:
-                sharp = lf.cache.get(("sharp", o.refine_final_sigma_m))
-                if sharp is None:       # shares data, wall lines and cache (one per field)
-                    sharp = lf.cache[("sharp", o.refine_final_sigma_m)] = replace(lf, sigma_m=o.refine_final_sigma_m)
+                sharp = self._sharp[1] if self._sharp is not None and self._sharp[0] is lf else None
+                if sharp is None:       # shares data, wall lines and cache; one per field (not in lf.cache:
+                    sharp = replace(lf, sigma_m=o.refine_final_sigma_m)   # a cycle would keep old fields alive)
+                    self._sharp = (lf, sharp)
                 r = refine_lm(sharp, ref_pts, r.x, r.y, r.theta, iterations=o.refine_iterations, extra_var_m2=var,
                               **kw)
                 r = replace(r, score=score_at(lf, ref_pts, r.x, r.y, r.theta))
