@@ -81,13 +81,6 @@ class LikelihoodPatch:
             return self.cache[key]
         out = [self.data]
         self.cache[key] = out
-        fn = _pool_fn() if _POOL_COMPILED and _ready and self.data.dtype == np.float32 and "numba" in sys.modules else None
-        if fn is not None:       # the same maxima from one compiled pass per level
-            for h in range(1, levels):
-                nxt = np.empty_like(self.data)
-                fn(out[-1], 1 << (h - 1), nxt)
-                out.append(nxt)
-            return out
         for h in range(1, levels):
             b = 1 << h
             out.append(cv2.dilate(self.data, np.ones((b, b), np.uint8), anchor=(0, 0),
@@ -242,9 +235,15 @@ def _rows_fn():
     return _rows_compiled or None
 
 
-_pool_compiled = None
-_POOL_COMPILED = False      # the compiled pyramid pass: no faster than cv2.dilate here, and its fresh
-                            # output arrays page-fault more on big (30 m range) patches; kept for tests
+def _field_fn():
+    global _field_compiled
+    if _field_compiled is None:
+        from services.jit import compile_kernel  # noqa: PLC0415
+
+        _field_compiled = compile_kernel(_field_kernel) or False
+    return _field_compiled or None
+
+
 _window_compiled = None
 
 
@@ -292,50 +291,6 @@ def _window_fn():
 
         _window_compiled = compile_kernel(_window_kernel) or False
     return _window_compiled or None
-
-
-def _pool_kernel(prev, half, out):
-    """Pyramid level h from level h - 1 (numba): out[i, j] = the max of prev at (i, j), (i, j + half),
-    (i + half, j), (i + half, j + half), 0 outside: the max over data[i:i + 2^h, j:j + 2^h] (as
-    ``cv2.dilate`` with a 2^h box anchored at (0, 0) and a 0 border; field values are >= 0)."""
-    h, w = prev.shape
-    ih = max(h - half, 0)
-    jw = max(w - half, 0)
-    for i in range(ih):
-        a = prev[i]
-        b = prev[i + half]
-        o = out[i]
-        for j in range(jw):
-            m1 = a[j] if a[j] > a[j + half] else a[j + half]
-            m2 = b[j] if b[j] > b[j + half] else b[j + half]
-            o[j] = m1 if m1 > m2 else m2
-        for j in range(jw, w):
-            o[j] = a[j] if a[j] > b[j] else b[j]
-    for i in range(ih, h):
-        a = prev[i]
-        o = out[i]
-        for j in range(jw):
-            o[j] = a[j] if a[j] > a[j + half] else a[j + half]
-        for j in range(jw, w):
-            o[j] = a[j]
-
-
-def _pool_fn():
-    global _pool_compiled
-    if _pool_compiled is None:
-        from services.jit import compile_kernel  # noqa: PLC0415
-
-        _pool_compiled = compile_kernel(_pool_kernel) or False
-    return _pool_compiled or None
-
-
-def _field_fn():
-    global _field_compiled
-    if _field_compiled is None:
-        from services.jit import compile_kernel  # noqa: PLC0415
-
-        _field_compiled = compile_kernel(_field_kernel) or False
-    return _field_compiled or None
 
 
 _FAR = 1e4          # patch coordinate of "no wall near" [cells]
@@ -387,9 +342,6 @@ def warm_up() -> None:
         i = np.zeros(1, np.int64)
         fn(np.zeros(1, np.float32), np.ones(1, np.int32), i, i, i, np.zeros(1, np.float32), np.zeros(1, np.float32), 1,
            5.0, -0.3, np.zeros(1, np.float32), np.zeros(1, np.int64))
-        pool = _pool_fn()
-        if pool is not None:
-            pool(np.zeros((2, 2), np.float32), 1, np.zeros((2, 2), np.float32))
         rows = _rows_fn()
         if rows is not None:
             rows(np.zeros(1, np.float32), np.ones(1, np.int32), 0, 0, 1, 0, i, i, i, np.zeros(1, np.float32),

@@ -27,6 +27,7 @@ The first scan is integrated at the initial pose.
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import replace
 
@@ -215,6 +216,7 @@ class _GridWorker:
         import queue  # noqa: PLC0415
         import threading  # noqa: PLC0415
 
+        self.pid = os.getpid()      # a forked child has no such thread: it starts its own
         self._jobs: queue.SimpleQueue = queue.SimpleQueue()
         self._thread = threading.Thread(target=self._run, name="slam-grid-update", daemon=True)
         self._thread.start()
@@ -254,7 +256,7 @@ _grid_worker: _GridWorker | None = None
 
 def _worker() -> _GridWorker:
     global _grid_worker
-    if _grid_worker is None:
+    if _grid_worker is None or _grid_worker.pid != os.getpid():
         _grid_worker = _GridWorker()
     return _grid_worker
 

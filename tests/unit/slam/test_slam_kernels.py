@@ -99,11 +99,9 @@ def test_field_build_compiled_equals_numpy(monkeypatch):
             np.testing.assert_array_equal(x, y)
 
 
-def test_field_window_halves_and_pyramid_compiled_equal_numpy(monkeypatch):
-    """The compiled window pass, the field built in two halves (one on the grid worker) and the
-    compiled pyramid give the numpy / OpenCV path's arrays exactly."""
-    import cv2
-
+def test_field_window_and_halves_compiled_equal_numpy(monkeypatch):
+    """The compiled window pass and the field built in two halves (one on the grid worker) give
+    the numpy / OpenCV path's arrays exactly."""
     from services.slam import likelihood
 
     likelihood.warm_up()
@@ -114,19 +112,13 @@ def test_field_window_halves_and_pyramid_compiled_equal_numpy(monkeypatch):
         a = likelihood.build_likelihood(g, *box, 0.06, core._worker().submit)
         assert a.data.shape[0] >= 4 * (math.ceil(3 * 0.06 / 0.05 + 1.5) + 4)     # big enough to be split
         with monkeypatch.context() as m:
-            for name in ("_field_fn", "_window_fn", "_rows_fn", "_pool_fn"):
+            for name in ("_field_fn", "_window_fn", "_rows_fn"):
                 m.setattr(likelihood, name, lambda: None)
             b = likelihood.build_likelihood(g, *box, 0.06, core._worker().submit)
-            ref_pyr = b.pyramid(4)
         np.testing.assert_array_equal(a.data, b.data)
         np.testing.assert_array_equal(a.labels, b.labels)
         for x, y in zip(a._occ_ctx, b._occ_ctx):
             np.testing.assert_array_equal(x, y)
-        pyr = a.pyramid(4)
-        for h in range(1, 4):
-            np.testing.assert_array_equal(pyr[h], ref_pyr[h])
-            np.testing.assert_array_equal(pyr[h], cv2.dilate(a.data, np.ones((1 << h, 1 << h), np.uint8), anchor=(0, 0),
-                                                             borderType=cv2.BORDER_CONSTANT, borderValue=0))
 
 
 def test_score_and_cells_compiled_equal_numpy(monkeypatch):
@@ -217,3 +209,31 @@ def test_grid_update_off_the_scan_thread_gives_the_serial_results(monkeypatch):
     for name in ("value", "known", "hit_x", "hit_y", "hit_n"):
         np.testing.assert_array_equal(getattr(sa.grid, name), getattr(sb.grid, name))
     assert sa.grid.updates == sb.grid.updates >= 35 and sa.lf_builds == sb.lf_builds
+
+
+def _child_updates(q):
+    from services.slam import synthetic as syn
+    from tests.unit.slam.room_scans import ANGLES, ROOM
+
+    slam = core.Slam(core.SlamOptions(loop_closure=False, initial_x_m=2.0, initial_y_m=2.0))
+    slam.warm_up()
+    rng = np.random.default_rng(1)
+    for i in range(4):
+        slam.update(ANGLES, syn.noisy_scan(ROOM, (2.0 + 0.05 * i, 2.0, 0.0), ANGLES, rng), 0.1 * i)
+    q.put(slam.grid.updates)
+
+
+def test_grid_worker_is_restarted_in_a_forked_child():
+    """A child forked after the parent started the worker thread has no such thread: it must start
+    its own rather than wait forever on the inherited queue."""
+    import multiprocessing
+
+    core._worker()
+    ctx = multiprocessing.get_context("fork")
+    q = ctx.Queue()
+    p = ctx.Process(target=_child_updates, args=(q,))
+    p.start()
+    p.join(120)
+    if p.is_alive():
+        p.kill()
+    assert p.exitcode == 0 and q.get(timeout=10) == 4
