@@ -8,7 +8,9 @@
    (peer mode, no router) for a few seconds; its peak resident set (VmHWM) is reported
    (target <= 120 MB).
 3. Clean data: every published sample of faulty emulated streams (garbage, lost and truncated
-   packets at 2 % and 5 %) compared with the emulated truth at its angle (target: 0 more than 0.3 m off).
+   packets at 2 % and 5 %, and a clean one) compared with the emulated truth at its angle (target: 0
+   more than 0.3 m off), in two scenes: a robot moving through the bundled complex map, and a still
+   lidar facing a random distance at every angle (no real room; the worst case for the scene check).
 The last line printed is one JSON object with every figure.
 """
 
@@ -73,32 +75,131 @@ def decode_throughput(data: bytes, mode: str, repeats: int = 3) -> dict:
 
 FAULT_RATES = (0.02, 0.05)
 OFF_LIMIT_MM = 300.0  # a published sample farther than this from the truth at its angle is corrupt
+SCENES = ("room", "random")
+ROOM_MAP = "complex"  # bundled map with thin posts (0.1-0.2 m) and boxes: single-sample objects occur
+ROOM_SPEED_MPS = 0.5  # the moving robot of the room scene: the simulator's speed limit ...
+ROOM_ORBIT_M = 1.0  # ... on a circle of this radius around the map's most open point ...
+ROOM_YAW_WOBBLE = (0.6, 2.0)  # ... heading along it plus 0.6 rad x sin(2 t): yaw rate up to 1.7 rad/s
 
 
-def fault_accuracy(mode: str, garbage_rate: float, drop_rate: float, seconds: float = 20.0, seed: int = 1) -> dict:
+def room_source(rate_hz: float = 7.0, seed: int = 0, map_name: str = ROOM_MAP):
+    """A moving robot's revolutions cast by the simulator's scan model on a bundled map (+-0.2 step
+    angle jitter, range noise, no return beyond 8 m), and the list every emulated revolution is
+    appended to as (device deg, mm): the truth to compare with. The samples come at a constant
+    rate, as a spinning device measures them: the angle step drifts slowly with the motor speed
+    (580 +- 20 per turn) and each turn continues where the last one ended, rather than the scan
+    model's independent count (530-630) and phase every turn, which no device produces."""
+    import cv2
+
+    from services.maps.map_io import load_map, resolve_map_argument
+    from services.sim.scan_model import ScanModel, ScanModelOptions
+
+    grid = load_map(resolve_map_argument(map_name))
+    free = grid.free.astype(np.uint8)
+    free[0, :] = free[-1, :] = free[:, 0] = free[:, -1] = 0
+    row, col = np.unravel_index(int(np.argmax(cv2.distanceTransform(free, cv2.DIST_L2, 5))), free.shape)
+    cx, cy = grid.pixel_to_world(row, col)
+    model = ScanModel(grid, ScanModelOptions(rate_hz=rate_hz), seed=seed)
+    rng = np.random.default_rng(seed + 1)
+    state = {"turn": 0, "theta": 0.3 * 360.0 / 580, "step": 360.0 / 580}
+    truth: list[tuple[np.ndarray, np.ndarray]] = []
+    jitter = model.options.angle_jitter_frac
+
+    def angles() -> np.ndarray:
+        r, step = state["turn"], state["step"]
+        count = int(np.ceil((360.0 * (r + 1) - state["theta"]) / step))
+        nominal = state["theta"] + np.arange(count) * step
+        state["theta"] = float(nominal[-1] + step)
+        state["step"] = float(np.clip(step * (1.0 + rng.normal(0.0, 0.002)), 360.0 / 600, 360.0 / 560))
+        deg = nominal - 360.0 * r + rng.uniform(-jitter, jitter, count) * step
+        return np.maximum.accumulate(np.clip(deg, 0.001, 359.999))
+
+    def source():
+        t = state["turn"] / rate_hz
+        deg = angles()
+        state["turn"] += 1
+        model.device_angles_deg = lambda: deg  # this turn's sample angles
+        w = ROOM_SPEED_MPS / ROOM_ORBIT_M
+        amp, freq = ROOM_YAW_WOBBLE
+        _angles, ranges, quality = model.scan(cx + ROOM_ORBIT_M * np.cos(w * t), cy + ROOM_ORBIT_M * np.sin(w * t),
+                                              w * t + np.pi / 2 + amp * np.sin(freq * t))
+        mm = ranges * 1000.0
+        truth.append((deg, mm))
+        return deg, mm, np.asarray(quality, np.uint8)
+
+    return source, truth
+
+
+def _random_source_with_truth():
+    truth: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def source():
+        deg, mm, quality = _source()
+        truth.append((deg, mm))
+        return deg, mm, quality
+
+    return source, truth
+
+
+def _errors(deg: np.ndarray, mm: np.ndarray, turn: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """|published - emulated| [mm] of each sample against the emulated turn's sample nearest in angle."""
+    tdeg, tmm = turn  # tdeg increasing in [0, 360)
+    j = np.searchsorted(tdeg, deg) % tdeg.size
+    i = (j - 1) % tdeg.size
+    near = np.where(np.abs((tdeg[j] - deg + 180.0) % 360.0 - 180.0) <= np.abs((tdeg[i] - deg + 180.0) % 360.0 - 180.0),
+                    j, i)
+    return np.abs(mm - tmm[near])
+
+
+def fault_accuracy(mode: str, garbage_rate: float, drop_rate: float, seconds: float = 20.0, seed: int = 1,
+                   scene: str = "room", scene_check: bool = True) -> dict:
     """Decode an emulated stream with faults as the driver does (decoder, revolutions, the driver's
-    clean_revolution) and compare every published sample with the emulated one at its angle.
+    revolution cleaning) and compare every published sample with the emulated one at its angle.
 
-    The scene is the worst case: independent random distances at every angle (580 per turn), so
-    a sample placed at the wrong angle or with a corrupt distance shows. Returns counts of samples
-    published, more than 0.3 m off, worst error [mm], scans out of angle order, dropped samples."""
-    from .driver import DriverOptions, clean_revolution
-    dev = EmulatedDevice(_source, EmulatorOptions(garbage_rate=garbage_rate, drop_rate=drop_rate, seed=seed))
+    ``scene``: "room" - a robot moving at 0.5 m/s and turning at up to 1.7 rad/s on the bundled
+    ``complex`` map (room_source); "random" - a still lidar in a scene that no room has: an
+    independent random distance at every angle (580 per turn, the same every turn), where a
+    sample placed at the wrong angle or with a corrupt distance always shows and no neighbour can
+    vouch for another. Each published revolution is compared with the emulated revolution it
+    came from. Returns counts of samples published, more than 0.3 m off, worst error [mm], scans
+    out of angle order, dropped samples (decoded but not published)."""
+    from .driver import DriverOptions, RevolutionCleaner
+    if scene not in SCENES:
+        raise ValueError(f"scene must be one of {SCENES}, got {scene!r}")
+    source, truth = room_source(seed=seed) if scene == "room" else _random_source_with_truth()
+    dev = EmulatedDevice(source, EmulatorOptions(garbage_rate=garbage_rate, drop_rate=drop_rate, seed=seed))
     cmd = express_scan_request() if mode == "express" else build_request(Cmd.SCAN)
     data = dev.receive(cmd, 0.0) + dev.poll(seconds)
-    truth_deg, truth_mm, _ = _source()
-    if mode == "standard":
-        truth_deg, truth_mm = truth_deg[::dev.options.standard_decimation], truth_mm[::dev.options.standard_decimation]
-    dec, asm, options = ScanStreamDecoder(mode), RevolutionAssembler(), DriverOptions(scan_mode=mode)
+    step = dev.options.standard_decimation if mode == "standard" else 1
+    truth = [(deg[::step], mm[::step]) for deg, mm in truth]
+    byte_s = seconds / max(len(data), 1)  # arrival time of a byte: the stream spread evenly over its duration
+    dec, asm = ScanStreamDecoder(mode), RevolutionAssembler()
+    cleaner = RevolutionCleaner(mode, DriverOptions(scan_mode=mode, scene_check=scene_check))
     out = {"samples": 0, "off": 0, "off_scans": 0, "worst_mm": 0.0, "disordered_scans": 0, "scans": 0,
            "dropped": 0}
+    k = 0  # emulated revolution the next published one is expected to come from
     for i in range(0, len(data), READ_BYTES):
-        for rev in asm.push(dec.feed(data[i:i + READ_BYTES]), float(i)):
-            nodes, dropped = clean_revolution(rev.nodes, mode, options)
+        chunk = data[i:i + READ_BYTES]
+        for rev in asm.push(dec.feed(chunk), (i + len(chunk)) * byte_s):
+            nodes, dropped = cleaner.clean(rev)
             out["dropped"] += dropped
             deg, mm = nodes.angles_deg(), nodes.dist_mm()
-            gap = np.abs((deg[:, None] - truth_deg[None, :] + 180.0) % 360.0 - 180.0)
-            err = np.abs(mm - truth_mm[np.argmin(gap, axis=1)])[mm > 0]
+            best = None
+            for j in range(max(k - 2, 0), min(k + 3, len(truth))):  # a lost start flag or short turn shifts it
+                e = _errors(deg, mm, truth[j])[mm > 0]
+                score = float(np.median(e)) if e.size else 0.0
+                if best is None or score < best[0]:
+                    best = (score, j)
+            k = best[1]
+            err = _errors(deg, mm, truth[k])
+            # a sample within 1/8 deg of 0 deg may be published in the turn next to the one it was
+            # measured in (the express angle resolution): near the wrap, the neighbours' truth counts too
+            wrap = np.minimum(deg, 360.0 - deg) < 1.0
+            for j in (k - 1, k + 1):
+                if wrap.any() and 0 <= j < len(truth):
+                    err[wrap] = np.minimum(err[wrap], _errors(deg, mm, truth[j])[wrap])
+            err = err[mm > 0]
+            k += 1
             off = int((err > OFF_LIMIT_MM).sum())
             out["scans"] += 1
             out["samples"] += int(err.size)
@@ -107,6 +208,7 @@ def fault_accuracy(mode: str, garbage_rate: float, drop_rate: float, seconds: fl
             out["worst_mm"] = max(out["worst_mm"], float(err.max()) if err.size else 0.0)
             out["disordered_scans"] += int(bool((np.diff(deg) < 0).any()))
     out["dropped"] += dec.dropped_samples
+    out["dropped_scene"] = cleaner.unexplained
     return out
 
 
@@ -175,10 +277,19 @@ def driver_memory(seconds: float, mode: str) -> dict:
                     proc.kill()
 
 
+def _seeds(text: str) -> list[int]:
+    out: list[int] = []
+    for part in str(text).split(","):
+        lo, _, hi = part.partition("-")
+        out += list(range(int(lo), int(hi or lo) + 1))
+    return out
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stream-seconds", type=float, default=30.0, help="device time of each test stream [s]")
     parser.add_argument("--fault-rate", type=float, default=0.01,
                         help="chance per packet of garbage before it, and of truncation, in the faulty streams")
+    parser.add_argument("--seeds", default="1", help="fault seeds of the clean-data streams: N, N-M or N,M,...")
     parser.add_argument("--rss-seconds", type=float, default=5.0, help="how long the driver's memory is sampled [s]")
     parser.add_argument("--no-rss", action="store_true", help="skip the driver-process memory measurement")
     parser.add_argument("--log-level", default="WARNING", help="logging level")
@@ -199,19 +310,29 @@ def run(args: argparse.Namespace) -> int:
     for name, nbytes, samples, rate, x, bad in rows:
         flag = "" if x >= TARGET_X or "faults" in name else "  (below 100x target)"
         print(f"{name:<24}{nbytes:>10}{samples:>10}{rate:>14.0f}{x:>10.0f}{bad:>11}{flag}")
+    seeds = _seeds(args.seeds)
     print(f"\npublished samples more than {OFF_LIMIT_MM / 1000:.1f} m off under emulated faults "
-          f"({args.stream_seconds:.0f} s each; random distance at every angle):")
-    print(f"{'stream':<30}{'scans':>7}{'samples':>9}{'off':>6}{'worst mm':>10}{'disordered':>12}{'dropped':>9}")
-    for mode in ("express", "standard"):
-        for kind in ("garbage", "drop", "both"):
-            for rate in FAULT_RATES:
-                g = rate if kind in ("garbage", "both") else 0.0
-                d = rate if kind in ("drop", "both") else 0.0
-                r = fault_accuracy(mode, g, d, args.stream_seconds)
-                name = f"{mode}+{kind}{rate:g}"
-                results[f"accuracy_{name}"] = r
-                print(f"{name:<30}{r['scans']:>7}{r['samples']:>9}{r['off']:>6}{r['worst_mm']:>10.0f}"
-                      f"{r['disordered_scans']:>12}{r['dropped']:>9}")
+          f"({args.stream_seconds:.0f} s each, seeds {args.seeds}; room: a robot moving on the {ROOM_MAP} map, "
+          f"random: a random distance at every angle):")
+    print(f"{'stream':<34}{'scans':>7}{'samples':>9}{'off':>6}{'worst mm':>10}{'disordered':>12}{'dropped %':>11}"
+          f"{'scene %':>9}")
+    for scene in SCENES:
+        for mode in ("express", "standard"):
+            for kind in ("clean", "garbage", "drop", "both"):
+                for rate in ((0.0,) if kind == "clean" else FAULT_RATES):
+                    g = rate if kind in ("garbage", "both") else 0.0
+                    d = rate if kind in ("drop", "both") else 0.0
+                    runs = [fault_accuracy(mode, g, d, args.stream_seconds, seed=seed, scene=scene) for seed in seeds]
+                    r = {key: sum(x[key] for x in runs) for key in ("scans", "samples", "off", "disordered_scans",
+                                                                      "dropped", "dropped_scene")}
+                    r["worst_mm"] = max(x["worst_mm"] for x in runs)
+                    r["off_per_seed"] = [x["off"] for x in runs]
+                    name = f"{scene}/{mode}+{kind}{'' if kind == 'clean' else f'{rate:g}'}"
+                    results[f"accuracy_{name}"] = r
+                    decoded = max(r["samples"] + r["dropped"], 1)
+                    print(f"{name:<34}{r['scans']:>7}{r['samples']:>9}{r['off']:>6}{r['worst_mm']:>10.0f}"
+                          f"{r['disordered_scans']:>12}{100.0 * r['dropped'] / decoded:>11.2f}"
+                          f"{100.0 * r['dropped_scene'] / decoded:>9.2f}")
     if not args.no_rss:
         mem = driver_memory(args.rss_seconds, "express")
         results["driver_memory"] = mem
@@ -225,6 +346,7 @@ def run(args: argparse.Namespace) -> int:
     results["min_clean_x_device"] = clean
     results["meets_decode_target"] = clean >= TARGET_X
     results["off_samples_total"] = sum(v["off"] for k, v in results.items() if k.startswith("accuracy_"))
+    results["off_samples_room"] = sum(v["off"] for k, v in results.items() if k.startswith("accuracy_room/"))
     if "driver_memory" in results and "peak_rss_mb" in results["driver_memory"]:
         results["meets_memory_target"] = results["driver_memory"]["peak_rss_mb"] <= TARGET_RSS_MB
     print(json.dumps(results, sort_keys=True))

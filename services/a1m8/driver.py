@@ -35,7 +35,8 @@ from .protocol import (HEALTH_DESCRIPTOR, INFO_DESCRIPTOR, SAMPLERATE_DESCRIPTOR
                        DeviceInfo, Health, ProtocolError, SampleRate, build_request, express_scan_request,
                        motor_pwm_request)
 from .params import A1M8_RANGE_MAX_M, A1M8_RANGE_MIN_M
-from .stream import SCAN_MODES, Revolution, RevolutionAssembler, ResponseReader, ScanStreamDecoder, drop_intruders
+from .stream import (SCAN_MODES, Revolution, RevolutionAssembler, ResponseReader, ScanStreamDecoder, drop_intruders,
+                     drop_unexplained)
 
 log = logging.getLogger("lasernav.a1m8")
 
@@ -63,6 +64,9 @@ class DriverOptions:
     reset_wait_s: float = 1.0  # after RESET, before asking for health again
     status_period_s: float = 1.0  # DeviceStatus at least this often
     wait_for_port: bool = False  # a missing port at start is retried instead of being an error
+    scene_check: bool = True  # standard: hold back returns that no neighbour and no earlier revolution vouches for
+    max_speed_mps: float = 1.0  # scene check: fastest the lidar moves between two revolutions [m/s]
+    max_turn_radps: float = 3.0  # scene check: fastest it turns [rad/s]
 
     def __post_init__(self) -> None:
         if self.scan_mode not in SCAN_MODES:
@@ -73,6 +77,9 @@ class DriverOptions:
             raise ValueError(f"minimum quality must be in 0..255, got {self.min_quality}")
         if not 0.0 <= self.range_min_m < self.range_max_m:
             raise ValueError(f"need 0 <= range min < range max, got {self.range_min_m}, {self.range_max_m}")
+        if not (0.0 <= self.max_speed_mps <= 10.0 and 0.0 <= self.max_turn_radps <= 20.0):
+            raise ValueError(f"need max speed in 0..10 m/s and max turn in 0..20 rad/s, got "
+                             f"{self.max_speed_mps}, {self.max_turn_radps}")
 
 
 def clean_revolution(nodes: Nodes, mode: str, o: DriverOptions) -> tuple[Nodes, int]:
@@ -96,6 +103,38 @@ def clean_revolution(nodes: Nodes, mode: str, o: DriverOptions) -> tuple[Nodes, 
         quality = np.where(drop, 0, quality).astype(np.uint8)
         nodes = Nodes(nodes.angle_z_q14, dist, quality, nodes.flag)
     return nodes, dropped
+
+
+REFERENCE_MAX_AGE_S = 1.0
+"""The scene check compares a revolution with the one before only if that one is this recent [s]."""
+
+
+class RevolutionCleaner:
+    """``clean_revolution`` plus, in standard mode, the scene check (``stream.drop_unexplained``)
+    against the previous revolution: what the driver publishes of each revolution, in order."""
+
+    def __init__(self, mode: str, options: DriverOptions) -> None:
+        self.mode = mode
+        self.options = options
+        self._reference: Nodes | None = None
+        self._reference_stamp = 0.0
+        self.unexplained = 0  # returns the scene check held back
+
+    def reset(self) -> None:
+        """A new scan: the previous revolution no longer vouches for anything."""
+        self._reference = None
+
+    def clean(self, rev: Revolution) -> tuple[Nodes, int]:
+        o = self.options
+        nodes, dropped = clean_revolution(rev.nodes, self.mode, o)
+        if self.mode != "standard" or not o.scene_check:
+            return nodes, dropped
+        dt = rev.stamp - self._reference_stamp
+        reference = self._reference if self._reference is not None and 0.0 < dt <= REFERENCE_MAX_AGE_S else None
+        self._reference, self._reference_stamp = nodes, rev.stamp
+        kept, unexplained = drop_unexplained(nodes, reference, dt, o.max_speed_mps, o.max_turn_radps)
+        self.unexplained += unexplained
+        return kept, dropped + unexplained
 
 
 class PortError(Exception):
@@ -156,6 +195,7 @@ class Driver:
         self._stop = threading.Event()
         self._mode = options.scan_mode
         self._last_problem = ""
+        self._cleaner = RevolutionCleaner(self._mode, options)
 
     # ------------------------------------------------------------ status
     def _set(self, **fields) -> None:
@@ -397,6 +437,7 @@ class Driver:
             hz = rate.express_hz if self._mode == "express" else rate.standard_hz
             period = 1.0 / hz if hz > 0 else None
         asm = RevolutionAssembler(sample_period_s=period or 1.0 / 4000.0)
+        self._cleaner = RevolutionCleaner(self._mode, o)
         self._set(state="connected", message=f"scanning ({self._mode})")
         self._last_problem = ""
         last_data = time.monotonic()
@@ -433,6 +474,7 @@ class Driver:
                 self._drain(0.05, count_bad=False)
                 dec, first_nodes = self._start_scan()
                 asm.reset()
+                self._cleaner = RevolutionCleaner(self._mode, self.options)
                 asm.push(first_nodes, time.time())
                 counted = counted_dropped = 0
                 last_data = time.monotonic()
@@ -440,7 +482,8 @@ class Driver:
             self._tick()
 
     def _emit(self, rev: Revolution) -> None:
-        n, dropped = clean_revolution(rev.nodes, self._mode, self.options)
+        self._cleaner.options = self.options  # bus patches replace the options
+        n, dropped = self._cleaner.clean(rev)
         self.dropped_samples += dropped
         scan = Scan(stamp=rev.stamp, seq=self._seq, source="a1m8", scan_time=rev.scan_time,
                     angle_z_q14=n.angle_z_q14, dist_mm_q2=n.dist_mm_q2, quality=n.quality, flag=n.flag)

@@ -22,6 +22,9 @@ OPTIONS: dict[str, Param] = {
     "range_min": Param(A1M8_RANGE_MIN_M, float, min=0.0, max=2.0, unit="m", help="closer samples become no return"),
     "range_max": Param(A1M8_RANGE_MAX_M, float, min=0.2, max=40.0, unit="m", help="farther samples become no return"),
     "data_timeout": Param(2.0, float, min=0.1, max=60.0, unit="s", help="no valid data this long restarts the scan"),
+    "max_speed": Param(1.0, float, min=0.0, max=10.0, unit="m/s",
+                       help="standard-mode scene check: fastest the lidar moves between two revolutions"),
+    "max_turn": Param(3.0, float, min=0.0, max=20.0, unit="rad/s", help="standard-mode scene check: fastest it turns"),
 }
 
 LIVE: dict[str, Param] = {

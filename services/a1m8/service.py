@@ -44,6 +44,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"samples farther than this are published as no return [m] (the A1M8's {A1M8_RANGE_MAX_M:g})")
     parser.add_argument("--data-timeout", type=float, default=2.0, metavar="S",
                         help="no valid scan data for S seconds restarts the scan [s]")
+    parser.add_argument("--max-speed", type=float, default=1.0, metavar="M/S",
+                        help="standard scan: fastest the lidar moves between two revolutions [m/s]; a return that "
+                             "neither its neighbours nor the previous revolution (within that motion) vouch for is "
+                             "held back")
+    parser.add_argument("--max-turn", type=float, default=3.0, metavar="RAD/S",
+                        help="standard scan: fastest the lidar turns, for the same check [rad/s]")
+    parser.add_argument("--no-scene-check", dest="scene_check", action="store_false",
+                        help="standard scan: publish returns that no neighbour or earlier revolution vouches for")
     parser.add_argument("--wait-for-port", action="store_true",
                         help="if the port does not exist (yet) at start, keep retrying instead of exiting with 2")
 
@@ -51,7 +59,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def options_from_args(args: argparse.Namespace) -> DriverOptions:
     return DriverOptions(port=args.port, baudrate=args.baudrate, scan_mode=args.scan_mode, motor_pwm=args.motor_pwm,
                          min_quality=args.min_quality, range_min_m=args.range_min, range_max_m=args.range_max,
-                         data_timeout_s=args.data_timeout, wait_for_port=args.wait_for_port)
+                         data_timeout_s=args.data_timeout, wait_for_port=args.wait_for_port,
+                         scene_check=getattr(args, "scene_check", True), max_speed_mps=args.max_speed,
+                         max_turn_radps=args.max_turn)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -480,7 +480,8 @@ INTRUDER_PASSES = 6  # a garbage burst (up to 32 bytes) holds at most 6 nodes
 HEADER_ANGLE_SLACK_Q6 = 3
 EDGE_GRID_DEVIATION = 0.25  # steps off the grid that mark the first or last sample as garbage
 IRREGULAR_STEP = 0.15  # a step this far (in steps) from one grid step marks a fault nearby
-GAP_GRID_DEVIATION = 0.10  # steps off the grid that mark a sample next to a lost node as garbage
+GAP_GRID_DEVIATION = 0.10  # steps off the grid that mark a sample next to a lost node as garbage ...
+JITTER_FACTOR = 3.0  # ... or this many times the revolution's median deviation, if more (a device's angle jitter)
 HEADER_QUALITY_SLACK = 2  # quality6 units within which a distance's low byte matches a node's first byte
 GRID_WINDOW = 9  # samples over which the local phase of the angle grid is averaged
 
@@ -559,7 +560,11 @@ def drop_intruders(nodes: Nodes) -> tuple[Nodes, int]:
     odd[-1] = gap[-1]
     beside = odd.copy()
     beside[1:] |= odd[:-1]
-    bad[idx[beside & (np.abs(dev[idx]) > GAP_GRID_DEVIATION)]] = True
+    # a real device's angles jitter about the grid (the scan model: +-0.1 standard step): a fixed
+    # 0.1 step would drop 2.4 % of a clean stream; the garbage this lets through is left to the scene
+    # check (drop_unexplained)
+    off_grid = max(GAP_GRID_DEVIATION, JITTER_FACTOR * float(np.median(np.abs(dev[idx]))))
+    bad[idx[beside & (np.abs(dev[idx]) > off_grid)]] = True
     # Before a lost node, a truncated node's head joined to the first bytes of the next packet (or to
     # garbage) decodes with the right angle and a distance made of what followed: the next node's
     # first byte (S/!S bits, its quality) as the low byte, and its angle's low bits or garbage as the
@@ -686,3 +691,99 @@ class RevolutionAssembler:
         if scan_time > 0:  # measured period refines the per-sample time estimate
             self.sample_period_s = 0.8 * self.sample_period_s + 0.2 * (scan_time / len(nodes))
         return Revolution(nodes, self._stamp, scan_time)
+
+
+EXPLAIN_MM = 150.0
+"""Standard mode: a return within this (plus range noise) of an adjacent return in its own revolution is
+explained by it (half the 0.3 m a published sample may be off: a neighbour 0.15 m off its own surface
+cannot lend its support to garbage 0.3 m off)."""
+SMOOTH_SPAN_MM = 1200.0
+"""... and one between its two neighbours when they differ by at most this (a surface seen at a
+grazing angle); a bigger step is a depth edge, where a sample between the sides is not vouched for."""
+SHIFT_STEP_DEG = 0.25  # resolution of the search for the rotation between two revolutions
+SHIFT_MATCH_MM = 60.0  # a return matches the other revolution's nearest-angle return this closely
+WINDOW_SLACK_STEPS = 1.5  # angle steps added to the search window (grid phase, rotation resolution)
+RANGE_NOISE_FRAC = 0.02  # A1M8 range noise bound, fraction of the range (datasheet: 1 % < 3 m, 2-2.5 % beyond)
+REFERENCE_MARGIN_MM = 50.0  # added to the motion and the noise of both looks when matching the reference
+
+
+def rotation_between(a_deg: np.ndarray, r_mm: np.ndarray, ref_a_deg: np.ndarray, ref_r_mm: np.ndarray,
+                     max_deg: float) -> float:
+    """Angle shift s [deg] that best maps a revolution onto the one before it (the return at ``a`` is
+    the reference's at ``a + s``): the lidar's rotation between the two, from the range profiles
+    (most returns matching the reference's nearest-angle return within SHIFT_MATCH_MM). Inputs are
+    returns only, the reference sorted by angle."""
+    if a_deg.size == 0 or ref_a_deg.size < 2:
+        return 0.0
+    shifts = np.arange(-max_deg, max_deg + SHIFT_STEP_DEG / 2, SHIFT_STEP_DEG)
+    probe = a_deg[::max(a_deg.size // 160, 1)]  # a subsample is enough to find the shift
+    pr = r_mm[::max(a_deg.size // 160, 1)]
+    target = np.mod(probe[None, :] + shifts[:, None], 360.0)
+    j = np.searchsorted(ref_a_deg, target) % ref_a_deg.size
+    jm = (j - 1) % ref_a_deg.size
+    dj = np.abs((ref_a_deg[j] - target + 180.0) % 360.0 - 180.0)
+    djm = np.abs((ref_a_deg[jm] - target + 180.0) % 360.0 - 180.0)
+    near = np.where(dj <= djm, j, jm)
+    score = (np.abs(ref_r_mm[near] - pr[None, :]) <= SHIFT_MATCH_MM + RANGE_NOISE_FRAC * pr[None, :]).sum(axis=1)
+    best = score.max()
+    ties = np.flatnonzero(score == best)
+    return float(shifts[ties[np.argmin(np.abs(shifts[ties]))]])  # the smallest motion among equals
+
+
+def drop_unexplained(nodes: Nodes, reference: Nodes | None, dt_s: float, max_speed_mps: float,
+                     max_turn_radps: float) -> tuple[Nodes, int]:
+    """Remove standard-mode returns that neither their own revolution nor the one before vouches for.
+
+    No packet check can catch a truncated node whose last 1-2 bytes are garbage that keeps the next
+    node aligned: its angle, quality and check bits are real, only its distance is random. The
+    scene can: a real surface shows in adjacent samples (within EXPLAIN_MM, or between two
+    neighbours on a smooth surface) or, for a thin object or an edge, in the previous revolution
+    near the same place. So a return unexplained by its neighbours is kept only if the reference
+    revolution (``dt_s`` earlier) has a return within the motion the lidar can make in that time
+    (``max_speed_mps``, ``max_turn_radps``): at the angle the range profiles' best alignment gives
+    (``rotation_between``) +- the bearing a translation can change (asin(v dt / r)) + slack, and
+    within v dt + both looks' range noise + REFERENCE_MARGIN_MM. Without a reference every unexplained return is
+    held back. Returns (kept nodes, count dropped)."""
+    n = len(nodes)
+    if n < 3:
+        return nodes, 0
+    r = nodes.dist_mm()
+    a = nodes.angles_deg()
+    ret = r > 0
+    prev_r, next_r = np.roll(r, 1), np.roll(r, -1)
+    tol = EXPLAIN_MM + RANGE_NOISE_FRAC * r
+    near_prev = (prev_r > 0) & (np.abs(r - prev_r) <= tol)
+    near_next = (next_r > 0) & (np.abs(r - next_r) <= tol)
+    both = (prev_r > 0) & (next_r > 0) & (np.abs(prev_r - next_r) <= SMOOTH_SPAN_MM)
+    between = both & (r >= np.minimum(prev_r, next_r) - tol) & (r <= np.maximum(prev_r, next_r) + tol)
+    suspect = np.flatnonzero(ret & ~(near_prev | near_next | between))
+    if suspect.size == 0:
+        return nodes, 0
+    bad = np.zeros(n, bool)
+    ra, rr = (reference.angles_deg(), reference.dist_mm()) if reference is not None else (None, None)
+    if ra is None or not (rr > 0).sum() >= 2 or not 0.0 < dt_s:
+        bad[suspect] = True
+    else:
+        keep_ref = rr > 0
+        ra, rr = ra[keep_ref], rr[keep_ref]
+        order = np.argsort(ra, kind="stable")
+        ra, rr = ra[order], rr[order]
+        step = 360.0 / max(n, 1)
+        turn = min(np.degrees(max_turn_radps * dt_s), 180.0)
+        shift = rotation_between(a[ret], r[ret], ra, rr, turn)
+        move_mm = max_speed_mps * dt_s * 1000.0
+        rs = r[suspect]
+        half = np.degrees(np.arcsin(np.minimum(move_mm / rs, 1.0))) + WINDOW_SLACK_STEPS * step
+        centre = a[suspect] + shift
+        tol = REFERENCE_MARGIN_MM + move_mm + 2.0 * RANGE_NOISE_FRAC * rs  # the same surface, moved
+        # every reference return within the window: sorted angles, so a range per suspect (wrapped)
+        d = np.abs((ra[None, :] - centre[:, None] + 180.0) % 360.0 - 180.0)  # suspects are few
+        vouched = ((d <= half[:, None]) & (np.abs(rr[None, :] - rs[:, None]) <= tol[:, None])).any(axis=1)
+        bad[suspect[~vouched]] = True
+    if not bad.any():
+        return nodes, 0
+    keep = ~bad
+    flag = nodes.flag[keep].copy()
+    if nodes.flag[0] & 1 and not keep[0] and flag.size:
+        flag[0] |= 1
+    return Nodes(nodes.angle_z_q14[keep], nodes.dist_mm_q2[keep], nodes.quality[keep], flag), int(bad.sum())

@@ -1,8 +1,10 @@
 """The driver publishes no corrupt sample under emulated faults (issue: clean lidar data).
 
 Every published sample of a faulty emulated stream is compared with the emulated truth at its
-angle (services.a1m8.bench.fault_accuracy; the scene has an independent random distance at every
-angle, so a misplaced sample always shows)."""
+angle (services.a1m8.bench.fault_accuracy). Two scenes: "room" - a robot moving at 0.5 m/s and
+turning at up to 1.7 rad/s on the bundled complex map (thin posts included); "random" - a still
+lidar facing an independent random distance at every angle, a scene no room has, where a
+misplaced sample always shows and no neighbour vouches for another."""
 
 from __future__ import annotations
 
@@ -13,12 +15,13 @@ from services.a1m8 import nodes as nd
 from services.a1m8.bench import fault_accuracy
 from services.a1m8.driver import DriverOptions, clean_revolution
 from services.a1m8.nodes import Nodes
-from services.a1m8.stream import RevolutionAssembler, drop_intruders
+from services.a1m8.stream import RevolutionAssembler, drop_intruders, drop_unexplained, rotation_between
 
 
+@pytest.mark.parametrize("scene", ["room", "random"])
 @pytest.mark.parametrize("garbage,drop", [(0.02, 0.0), (0.05, 0.0), (0.0, 0.02), (0.0, 0.05), (0.05, 0.05)])
-def test_express_publishes_no_sample_off_under_faults(garbage, drop):
-    r = fault_accuracy("express", garbage, drop, seconds=6.0, seed=3)
+def test_express_publishes_no_sample_off_under_faults(garbage, drop, scene):
+    r = fault_accuracy("express", garbage, drop, seconds=6.0, seed=3, scene=scene)
     assert r["scans"] >= 38 and r["samples"] > 20000
     assert r["off"] == 0 and r["disordered_scans"] == 0
     if drop:
@@ -27,33 +30,41 @@ def test_express_publishes_no_sample_off_under_faults(garbage, drop):
 
 @pytest.mark.parametrize("garbage,drop", [(0.02, 0.0), (0.05, 0.0), (0.0, 0.02), (0.0, 0.05)])
 def test_standard_publishes_no_sample_off_under_garbage_or_lost_packets(garbage, drop):
-    # before: 10-69 samples of 40 k up to 14 m off, scans out of angle order
+    # before the packet checks: 10-69 samples of 40 k up to 14 m off, scans out of angle order
     r = fault_accuracy("standard", garbage, drop, seconds=20.0, seed=1)
     assert r["scans"] >= 130 and r["off"] == 0 and r["disordered_scans"] == 0
-    assert r["dropped"] < 0.08 * r["samples"]  # the price: samples next to a fault are not published
+    assert r["dropped"] < 0.07 * r["samples"]  # the price: samples next to a fault are not published
 
 
+@pytest.mark.parametrize("rate", [0.02, 0.05])
 @pytest.mark.parametrize("seed", [1, 2, 3, 4])
-def test_standard_garbage_and_truncation_together_at_2_percent_publish_no_sample_off(seed):
-    # before the lost-slot grid check and the first-byte rule: 1 of 38 k in seeds 1 and 4
-    r = fault_accuracy("standard", 0.02, 0.02, seconds=20.0, seed=seed)
+def test_standard_garbage_and_truncation_together_publish_no_sample_off(seed, rate):
+    # before the scene check (in this room): 1 of 37 k at 2 % (seed 1), 0-2 at 5 % (seeds 2, 4); the
+    # truncated node completed by garbage that keeps the next node aligned has real angle, quality
+    # and check bits: only its scene shows it
+    r = fault_accuracy("standard", rate, rate, seconds=20.0, seed=seed)
     assert r["scans"] >= 130 and r["off"] == 0 and r["disordered_scans"] == 0
-    assert r["dropped"] < 0.04 * r["samples"]
+    assert r["dropped"] < 2.0 * rate * r["samples"]
 
 
-def test_standard_garbage_and_truncation_together_at_5_percent_leave_at_most_one_per_stream():
-    # What is left: a truncated node's first 3-4 bytes completed by exactly enough garbage that the
-    # next node is aligned (nothing is lost, no byte is skipped), or garbage landing exactly on a lost
-    # node's grid slot: the right angle, valid check bits, neighbours one step away on each side.
-    # (before: 1-2 per 20 s stream, up to 7.3 m off; before the packet checks: 177 of 38 k)
-    offs = [fault_accuracy("standard", 0.05, 0.05, seconds=20.0, seed=seed) for seed in (1, 2)]
-    for r in offs:
-        assert r["off"] <= 1 and r["disordered_scans"] == 0 and r["dropped"] < 0.09 * r["samples"]
+def test_standard_in_a_random_distance_scene_publishes_no_sample_off_at_5_percent():
+    # No neighbour vouches for anything in this scene, so every return needs the previous turn: the
+    # truncated node completed by aligned garbage is caught unless a sample of the previous turn
+    # within the lidar's possible motion happens to lie near its random distance (seeds 1-10: 1 left,
+    # in seed 7; before the scene check 8, in 7 of 10), and a return whose slot was lost in the
+    # previous turn is held back too (the price here: 7-8 % more dropped)
+    for seed in (1, 2):
+        r = fault_accuracy("standard", 0.05, 0.05, seconds=20.0, seed=seed, scene="random")
+        assert r["off"] == 0 and r["disordered_scans"] == 0 and r["dropped"] < 0.2 * r["samples"]
 
 
-def test_standard_clean_stream_drops_nothing():
+def test_standard_clean_stream_drops_almost_nothing():
     r = fault_accuracy("standard", 0.0, 0.0, seconds=10.0, seed=1)
-    assert r["off"] == 0 and r["dropped"] == 0 and r["samples"] > 19000
+    assert r["off"] == 0 and r["samples"] > 19000
+    assert r["dropped"] < 0.005 * r["samples"]  # 0.2 %: edge samples the previous turn did not see
+    r = fault_accuracy("standard", 0.0, 0.0, seconds=10.0, seed=1, scene="random")
+    assert r["off"] == 0 and r["samples"] > 19000
+    assert r["dropped"] == r["dropped_scene"] < 290  # the first turn has no earlier one to vouch for it
 
 
 def _nodes(deg, mm, flag0=True):
@@ -132,3 +143,41 @@ def test_drop_intruders_removes_a_truncated_head_completed_by_the_next_nodes_fir
     mm[9] = 0x3740 / 4
     kept, dropped = drop_intruders(_nodes(deg, mm))
     assert dropped == 0
+
+
+def _wall(deg, mm):
+    return _nodes(deg, mm, flag0=True)
+
+
+def test_drop_unexplained_removes_a_random_distance_on_a_wall_and_keeps_a_thin_post_seen_before():
+    deg = np.arange(0.5, 360, 1.25)
+    mm = np.full(deg.size, 2000.0) + 200 * np.sin(np.radians(deg))  # a smooth surface
+    now = mm.copy()
+    now[40] = 6500.0  # a truncated node's garbage distance
+    now[100] = 900.0  # a thin post, one sample wide
+    before = mm.copy()
+    before[100 + 4] = 905.0  # seen in the previous turn 5 deg away: the lidar turned
+    kept, dropped = drop_unexplained(_wall(deg, now), _wall(deg, before), 1 / 7, 1.0, 3.0)
+    assert dropped == 1 and 6500.0 not in set(kept.dist_mm()) and 900.0 in set(kept.dist_mm())
+    # the post not seen before (or no previous turn at all): not vouched for, held back
+    kept, dropped = drop_unexplained(_wall(deg, now), _wall(deg, mm), 1 / 7, 1.0, 3.0)
+    assert dropped == 2
+    kept, dropped = drop_unexplained(_wall(deg, now), None, 1 / 7, 1.0, 3.0)
+    assert dropped == 2
+
+
+def test_drop_unexplained_keeps_edges_grazing_surfaces_and_no_returns():
+    deg = np.arange(0.5, 360, 1.25)
+    mm = np.where(deg < 90, 1500.0, 4000.0)  # a depth edge at 90 deg
+    mm[(deg > 200) & (deg < 220)] = np.linspace(3000, 7500, ((deg > 200) & (deg < 220)).sum())  # grazing wall
+    mm[(deg > 300) & (deg < 310)] = 0.0  # nothing within range
+    kept, dropped = drop_unexplained(_wall(deg, mm), _wall(deg, mm), 1 / 7, 1.0, 3.0)
+    assert dropped == 0 and len(kept) == deg.size
+
+
+def test_rotation_between_finds_the_turn_of_the_lidar():
+    deg = np.arange(0.5, 360, 1.25)
+    rng = np.random.default_rng(0)
+    mm = np.repeat(rng.uniform(500, 6000, deg.size // 8 + 1), 8)[:deg.size]  # flat patches
+    turned = np.roll(mm, -6)  # the scene moved 6 steps (7.5 deg) towards lower angles
+    assert rotation_between(deg, turned, deg, mm, 20.0) == pytest.approx(7.5, abs=0.63)  # to half a step
