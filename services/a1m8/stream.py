@@ -12,7 +12,9 @@ sync ``resync_nodes`` consecutive such nodes are required. Express capsules carr
 an 8-bit checksum; after a loss of sync a capsule confirmed by a valid successor is preferred.
 
 ``ResponseReader`` extracts single replies (GET_INFO, ...) after skipping anything that is not
-the expected descriptor. ``RevolutionAssembler`` cuts the node stream at start flags into
+the expected descriptor. Per standard-mode revolution, ``drop_intruders`` removes samples that do
+not fit the angle grid and ``drop_unexplained`` (the scene check) returns that neither their
+neighbours nor the previous revolution vouch for. ``RevolutionAssembler`` cuts the node stream at start flags into
 revolutions with a stamp (time of the first sample) and measured duration.
 """
 
@@ -715,19 +717,21 @@ def rotation_between(a_deg: np.ndarray, r_mm: np.ndarray, ref_a_deg: np.ndarray,
     returns only, the reference sorted by angle."""
     if a_deg.size == 0 or ref_a_deg.size < 2:
         return 0.0
-    shifts = np.arange(-max_deg, max_deg + SHIFT_STEP_DEG / 2, SHIFT_STEP_DEG)
-    probe = a_deg[::max(a_deg.size // 160, 1)]  # a subsample is enough to find the shift
-    pr = r_mm[::max(a_deg.size // 160, 1)]
-    target = np.mod(probe[None, :] + shifts[:, None], 360.0)
-    j = np.searchsorted(ref_a_deg, target) % ref_a_deg.size
+    bins = int(round(360.0 / SHIFT_STEP_DEG))
+    centre = np.arange(bins) * SHIFT_STEP_DEG  # the reference's nearest return at every bin, once
+    j = np.searchsorted(ref_a_deg, centre) % ref_a_deg.size
     jm = (j - 1) % ref_a_deg.size
-    dj = np.abs((ref_a_deg[j] - target + 180.0) % 360.0 - 180.0)
-    djm = np.abs((ref_a_deg[jm] - target + 180.0) % 360.0 - 180.0)
-    near = np.where(dj <= djm, j, jm)
-    score = (np.abs(ref_r_mm[near] - pr[None, :]) <= SHIFT_MATCH_MM + RANGE_NOISE_FRAC * pr[None, :]).sum(axis=1)
-    best = score.max()
-    ties = np.flatnonzero(score == best)
-    return float(shifts[ties[np.argmin(np.abs(shifts[ties]))]])  # the smallest motion among equals
+    closer = np.abs((ref_a_deg[j] - centre + 180.0) % 360.0 - 180.0) <= np.abs((ref_a_deg[jm] - centre + 180.0) % 360.0 - 180.0)
+    ref_at = ref_r_mm[np.where(closer, j, jm)]
+    every = max(a_deg.size // 160, 1)  # a subsample is enough to find the shift
+    probe = np.rint(a_deg[::every] / SHIFT_STEP_DEG).astype(np.int64)
+    pr = r_mm[::every]
+    k = int(max_deg / SHIFT_STEP_DEG)
+    shifts = np.arange(-k, k + 1)
+    got = ref_at[(probe[None, :] + shifts[:, None]) % bins]
+    score = (np.abs(got - pr[None, :]) <= SHIFT_MATCH_MM + RANGE_NOISE_FRAC * pr[None, :]).sum(axis=1)
+    ties = np.flatnonzero(score == score.max())
+    return float(shifts[ties[np.argmin(np.abs(shifts[ties]))]] * SHIFT_STEP_DEG)  # the smallest motion among equals
 
 
 def drop_unexplained(nodes: Nodes, reference: Nodes | None, dt_s: float, max_speed_mps: float,
