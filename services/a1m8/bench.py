@@ -83,49 +83,38 @@ ROOM_YAW_WOBBLE = (0.6, 2.0)  # ... heading along it plus 0.6 rad x sin(2 t): ya
 
 
 def room_source(rate_hz: float = 7.0, seed: int = 0, map_name: str = ROOM_MAP):
-    """A moving robot's revolutions cast by the simulator's scan model on a bundled map (+-0.2 step
-    angle jitter, range noise, no return beyond 8 m), and the list every emulated revolution is
-    appended to as (device deg, mm): the truth to compare with. The samples come at a constant
-    rate, as a spinning device measures them: the angle step drifts slowly with the motor speed
-    (580 +- 20 per turn) and each turn continues where the last one ended, rather than the scan
-    model's independent count (530-630) and phase every turn, which no device produces."""
+    """A moving robot's revolutions as the emulator casts them on a bundled map (the simulator's
+    scan model: +-0.2 step angle jitter, range noise, no return beyond 8 m; samples at a constant
+    rate, emulator.ConstantRateAngles), and the list every emulated revolution is appended to as
+    (device deg, mm): the truth to compare with."""
     import cv2
 
     from services.maps.map_io import load_map, resolve_map_argument
-    from services.sim.scan_model import ScanModel, ScanModelOptions
+
+    from .emulator import map_source
 
     grid = load_map(resolve_map_argument(map_name))
     free = grid.free.astype(np.uint8)
     free[0, :] = free[-1, :] = free[:, 0] = free[:, -1] = 0
     row, col = np.unravel_index(int(np.argmax(cv2.distanceTransform(free, cv2.DIST_L2, 5))), free.shape)
     cx, cy = grid.pixel_to_world(row, col)
-    model = ScanModel(grid, ScanModelOptions(rate_hz=rate_hz), seed=seed)
-    rng = np.random.default_rng(seed + 1)
-    state = {"turn": 0, "theta": 0.3 * 360.0 / 580, "step": 360.0 / 580}
-    truth: list[tuple[np.ndarray, np.ndarray]] = []
-    jitter = model.options.angle_jitter_frac
+    turns = [0]
 
-    def angles() -> np.ndarray:
-        r, step = state["turn"], state["step"]
-        count = int(np.ceil((360.0 * (r + 1) - state["theta"]) / step))
-        nominal = state["theta"] + np.arange(count) * step
-        state["theta"] = float(nominal[-1] + step)
-        state["step"] = float(np.clip(step * (1.0 + rng.normal(0.0, 0.002)), 360.0 / 600, 360.0 / 560))
-        deg = nominal - 360.0 * r + rng.uniform(-jitter, jitter, count) * step
-        return np.maximum.accumulate(np.clip(deg, 0.001, 359.999))
-
-    def source():
-        t = state["turn"] / rate_hz
-        deg = angles()
-        state["turn"] += 1
-        model.device_angles_deg = lambda: deg  # this turn's sample angles
+    def pose() -> tuple[float, float, float]:
+        t = turns[0] / rate_hz
+        turns[0] += 1
         w = ROOM_SPEED_MPS / ROOM_ORBIT_M
         amp, freq = ROOM_YAW_WOBBLE
-        _angles, ranges, quality = model.scan(cx + ROOM_ORBIT_M * np.cos(w * t), cy + ROOM_ORBIT_M * np.sin(w * t),
-                                              w * t + np.pi / 2 + amp * np.sin(freq * t))
-        mm = ranges * 1000.0
+        return (cx + ROOM_ORBIT_M * np.cos(w * t), cy + ROOM_ORBIT_M * np.sin(w * t),
+                w * t + np.pi / 2 + amp * np.sin(freq * t))
+
+    cast = map_source(grid, pose, rate_hz, seed)
+    truth: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def source():
+        deg, mm, quality = cast()
         truth.append((deg, mm))
-        return deg, mm, np.asarray(quality, np.uint8)
+        return deg, mm, quality
 
     return source, truth
 

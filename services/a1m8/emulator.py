@@ -271,25 +271,57 @@ class PoseFollower:
             return self._pose
 
 
+class ConstantRateAngles:
+    """Device angles [deg] of consecutive revolutions as a spinning A1M8 measures them: at a constant
+    sample rate, so each turn continues where the last one ended and the angle step drifts only
+    slowly with the motor speed (``samples`` +- ``spread`` per turn, a random walk of 0.2 % per
+    turn), each sample +- ``jitter_frac`` step off its slot. (The scan model alone draws an
+    independent count, 530-630, and phase for every turn: no device does, and express capsules
+    spanning two such turns cannot be decoded.)"""
+
+    def __init__(self, seed: int, jitter_frac: float = 0.2, samples: int = 580, spread: int = 20) -> None:
+        self.rng = np.random.default_rng(seed)
+        self.jitter = jitter_frac
+        self.step_range = (360.0 / (samples + spread), 360.0 / (samples - spread))
+        self.step = 360.0 / samples
+        self.theta = 0.3 * self.step  # unwrapped nominal angle of the next sample
+        self.turn = 0
+
+    def __call__(self) -> np.ndarray:
+        end = 360.0 * (self.turn + 1)
+        count = int(np.ceil((end - self.theta) / self.step))
+        nominal = self.theta + np.arange(count) * self.step
+        self.theta = float(nominal[-1] + self.step)
+        deg = nominal - 360.0 * self.turn + self.rng.uniform(-self.jitter, self.jitter, count) * self.step
+        self.step = float(np.clip(self.step * (1.0 + self.rng.normal(0.0, 0.002)), *self.step_range))
+        self.turn += 1
+        return np.maximum.accumulate(np.clip(deg, 0.001, 359.999))
+
+
 def scan_model_source(map_path: str, pose, rate_hz: float, seed: int,
                       lidar_yaw_rad: float = 0.0) -> RevolutionSource:
     """Revolutions cast by the simulator's scan model (device degrees, mm, quality) at ``pose``:
     a fixed (x, y, theta), or a callable returning the pose to cast the next revolution from
-    (a PoseFollower)."""
-    from schemas import robot_rad_to_device_deg
+    (a PoseFollower). Sample angles come at a constant rate (ConstantRateAngles)."""
     from services.maps.map_io import load_map
+
+    return map_source(load_map(map_path), pose, rate_hz, seed, lidar_yaw_rad)
+
+
+def map_source(grid, pose, rate_hz: float, seed: int, lidar_yaw_rad: float = 0.0) -> RevolutionSource:
+    """``scan_model_source`` on a loaded map (``services.maps.map_io.MapImage``)."""
     from services.sim.scan_model import ScanModel, ScanModelOptions
 
-    model = ScanModel(load_map(map_path), ScanModelOptions(rate_hz=rate_hz, lidar_yaw_rad=lidar_yaw_rad), seed=seed)
-
+    model = ScanModel(grid, ScanModelOptions(rate_hz=rate_hz, lidar_yaw_rad=lidar_yaw_rad), seed=seed)
+    angles = ConstantRateAngles(seed + 1, model.options.angle_jitter_frac)
+    turn: dict[str, np.ndarray] = {}
+    model.device_angles_deg = lambda: turn["deg"]  # the scan model casts at this turn's angles
     pose_now = pose if callable(pose) else (lambda: pose)
 
     def source() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        angles, ranges, quality = model.scan(*pose_now())
-        deg = robot_rad_to_device_deg(angles, lidar_yaw_rad)
-        # keep the measured order strictly increasing within [0, 360)
-        deg = np.where(np.arange(deg.shape[0]) == 0, np.where(deg > 359.0, deg - 360.0, deg), deg)
-        return np.maximum.accumulate(deg), ranges * 1000.0, np.asarray(quality, np.uint8)
+        turn["deg"] = deg = angles()
+        _robot_rad, ranges, quality = model.scan(*pose_now())
+        return deg, ranges * 1000.0, np.asarray(quality, np.uint8)
 
     return source
 

@@ -181,3 +181,30 @@ def test_rotation_between_finds_the_turn_of_the_lidar():
     mm = np.repeat(rng.uniform(500, 6000, deg.size // 8 + 1), 8)[:deg.size]  # flat patches
     turned = np.roll(mm, -6)  # the scene moved 6 steps (7.5 deg) towards lower angles
     assert rotation_between(deg, turned, deg, mm, 20.0) == pytest.approx(7.5, abs=0.63)  # to half a step
+
+
+def test_emulated_turns_continue_at_a_constant_sample_rate():
+    from services.a1m8.emulator import ConstantRateAngles
+
+    angles = ConstantRateAngles(seed=0)
+    turns = [angles() for _ in range(50)]
+    counts = [t.size for t in turns]
+    assert 559 <= min(counts) and max(counts) <= 601 and max(np.abs(np.diff(counts))) <= 5  # a motor drifts (< 1 %)
+    for prev, nxt in zip(turns, turns[1:]):
+        assert np.all(np.diff(nxt) > 0) and 0.0 < nxt[0] and nxt[-1] < 360.0
+        step = 360.0 / prev.size
+        assert 0.5 * step < (360.0 - prev[-1]) + nxt[0] < 1.5 * step  # the next turn goes on where this one ended
+
+
+def test_cleaner_holds_back_unexplained_returns_without_a_recent_reference():
+    from services.a1m8.driver import RevolutionCleaner
+    from services.a1m8.stream import Revolution
+
+    deg = np.arange(0.5, 360, 1.25)
+    mm = np.full(deg.size, 2000.0)
+    mm[60] = 900.0  # a thin post, in both turns
+    cleaner = RevolutionCleaner("standard", DriverOptions(scan_mode="standard"))
+    assert cleaner.clean(Revolution(_nodes(deg, mm), 10.0, 0.14))[1] == 1  # first turn: nothing vouches
+    assert cleaner.clean(Revolution(_nodes(deg, mm), 10.14, 0.14))[1] == 0  # the turn before shows it
+    assert cleaner.clean(Revolution(_nodes(deg, mm), 12.0, 0.14))[1] == 1  # 1.9 s later: too old to vouch
+    assert RevolutionCleaner("express", DriverOptions()).clean(Revolution(_nodes(deg, mm), 0.0, 0.14))[1] == 0
