@@ -85,7 +85,8 @@ class DriverOptions:
 def clean_revolution(nodes: Nodes, mode: str, o: DriverOptions) -> tuple[Nodes, int]:
     """What the driver publishes of one decoded revolution: standard-mode samples that do not fit
     the revolution's spacing removed (3 check bits per node let garbage through), then samples
-    below ``min_quality`` or outside ``range_min_m``..``range_max_m`` turned into no return.
+    below ``min_quality`` (standard: quality 0, which carries no measurement, whatever the
+    distance bytes say) or outside ``range_min_m``..``range_max_m`` turned into no return.
     Returns (nodes, count removed)."""
     dropped = 0
     if mode == "standard":
@@ -94,6 +95,8 @@ def clean_revolution(nodes: Nodes, mode: str, o: DriverOptions) -> tuple[Nodes, 
     drop = np.zeros(len(nodes), bool)
     if o.min_quality > 0:
         drop |= quality < o.min_quality
+    if mode == "standard":  # the device sends quality 0 with every no return: a distance with it is garbage
+        drop |= quality == 0
     if o.range_min_m > 0:
         drop |= dist < int(o.range_min_m * 4000)
     if math.isfinite(o.range_max_m):

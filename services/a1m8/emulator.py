@@ -3,7 +3,7 @@
 It answers like an A1M8 (protocol.py): GET_INFO (model 0x18, firmware 1.29, hardware 7, a
 serial number), GET_HEALTH, GET_SAMPLERATE, STOP, RESET (boot banner after a short boot time),
 SCAN / FORCE_SCAN (5-byte nodes, every other scan-model sample: ~2000 samples/s) and
-EXPRESS_SCAN (legacy 84-byte capsules, every scan-model sample: 530-630 per revolution at 7 Hz,
+EXPRESS_SCAN (legacy 84-byte capsules, every scan-model sample: 560-600 per revolution at 7 Hz,
 ~4000 samples/s); SET_MOTOR_PWM and unknown commands are ignored, as an A1 does. Revolutions
 come from the simulator's scan model (services.sim.scan_model) on a map, paced in real time,
 at a fixed pose (``--pose``) or at a moving one: ``--pose-key sim/truth`` follows the simulated

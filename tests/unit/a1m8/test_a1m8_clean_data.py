@@ -39,7 +39,7 @@ def test_standard_publishes_no_sample_off_under_garbage_or_lost_packets(garbage,
 @pytest.mark.parametrize("rate", [0.02, 0.05])
 @pytest.mark.parametrize("seed", [1, 2, 3, 4])
 def test_standard_garbage_and_truncation_together_publish_no_sample_off(seed, rate):
-    # before the scene check (in this room): 1 of 37 k at 2 % (seed 1), 0-2 at 5 % (seeds 2, 4); the
+    # without the scene check (--no-scene-check) at 5 %: 3 of 34 k in seed 4, 9 in seeds 1-10; the
     # truncated node completed by garbage that keeps the next node aligned has real angle, quality
     # and check bits: only its scene shows it
     r = fault_accuracy("standard", rate, rate, seconds=20.0, seed=seed)
