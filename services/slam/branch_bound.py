@@ -225,22 +225,132 @@ def _top_kernel(grids, rows, cols, starts, depth_top):
     return out
 
 
-# the kernels call this module global: the Python scorer, or its compiled version once bound
+def _flat_score(flat, base, idx, a, off):
+    """``_node_score`` on the flattened, widely padded grids: sum over points of
+    flat[base + idx[a, i] + off] (idx = padded row * width + col; base = level offset, off = sy *
+    width + sx). No clipping: ``match`` uses it only when every index of the window lies inside."""
+    n = idx.shape[1]
+    s = 0
+    for i in range(n):
+        s += flat[base + idx[a, i] + off]
+    return s
+
+
+def _flat_bnb_kernel(flat, level, wp, idx, top_a, top_sx, top_sy, top_key, depth_top, wc, nx, k_mul, best_key0,
+                     ex_x, ex_y, ex_r2):
+    """``_bnb_kernel`` on the flattened grids (``_flat_score``): the same search, the same result."""
+    m = top_a.shape[0]
+    cap = m + 4 * (depth_top + 2)
+    sa = np.empty(cap, np.int64)
+    ssx = np.empty(cap, np.int64)
+    ssy = np.empty(cap, np.int64)
+    sh = np.empty(cap, np.int64)
+    sk = np.empty(cap, np.int64)
+    for i in range(m):
+        sa[i] = top_a[i]
+        ssx[i] = top_sx[i]
+        ssy[i] = top_sy[i]
+        sh[i] = depth_top
+        sk[i] = top_key[i]
+    sp = m
+    best_key = best_key0
+    ba = -1
+    bsx = 0
+    bsy = 0
+    evaluated = 0
+    ca = np.empty(4, np.int64)
+    csx = np.empty(4, np.int64)
+    csy = np.empty(4, np.int64)
+    ck = np.empty(4, np.int64)
+    ny = nx
+    while sp > 0:
+        sp -= 1
+        key = sk[sp]
+        if key <= best_key:
+            continue
+        a = sa[sp]
+        x0 = ssx[sp]
+        y0 = ssy[sp]
+        h = sh[sp]
+        if _excluded_nb(x0, y0, 1 << h, ex_x, ex_y, ex_r2):
+            continue
+        if h == 0:
+            best_key = key
+            ba = a
+            bsx = x0
+            bsy = y0
+            continue
+        half = 1 << (h - 1)
+        nc = 0
+        base = (h - 1) * level
+        for q in range(4):
+            cx = x0 + half * (q & 1)
+            cy = y0 + half * (q >> 1)
+            if cx > wc or cy > wc:
+                continue
+            s = _flat_score_nb(flat, base, idx, a, cy * wp + cx)
+            evaluated += 1
+            kk = s * k_mul - ((a * ny + (cy + wc)) * nx + (cx + wc))
+            if kk <= best_key:
+                continue
+            j = nc
+            while j > 0 and ck[j - 1] > kk:
+                ca[j] = ca[j - 1]
+                csx[j] = csx[j - 1]
+                csy[j] = csy[j - 1]
+                ck[j] = ck[j - 1]
+                j -= 1
+            ca[j] = a
+            csx[j] = cx
+            csy[j] = cy
+            ck[j] = kk
+            nc += 1
+        for j in range(nc):
+            sa[sp] = ca[j]
+            ssx[sp] = csx[j]
+            ssy[sp] = csy[j]
+            sh[sp] = h - 1
+            sk[sp] = ck[j]
+            sp += 1
+    return best_key, ba, bsx, bsy, evaluated
+
+
+def _flat_top_kernel(flat, level, wp, idx, starts, depth_top):
+    """``_top_kernel`` on the flattened grids."""
+    na = idx.shape[0]
+    ns = starts.shape[0]
+    out = np.empty(na * ns * ns, np.int64)
+    base = depth_top * level
+    k = 0
+    for a in range(na):
+        for iy in range(ns):
+            for ix in range(ns):
+                out[k] = _flat_score_nb(flat, base, idx, a, starts[iy] * wp + starts[ix])
+                k += 1
+    return out
+
+
+# the kernels call these module globals: the Python scorers, or their compiled versions once bound
 _node_score_nb = _node_score
+_flat_score_nb = _flat_score
 _excluded_nb = _excluded
 _kernels: tuple | None = None
+FLAT_MAX_CELLS = 1 << 26       # widely padded grids (flat kernels) up to this many cells per level
 
 
 def _get_kernels():
-    """(top, bnb) numba kernels, or None without numba (first call compiles or loads the cache)."""
-    global _kernels, _node_score_nb, _excluded_nb
+    """(top, bnb, flat top, flat bnb) numba kernels, or None without numba (first call compiles or
+    loads the cache)."""
+    global _kernels, _node_score_nb, _excluded_nb, _flat_score_nb
     if _kernels is None and numba_error() is None:
         node = compile_kernel(_node_score)
         if node is None:
             return None
         _node_score_nb = node      # bound before the kernels compile: they call the compiled ones
+        _flat_score_nb = compile_kernel(_flat_score)
         _excluded_nb = compile_kernel(_excluded)
-        _kernels = (compile_kernel(_top_kernel), compile_kernel(_bnb_kernel))
+        _kernels = (compile_kernel(_top_kernel), compile_kernel(_bnb_kernel), compile_kernel(_flat_top_kernel),
+                    compile_kernel(_flat_bnb_kernel))
     return _kernels
 
 
@@ -307,6 +417,22 @@ class BranchAndBoundMatcher:
         self.quantized = quantize(lik)
         self.grids = precomputation_grids(self.quantized, self.depth)
         self.pad = 1 << (self.depth - 1)
+        self._wide: tuple[int, np.ndarray] | None = None     # (extra padding E, flat grids padded by E)
+        self._top_cache: tuple | None = None                  # (key, top scores) of the last window
+
+    def _wide_grids(self, extra: int) -> tuple[int, np.ndarray] | None:
+        """(E, the grids padded by E >= extra more zero cells on every side, flattened), or None
+        when that would exceed FLAT_MAX_CELLS per level. Grown in steps of 64 cells, kept."""
+        if self._wide is not None and self._wide[0] >= extra:
+            return self._wide
+        e = ((max(extra, 0) + 63) // 64) * 64
+        d, hp, wp = self.grids.shape
+        if (hp + 2 * e) * (wp + 2 * e) > FLAT_MAX_CELLS:
+            return None
+        wide = np.zeros((d, hp + 2 * e, wp + 2 * e), np.uint8)
+        wide[:, e:e + hp, e:e + wp] = self.grids
+        self._wide = (e, wide.reshape(-1))
+        return self._wide
 
     @classmethod
     def from_probability(cls, prob: np.ndarray, resolution_m: float, origin_x_m: float, origin_y_m: float, *,
@@ -381,10 +507,30 @@ class BranchAndBoundMatcher:
         a_g, sy_g, sx_g = np.meshgrid(np.arange(len(thetas), dtype=np.int64), starts, starts, indexing="ij")
         a_t, sy_t, sx_t = a_g.ravel(), sy_g.ravel(), sx_g.ravel()
         kernels = _get_kernels() if self.kernel in ("auto", "numba") else None
+        flat = None
         if kernels is not None:
+            # every cell the window reads, (rows + sy, cols + sx) for |sy|, |sx| <= wc, inside the
+            # widely padded grids: the flat kernels (no clipping; points sorted by cell per rotation
+            # for locality - integer sums, the same scores)
+            _d, hp, wp = self.grids.shape
+            extra = max(wc - int(rows.min()), int(rows.max()) + wc - (hp - 1),
+                        wc - int(cols.min()), int(cols.max()) + wc - (wp - 1), 0)
+            wide = self._wide_grids(extra)
+            if wide is not None:
+                e, flat = wide
+                wpe = wp + 2 * e
+                idx = np.sort((rows + e) * wpe + (cols + e), axis=1)
+                level = (hp + 2 * e) * wpe
+        cache_key = (pts.tobytes(), float(x), float(y), float(theta), wc, len(thetas), step, flat is not None)
+        if self._top_cache is not None and self._top_cache[0] == cache_key:
+            scores = self._top_cache[1]     # the same points and window (the next-best searches)
+        elif flat is not None:
+            scores = kernels[2](flat, level, wpe, idx, starts, top_h)
+        elif kernels is not None:
             scores = kernels[0](self.grids, rows, cols, starts, top_h)
         else:
             scores = _score_nodes(self.grids, top_h, rows, cols, a_t, sx_t, sy_t)
+        self._top_cache = (cache_key, scores)
         keys = scores * k_mul - ((a_t * nx + (sy_t + wc)) * nx + (sx_t + wc))
         discs = np.zeros((0, 3))
         if exclude is not None and len(exclude):
@@ -401,7 +547,10 @@ class BranchAndBoundMatcher:
         order = np.argsort(keys[keep], kind="stable")
         a_t, sx_t, sy_t, keys = a_t[keep][order], sx_t[keep][order], sy_t[keep][order], keys[keep][order]
         evaluated = len(thetas) * ns * ns
-        if kernels is not None:
+        if flat is not None:
+            best_key, ba, bsx, bsy, ev = kernels[3](flat, level, wpe, idx, a_t, sx_t, sy_t, keys, top_h, wc,
+                                                    nx, k_mul, best0, ex_x, ex_y, ex_r2)
+        elif kernels is not None:
             best_key, ba, bsx, bsy, ev = kernels[1](self.grids, rows, cols, a_t, sx_t, sy_t, keys, top_h, wc,
                                                     nx, k_mul, best0, ex_x, ex_y, ex_r2)
         else:

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from services.slam import branch_bound as bb
 from services.slam.branch_bound import (BranchAndBoundMatcher, angular_step_rad, precomputation_grids,
                                         window_angles)
 from services.slam import synthetic as syn
@@ -78,9 +79,20 @@ def test_precomputation_grids_are_block_maxima():
                 assert g[h, r, c] == big[r:r + b, c:c + b].max()
 
 
-@pytest.mark.parametrize("kernel", ["numpy", "numba"])
+@pytest.fixture
+def kernel_path(request, monkeypatch):
+    """"numpy", "numba" (the flat kernels on the widely padded grids) or "numba-clipped" (the
+    clipping kernels, used when the padded grids would be too large) -> the matcher's kernel."""
+    if request.param == "numba-clipped":
+        monkeypatch.setattr(bb, "FLAT_MAX_CELLS", 0)
+        return "numba"
+    return request.param
+
+
+@pytest.mark.parametrize("kernel_path", ["numpy", "numba", "numba-clipped"], indirect=True)
 @pytest.mark.parametrize("case", range(6))
-def test_equals_exhaustive_search(kernel, case):
+def test_equals_exhaustive_search(kernel_path, case):
+    kernel = kernel_path
     rng = np.random.default_rng(100 + case)
     if case % 2 == 0:      # the room's smooth likelihood field
         m = BranchAndBoundMatcher.from_probability(PROB, RES, OX, OY, sigma_m=0.08, depth=3 + case % 3, kernel=kernel)
@@ -117,17 +129,30 @@ def test_equals_exhaustive_search(kernel, case):
         assert first.evaluated < full
 
 
-@pytest.mark.parametrize("kernel", ["numpy", "numba"])
-def test_kernels_agree_on_a_whole_map_search(kernel):
+@pytest.mark.parametrize("kernel_path", ["numpy", "numba", "numba-clipped"], indirect=True)
+def test_kernels_agree_on_a_whole_map_search(kernel_path):
+    kernel = kernel_path
     rng = np.random.default_rng(7)
     pose = clear_pose(rng)
     pts = scan_points(pose, rng)[::6]
-    ref = BranchAndBoundMatcher.from_probability(PROB, RES, OX, OY, kernel="numba").match(
+    ref = BranchAndBoundMatcher.from_probability(PROB, RES, OX, OY, kernel="numpy").match(
         pts, 5.0, 4.0, 0.0, 5.5, math.pi, 0.3)
-    got = BranchAndBoundMatcher.from_probability(PROB, RES, OX, OY, kernel=kernel).match(
-        pts, 5.0, 4.0, 0.0, 5.5, math.pi, 0.3)
+    m = BranchAndBoundMatcher.from_probability(PROB, RES, OX, OY, kernel=kernel)
+    got = m.match(pts, 5.0, 4.0, 0.0, 5.5, math.pi, 0.3)
     assert ref is not None and got is not None
     assert (got.x, got.y, got.theta, got.score) == (ref.x, ref.y, ref.theta, ref.score)
+    # the next-best searches reuse the coarsest scores of the same points and window: still exact
+    ex = [(got.x, got.y, 1.0)]
+    ref2 = BranchAndBoundMatcher.from_probability(PROB, RES, OX, OY, kernel="numpy").match(
+        pts, 5.0, 4.0, 0.0, 5.5, math.pi, 0.0, exclude=ex)
+    got2 = m.match(pts, 5.0, 4.0, 0.0, 5.5, math.pi, 0.0, exclude=ex)
+    assert m._top_cache is not None
+    assert (got2.x, got2.y, got2.theta, got2.score) == (ref2.x, ref2.y, ref2.theta, ref2.score)
+    # other points in the same window: not the cached scores
+    got3 = m.match(pts[::2], 5.0, 4.0, 0.0, 5.5, math.pi, 0.0)
+    ref3 = BranchAndBoundMatcher.from_probability(PROB, RES, OX, OY, kernel="numpy").match(
+        pts[::2], 5.0, 4.0, 0.0, 5.5, math.pi, 0.0)
+    assert (got3.x, got3.y, got3.theta, got3.score) == (ref3.x, ref3.y, ref3.theta, ref3.score)
 
 
 def test_finds_known_poses_over_the_whole_map():
