@@ -59,6 +59,7 @@ import numpy as np
 from schemas import Pose
 
 from .branch_bound import BranchAndBoundMatcher
+from .likelihood import build_likelihood
 from .slam import Slam, SlamInputError, compose, relative, voxel_filter, wrap
 
 MODES = ("mapping", "localizing")
@@ -303,7 +304,6 @@ class Hypothesis:
     misses: int = 0             # tracked scans in a row that disagreed
     disagreement: float = 0.0   # sum over the scans (the search's, then each tracked one) of the share of
     #                             counted beams that disagree: ~0 at the right place on an exact map
-    lf: object = None           # the Slam's likelihood-field cache around it
 
     @property
     def agreement(self) -> float:
@@ -344,6 +344,8 @@ class Localizer:
         self._open: BranchAndBoundMatcher | None = None
         self._open_key = None
         self._beam: BeamModel | None = None
+        self._field = None                   # likelihood field of the whole map (field())
+        self._field_key = None
         self._beam_key = None
         self._scratch: Slam | None = None    # while lost: a small map of its own, to place the recent scans
         self._history: list = []             # (angles, ranges, points, scratch pose) of the key scans
@@ -447,6 +449,26 @@ class Localizer:
         self._open = BranchAndBoundMatcher(lik, m.resolution_m, m.origin_x_m, m.origin_y_m, depth=self.options.depth)
         self._open_key = key
         return self._open
+
+    def field(self):
+        """The Slam's likelihood field over the whole known map plus the lidar's range (built once
+        per map version): the candidates' and hypotheses' matches all read it, where each used to
+        build a field of its own around it (~7 ms each, the same values: a cell's field depends
+        only on the walls within 3 sigma)."""
+        s = self.slam
+        g = s.grid
+        key = (id(g), g.generation, g.updates)
+        if self._field is not None and key == self._field_key:
+            return self._field
+        bbox = g.known_bbox()
+        r0, r1, c0, c1 = bbox if bbox is not None else (0, 1, 0, 1)
+        res = g.resolution
+        m = s.options.range_max_m + 1.0 + s.options.search_linear_m
+        self._field = build_likelihood(g, g.origin_x + c0 * res - m, g.origin_y + r0 * res - m,
+                                       g.origin_x + c1 * res + m, g.origin_y + r1 * res + m,
+                                       s.options.likelihood_sigma_m)
+        self._field_key = key
+        return self._field
 
     def beam_model(self) -> BeamModel:
         """Ray caster of the Slam's map (rebuilt when the map changed)."""
@@ -653,13 +675,10 @@ class Localizer:
         try:
             for h in self._hyps:
                 pred = compose((h.x, h.y, h.theta), delta)
-                s._lf = h.lf                      # each hypothesis keeps the likelihood field around it
                 pose, score = self._refine(points, _Start(*pred))
-                h.lf = s._lf
                 self._update_hypothesis(h, pose, score, pred, current, live)
         finally:
             s.options = saved
-        s._lf = None
         # hypotheses that converged on the same place are one
         live.sort(key=lambda h: -h.agreement)
         merged: list[Hypothesis] = []
@@ -765,10 +784,16 @@ class Localizer:
         s = self.slam
         saved = s._rejects_in_row
         s._rejects_in_row = s.options.max_rejects      # verification: take the match as it is
+        field = self.field()
+        g = s.grid
+        # one likelihood field of the whole fixed map, shared by every candidate and hypothesis
+        # (the Slam's cache, centred on this candidate: it never needs a rebuild)
+        s._lf = (field, (c.x, c.y, c.theta), math.inf, g.generation, g.updates)
         try:
             pose, score, _ = s._match(points, (c.x, c.y, c.theta))
         finally:
             s._rejects_in_row = saved
+            s._lf = None
         if math.hypot(pose[0] - c.x, pose[1] - c.y) > self.options.verify_max_shift_m:
             return pose, 0.0
         return pose, float(score)
