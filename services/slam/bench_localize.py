@@ -9,7 +9,8 @@ Sections (each on the simulator's World and A1M8 scan model, seeded):
 
 - ``reloc``: ``--poses`` random poses per map (>= 0.3 m clearance, any heading); the Localizer
   (``--localize`` mode, no pose given) gets scan after scan until it accepts a fix or ``--budget-s``
-  of CPU time (all of the Localizer's, the search and the hypothesis tracking) is spent. The robot
+  of CPU time (all of the Localizer's, the search and the hypothesis tracking; the simulator's
+  own ray casting of the scans is not counted: it is not the robot's) is spent. The robot
   drives meanwhile (``--still``: it stands): what an operator does with a lost robot, as a
   reactive rule on the scan alone (``wander``: 0.3 m/s straight while the way is clear, else turn
   on the spot at 30 deg/s), and it does not wait for the localizer - the sim advances by the CPU
@@ -163,36 +164,39 @@ def reloc_section(name: str, map_path: str, poses: int, budget_s: float, seed: i
     for pose in targets:
         loc = _localizer(map_path)
         world.set_pose(*pose)
-        c0 = time.process_time()
+        spent = 0.0          # the Localizer's CPU (the simulator's own is not the robot's) [s]
         n = 0
         fix = None
-        last_pose = world.pose
         stamp = 0.0
         driven = 0.0
-        while time.process_time() - c0 < budget_s:
-            a, r, _q = world.scan()
+        a, r, _q = world.scan()
+        while spent < budget_s:
             n += 1
             u0 = time.process_time()
             try:
                 p = loc.update(a, r, stamp)
             except SlamInputError:
                 p = None
+            took = time.process_time() - u0
+            spent += took
             if p is not None and p.status == "matched":
                 fix = p
                 break
             # the robot does not wait for the localizer: it moves on during the CPU time the scan
             # took (at least one scan period; the scans meanwhile are missed)
-            periods = 1 if still else max(1, math.ceil((time.process_time() - u0) / SCAN_PERIOD_S))
+            periods = 1 if still else max(1, math.ceil(took / SCAN_PERIOD_S))
             for _ in range(periods):
                 if not still:
                     before = world.pose
                     world.command(*wander(a, r))
                     world.step(SCAN_PERIOD_S)
                     driven += math.hypot(world.pose[0] - before[0], world.pose[1] - before[1])
-                    a, r, _q = world.scan()
+                    a, r, _q = world.scan()      # the wander rule reacts to every scan
                 stamp += SCAN_PERIOD_S
+            if still:
+                a, r, _q = world.scan()
         truth = world.pose
-        cpu = time.process_time() - c0
+        cpu = spent
         cpus.append(cpu)
         if fix is not None and cpu > budget_s:           # the scan that gave it ended past the budget
             reasons["over budget"] = reasons.get("over budget", 0) + 1
