@@ -191,3 +191,34 @@ def test_a_perfect_look_alike_is_never_accepted():
     # the truth and its mirror, tracked (as of the last scan used: one per hyp_period_s, 0.18 m of driving)
     lag = 0.3 * loc.options.hyp_period_s + 0.05
     assert abs(xs[0] - truth[0]) < lag and abs(xs[1] - (24.0 - truth[0])) < lag, (xs, truth)
+
+
+def test_shared_field_equals_the_slams_own_local_field():
+    """The one likelihood field of the whole map that every candidate and hypothesis match reads
+    has the values a field built around one pose has (a cell depends only on walls within 3 sigma),
+    covers the lidar's range beyond the map, is built once, and is not left in the Slam's cache."""
+    from services.slam.likelihood import build_likelihood
+
+    loc = localizer()
+    s = loc.slam
+    f = loc.field()
+    assert loc.field() is f                              # built once per map version
+    g = s.grid
+    r0, r1, c0, c1 = g.known_bbox()
+    reach = int(s.options.range_max_m / g.resolution)
+    assert f.r0 <= r0 - reach and f.c0 <= c0 - reach
+    assert f.r0 + f.data.shape[0] >= r1 + reach and f.c0 + f.data.shape[1] >= c1 + reach
+    local = build_likelihood(g, 5.0, 3.0, 9.0, 6.0, s.options.likelihood_sigma_m)
+    h, w = local.data.shape
+    i, j = local.r0 - f.r0, local.c0 - f.c0
+    m = int(math.ceil(3.0 * s.options.likelihood_sigma_m / g.resolution)) + 2   # the local patch's own border
+    np.testing.assert_array_equal(f.data[i + m:i + h - m, j + m:j + w - m], local.data[m:h - m, m:w - m])
+    # a candidate's refinement reads it and leaves the Slam's cache empty
+    world = World(MAP, (6.5, 3.5, 2.0), seed=5)
+    a, r, _q = world.scan()
+    pts, _ = s._points(a, r)
+    from services.slam.localizer import _Start
+
+    pose, score = loc._refine(pts, _Start(6.55, 3.47, 2.02))
+    assert s._lf is None
+    assert math.hypot(pose[0] - 6.5, pose[1] - 3.5) < 0.03 and score > 0.5
