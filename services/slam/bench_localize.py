@@ -219,7 +219,9 @@ def reloc_section(name: str, map_path: str, poses: int, budget_s: float, seed: i
             f = loc.last_fix
             wrong_details.append({"truth": [round(v, 2) for v in pose], "fix": [round(fix.x, 2), round(fix.y, 2),
                                   round(fix.theta, 3)], "err_m": round(e, 3), "agreement": round(f.agreement, 3),
-                                  "next": round(f.next_agreement, 3), "candidates": f.candidates})
+                                  "next": round(f.next_agreement, 3), "candidates": f.candidates,
+                                  "see_through": round(f.see_through, 3), "counted": round(f.counted_share, 3),
+                                  "tracked_scans": f.tracked})
     return {"map": name, "poses": poses, "found": found, "found_pct": round(100.0 * found / max(poses, 1), 1),
             "wrong": wrong, "cpu_median_s": round(float(np.median(cpu_found)), 3) if cpu_found else None,
             "cpu_max_s": round(float(np.max(cpu_found)), 3) if cpu_found else None,

@@ -28,10 +28,11 @@ not guess: the candidates that agree well enough become *hypotheses*, tracked as
   the odometry prior); after a gap (scans missed during a long search) an exact branch-and-bound
   search over the motion possible in that time (``max_speed_m_s``, ``max_turn_rad_s``);
 - one scan per ``hyp_period_s``: each hypothesis is moved by that motion, matched to the map in a
-  small window (the Slam's matcher) and the scan ray-cast there; the share of its beams that
-  disagree is added up (``Hypothesis.disagreement``, ~0 at the right place on an exact map);
-  ``hyp_kill_after`` bad scans in a row (agreement < ``hyp_min_agreement``, beams through walls)
-  drop it, and so does falling ``hyp_drop_margin`` behind the best;
+  small window (the Slam's matcher) and the scan ray-cast there; the share of its valid beams
+  that contradict mapped space is added up (``Hypothesis.disagreement``, ~0 at the right place on
+  an exact map; beams into unknown space count neither way); ``hyp_kill_after`` contradicted
+  scans in a row (agreement < ``hyp_min_agreement``, beams through walls, a low refined score
+  where the map knows the place) drop it, and so does falling ``hyp_drop_margin`` behind the best;
 - a fix: the robot moved at least ``hyp_min_travel_m`` since the search (a 360 deg lidar turning
   on the spot sees nothing new), the best hypothesis passes the single-view checks over its
   scans, every other one disagrees at least ``hyp_margin`` scans' worth and ``hyp_margin_ratio``
@@ -117,7 +118,7 @@ class LocalizerOptions:
     path_margin: float = 0.02           # ... each must agree this much less than the fix over the path's key scans
     elsewhere_ratio: float = 0.6        # ... places scoring >= this x the fix (unknown space neutral) are compared
     unknown_likelihood: float = 0.5     # ... the score of a point in unknown space there (0..1)
-    rival_min_counted: float = 0.3      # ... one contradicting no more than the fix is a rival if this share is mapped
+    rival_min_counted: float = 0.15     # ... one contradicting no more than the fix is a rival if this share is mapped
     rival_contradiction_margin: float = 0.05  # ... "no more": up to this share of the valid beams more
     hyp_period_s: float = 0.6           # hypotheses are tracked with one scan per this period [s]
     odometry_gap_s: float = 0.9         # scans further apart than this (missed during a long search) ...
@@ -284,6 +285,8 @@ class Fix:
     cpu_s: float            # CPU of the scan that gave the fix [s]
     evaluated: int
     tracked: int = 0        # scans the hypotheses were tracked before the fix (0: one view sufficed)
+    see_through: float = 0.0     # share of the counted beams seeing past mapped obstacles (over its scans)
+    counted_share: float = 0.0   # share of the valid beams meeting mapped space (over its scans)
 
 
 @dataclass
@@ -303,7 +306,10 @@ class Hypothesis:
     scans: int = 0              # scans tracked since the search
     misses: int = 0             # tracked scans in a row that disagreed
     disagreement: float = 0.0   # sum over the scans (the search's, then each tracked one) of the share of
-    #                             counted beams that disagree: ~0 at the right place on an exact map
+    #                             valid beams that contradict mapped space (counted and disagreeing): ~0 at
+    #                             the right place on an exact map; beams into unknown space are no evidence
+    #                             either way, so a place the map barely saw is not behind for it (per counted
+    #                             beam it was, and a well-mapped look-alike won against the truth there)
 
     @property
     def agreement(self) -> float:
@@ -513,7 +519,7 @@ class Localizer:
         pose, score = self._refine(points, c)
         g, n, tot, th = self._ray_cast(pose, scans, per_scan)
         return Hypothesis(pose[0], pose[1], pose[2], score=score, bnb_score=float(getattr(c, "score", 0.0)),
-                          good=g, counted=n, total=tot, through=th, disagreement=1.0 - (g / n if n else 0.0))
+                          good=g, counted=n, total=tot, through=th, disagreement=(n - g) / tot if tot else 1.0)
 
     def _window(self, m: BranchAndBoundMatcher, hint) -> tuple[float, float, float, float, float]:
         """Search window (centre x, y, theta, +- translation [m], +- rotation [rad]): around the hint, else the map."""
@@ -584,7 +590,7 @@ class Localizer:
                 return None, (f"under-constrained: ({rx:.2f}, {ry:.2f}) scores as well shifted by "
                               f"({dx:+.2f}, {dy:+.2f}) m (a corridor?)")
         return Fix(rx, ry, wrap(rt), top.bnb_score, refined, top.agreement, a_next, candidates,
-                   time.process_time() - t0, evaluated, top.scans), ""
+                   time.process_time() - t0, evaluated, top.scans, top.see_through, top.counted_share), ""
 
     def search(self, angles_rad: np.ndarray, ranges_m: np.ndarray, points: np.ndarray,
                hint: tuple[float, float, float] | None = None, history=None) -> tuple[Fix | None, str]:
@@ -727,18 +733,41 @@ class Localizer:
             pose = pred
         g, n, tot, th = self._ray_cast(pose, current, o.hyp_beams)
         a = g / n if n else 0.0
-        ok = (score >= o.verify_min_score and a >= o.hyp_min_agreement and (n / tot if tot else 0.0) >= o.min_counted
-              and (th / n if n else 1.0) <= o.hyp_max_see_through)
+        # a miss is contradiction by the map: beams disagreeing or seeing through walls, or a low refined
+        # score where the map knows the place; a place the map barely saw (a corner a SLAM tour left
+        # unmapped) is not evidence against it, and dropping the true place there let a look-alike
+        # elsewhere win (1 wrong fix in 50 on the SLAM-made map)
+        ok = self._consistent(score, a, n / tot if tot else 0.0, th / n if n else 1.0)
         h.x, h.y, h.theta, h.score = pose[0], pose[1], wrap(pose[2]), score
         h.good += g
         h.counted += n
         h.total += tot
         h.through += th
         h.scans += 1
-        h.disagreement += 1.0 - a
+        h.disagreement += (n - g) / tot if tot else 1.0
         h.misses = 0 if ok else h.misses + 1
         if h.misses < o.hyp_kill_after:
             live.append(h)
+
+    def _consistent(self, score: float, agreement: float, counted_share: float, see_through: float) -> bool:
+        """A tracked scan does not contradict a hypothesis: enough of its counted beams agree, few see
+        through walls, and the refined score is high enough where the map knows the place (where
+        most beams meet unknown space a low score is no evidence against it)."""
+        o = self.options
+        return (agreement >= o.hyp_min_agreement and see_through <= o.hyp_max_see_through
+                and (score >= o.verify_min_score or counted_share < o.min_counted))
+
+    def _is_rival(self, h: Hypothesis, a_top: float, c_top: float) -> bool:
+        """A place elsewhere rivals the fix along the path: it fits about as well (agreement within
+        ``path_margin``, a good refined score, mapped), or it contradicts the map (beams disagreeing
+        with mapped space, per valid beam) no more than the fix does, with at least
+        ``rival_min_counted`` of its beams on mapped space - whatever its refined score, which is low
+        where most of its points fall in unknown space."""
+        o = self.options
+        contradicts = (h.counted - h.good) / h.total if h.total else 1.0
+        return ((h.score >= o.verify_min_score and h.counted_share >= o.min_counted
+                 and a_top - h.agreement < o.path_margin)
+                or (h.counted_share >= o.rival_min_counted and contradicts <= c_top + o.rival_contradiction_margin))
 
     def _elsewhere(self, top: Hypothesis, points: np.ndarray, pts: np.ndarray, scans, m) -> str:
         """"" when no place of the search window outside the hypotheses fits the path's scans about
@@ -762,15 +791,11 @@ class Localizer:
             if c is None:
                 return ""
             h = self._hypothesis(points, c, scans, per_scan)
-            contradicts = (h.counted - h.good) / h.total if h.total else 1.0
-            if h.score >= o.verify_min_score and (
-                    (h.counted_share >= o.min_counted and a_top - h.agreement < o.path_margin)
-                    or (h.counted_share >= o.rival_min_counted
-                        and contradicts <= c_top + o.rival_contradiction_margin)):
+            if self._is_rival(h, a_top, c_top):
                 if len(self._hyps) < o.max_hypotheses:
                     # its share of disagreeing beams along the path, as if tracked since the search
                     h.scans = top.scans
-                    h.disagreement = (1.0 - h.agreement) * (top.scans + 1)
+                    h.disagreement = (h.counted - h.good) / h.total * (top.scans + 1) if h.total else top.scans + 1.0
                     self._hyps.append(h)
                 return (f"ambiguous: ({top.x:.2f}, {top.y:.2f}) agrees {a_top:.0%} along the path, "
                         f"({h.x:.2f}, {h.y:.2f}) {h.agreement:.0%} of {h.counted_share:.0%} mapped; "

@@ -222,3 +222,62 @@ def test_shared_field_equals_the_slams_own_local_field():
     pose, score = loc._refine(pts, _Start(6.55, 3.47, 2.02))
     assert s._lf is None
     assert math.hypot(pose[0] - 6.5, pose[1] - 3.5) < 0.03 and score > 0.5
+
+
+def test_a_barely_mapped_place_is_not_ruled_out_for_lack_of_evidence():
+    """A hypothesis whose beams mostly meet unknown space (a corner a SLAM tour left unmapped) is
+    not dropped for its low refined score there, and a place elsewhere like that, contradicting the
+    map no more than the fix, is a rival (dropping the true place there let a look-alike win); beams
+    that disagree, see through walls, or a low score on mapped space still count against."""
+    from services.slam.localizer import Hypothesis
+
+    loc = localizer()
+    o = loc.options
+    assert loc._consistent(0.9, 0.95, 0.9, 0.02)
+    assert loc._consistent(0.14, 0.9, 0.22, 0.05)               # mostly unknown: the score is no evidence
+    assert not loc._consistent(0.14, 0.9, 0.8, 0.05)            # mapped and a low score: a miss
+    assert not loc._consistent(0.9, o.hyp_min_agreement - 0.01, 0.9, 0.02)
+    assert not loc._consistent(0.9, 0.95, 0.9, o.hyp_max_see_through + 0.01)
+    # rivals of a fix agreeing 96 % along the path, contradicting 3 % of its valid beams
+    def place(score, agreement, counted_share, total=1000.0):
+        counted = counted_share * total
+        return Hypothesis(0.0, 0.0, 0.0, score=score, good=agreement * counted, counted=counted, total=total)
+    assert loc._is_rival(place(0.85, 0.95, 0.9), 0.96, 0.03)     # fits about as well
+    assert loc._is_rival(place(0.14, 0.86, 0.22), 0.96, 0.03)    # barely mapped, not contradicted
+    assert not loc._is_rival(place(0.85, 0.80, 0.9), 0.96, 0.03)  # contradicts 18 %
+    assert not loc._is_rival(place(0.14, 0.86, o.rival_min_counted - 0.05), 0.96, 0.03)  # nothing mapped
+
+
+def test_disagreement_counts_contradicted_beams_not_unknown_space():
+    """A hypothesis's disagreement is the share of its valid beams that contradict mapped space:
+    at the true pose on a map whose east half was never seen it is no larger than on the whole map
+    (the beams into unknown space are no evidence), while a wrong pose accumulates it."""
+    from dataclasses import replace as dc_replace
+
+    from services.slam.localizer import _Start
+
+    truth = (9.0, 7.5, 0.3)
+    world = World(MAP, truth, seed=8)
+    a, r, _q = world.scan()
+    unknown = MAP.unknown.copy()
+    occupied = MAP.occupied.copy()
+    h, w = occupied.shape
+    cols = int((10.0 - MAP.origin_x) / MAP.resolution)
+    unknown[:, cols:] = True
+    occupied[:, cols:] = False
+    half = dc_replace(MAP, unknown=unknown, occupied=occupied)
+    out = {}
+    for name, image in (("whole", MAP), ("half", half)):
+        opts = SlamOptions(grow=False)
+        slam = Slam(opts)
+        slam.import_state(grid_state_from_map(image, opts))
+        loc = Localizer(slam, "localizing", need_fix=True)
+        pts, _ = slam._points(a, r)
+        scans = [(a, r, pts, (0.0, 0.0, 0.0))]
+        out[name] = loc._hypothesis(pts, _Start(*truth), scans, 360)
+        if name == "whole":
+            out["wrong"] = loc._hypothesis(pts, _Start(truth[0] + 1.5, truth[1] - 1.0, truth[2] + 0.5), scans, 360)
+    assert out["half"].counted_share < out["whole"].counted_share - 0.2
+    assert out["half"].disagreement <= out["whole"].disagreement + 0.01
+    assert out["whole"].disagreement < 0.05
+    assert out["wrong"].disagreement > 0.2
