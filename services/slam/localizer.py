@@ -103,7 +103,7 @@ class LocalizerOptions:
     max_hypotheses: int = 12            # hypotheses tracked at most
     hyp_min_agreement: float = 0.75     # a tracked scan agreeing less is a miss for that hypothesis
     hyp_max_see_through: float = 0.1    # ... and one with more beams seeing through walls
-    hyp_margin: float = 0.5             # a tracked fix: every other hypothesis disagrees more by this many
+    hyp_margin: float = 1.0             # a tracked fix: every other hypothesis disagrees more by this many
     #                                     scans' worth of beams (summed shares of disagreeing beams)
     hyp_margin_ratio: float = 2.0       # ... and at least this many times as much as the fix
     hyp_min_travel_m: float = 1.0       # a tracked fix needs the robot to have moved this far since the search [m]
@@ -114,11 +114,11 @@ class LocalizerOptions:
     hyp_window_rad: float = math.radians(6.0)  # ... and rotation [rad]
     hyp_merge_m: float = 0.25           # hypotheses closer than this (and hyp_merge_rad) are one [m]
     hyp_merge_rad: float = 0.2          # [rad]
-    elsewhere_searches: int = 3         # before a tracked fix: places elsewhere compared (the best first) ...
+    elsewhere_searches: int = 5         # before a tracked fix: places elsewhere compared (the best first) ...
     path_margin: float = 0.02           # ... each must agree this much less than the fix over the path's key scans
     elsewhere_ratio: float = 0.6        # ... places scoring >= this x the fix (unknown space neutral) are compared
     unknown_likelihood: float = 0.5     # ... the score of a point in unknown space there (0..1)
-    rival_min_counted: float = 0.15     # ... one contradicting no more than the fix is a rival if this share is mapped
+    rival_min_counted: float = 0.08     # ... one contradicting no more than the fix is a rival if this share is mapped
     rival_contradiction_margin: float = 0.05  # ... "no more": up to this share of the valid beams more
     hyp_period_s: float = 0.6           # hypotheses are tracked with one scan per this period [s]
     odometry_gap_s: float = 0.9         # scans further apart than this (missed during a long search) ...
