@@ -28,10 +28,11 @@ not guess: the candidates that agree well enough become *hypotheses*, tracked as
   the odometry prior); after a gap (scans missed during a long search) an exact branch-and-bound
   search over the motion possible in that time (``max_speed_m_s``, ``max_turn_rad_s``);
 - one scan per ``hyp_period_s``: each hypothesis is moved by that motion, matched to the map in a
-  small window (the Slam's matcher) and the scan ray-cast there; the share of its beams that
-  disagree is added up (``Hypothesis.disagreement``, ~0 at the right place on an exact map);
-  ``hyp_kill_after`` bad scans in a row (agreement < ``hyp_min_agreement``, beams through walls)
-  drop it, and so does falling ``hyp_drop_margin`` behind the best;
+  small window (the Slam's matcher) and the scan ray-cast there; the share of its valid beams
+  that contradict mapped space is added up (``Hypothesis.disagreement``, ~0 at the right place on
+  an exact map; beams into unknown space count neither way); ``hyp_kill_after`` contradicted
+  scans in a row (agreement < ``hyp_min_agreement``, beams through walls, a low refined score
+  where the map knows the place) drop it, and so does falling ``hyp_drop_margin`` behind the best;
 - a fix: the robot moved at least ``hyp_min_travel_m`` since the search (a 360 deg lidar turning
   on the spot sees nothing new), the best hypothesis passes the single-view checks over its
   scans, every other one disagrees at least ``hyp_margin`` scans' worth and ``hyp_margin_ratio``
@@ -59,6 +60,7 @@ import numpy as np
 from schemas import Pose
 
 from .branch_bound import BranchAndBoundMatcher
+from .likelihood import build_likelihood
 from .slam import Slam, SlamInputError, compose, relative, voxel_filter, wrap
 
 MODES = ("mapping", "localizing")
@@ -101,7 +103,7 @@ class LocalizerOptions:
     max_hypotheses: int = 12            # hypotheses tracked at most
     hyp_min_agreement: float = 0.75     # a tracked scan agreeing less is a miss for that hypothesis
     hyp_max_see_through: float = 0.1    # ... and one with more beams seeing through walls
-    hyp_margin: float = 0.5             # a tracked fix: every other hypothesis disagrees more by this many
+    hyp_margin: float = 1.0             # a tracked fix: every other hypothesis disagrees more by this many
     #                                     scans' worth of beams (summed shares of disagreeing beams)
     hyp_margin_ratio: float = 2.0       # ... and at least this many times as much as the fix
     hyp_min_travel_m: float = 1.0       # a tracked fix needs the robot to have moved this far since the search [m]
@@ -112,11 +114,11 @@ class LocalizerOptions:
     hyp_window_rad: float = math.radians(6.0)  # ... and rotation [rad]
     hyp_merge_m: float = 0.25           # hypotheses closer than this (and hyp_merge_rad) are one [m]
     hyp_merge_rad: float = 0.2          # [rad]
-    elsewhere_searches: int = 3         # before a tracked fix: places elsewhere compared (the best first) ...
+    elsewhere_searches: int = 5         # before a tracked fix: places elsewhere compared (the best first) ...
     path_margin: float = 0.02           # ... each must agree this much less than the fix over the path's key scans
     elsewhere_ratio: float = 0.6        # ... places scoring >= this x the fix (unknown space neutral) are compared
     unknown_likelihood: float = 0.5     # ... the score of a point in unknown space there (0..1)
-    rival_min_counted: float = 0.3      # ... one contradicting no more than the fix is a rival if this share is mapped
+    rival_min_counted: float = 0.08     # ... one contradicting no more than the fix is a rival if this share is mapped
     rival_contradiction_margin: float = 0.05  # ... "no more": up to this share of the valid beams more
     hyp_period_s: float = 0.6           # hypotheses are tracked with one scan per this period [s]
     odometry_gap_s: float = 0.9         # scans further apart than this (missed during a long search) ...
@@ -283,6 +285,8 @@ class Fix:
     cpu_s: float            # CPU of the scan that gave the fix [s]
     evaluated: int
     tracked: int = 0        # scans the hypotheses were tracked before the fix (0: one view sufficed)
+    see_through: float = 0.0     # share of the counted beams seeing past mapped obstacles (over its scans)
+    counted_share: float = 0.0   # share of the valid beams meeting mapped space (over its scans)
 
 
 @dataclass
@@ -302,8 +306,10 @@ class Hypothesis:
     scans: int = 0              # scans tracked since the search
     misses: int = 0             # tracked scans in a row that disagreed
     disagreement: float = 0.0   # sum over the scans (the search's, then each tracked one) of the share of
-    #                             counted beams that disagree: ~0 at the right place on an exact map
-    lf: object = None           # the Slam's likelihood-field cache around it
+    #                             valid beams that contradict mapped space (counted and disagreeing): ~0 at
+    #                             the right place on an exact map; beams into unknown space are no evidence
+    #                             either way, so a place the map barely saw is not behind for it (per counted
+    #                             beam it was, and a well-mapped look-alike won against the truth there)
 
     @property
     def agreement(self) -> float:
@@ -344,6 +350,8 @@ class Localizer:
         self._open: BranchAndBoundMatcher | None = None
         self._open_key = None
         self._beam: BeamModel | None = None
+        self._field = None                   # likelihood field of the whole map (field())
+        self._field_key = None
         self._beam_key = None
         self._scratch: Slam | None = None    # while lost: a small map of its own, to place the recent scans
         self._history: list = []             # (angles, ranges, points, scratch pose) of the key scans
@@ -448,6 +456,26 @@ class Localizer:
         self._open_key = key
         return self._open
 
+    def field(self):
+        """The Slam's likelihood field over the whole known map plus the lidar's range (built once
+        per map version): the candidates' and hypotheses' matches all read it, where each used to
+        build a field of its own around it (~7 ms each, the same values: a cell's field depends
+        only on the walls within 3 sigma)."""
+        s = self.slam
+        g = s.grid
+        key = (id(g), g.generation, g.updates)
+        if self._field is not None and key == self._field_key:
+            return self._field
+        bbox = g.known_bbox()
+        r0, r1, c0, c1 = bbox if bbox is not None else (0, 1, 0, 1)
+        res = g.resolution
+        m = s.options.range_max_m + 1.0 + s.options.search_linear_m
+        self._field = build_likelihood(g, g.origin_x + c0 * res - m, g.origin_y + r0 * res - m,
+                                       g.origin_x + c1 * res + m, g.origin_y + r1 * res + m,
+                                       s.options.likelihood_sigma_m)
+        self._field_key = key
+        return self._field
+
     def beam_model(self) -> BeamModel:
         """Ray caster of the Slam's map (rebuilt when the map changed)."""
         g = self.slam.grid
@@ -491,7 +519,7 @@ class Localizer:
         pose, score = self._refine(points, c)
         g, n, tot, th = self._ray_cast(pose, scans, per_scan)
         return Hypothesis(pose[0], pose[1], pose[2], score=score, bnb_score=float(getattr(c, "score", 0.0)),
-                          good=g, counted=n, total=tot, through=th, disagreement=1.0 - (g / n if n else 0.0))
+                          good=g, counted=n, total=tot, through=th, disagreement=(n - g) / tot if tot else 1.0)
 
     def _window(self, m: BranchAndBoundMatcher, hint) -> tuple[float, float, float, float, float]:
         """Search window (centre x, y, theta, +- translation [m], +- rotation [rad]): around the hint, else the map."""
@@ -562,7 +590,7 @@ class Localizer:
                 return None, (f"under-constrained: ({rx:.2f}, {ry:.2f}) scores as well shifted by "
                               f"({dx:+.2f}, {dy:+.2f}) m (a corridor?)")
         return Fix(rx, ry, wrap(rt), top.bnb_score, refined, top.agreement, a_next, candidates,
-                   time.process_time() - t0, evaluated, top.scans), ""
+                   time.process_time() - t0, evaluated, top.scans, top.see_through, top.counted_share), ""
 
     def search(self, angles_rad: np.ndarray, ranges_m: np.ndarray, points: np.ndarray,
                hint: tuple[float, float, float] | None = None, history=None) -> tuple[Fix | None, str]:
@@ -653,13 +681,10 @@ class Localizer:
         try:
             for h in self._hyps:
                 pred = compose((h.x, h.y, h.theta), delta)
-                s._lf = h.lf                      # each hypothesis keeps the likelihood field around it
                 pose, score = self._refine(points, _Start(*pred))
-                h.lf = s._lf
                 self._update_hypothesis(h, pose, score, pred, current, live)
         finally:
             s.options = saved
-        s._lf = None
         # hypotheses that converged on the same place are one
         live.sort(key=lambda h: -h.agreement)
         merged: list[Hypothesis] = []
@@ -708,18 +733,41 @@ class Localizer:
             pose = pred
         g, n, tot, th = self._ray_cast(pose, current, o.hyp_beams)
         a = g / n if n else 0.0
-        ok = (score >= o.verify_min_score and a >= o.hyp_min_agreement and (n / tot if tot else 0.0) >= o.min_counted
-              and (th / n if n else 1.0) <= o.hyp_max_see_through)
+        # a miss is contradiction by the map: beams disagreeing or seeing through walls, or a low refined
+        # score where the map knows the place; a place the map barely saw (a corner a SLAM tour left
+        # unmapped) is not evidence against it, and dropping the true place there let a look-alike
+        # elsewhere win (1 wrong fix in 50 on the SLAM-made map)
+        ok = self._consistent(score, a, n / tot if tot else 0.0, th / n if n else 1.0)
         h.x, h.y, h.theta, h.score = pose[0], pose[1], wrap(pose[2]), score
         h.good += g
         h.counted += n
         h.total += tot
         h.through += th
         h.scans += 1
-        h.disagreement += 1.0 - a
+        h.disagreement += (n - g) / tot if tot else 1.0
         h.misses = 0 if ok else h.misses + 1
         if h.misses < o.hyp_kill_after:
             live.append(h)
+
+    def _consistent(self, score: float, agreement: float, counted_share: float, see_through: float) -> bool:
+        """A tracked scan does not contradict a hypothesis: enough of its counted beams agree, few see
+        through walls, and the refined score is high enough where the map knows the place (where
+        most beams meet unknown space a low score is no evidence against it)."""
+        o = self.options
+        return (agreement >= o.hyp_min_agreement and see_through <= o.hyp_max_see_through
+                and (score >= o.verify_min_score or counted_share < o.min_counted))
+
+    def _is_rival(self, h: Hypothesis, a_top: float, c_top: float) -> bool:
+        """A place elsewhere rivals the fix along the path: it fits about as well (agreement within
+        ``path_margin``, a good refined score, mapped), or it contradicts the map (beams disagreeing
+        with mapped space, per valid beam) no more than the fix does, with at least
+        ``rival_min_counted`` of its beams on mapped space - whatever its refined score, which is low
+        where most of its points fall in unknown space."""
+        o = self.options
+        contradicts = (h.counted - h.good) / h.total if h.total else 1.0
+        return ((h.score >= o.verify_min_score and h.counted_share >= o.min_counted
+                 and a_top - h.agreement < o.path_margin)
+                or (h.counted_share >= o.rival_min_counted and contradicts <= c_top + o.rival_contradiction_margin))
 
     def _elsewhere(self, top: Hypothesis, points: np.ndarray, pts: np.ndarray, scans, m) -> str:
         """"" when no place of the search window outside the hypotheses fits the path's scans about
@@ -743,15 +791,11 @@ class Localizer:
             if c is None:
                 return ""
             h = self._hypothesis(points, c, scans, per_scan)
-            contradicts = (h.counted - h.good) / h.total if h.total else 1.0
-            if h.score >= o.verify_min_score and (
-                    (h.counted_share >= o.min_counted and a_top - h.agreement < o.path_margin)
-                    or (h.counted_share >= o.rival_min_counted
-                        and contradicts <= c_top + o.rival_contradiction_margin)):
+            if self._is_rival(h, a_top, c_top):
                 if len(self._hyps) < o.max_hypotheses:
                     # its share of disagreeing beams along the path, as if tracked since the search
                     h.scans = top.scans
-                    h.disagreement = (1.0 - h.agreement) * (top.scans + 1)
+                    h.disagreement = (h.counted - h.good) / h.total * (top.scans + 1) if h.total else top.scans + 1.0
                     self._hyps.append(h)
                 return (f"ambiguous: ({top.x:.2f}, {top.y:.2f}) agrees {a_top:.0%} along the path, "
                         f"({h.x:.2f}, {h.y:.2f}) {h.agreement:.0%} of {h.counted_share:.0%} mapped; "
@@ -765,10 +809,16 @@ class Localizer:
         s = self.slam
         saved = s._rejects_in_row
         s._rejects_in_row = s.options.max_rejects      # verification: take the match as it is
+        field = self.field()
+        g = s.grid
+        # one likelihood field of the whole fixed map, shared by every candidate and hypothesis
+        # (the Slam's cache, centred on this candidate: it never needs a rebuild)
+        s._lf = (field, (c.x, c.y, c.theta), math.inf, g.generation, g.updates)
         try:
             pose, score, _ = s._match(points, (c.x, c.y, c.theta))
         finally:
             s._rejects_in_row = saved
+            s._lf = None
         if math.hypot(pose[0] - c.x, pose[1] - c.y) > self.options.verify_max_shift_m:
             return pose, 0.0
         return pose, float(score)
