@@ -280,8 +280,10 @@ def main(argv: list[str] | None = None) -> int:
                                          formatter_class=HelpFormatter)
         module.add_arguments(parser)
         args = parser.parse_args(rest[1:])
+        from services import jit
         from services.runtime import setup_logging
 
+        jit.warm_inline = True      # results independent of when a background compile finished
         setup_logging(getattr(args, "log_level", "WARNING"))
         return int(module.run(args) or 0)
     if command not in COMMANDS:

@@ -68,7 +68,13 @@ def _fallback_cache_dir() -> str | None:
     return path
 
 
-_warmers: dict[str, "threading.Thread"] = {}
+_warmers: dict[str, "threading.Thread | None"] = {}
+
+warm_inline = False
+"""Run warm-ups in the calling thread instead (``lasernav bench`` sets it): a benchmark's results
+must not depend on when a background compile finished. Not every kernel is bit-identical to its
+numpy path (the wall-normal sums of the match covariance differ in the last bits), and with loop
+closure on such bits move closures: fhw's ATE varied 0.092-0.106 m run to run before."""
 
 
 def warm_in_background(name: str, fn: Callable[[], None]) -> None:
@@ -87,6 +93,10 @@ def warm_in_background(name: str, fn: Callable[[], None]) -> None:
         except Exception as exc:  # a compile failure leaves the numpy path in use
             logging.getLogger("lasernav.jit").warning("kernel warm-up %s failed: %s", name, exc)
 
+    if warm_inline:
+        _warmers[name] = None
+        run()
+        return
     t = threading.Thread(target=run, name=f"warm-{name}", daemon=True)
     _warmers[name] = t
     t.start()
@@ -95,7 +105,8 @@ def warm_in_background(name: str, fn: Callable[[], None]) -> None:
 def wait_warm(timeout_s: float = 600.0) -> None:
     """Wait for the background warm-ups started so far (benchmarks: time the steady state)."""
     for t in list(_warmers.values()):
-        t.join(timeout_s)
+        if t is not None:
+            t.join(timeout_s)
 
 
 def warm_all() -> list[str]:

@@ -68,3 +68,39 @@ def test_slam_construction_imports_neither_numba_nor_gtsam():
     out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=300,
                          env={**os.environ, "PYTHONPATH": root})
     assert out.returncode == 0, out.stderr
+
+
+def test_benchmarks_warm_kernels_inline(monkeypatch):
+    """With ``jit.warm_inline`` (set by ``lasernav bench``) a warm-up runs to its end in the calling
+    thread, so a benchmark never switches kernels part-way through a run."""
+    import threading
+
+    monkeypatch.setattr(jit, "_warmers", {})
+    seen = []
+    monkeypatch.setattr(jit, "warm_inline", True)
+    jit.warm_in_background("inline-case", lambda: seen.append(threading.current_thread()))
+    assert seen == [threading.current_thread()]
+    jit.wait_warm(1.0)                                   # nothing to join
+    monkeypatch.setattr(jit, "warm_inline", False)
+    done = threading.Event()
+    jit.warm_in_background("thread-case", lambda: (seen.append(threading.current_thread()), done.set()))
+    assert done.wait(10.0)
+    jit.wait_warm(10.0)
+    assert seen[1] is not threading.current_thread()
+
+
+
+def test_bench_command_sets_inline_warm_up(monkeypatch):
+    """``lasernav bench NAME`` runs the benchmark with inline warm-ups."""
+    import types
+
+    from services import cli
+
+    seen = []
+    probe = types.SimpleNamespace(add_arguments=lambda parser: None,
+                                  run=lambda args: seen.append(jit.warm_inline) or 0)
+    monkeypatch.setattr(jit, "warm_inline", False)
+    monkeypatch.setitem(cli.BENCHES, "probe", "probe.module")
+    monkeypatch.setattr(cli, "_load", lambda module_name, command: probe)
+    assert cli.main(["bench", "probe"]) == 0
+    assert seen == [True]
