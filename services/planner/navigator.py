@@ -76,8 +76,11 @@ class NavigatorOptions:
     outside_patience_m: float = 8.0  # a goal outside the map: if the robot drives this far while the map
     #                                  does not grow towards it and every plan goes round the mapped area
     #                                  outside it, it lies behind walls: no_path [m] (0 = off)
-    outside_detour_m: float = 3.0  # a plan that runs outside the map this much more than the goal's own
-    #                                distance outside it goes round the map [m]
+    outside_detour_m: float = 3.0  # a plan that runs outside the map this much more than
+    #                                outside_detour_ratio x the goal's own distance outside it goes round the map [m]
+    outside_detour_ratio: float = 2.0  # a route into an unseen room crosses the map's edge (the goal's
+    #                                    distance out) and may run along it as far again to the goal
+    #                                    (its door up to 45 deg off the goal's direction) [-]
     outside_min_m: float = 2.0  # goals nearer the map than this are always pursued (an unseen room
     #                             along the mapped area's edge) [m]
     grid_margin_m: float = 1.0  # unknown (free) margin kept around robot and goal [m]
@@ -490,10 +493,15 @@ class Navigator:
         return True
 
     def _detour_outside(self, out: float) -> bool:
-        """The current plan runs outside the map's extent for more than ``out`` +
-        ``outside_detour_m``: it goes round the mapped area, outside it, because the way towards
-        the goal across the map's edge is walled (a goal beyond the building's outer walls). A plan
-        into unseen space near the goal (an unseen room) leaves the map close to the goal instead."""
+        """The current plan runs outside the map's extent for more than ``outside_detour_ratio`` x
+        ``out`` + ``outside_detour_m``: it goes round the mapped area, outside it, because the way
+        towards the goal across the map's edge is walled (a goal beyond the building's outer walls:
+        on the bundled generic map, (-3, -3) 3.9 m out, every plan ran 15-27 m outside). A plan into
+        unseen space near the goal (an unseen room) leaves the map close to the goal instead: across
+        the edge (``out``) and, when the room's door is not straight across, along the edge to the
+        goal; ratio 2 allows an along-edge leg as long as the crossing (random floor plan 0, goal
+        (18.9, 4.6) 3.5 m out behind a door: 6.9 m outside, given up at ratio 1 before the robot
+        reached the door)."""
         if self.plan is None or self._map is None or len(self.plan.points) < 2:
             return False
         data, res, ox, oy = self._map
@@ -502,7 +510,8 @@ class Navigator:
         inside = (p[:, 0] >= ox) & (p[:, 0] <= ox + w * res) & (p[:, 1] >= oy) & (p[:, 1] <= oy + h * res)
         seg = np.hypot(np.diff(p[:, 0]), np.diff(p[:, 1]))
         outside_m = float(seg[~(inside[:-1] & inside[1:])].sum())
-        return outside_m > out + self.options.outside_detour_m
+        o = self.options
+        return outside_m > o.outside_detour_ratio * out + o.outside_detour_m
 
     def _watch_progress(self, now: float) -> bool:
         """Track progress; start a recovery or give up. True when the caller must stop.

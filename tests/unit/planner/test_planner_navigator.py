@@ -378,3 +378,40 @@ def test_goal_outside_the_map_reached_across_its_edge_is_not_given_up():
         nav.set_pose(1.0 + abs((k % 30) - 15) * 0.1, 1.0, 0.0, 0.1 * k)
         nav.update(0.1 * k)
     assert nav.state == "navigating", nav.message
+
+
+def _tall_room_with_a_far_door():
+    """4 x 10 m mapped room; its only way out is a 0.8 m door at the bottom of the right wall
+    (y 0.5..1.3 m). The map ends at the room's walls: what lies beyond is unseen."""
+    occ = np.zeros((200, 80), dtype=bool)
+    occ[:4, :] = occ[-4:, :] = True
+    occ[:, :4] = occ[:, -4:] = True
+    occ[10:26, -4:] = False  # the door
+    return MapImage(occ, np.zeros_like(occ), RES).to_occupancy_grid()
+
+
+@pytest.mark.parametrize("ratio", [1.0, 2.0])
+def test_goal_in_an_unseen_room_behind_a_far_door_is_not_given_up(ratio):
+    """Random floor plan 0, goal 3: the goal lies beyond the map's edge in an unseen room whose door
+    is far along that edge, so the robot drives back through mapped space (the map does not grow)
+    and the plan runs outside the map along the edge, across it and then along it (~7.6 m here, the
+    goal 3 m out). With outside_detour_ratio 1 that counted as going round the map and the goal was
+    given up after outside_patience_m of driving; at the default 2 it is pursued. A goal behind
+    closed walls is still given up (test above: its plans run round the map)."""
+    nav = Navigator(NavigatorOptions(outside_patience_m=4.0, outside_detour_ratio=ratio))
+    m = _tall_room_with_a_far_door()
+    nav.set_map(m.data, m.resolution, m.origin_x, m.origin_y, 0.0)
+    nav.set_pose(2.0, 8.0, 0.0, 0.0)
+    nav.set_goal(7.0, 8.0, 0.0)
+    for k in range(1, 120):  # 0.1 m per step, back and forth in the room's top half: 11.9 m, no map growth
+        nav.set_pose(2.0, 8.0 - abs((k % 30) - 15) * 0.1, 0.0, 0.1 * k)
+        nav.update(0.1 * k)
+        if nav.state != "navigating":
+            break
+    assert nav.plan is not None or nav.state != "navigating"
+    if ratio == 1.0:
+        assert nav.state == "no_path" and "behind walls" in nav.message, nav.message
+    else:
+        assert nav.state == "navigating", nav.message
+        p = np.asarray(nav.plan.points)
+        assert p[:, 1].min() < 1.5 and p[:, 0].max() > 6.5  # the plan leaves by the door, then to the goal
