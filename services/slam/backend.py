@@ -15,10 +15,12 @@ and the front end's pose is corrected the same way.
 
 from __future__ import annotations
 
+import atexit
 import logging
 import math
 import threading
 import time
+import weakref
 
 import numpy as np
 
@@ -48,10 +50,23 @@ def _relative(a, b):
     return (c * dx + s * dy, -s * dx + c * dy, math.atan2(math.sin(b[2] - a[2]), math.cos(b[2] - a[2])))
 
 
+_open_backends: "weakref.WeakSet[Backend]" = weakref.WeakSet()
+
+
+@atexit.register
+def _close_at_exit() -> None:
+    """Let a running loop-closure job finish before the interpreter goes: a daemon thread still
+    inside OpenCV / gtsam at finalisation dies in C++ (``terminate called without an active
+    exception``, exit status 134: seen after ``slam --replay`` in about one run in three)."""
+    for backend in list(_open_backends):
+        backend.close()
+
+
 class Backend:
     """Pose graph + key frames + the loop-closure worker of one Slam."""
 
     def __init__(self, options: SlamOptions) -> None:
+        _open_backends.add(self)
         self.options = options
         self.graph = PoseGraph()
         self.frames: list[KeyFrame] = []

@@ -224,11 +224,20 @@ class _GridWorker:
     def _run(self) -> None:
         while True:
             job = self._jobs.get()
+            if job is None:         # stop(): every job queued before has run
+                return
             try:
                 job.fn(*job.args)
             except BaseException as exc:  # noqa: BLE001 - re-raised in the scan thread by wait()
                 job.error = exc
             job.done.set()
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        """Run the queued jobs, then end the thread (at exit: a daemon thread still inside OpenCV
+        or a numba kernel at interpreter finalisation dies in C++ and aborts the process)."""
+        if self.pid == os.getpid() and self._thread.is_alive():
+            self._jobs.put(None)
+            self._thread.join(timeout_s)
 
     def submit(self, fn, *args) -> "_GridJob":
         job = _GridJob(fn, args)
@@ -257,7 +266,10 @@ _grid_worker: _GridWorker | None = None
 def _worker() -> _GridWorker:
     global _grid_worker
     if _grid_worker is None or _grid_worker.pid != os.getpid():
+        import atexit  # noqa: PLC0415
+
         _grid_worker = _GridWorker()
+        atexit.register(_grid_worker.stop)
     return _grid_worker
 
 

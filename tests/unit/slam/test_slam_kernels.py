@@ -237,3 +237,28 @@ def test_grid_worker_is_restarted_in_a_forked_child():
     if p.is_alive():
         p.kill()
     assert p.exitcode == 0 and q.get(timeout=10) == 4
+
+
+def test_exit_while_the_grid_worker_is_inside_opencv_does_not_abort():
+    """A process that ends while the grid worker runs an OpenCV call must exit cleanly: a daemon
+    thread still inside C++ at interpreter finalisation aborts the process (status 134,
+    ``terminate called without an active exception``), so the worker is stopped at exit."""
+    import os
+    import subprocess
+    import sys
+
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
+    code = ("import numpy as np, cv2, threading; from services.slam import slam as core\n"
+            "img = np.full((600, 600), 255, np.uint8); img[::97, ::89] = 0\n"
+            "junk = [{'k': i} for i in range(2_000_000)]   # slow finalisation: a window for the worker\n"
+            "started = threading.Event()\n"
+            "def work():\n"
+            "    started.set()\n"
+            "    for _ in range(400): cv2.distanceTransform(img, cv2.DIST_L2, 5)\n"
+            "job = core._worker().submit(work)\n"
+            "started.wait(30)\n"
+            "print('exiting')\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=300,
+                         env={**os.environ, "PYTHONPATH": root})
+    assert out.returncode == 0 and "terminate called" not in out.stderr, (out.returncode, out.stderr[-500:])
+    assert out.stdout.strip() == "exiting"
