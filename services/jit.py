@@ -16,6 +16,20 @@ def numba_error() -> str | None:
     return _error
 
 
+def lazy_kernel(fn: Callable, **options) -> Callable[[], Callable | None]:
+    """A getter that compiles ``fn`` (:func:`compile_kernel`) at its first call and then returns
+    the same compiled function, or None when numba is not importable: a module's kernel is
+    compiled only when first needed, so importing the module stays cheap."""
+    compiled: list = []
+
+    def get() -> Callable | None:
+        if not compiled:
+            compiled.append(compile_kernel(fn, **options))
+        return compiled[0]
+
+    return get
+
+
 def compile_kernel(fn: Callable, **options) -> Callable | None:
     """``numba.njit(cache=True, nogil=True, **options)(fn)``, or None when numba is not importable.
 

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from services.jit import compile_kernel
+from services.jit import lazy_kernel
 
 
 @dataclass(frozen=True)
@@ -77,16 +77,7 @@ def _dijkstra_py(trav: np.ndarray, sr: int, sc: int) -> np.ndarray:
     return dist
 
 
-_KERNEL = None
-_KERNEL_TRIED = False
-
-
-def _kernel():
-    global _KERNEL, _KERNEL_TRIED
-    if not _KERNEL_TRIED:
-        _KERNEL_TRIED = True
-        _KERNEL = compile_kernel(_dijkstra_py)
-    return _KERNEL
+_kernel = lazy_kernel(_dijkstra_py)
 
 
 def _dijkstra_numpy(trav: np.ndarray, sr: int, sc: int) -> np.ndarray:

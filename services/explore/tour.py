@@ -24,7 +24,7 @@ import heapq
 
 import numpy as np
 
-from services.jit import compile_kernel
+from services.jit import lazy_kernel
 
 EXACT_MAX = 8  # open tours of up to this many nodes are solved exactly
 
@@ -65,16 +65,7 @@ def _targets_py(trav: np.ndarray, sr: int, sc: int, slot: np.ndarray, n_targets:
     return out
 
 
-_KERNEL = None
-_KERNEL_TRIED = False
-
-
-def _kernel():
-    global _KERNEL, _KERNEL_TRIED
-    if not _KERNEL_TRIED:
-        _KERNEL_TRIED = True
-        _KERNEL = compile_kernel(_targets_py)
-    return _KERNEL
+_kernel = lazy_kernel(_targets_py)
 
 
 def path_matrix(traversable: np.ndarray, cells: list[tuple[int, int]], use_kernel: bool = True,

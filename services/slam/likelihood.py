@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from services.jit import lazy_kernel
+
 from .occupancy_grid import GridMap
 
 
@@ -222,29 +224,8 @@ def _field_rows_kernel(dist, lab_img, s, o0, o1, off, z, zr, zc, oy, ox, w, near
                 labels[k] = -1
 
 
-_field_compiled = None
-_rows_compiled = None
-
-
-def _rows_fn():
-    global _rows_compiled
-    if _rows_compiled is None:
-        from services.jit import compile_kernel  # noqa: PLC0415
-
-        _rows_compiled = compile_kernel(_field_rows_kernel) or False
-    return _rows_compiled or None
-
-
-def _field_fn():
-    global _field_compiled
-    if _field_compiled is None:
-        from services.jit import compile_kernel  # noqa: PLC0415
-
-        _field_compiled = compile_kernel(_field_kernel) or False
-    return _field_compiled or None
-
-
-_window_compiled = None
+_rows_fn = lazy_kernel(_field_rows_kernel)
+_field_fn = lazy_kernel(_field_kernel)
 
 
 def _window_kernel(value, hit_x, hit_y, r0, c0, thr, occ, ox, oy):
@@ -284,13 +265,7 @@ def _window_kernel(value, hit_x, hit_y, r0, c0, thr, occ, ox, oy):
     return zbuf[0, :m].copy(), zbuf[1, :m].copy(), zbuf[2, :m].copy()
 
 
-def _window_fn():
-    global _window_compiled
-    if _window_compiled is None:
-        from services.jit import compile_kernel  # noqa: PLC0415
-
-        _window_compiled = compile_kernel(_window_kernel) or False
-    return _window_compiled or None
+_window_fn = lazy_kernel(_window_kernel)
 
 
 _FAR = 1e4          # patch coordinate of "no wall near" [cells]

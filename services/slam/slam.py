@@ -34,6 +34,7 @@ from dataclasses import replace
 import numpy as np
 
 from schemas import OccupancyGrid, Pose
+from services.jit import lazy_kernel
 
 from .bruteforce_matcher import match_bruteforce
 from .correlative_matcher import match_correlative
@@ -151,16 +152,7 @@ def _walls_kernel(pts, sums):
     return cnt
 
 
-_walls_compiled = None
-
-
-def _walls_fn():
-    global _walls_compiled
-    if _walls_compiled is None:
-        from services.jit import compile_kernel  # noqa: PLC0415
-
-        _walls_compiled = compile_kernel(_walls_kernel) or False
-    return _walls_compiled or None
+_walls_fn = lazy_kernel(_walls_kernel)
 
 
 _voxel_compiled = None
