@@ -71,7 +71,7 @@ def test_record_a_real_run_play_it_into_slam_and_match_slam_replay(services, cli
     wait_recording(rec)
     with Driver(client.bus):
         scans.clear()
-        scans.wait(30, timeout_s=60.0)
+        scans.wait(33, timeout_s=60.0)      # 30 plus a margin for the scans in flight at either end
     seen = [s.seq for s in scans.items]
     # Ctrl-C closes the file cleanly
     rec.popen.send_signal(signal.SIGINT)
@@ -92,7 +92,9 @@ def test_record_a_real_run_play_it_into_slam_and_match_slam_replay(services, cli
     rec_scans = [m.decode() for m in by_key["scan"]]
     seqs = [s.seq for s in rec_scans]
     assert len(seqs) >= 30 and seqs == list(range(seqs[0], seqs[0] + len(seqs)))     # none lost, in order
-    assert set(seen[:-2]) <= set(seqs)           # all the test saw (but the scans in flight at Ctrl-C), recorded
+    # all the test saw, recorded: but the scans in flight at Ctrl-C, and the first one or two while the
+    # recorder's subscription reaches the router (its "recording" line is printed once it is declared)
+    assert set(seen[2:-2]) <= set(seqs)
     for key in ("scan", "pose", "sim/truth", "cmd_vel"):
         for m in by_key[key]:
             assert m.publish_time_ns == int(round(m.decode().stamp * 1e9))           # producer stamp kept
