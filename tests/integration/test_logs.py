@@ -230,7 +230,8 @@ def test_play_selects_keys_and_span_and_serves_latched(services, router, tmp_pat
         bus.close()
 
 
-async def _foxglove_client(port: int, seconds: float) -> tuple[str, dict, dict]:
+async def _foxglove_client(port: int, enough, timeout_s: float) -> tuple[str, dict, dict]:
+    """Subscribe to every channel the bridge advertises; read until `enough(topics, counts)` or timeout."""
     import websockets
 
     async with websockets.connect(f"ws://127.0.0.1:{port}",
@@ -240,8 +241,8 @@ async def _foxglove_client(port: int, seconds: float) -> tuple[str, dict, dict]:
         times: dict[int, list] = {}
         subscribed: dict[int, int] = {}
         loop = asyncio.get_running_loop()
-        end = loop.time() + seconds
-        while loop.time() < end:
+        end = loop.time() + timeout_s
+        while loop.time() < end and not enough({channels[c]["topic"]: n for c, n in counts.items()}):
             try:
                 frame = await asyncio.wait_for(ws.recv(), 0.5)
             except asyncio.TimeoutError:
@@ -271,7 +272,9 @@ def test_live_foxglove_bridge_seen_by_a_real_websocket_client(services, client):
     wait_for(lambda: "foxglove bridge: ws://" in bridge.log() or not bridge.alive(), 30.0, what="bridge listening")
     assert bridge.alive(), bridge.log()
     with Driver(client.bus):
-        proto, channels, data = asyncio.run(_foxglove_client(port, 6.0))
+        wanted = {"/scan": 5, "/pose": 5, "/tf": 5, "/map": 1, "/sim/truth": 20}
+        proto, channels, data = asyncio.run(_foxglove_client(
+            port, lambda n: all(n.get(t, 0) >= k for t, k in wanted.items()), timeout_s=60.0))
     assert proto in ("foxglove.sdk.v1", "foxglove.websocket.v1")
     expect = {"/scan": "foxglove.LaserScan", "/pose": "foxglove.PoseInFrame", "/tf": "foxglove.FrameTransform",
               "/map": "foxglove.Grid", "/sim/truth": "foxglove.PoseInFrame"}
