@@ -50,6 +50,33 @@ socket,router-unix --messages scan600,grid400 --variants default,stack,stack+shm
 docs/bus.md). A process that never puts such a payload never maps the 16 MB pool either."""
 
 
+ZENOH_RUNTIME = "(rx: (handover: app), acc: (handover: app), net: (handover: app), app: (worker_threads: 2))"
+"""Zenoh's thread layout for a lasernav process (env ``ZENOH_RUNTIME``, RON, read by Zenoh once, when
+the process first opens a session; :func:`apply_runtime_default`). Zenoh's default has five tokio
+runtimes, each with its own epoll reactor: a link's socket belongs to the runtime that accepted
+(``acc``, a router) or connected (``app``, a client) it, while its reader task runs on ``rx``; so
+every received message woke two threads, the reactor's and then an ``rx`` worker (strace of a router
+and a client). Here ``rx``, ``acc`` and ``net`` share ``app``'s runtime (two workers, as ``rx`` had):
+the thread woken by the socket reads it itself, one wake-up less per hop, twice through a router.
+``tx`` keeps its own thread: handed over too, a router's forward blocks on its own full queue and a
+burst is lost (docs/bus.md, ``rtapp``). Set ``ZENOH_RUNTIME`` yourself to override it
+(``ZENOH_RUNTIME='()'``: Zenoh's defaults)."""
+
+
+def apply_runtime_default() -> None:
+    """Set :data:`ZENOH_RUNTIME` in this process's environment unless the user set it (its children
+    inherit it). Zenoh reads it when the process first opens a session: afterwards this changes nothing."""
+    os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
+
+
+SHM_THRESHOLD_KEY = "transport/shared_memory/transport_optimization/message_size_threshold"
+
+
+def _zenoh_default(key: str) -> Any:
+    """Zenoh's own default for a config key (None when unreadable)."""
+    return _config_value(zenoh.Config(), key)
+
+
 def bounded_config(limit_bytes: int = MAX_MESSAGE_BYTES) -> dict[str, Any]:
     """Zenoh config sections that bound message sizes (merged into every lasernav session)."""
     return {"transport": {"link": {"rx": {"max_message_size": int(limit_bytes)}}},
@@ -164,7 +191,9 @@ def validate_namespace(namespace: str) -> str:
 
 
 def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
-    """Build a zenoh.Config: the --zenoh-config file first, then the flags."""
+    """Build a zenoh.Config: the --zenoh-config file first, then the flags (and set Zenoh's thread
+    layout, :func:`apply_runtime_default`, before the first session of the process opens)."""
+    apply_runtime_default()
     path = getattr(args, "zenoh_config", None)
     try:
         conf = zenoh.Config.from_file(path) if path else zenoh.Config()
@@ -188,8 +217,10 @@ def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
         if not path:  # a config file states its own limit (secure profiles do)
             conf.insert_json5("low_pass_filter", json.dumps(payload_filter()))
             conf.insert_json5("transport/link/rx/max_message_size", str(MAX_MESSAGE_BYTES))
-            conf.insert_json5("transport/shared_memory/transport_optimization/message_size_threshold",
-                              str(SHM_THRESHOLD_BYTES))
+        # the shared-memory threshold: ours unless a config file sets its own (a value other than
+        # Zenoh's default; secure profiles set none, so their sessions get ours too)
+        if not path or _config_value(conf, SHM_THRESHOLD_KEY) == _zenoh_default(SHM_THRESHOLD_KEY):
+            conf.insert_json5(SHM_THRESHOLD_KEY, str(SHM_THRESHOLD_BYTES))
     except Exception as exc:
         raise BusError(f"invalid Zenoh option ({exc}); endpoints look like tcp/127.0.0.1:7447") from exc
     return conf

@@ -7,10 +7,11 @@
 
 Starts ``lasernav router`` on ``tcp/127.0.0.1:PORT``, then ``lasernav sim`` and every other
 service module present in this installation (``safety``, ``slam``, ``planner``, ``explore``) as client processes
-of that router. Without ``--secure`` the router also listens on a Unix socket in a private
-(0700) temporary directory, and the stack's own processes connect through it: a Scan through
-the router arrives ~10 % sooner than over loopback TCP (docs/bus.md); other tools still
-connect to the TCP port. SLAM gets the simulator's start pose as ``--initial-pose``, so SLAM's map,
+of that router. The router also listens on a Unix socket in a private (0700) temporary directory,
+and the stack's own processes connect through it: a Scan through the router arrives ~10 % sooner
+than over loopback TCP (docs/bus.md); other tools still connect to the TCP port. With ``--secure``
+too (each process still logs in with its role's password), except for a mutual-TLS profile
+(``secure init --tls``), whose ACL wants a certificate a Unix socket cannot carry: TCP/TLS only. SLAM gets the simulator's start pose as ``--initial-pose``, so SLAM's map,
 the true map and goals share one frame. Once every liveliness token is up it runs the TUI
 in the foreground (``lasernav tui --connect tcp/127.0.0.1:PORT``) or, with ``--headless``
 (or without a TUI), prints a live status line: true pose, scan rate, alive services.
@@ -302,6 +303,24 @@ class StatusLine:
         return text
 
 
+def _profile_uses_tls(directory: str | None) -> bool:
+    """True for a secure profile whose router wants TLS links (``secure init --tls``): its ACL subjects
+    need a client certificate, which a Unix-socket link cannot present."""
+    if not directory:
+        return False
+    import zenoh
+
+    from services.bus import _config_value
+
+    try:
+        conf = zenoh.Config.from_file(os.path.join(directory, "router.json5"))
+    except Exception:  # service_flags has reported an unusable profile already
+        return True
+    endpoints = _config_value(conf, "listen/endpoints") or []
+    return bool(_config_value(conf, "transport/link/tls/enable_mtls")) or any(
+        str(e).startswith(("tls/", "quic/")) for e in endpoints)
+
+
 def run(args: argparse.Namespace) -> int:
     from services.runtime import stop_event
     from services.maps.map_io import MapError, load_map, resolve_map_argument
@@ -370,8 +389,9 @@ def run(args: argparse.Namespace) -> int:
     endpoint = f"tcp/127.0.0.1:{args.port}"
     # the stack's own processes reach the router over a Unix socket (a shorter path than loopback
     # TCP); in a 0700 directory of its own, short enough for the 107-byte socket path limit.
-    # Not with --secure: its profiles' ACL and credentials are written for the TCP endpoint.
-    run_dir = None if args.secure else tempfile.mkdtemp(prefix="lasernav-up-sock-")
+    # With --secure too (the password is checked on every link, and the ACL names users, not links),
+    # except a mutual-TLS profile: a Unix-socket link carries no certificate for its ACL subjects.
+    run_dir = None if _profile_uses_tls(args.secure) else tempfile.mkdtemp(prefix="lasernav-up-sock-")
     if run_dir and len(os.path.join(run_dir, "router.sock").encode()) > 100:  # a long TMPDIR: stay on TCP
         shutil.rmtree(run_dir, ignore_errors=True)
         run_dir = None

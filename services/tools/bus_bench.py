@@ -84,6 +84,14 @@ VARIANTS: dict[str, dict] = {
     # rtapp: every runtime on the one app thread. Measured, rejected: the router then loses most of a
     # burst (its rx task blocks on a full tx queue whose tx task can only run on that same thread)
     "rtrx": {"runtime": "(tx: (handover: rx))"},
+    # Zenoh's default thread layout: five runtimes, each with its own reactor, so a received message
+    # wakes the socket's reactor (acc in a router, app in a client) and then an rx worker. "stack"
+    # runs services.bus.ZENOH_RUNTIME (rx, acc, net on app's runtime, tx apart); "stack+rtzenoh"
+    # is the stack with Zenoh's layout, "rtstack" the bench's base settings with the stack's layout
+    "rtzenoh": {"runtime": "()"},
+    "rtstack": {"runtime": "stack"},
+    "rtaccrx": {"runtime": "(acc: (handover: rx), net: (handover: rx))"},  # the router's reactor only
+    "rtrx1": {"runtime": "(rx: (handover: app), acc: (handover: app), net: (handover: app))"},  # one worker
     "rtapp": {"runtime": "(rx: (handover: app), tx: (handover: app), net: (handover: app), acc: (handover: app))"},
     "noshm": {"config": {"transport/shared_memory/enabled": False}},  # with stack: no shared memory
     # with stack: Zenoh's default shared-memory threshold (3 kB: scans too) instead of services.bus's 64 kB
@@ -453,9 +461,7 @@ class _Pair:
             mode, listen, connect, _ = _endpoints(case, port, tmp)
             cmd += ["--endpoint", json.dumps([mode, listen, None])]
             pub_connect = connect
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        if variant.get("runtime"):
-            env["ZENOH_RUNTIME"] = variant["runtime"]
+        env = _child_env(variant, PYTHONUNBUFFERED="1")
         # the subscriber's stderr goes to a file: a pipe nobody reads until the end could fill and stall it
         self.errf = open(os.path.join(tmp, f"{case}-{_free_port()}.stderr"), "w+")
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self.errf, text=True, env=env)
@@ -745,6 +751,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="add the express variant to --variants (no batching: lower latency, lower throughput)")
 
 
+_USER_RUNTIME = os.environ.get("ZENOH_RUNTIME")  # the caller's own (it wins over the stack's default)
+
+
+def _runtime_of(variant: dict) -> str:
+    """The ZENOH_RUNTIME a variant's subscriber and router run with: the variant's own, else for the
+    stack what a lasernav service runs (services.bus.ZENOH_RUNTIME, or the caller's ZENOH_RUNTIME),
+    else Zenoh's defaults ("()": every process the bench starts, even ``lasernav router``)."""
+    from services.bus import ZENOH_RUNTIME
+    runtime = variant.get("runtime")
+    if runtime == "stack":
+        return ZENOH_RUNTIME
+    if runtime:
+        return runtime
+    if variant.get("stack"):
+        return _USER_RUNTIME or ZENOH_RUNTIME
+    return "()"
+
+
+def _child_env(variant: dict, **extra: str) -> dict[str, str]:
+    return dict(os.environ, ZENOH_RUNTIME=_runtime_of(variant), **extra)
+
+
 def _start_router(tmp: str, variant: dict | None = None) -> tuple[subprocess.Popen, str, str]:
     """A real ``lasernav router`` on a free port and a Unix socket (``router-tcp`` and ``router-unix``
     go through the same router); a variant's transport settings go in its config file (with the size
@@ -769,9 +797,7 @@ def _start_router(tmp: str, variant: dict | None = None) -> tuple[subprocess.Pop
         with open(path, "w") as f:
             json.dump(tree, f)
         cmd += ["--zenoh-config", path]
-    env = dict(os.environ)
-    if (variant or {}).get("runtime"):
-        env["ZENOH_RUNTIME"] = variant["runtime"]
+    env = _child_env(variant or {})
     proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
     end = time.monotonic() + 15.0
     while time.monotonic() < end and proc.poll() is None:
@@ -784,6 +810,9 @@ def _start_router(tmp: str, variant: dict | None = None) -> tuple[subprocess.Pop
 
 def run(args: argparse.Namespace) -> int:
     faulthandler.register(signal.SIGUSR1)  # `kill -USR1 PID` prints every thread's stack (a stall)
+    # this process (every publisher) keeps one thread layout whichever case opens first: Zenoh's own
+    # unless the caller set one (a put's path, Python -> the tx task, is the same in both layouts)
+    os.environ.setdefault("ZENOH_RUNTIME", "()")
     cases = [c.strip() for c in args.cases.split(",") if c.strip()]
     unknown = [c for c in cases if c not in CASES]
     if unknown:
@@ -806,7 +835,8 @@ def run(args: argparse.Namespace) -> int:
         messages = {m: messages[m] for m in wanted}
     results: dict = {"bench": "bus", "variants": names, "express": args.express, "fanout": bool(args.fanout),
                      "machine": f"{platform.machine()} {os.cpu_count()} cpus, python "
-                     f"{platform.python_version()}", "load_avg_1m": os.getloadavg()[0], "cases": {}}
+                     f"{platform.python_version()}", "load_avg_1m": os.getloadavg()[0], "cases": {},
+                     "publisher_runtime": os.environ["ZENOH_RUNTIME"]}
     with tempfile.TemporaryDirectory(prefix="lasernav-bench-bus-") as tmp:
         routers: dict[str, tuple[subprocess.Popen, str, str]] = {}  # one per distinct transport config
         pairs: list[_Pair] = []
@@ -819,7 +849,7 @@ def run(args: argparse.Namespace) -> int:
                     label = case if name == "default" else f"{case}/{name}"
                     endpoint = None
                     if case in ROUTER_CASES:
-                        conf_key = json.dumps([variant.get("config", {}), variant.get("runtime")], sort_keys=True)
+                        conf_key = json.dumps([variant.get("config", {}), _runtime_of(variant)], sort_keys=True)
                         try:
                             if conf_key not in routers:
                                 routers[conf_key] = _start_router(tmp, variant)

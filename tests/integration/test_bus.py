@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import msgpack
 import pytest
@@ -130,7 +131,7 @@ def _native_thread_name() -> str:
 
 
 def test_callbacks_run_on_zenohs_receive_thread_and_refuse_queries(router, client):
-    """Bus subscribers run on Zenoh's receive thread ('rx-N': no hand-off to a Python thread); a query
+    """Bus subscribers run on Zenoh's receive thread ('rx-N' / 'app-N': no hand-off to a Python thread); a query
     from there could only time out (its reply needs that thread), so it raises at once; with
     direct=False the callback has zenoh-python's own thread, and a query from it is answered."""
     from services.bus import BusError
@@ -156,11 +157,13 @@ def test_callbacks_run_on_zenohs_receive_thread_and_refuse_queries(router, clien
         wait_for(lambda: (client.bus.publish("probe/direct", b"x") or True) and direct, 5.0, what="direct sample")
         wait_for(lambda: (client.bus.publish("probe/indirect", b"x") or True) and indirect, 10.0,
                  what="indirect sample")
+        # Zenoh's receive workers: 'rx-N', or 'app-N' under services.bus.ZENOH_RUNTIME (rx on app's runtime)
+        zenoh_worker = re.compile(r"(rx|app)-\d+")
         thread, answer = direct[0]
-        assert thread.startswith("rx-"), thread
+        assert zenoh_worker.fullmatch(thread), thread
         assert isinstance(answer, BusError) and "subscriber callback" in str(answer)
         thread, answer = indirect[0]
-        assert not thread.startswith("rx-"), thread
+        assert not zenoh_worker.fullmatch(thread), thread
         assert answer == [b"answer"]
     finally:
         other.close()

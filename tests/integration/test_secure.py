@@ -173,8 +173,11 @@ def test_normal_stack_works_under_the_profile(secure_services, secure_router, pr
 
 
 def test_mutual_tls_profile(tmp_path, log_dir):
+    from services.launch.up import _profile_uses_tls
+
     profile = tmp_path / "tls"
     init_profile(profile, ProfileOptions(tls=True))
+    assert _profile_uses_tls(str(profile))  # `up --secure` keeps such a profile's links on TCP/TLS
     port = free_port()
     proc = start_process("router", ["router", "--zenoh-config", str(profile / "router.json5"),
                                     "--listen", f"tls/127.0.0.1:{port}"], log_dir)
@@ -234,6 +237,7 @@ def test_up_secure_runs_the_stack_with_role_credentials(profile, tmp_path):
         cmdlines = " ".join(open(f"/proc/{pid}/cmdline").read() for pid in _children(up.pid))
         for role in ("router", "base", "nav"):
             assert f"{role}.json5" in cmdlines
+        assert "unixsock-stream/" in cmdlines  # a password profile: the stack's own links are a Unix socket
         up.send_signal(signal.SIGTERM)
         assert up.wait(20) == 0, log_path.read_text()
     finally:
