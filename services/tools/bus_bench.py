@@ -89,9 +89,13 @@ VARIANTS: dict[str, dict] = {
     # runs services.bus.ZENOH_RUNTIME (rx, acc, net on app's runtime, tx apart); "stack+rtzenoh"
     # is the stack with Zenoh's layout, "rtstack" the bench's base settings with the stack's layout
     "rtzenoh": {"runtime": "()"},
-    "rtstack": {"runtime": "stack"},
+    "rtstack": {"runtime": "stack"},  # in the router too (rejected there: it stalls, services.bus)
+    "rtclient": {"runtime": "stack", "router_runtime": "()"},  # the stack's layout in the clients only
     "rtaccrx": {"runtime": "(acc: (handover: rx), net: (handover: rx))"},  # the router's reactor only
     "rtrx1": {"runtime": "(rx: (handover: app), acc: (handover: app), net: (handover: app))"},  # one worker
+    # the stack's layout with tx on app's runtime too (two workers): a router's forward on one thread
+    "rtall": {"runtime": "(rx: (handover: app), acc: (handover: app), net: (handover: app), tx: (handover: app), "
+                         "app: (worker_threads: 2))"},
     "rtapp": {"runtime": "(rx: (handover: app), tx: (handover: app), net: (handover: app), acc: (handover: app))"},
     "noshm": {"config": {"transport/shared_memory/enabled": False}},  # with stack: no shared memory
     # with stack: Zenoh's default shared-memory threshold (3 kB: scans too) instead of services.bus's 64 kB
@@ -99,7 +103,7 @@ VARIANTS: dict[str, dict] = {
     "nofilter": {"config": {"low_pass_filter": []}},  # with stack: no payload size filter (services.bus)
     "nosource": {"source_info": False},  # with stack: Bus.publish's put without its source info
 }
-ZENOH_KEYS = ("express", "congestion", "priority", "config", "stack", "source_info", "runtime")
+ZENOH_KEYS = ("express", "congestion", "priority", "config", "stack", "source_info", "runtime", "router_runtime")
 
 
 def parse_variant(name: str) -> dict:
@@ -754,23 +758,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 _USER_RUNTIME = os.environ.get("ZENOH_RUNTIME")  # the caller's own (it wins over the stack's default)
 
 
-def _runtime_of(variant: dict) -> str:
-    """The ZENOH_RUNTIME a variant's subscriber and router run with: the variant's own, else for the
-    stack what a lasernav service runs (services.bus.ZENOH_RUNTIME, or the caller's ZENOH_RUNTIME),
-    else Zenoh's defaults ("()": every process the bench starts, even ``lasernav router``)."""
+def _runtime_of(variant: dict, router: bool = False) -> str:
+    """The ZENOH_RUNTIME a variant's subscriber (or router) runs with: the variant's own, else for the
+    stack what lasernav runs (services.bus.ZENOH_RUNTIME in clients, or the caller's ZENOH_RUNTIME;
+    Zenoh's own layout in the router), else Zenoh's defaults ("()", for every process the bench starts)."""
     from services.bus import ZENOH_RUNTIME
-    runtime = variant.get("runtime")
+    runtime = variant.get("router_runtime", variant.get("runtime")) if router else variant.get("runtime")
     if runtime == "stack":
         return ZENOH_RUNTIME
     if runtime:
         return runtime
     if variant.get("stack"):
-        return _USER_RUNTIME or ZENOH_RUNTIME
+        return _USER_RUNTIME or ("()" if router else ZENOH_RUNTIME)
     return "()"
 
 
-def _child_env(variant: dict, **extra: str) -> dict[str, str]:
-    return dict(os.environ, ZENOH_RUNTIME=_runtime_of(variant), **extra)
+def _child_env(variant: dict, router: bool = False, **extra: str) -> dict[str, str]:
+    env = dict(os.environ, ZENOH_RUNTIME=_runtime_of(variant, router), **extra)
+    env.pop("LASERNAV_ZENOH_RUNTIME_DEFAULT", None)  # an explicit layout: `lasernav router` keeps it
+    return env
 
 
 def _start_router(tmp: str, variant: dict | None = None) -> tuple[subprocess.Popen, str, str]:
@@ -797,7 +803,7 @@ def _start_router(tmp: str, variant: dict | None = None) -> tuple[subprocess.Pop
         with open(path, "w") as f:
             json.dump(tree, f)
         cmd += ["--zenoh-config", path]
-    env = _child_env(variant or {})
+    env = _child_env(variant or {}, router=True)
     proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
     end = time.monotonic() + 15.0
     while time.monotonic() < end and proc.poll() is None:
@@ -849,7 +855,7 @@ def run(args: argparse.Namespace) -> int:
                     label = case if name == "default" else f"{case}/{name}"
                     endpoint = None
                     if case in ROUTER_CASES:
-                        conf_key = json.dumps([variant.get("config", {}), _runtime_of(variant)], sort_keys=True)
+                        conf_key = json.dumps([variant.get("config", {}), _runtime_of(variant, router=True)], sort_keys=True)
                         try:
                             if conf_key not in routers:
                                 routers[conf_key] = _start_router(tmp, variant)
