@@ -57,8 +57,11 @@ five tokio runtimes, each with its own epoll reactor: a link's socket belongs to
 connected (``app``, a client) or accepted (``acc``) it, while its reader task runs on ``rx``; so every
 received message woke two threads, the reactor's and then an ``rx`` worker (strace of a router and a
 client). Here ``rx``, ``acc`` and ``net`` share ``app``'s runtime (two workers, as ``rx`` had): the
-thread woken by the socket reads it itself, one wake-up less per received message. ``tx`` keeps its
-own thread (handed over too, a router's forward blocks on its own full queue and bursts are lost).
+thread woken by the socket reads it itself, one wake-up less per received message (and two Zenoh
+threads fewer). Measured through the router under load 16-23 (``lasernav bench bus --variants
+default,rtclient,stack,stack+rtzenoh``): 42-146 us less for zenoh-python's threaded subscribers, within
+the noise (median -2 us) for the stack's direct ones. ``tx`` keeps its own thread (handed over too, a
+router's forward blocks on its own full queue and bursts are lost).
 
 **Not for a router** (:func:`apply_runtime_default` skips router mode): there a reader task that
 blocks on a full outgoing queue (congestion control BLOCK: declarations, replies, other tools'
