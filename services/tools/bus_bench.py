@@ -84,6 +84,18 @@ VARIANTS: dict[str, dict] = {
     # rtapp: every runtime on the one app thread. Measured, rejected: the router then loses most of a
     # burst (its rx task blocks on a full tx queue whose tx task can only run on that same thread)
     "rtrx": {"runtime": "(tx: (handover: rx))"},
+    # Zenoh's default thread layout: five runtimes, each with its own reactor, so a received message
+    # wakes the socket's reactor (acc in a router, app in a client) and then an rx worker. "stack"
+    # runs services.bus.ZENOH_RUNTIME (rx, acc, net on app's runtime, tx apart); "stack+rtzenoh"
+    # is the stack with Zenoh's layout, "rtstack" the bench's base settings with the stack's layout
+    "rtzenoh": {"runtime": "()"},
+    "rtstack": {"runtime": "stack"},  # in the router too (rejected there: it stalls, services.bus)
+    "rtclient": {"runtime": "stack", "router_runtime": "()"},  # the stack's layout in the clients only
+    "rtaccrx": {"runtime": "(acc: (handover: rx), net: (handover: rx))"},  # the router's reactor only
+    "rtrx1": {"runtime": "(rx: (handover: app), acc: (handover: app), net: (handover: app))"},  # one worker
+    # the stack's layout with tx on app's runtime too (two workers): a router's forward on one thread
+    "rtall": {"runtime": "(rx: (handover: app), acc: (handover: app), net: (handover: app), tx: (handover: app), "
+                         "app: (worker_threads: 2))"},
     "rtapp": {"runtime": "(rx: (handover: app), tx: (handover: app), net: (handover: app), acc: (handover: app))"},
     "noshm": {"config": {"transport/shared_memory/enabled": False}},  # with stack: no shared memory
     # with stack: Zenoh's default shared-memory threshold (3 kB: scans too) instead of services.bus's 64 kB
@@ -91,7 +103,7 @@ VARIANTS: dict[str, dict] = {
     "nofilter": {"config": {"low_pass_filter": []}},  # with stack: no payload size filter (services.bus)
     "nosource": {"source_info": False},  # with stack: Bus.publish's put without its source info
 }
-ZENOH_KEYS = ("express", "congestion", "priority", "config", "stack", "source_info", "runtime")
+ZENOH_KEYS = ("express", "congestion", "priority", "config", "stack", "source_info", "runtime", "router_runtime")
 
 
 def parse_variant(name: str) -> dict:
@@ -453,9 +465,7 @@ class _Pair:
             mode, listen, connect, _ = _endpoints(case, port, tmp)
             cmd += ["--endpoint", json.dumps([mode, listen, None])]
             pub_connect = connect
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        if variant.get("runtime"):
-            env["ZENOH_RUNTIME"] = variant["runtime"]
+        env = _child_env(variant, PYTHONUNBUFFERED="1")
         # the subscriber's stderr goes to a file: a pipe nobody reads until the end could fill and stall it
         self.errf = open(os.path.join(tmp, f"{case}-{_free_port()}.stderr"), "w+")
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self.errf, text=True, env=env)
@@ -745,6 +755,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="add the express variant to --variants (no batching: lower latency, lower throughput)")
 
 
+_USER_RUNTIME = os.environ.get("ZENOH_RUNTIME")  # the caller's own (it wins over the stack's default)
+
+
+def _runtime_of(variant: dict, router: bool = False) -> str:
+    """The ZENOH_RUNTIME a variant's subscriber (or router) runs with: the variant's own, else for the
+    stack what lasernav runs (services.bus.ZENOH_RUNTIME in clients, or the caller's ZENOH_RUNTIME;
+    Zenoh's own layout in the router), else Zenoh's defaults ("()", for every process the bench starts)."""
+    from services.bus import ZENOH_RUNTIME
+    runtime = variant.get("router_runtime", variant.get("runtime")) if router else variant.get("runtime")
+    if runtime == "stack":
+        return ZENOH_RUNTIME
+    if runtime:
+        return runtime
+    if variant.get("stack"):
+        return _USER_RUNTIME or ("()" if router else ZENOH_RUNTIME)
+    return "()"
+
+
+def _child_env(variant: dict, router: bool = False, **extra: str) -> dict[str, str]:
+    env = dict(os.environ, ZENOH_RUNTIME=_runtime_of(variant, router), **extra)
+    env.pop("LASERNAV_ZENOH_RUNTIME_DEFAULT", None)  # an explicit layout: `lasernav router` keeps it
+    return env
+
+
 def _start_router(tmp: str, variant: dict | None = None) -> tuple[subprocess.Popen, str, str]:
     """A real ``lasernav router`` on a free port and a Unix socket (``router-tcp`` and ``router-unix``
     go through the same router); a variant's transport settings go in its config file (with the size
@@ -769,9 +803,7 @@ def _start_router(tmp: str, variant: dict | None = None) -> tuple[subprocess.Pop
         with open(path, "w") as f:
             json.dump(tree, f)
         cmd += ["--zenoh-config", path]
-    env = dict(os.environ)
-    if (variant or {}).get("runtime"):
-        env["ZENOH_RUNTIME"] = variant["runtime"]
+    env = _child_env(variant or {}, router=True)
     proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
     end = time.monotonic() + 15.0
     while time.monotonic() < end and proc.poll() is None:
@@ -784,6 +816,9 @@ def _start_router(tmp: str, variant: dict | None = None) -> tuple[subprocess.Pop
 
 def run(args: argparse.Namespace) -> int:
     faulthandler.register(signal.SIGUSR1)  # `kill -USR1 PID` prints every thread's stack (a stall)
+    # this process (every publisher) keeps one thread layout whichever case opens first: Zenoh's own
+    # unless the caller set one (a put's path, Python -> the tx task, is the same in both layouts)
+    os.environ.setdefault("ZENOH_RUNTIME", "()")
     cases = [c.strip() for c in args.cases.split(",") if c.strip()]
     unknown = [c for c in cases if c not in CASES]
     if unknown:
@@ -806,7 +841,8 @@ def run(args: argparse.Namespace) -> int:
         messages = {m: messages[m] for m in wanted}
     results: dict = {"bench": "bus", "variants": names, "express": args.express, "fanout": bool(args.fanout),
                      "machine": f"{platform.machine()} {os.cpu_count()} cpus, python "
-                     f"{platform.python_version()}", "load_avg_1m": os.getloadavg()[0], "cases": {}}
+                     f"{platform.python_version()}", "load_avg_1m": os.getloadavg()[0], "cases": {},
+                     "publisher_runtime": os.environ["ZENOH_RUNTIME"]}
     with tempfile.TemporaryDirectory(prefix="lasernav-bench-bus-") as tmp:
         routers: dict[str, tuple[subprocess.Popen, str, str]] = {}  # one per distinct transport config
         pairs: list[_Pair] = []
@@ -819,7 +855,7 @@ def run(args: argparse.Namespace) -> int:
                     label = case if name == "default" else f"{case}/{name}"
                     endpoint = None
                     if case in ROUTER_CASES:
-                        conf_key = json.dumps([variant.get("config", {}), variant.get("runtime")], sort_keys=True)
+                        conf_key = json.dumps([variant.get("config", {}), _runtime_of(variant, router=True)], sort_keys=True)
                         try:
                             if conf_key not in routers:
                                 routers[conf_key] = _start_router(tmp, variant)
