@@ -348,7 +348,10 @@ class Latched:
 class Bus:
     """One process's connection: namespaced publish/subscribe/query plus its liveliness token."""
 
-    def __init__(self, session: zenoh.Session, namespace: str, service: str) -> None:
+    def __init__(self, session: zenoh.Session, namespace: str, service: str, announce: bool = True) -> None:
+        """``announce=False`` holds the liveliness token back until :meth:`announce`: a service declares
+        its subscribers and queryables first, so "alive" means it hears its keys (a goal put as soon
+        as the planner shows alive is not lost)."""
         self.session = session
         self.namespace = validate_namespace(namespace)
         self.service = service
@@ -357,18 +360,28 @@ class Bus:
         self._sequence: dict[str, int] = {}
         self._entities: list[Any] = []
         self._lock = threading.Lock()
-        self._token = session.liveliness().declare_token(self.key(keys.alive_key(service)))
+        self._token: Any = None
         self._closed = False
         self.allow_limit_changes = False  # set from --allow-limit-changes by Bus.open
+        if announce:
+            self.announce()
+
+    def announce(self) -> None:
+        """Declare this process's liveliness token ``{ns}/alive/{service}`` (once; later calls do nothing).
+        Zenoh sends declarations in order on the link, so every subscriber and queryable declared
+        before this call is routed before any other process sees the token."""
+        if self._token is None:
+            self._token = self.session.liveliness().declare_token(self.key(keys.alive_key(self.service)))
 
     # -- construction -----------------------------------------------------------
 
     @classmethod
-    def open(cls, args: argparse.Namespace, service: str, stop: threading.Event | None = None) -> "Bus":
+    def open(cls, args: argparse.Namespace, service: str, stop: threading.Event | None = None,
+             announce: bool = True) -> "Bus":
         namespace = validate_namespace(getattr(args, "namespace", keys.DEFAULT_NAMESPACE))
         use_secure_profile(args, service)
         session = open_session(args, stop)
-        bus = cls(session, namespace, service)
+        bus = cls(session, namespace, service, announce=announce)
         bus.allow_limit_changes = bool(getattr(args, "allow_limit_changes", False))
         return bus
 
@@ -383,7 +396,8 @@ class Bus:
             return
         self._closed = True
         try:
-            self._token.undeclare()
+            if self._token is not None:
+                self._token.undeclare()
         except Exception:  # session may already be closing
             pass
         self.session.close()

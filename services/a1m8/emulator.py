@@ -518,8 +518,9 @@ def run(args: argparse.Namespace) -> int:
     from schemas import Truth
     from services.bus import Bus
 
-    with Bus.open(args, "a1m8-emulator", stop) as bus:
+    with Bus.open(args, "a1m8-emulator", stop, announce=False) as bus:
         bus.subscribe(args.pose_key, Truth, follower.on_truth)
+        bus.announce()
         log.info("following the robot pose on '%s' (%s until the first one)", bus.key(args.pose_key),
                  "%.2f,%.2f,%.2f" % pose)
         return _serve(args, stop, map_path, f"from {args.pose_key}", source, options)

@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
         sys.stderr.write(f"lasernav a1m8: {message}\n")
         return EXIT_USAGE
     stop = stop_event()
-    with Bus.open(args, "a1m8", stop) as bus:
+    with Bus.open(args, "a1m8", stop, announce=False) as bus:
         status_pub = bus.latched(keys.A1M8_STATUS)
         driver = Driver(options, on_scan=lambda scan: bus.publish(keys.SCAN, scan), on_status=status_pub.put)
 
@@ -103,6 +103,7 @@ def run(args: argparse.Namespace) -> int:
             name: spec.with_default(started[name]) for name, spec in LIVE.items()
         }, on_change=on_change)
         bus.serve_config(config)
+        bus.announce()
         log.info("a1m8 driver on %s (%s scan), publishing %s and %s", port, options.scan_mode,
                  bus.key(keys.SCAN), bus.key(keys.A1M8_STATUS))
         try:

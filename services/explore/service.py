@@ -343,7 +343,7 @@ def run(args: argparse.Namespace) -> int:
     stop = stop_event()
     warm_up()  # compile / load the Dijkstra kernels before announcing ourselves
     warm_up_tour()
-    with Bus.open(args, "explore", stop) as bus:
+    with Bus.open(args, "explore", stop, announce=False) as bus:
         service = ExploreService(Explorer(options), bus, config, stop, name=args.name, area=area,
                                  rate_hz=args.rate_hz)
         config.on_change = service.on_config_change
@@ -353,6 +353,7 @@ def run(args: argparse.Namespace) -> int:
         bus.queryable(keys.EXPLORE_START, service.on_start)
         bus.queryable(keys.EXPLORE_STOP, service.on_stop)
         bus.serve_config(config)
+        bus.announce()  # alive once every key above is heard
         log.info("explore up: strategy %s, robot radius %.2f m%s", options.strategy,
                  options.costmap.robot_radius_m, ", starting now" if args.autostart else
                  f"; start with `lasernav explore start` (or a get on {bus.key(keys.EXPLORE_START)})")

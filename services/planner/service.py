@@ -363,7 +363,7 @@ def run(args: argparse.Namespace) -> int:
     search.warm_up()
     smooth.warm_up()
     log.info("A* kernel '%s' ready in %.2f s", astar.default_kernel(), time.perf_counter() - t0)
-    with Bus.open(args, "planner", stop) as bus:
+    with Bus.open(args, "planner", stop, announce=False) as bus:
         service = PlannerService(nav, bus, args, stop)
         config.on_change = service.on_config_change
         pose_cls = Truth if args.pose_key == keys.SIM_TRUTH else Pose
@@ -375,6 +375,7 @@ def run(args: argparse.Namespace) -> int:
         bus.subscribe_raw(keys.GOAL_CANCEL, service.on_cancel)
         bus.subscribe(keys.cmd_vel_source_key("teleop"), Twist, service.on_cmd_vel)
         bus.serve_config(config)
+        bus.announce()  # alive once every key above is heard (a goal sent then is not lost)
         o = nav.options
         if o.planner == "costmap":
             log.info("planner up: %s base, costmap planner (unknown %s, inflation %.2f m), robot radius %.2f m, "

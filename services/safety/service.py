@@ -377,7 +377,7 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_USAGE
 
     stop = stop_event()
-    with Bus.open(args, "safety", stop) as bus:
+    with Bus.open(args, "safety", stop, announce=False) as bus:
         service = SafetyService(core, bus, args, stop)
         config.on_change = service.on_config_change
         service.subscribe_sources(core.options.mux.priorities)
@@ -386,6 +386,7 @@ def run(args: argparse.Namespace) -> int:
         bus.subscribe_raw(keys.SAFETY_LOCK, service.on_lock)
         bus.queryable(keys.SAFETY_LOCK, service.on_lock_query)
         bus.serve_config(config)
+        bus.announce()  # alive once every key above is heard
         o = core.options
         shape = (f"polygon of {len(o.monitor.polygon)} vertices" if o.monitor.polygon
                  else f"disc r={o.monitor.radius_m:.2f} m")

@@ -305,7 +305,7 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_USAGE
 
     stop = stop_event()
-    with Bus.open(args, "sim", stop) as bus:
+    with Bus.open(args, "sim", stop, announce=False) as bus:
         service = SimService(world, bus, config, stop)
         service.publish_scans = not getattr(args, "no_scan", False)
         if overrides:
@@ -317,6 +317,7 @@ def run(args: argparse.Namespace) -> int:
         bus.serve_config(config)
         bus.queryable("sim/pose", service.on_pose_query)
         bus.latched("sim/map").put(map_image.to_occupancy_grid(stamp=service.epoch0))
+        bus.announce()  # alive once every key above is heard and the map is served
         log.info("sim on map '%s' (%.1f x %.1f m, %s), start (%.2f, %.2f, %.2f), %s base, speed %g, scans %g Hz",
                  map_image.name, map_image.width_m, map_image.height_m, map_path, *world.pose,
                  world.options.kinematics, service.speed, service.rate_hz)

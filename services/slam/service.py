@@ -412,7 +412,7 @@ def run(args: argparse.Namespace) -> int:
     # compile / load the refinement kernel before announcing ourselves (Slam() leaves it lazy)
     startup.slam.warm_up()
     stop = stop_event()
-    with Bus.open(args, "slam", stop) as bus:
+    with Bus.open(args, "slam", stop, announce=False) as bus:
         service = SlamService(startup.slam, bus, stop, map_rate_hz=args.map_rate_hz,
                               lidar_yaw_rad=0.0, motion_prior=args.motion_prior,
                               localizer=startup.localizer, maps_dir=args.maps_dir)
@@ -434,6 +434,7 @@ def run(args: argparse.Namespace) -> int:
             bus.subscribe(keys.CMD_VEL, Twist, service.on_cmd_vel)
         if service.use_odom:
             bus.subscribe(keys.ODOM, Odometry, service.on_odom)
+        bus.announce()  # alive once every key above is heard
         log.info("slam started: matcher %s, resolution %.3f m, initial pose (%.2f, %.2f, %.2f)", options.matcher,
                  options.resolution_m, options.initial_x_m, options.initial_y_m, options.initial_theta_rad)
         try:

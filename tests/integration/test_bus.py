@@ -189,3 +189,37 @@ def test_only_payloads_over_64_kb_go_through_shared_memory(router, client):
         sub.undeclare()
     finally:
         other.close()
+
+
+def _open_service_bus(router, name: str, announce: bool):
+    import argparse
+
+    from services.bus import Bus
+
+    args = argparse.Namespace(mode="client", connect=[router.endpoint], listen=None, namespace="robot",
+                              zenoh_config=None, no_multicast_scouting=True, connect_wait_s=10.0)
+    return Bus.open(args, name, announce=announce)
+
+
+def test_a_put_sent_the_moment_a_service_shows_alive_is_heard(router, client):
+    """Services declare their liveliness token after their subscribers (announce=False, then
+    announce()): a client that puts once, as soon as it sees the token, is heard every time
+    (what `lasernav goal` does with the planner)."""
+    rounds = 12
+    heard = {i: Collector(Twist) for i in range(rounds)}
+
+    def on_alive(service: str, alive: bool) -> None:
+        if alive and service.startswith("probe-svc-"):
+            client.bus.publish(f"probe/ready/{service}", Twist(1.0, 0.1))   # once, on the token
+
+    client.bus.watch_alive(on_alive)
+    for i in range(rounds):
+        svc = _open_service_bus(router, f"probe-svc-{i}", announce=False)
+        try:
+            assert f"probe-svc-{i}" not in client.bus.alive_services(0.3)      # held back
+            svc.subscribe(f"probe/ready/probe-svc-{i}", Twist, heard[i])
+            svc.announce()
+            svc.announce()                                                    # once only
+            heard[i].wait(1, timeout_s=10.0)
+        finally:
+            svc.close()
