@@ -128,12 +128,15 @@ def optimal_path(decomp, start_xy, goal_xy):
 
 def closed_loop(map_name: str, heuristic: str = "octile", *, goal=None, start=None, use_slam: bool = True,
                 kinematics: str = "omni", max_time_s: float = 300.0, seed: int = 0, map_image=None,
-                scan_hz: float = SCAN_HZ, connectivity: int = 8, planner: str = "cells") -> RunResult:
+                scan_hz: float = SCAN_HZ, connectivity: int = 8, planner: str = "cells",
+                trace=None, time_per_optimum_m: float = 0.0) -> RunResult:
     """Simulator core + (SLAM core) + navigator, in sim time; deterministic for a seed.
 
     planner: ``cells`` (the thesis's, table 4.2) or ``costmap``; the optimum is measured on the
     true map with the planner's own clearance (cells: octile A* on the decomposition; costmap:
     the shortest path keeping the lethal clearance, string-pulled, see bench_costmap).
+    trace: optional ``trace(t, world, nav)`` called after every control step (analysis of a run).
+    time_per_optimum_m: the time limit is at least this x the optimum's length [s/m] (long goals).
     """
     from services.maps.map_io import bundled_map_info, bundled_map_path, load_map
     from services.sim.world import SimOptions, World
@@ -168,6 +171,8 @@ def closed_loop(map_name: str, heuristic: str = "octile", *, goal=None, start=No
         from .bench_costmap import optimum_with_clearance
 
         opt_cells, opt_m = optimum_with_clearance(map_image, start[:2], goal, opts.costmap.costmap)
+    if time_per_optimum_m > 0 and math.isfinite(opt_m):
+        max_time_s = max(max_time_s, time_per_optimum_m * opt_m)
     nav.set_goal(goal[0], goal[1], 0.0)
     t, dt = 0.0, 1.0 / CONTROL_HZ
     next_scan, next_map = 0.0, 0.0
@@ -198,6 +203,8 @@ def closed_loop(map_name: str, heuristic: str = "octile", *, goal=None, start=No
         world.step(dt)
         t += dt
         traj.append(world.pose[:2])
+        if trace is not None:
+            trace(t, world, nav)
     xy = np.asarray(traj)
     length = float(np.hypot(*np.diff(xy, axis=0).T).sum()) if len(xy) > 1 else 0.0
     rows = np.floor((xy[:, 1] - decomp.origin_y) / decomp.cell_m).astype(np.int64)

@@ -26,10 +26,16 @@ from dataclasses import replace
 import numpy as np
 
 from .costmap import CostmapOptions, build_costmap
+from .follower import FollowerOptions
 from .search import GoalSearch, PaddedGrid
 from .smooth import smooth_cells
 
 GOAL_CLEARANCE_EXTRA_M = 0.10  # random goals keep this much more than the lethal clearance [m]
+GOAL_TIME_S = 240.0  # closed-loop time limit per goal [s] ...
+GOAL_TIME_OPTIMUM_FACTOR = 4.0  # ... or this x the optimum's driving time at the speed limit, if longer:
+#   a first visit (SLAM from an empty map) explores before it finds the way, and a long goal needs
+#   more than 240 s for that (random plan 3, goal (13.68, 1.62): the optimum alone takes 112 s at
+#   0.4 m/s; reached at 243.5 s after 77 m of exploring, never stuck)
 
 
 def _pct(values, q):
@@ -122,14 +128,16 @@ def map_suite(maps: dict, n_goals: int, seed: int, use_slam: bool, kinematics: s
     from .bench import closed_loop
 
     print(f"\n== Costmap planner on maps: {n_goals} random reachable goals each, closed loop "
-          f"({'sim + SLAM + planner cores' if use_slam else 'true map + true pose'}, {kinematics}) ==")
+          f"({'sim + SLAM + planner cores' if use_slam else 'true map + true pose'}, {kinematics}; "
+          f"per goal {GOAL_TIME_S:g} s or {GOAL_TIME_OPTIMUM_FACTOR:g}x the optimum's driving time) ==")
     print(SUITE_HEADER)
     out = {}
     for name, (img, start) in maps.items():
         start = start or random_start(img, seed)
         t0 = time.perf_counter()
         runs = [closed_loop(name, goal=g, start=start, use_slam=use_slam, kinematics=kinematics, map_image=img,
-                            seed=seed + i, planner="costmap", max_time_s=240.0)
+                            seed=seed + i, planner="costmap", max_time_s=GOAL_TIME_S,
+                            time_per_optimum_m=GOAL_TIME_OPTIMUM_FACTOR / FollowerOptions().max_speed_mps)
                 for i, g in enumerate(random_reachable_goals(img, start, n_goals, seed))]
         out[name] = _summarise(runs, time.perf_counter() - t0)
         out[name]["start"] = list(start)

@@ -74,8 +74,13 @@ class NavigatorOptions:
     unknown_margin_m: float = 50.0  # goals farther than this outside the map are refused [m] (closer
     #                                 ones are planned through unknown space while unknown = free)
     outside_patience_m: float = 8.0  # a goal outside the map: if the robot drives this far while the map
-    #                                  does not grow towards it and every plan goes round the mapped area
-    #                                  outside it, it lies behind walls: no_path [m] (0 = off)
+    #                                  does not grow towards it, every plan goes round the mapped area
+    #                                  outside it and the trip (driven + planned) keeps growing, it lies
+    #                                  behind walls: no_path [m] (0 = off)
+    outside_steady_m: float = 6.0  # ... but the count restarts after this much driving with the trip not
+    #                                growing: the route holds, the robot drives down it [m]
+    outside_trip_growth_m: float = 0.5  # the trip (driven + planned) grows when it exceeds its last
+    #                                     growth by this much [m]
     outside_detour_m: float = 3.0  # a plan that runs outside the map this much more than
     #                                outside_detour_ratio x the goal's own distance outside it goes round the map [m]
     outside_detour_ratio: float = 2.0  # a route into an unseen room crosses the map's edge (the goal's
@@ -175,7 +180,10 @@ class Navigator:
         self._progress_time = 0.0
         self._odometer = 0.0  # distance driven (pose to pose) [m]
         self._outside_best = math.inf  # the goal's least distance outside the map since it was set [m]
-        self._outside_odometer = 0.0  # the odometer when that distance last shrank [m]
+        self._outside_odometer = 0.0  # the odometer at the last update of the outside watch [m]
+        self._outside_driven = 0.0  # driving counted against outside_patience_m [m]
+        self._outside_trip = math.inf  # the trip (driven + planned) when it last grew [m]
+        self._outside_flat = 0.0  # driving since the trip last grew [m]
         self._recovery: list[tuple[float, tuple[float, float, float]]] = []
         self._target: tuple[float, float] | None = None
         self._checkpoint: tuple[float, float] | None = None
@@ -268,7 +276,7 @@ class Navigator:
         self._progress_time = now
         self._checkpoint = None
         self._outside_best = math.inf
-        self._outside_odometer = self._odometer
+        self._outside_reset()
         self._force_replan = True
         self._set_state("navigating", f"navigating to ({x:.2f}, {y:.2f})")
 
@@ -466,30 +474,58 @@ class Navigator:
         self._finish("reached", f"reached ({self.goal[0]:.2f}, {self.goal[1]:.2f}{heading})")
         return self._stop()
 
+    def _outside_reset(self) -> None:
+        self._outside_odometer = self._odometer
+        self._outside_driven = 0.0
+        self._outside_trip = math.inf
+        self._outside_flat = 0.0
+
     def _outside_unreachable(self, out: float) -> bool:
         """A goal outside the map's extent (``out`` m beyond it) is planned through unknown space. SLAM's
         map grows towards it as the robot drives, unless walls hide it: a goal beyond the building's
-        outer walls never comes into view, and every route to it ends at a wall seen late. So once the
-        robot has driven ``outside_patience_m`` without the goal coming ``progress_m`` closer to the
-        map, it is terminal no_path (True: the caller stops)."""
+        outer walls never comes into view, and every route to it ends at a wall seen late. So while the
+        goal comes no ``progress_m`` closer to the map and every plan goes round the mapped area outside
+        it (``_detour_outside``), the driving is counted; ``outside_patience_m`` of it is terminal
+        no_path (True: the caller stops). The count restarts when the trip (distance driven + the
+        planned route's length) has not grown by ``outside_trip_growth_m`` for ``outside_steady_m`` of
+        driving: the robot is driving down a route that holds. Round a building to a goal behind its
+        outer walls each stretch of wall seen pushes the route further out, and the trip keeps growing
+        (bundled generic map, (-3, -3): 23.5 -> 44.5 m over 12 m of driving, never steady for more than
+        3.3 m). Towards a reachable goal behind a dead end the trip grows once, when the dead end is
+        seen, and then holds while the robot drives back along the new route (random floor plan 2,
+        goal (17.32, 1.53): 50.3 -> 49.3 m over 7 m; counted regardless, that goal was given up 8 m
+        into the way back)."""
         o = self.options
         if out < o.outside_min_m or not o.outside_patience_m > 0:
             self._outside_best = min(self._outside_best, out)
-            self._outside_odometer = self._odometer
+            self._outside_reset()
             return False
         if out < self._outside_best - o.progress_m or not self._detour_outside(out):
             self._outside_best = min(self._outside_best, out)
-            self._outside_odometer = self._odometer
+            self._outside_reset()
             return False
-        driven = self._odometer - self._outside_odometer
+        step = self._odometer - self._outside_odometer
+        self._outside_odometer = self._odometer
+        trip = self._odometer + self.plan.length_m
+        self._outside_driven += step
+        if not math.isfinite(self._outside_trip) or trip > self._outside_trip + o.outside_trip_growth_m:
+            self._outside_trip = trip
+            self._outside_flat = 0.0
+        else:
+            self._outside_flat += step
+            if self._outside_flat >= o.outside_steady_m:  # the route holds: the robot is driving it
+                self._outside_driven = 0.0
+                self._outside_flat = 0.0
+                self._outside_trip = trip
+        driven = self._outside_driven
         if driven < o.outside_patience_m:
             return False
         self.plan = None
         gx, gy = self.goal
         self._finish("no_path", f"no path: goal ({gx:.2f}, {gy:.2f}) is {out:.1f} m outside the mapped area, and "
                      f"the map has not grown towards it while the robot drove {driven:.1f} m, every route going "
-                     f"round the mapped area outside it: it is behind walls (outside the building?); explore "
-                     f"first or pick a goal inside the map")
+                     f"round the mapped area outside it and growing longer: it is behind walls (outside the "
+                     f"building?); explore first or pick a goal inside the map")
         return True
 
     def _detour_outside(self, out: float) -> bool:
