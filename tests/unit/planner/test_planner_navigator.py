@@ -366,6 +366,42 @@ def test_goal_outside_the_map_ends_in_no_path_unless_the_map_grows_towards_it(gr
     assert off.state == "navigating", off.message
 
 
+@pytest.mark.parametrize("steady_m", [3.0, 100.0])
+def test_goal_outside_the_map_is_not_given_up_while_the_robot_drives_down_a_route_that_holds(steady_m):
+    """Random floor plan 2, goal (17.32, 1.53): the only way to the goal runs far outside the map (it
+    looks like a route round the building) and the map does not grow towards the goal while the
+    robot drives back from a dead end. The trip (driven + planned) then holds, unlike the growing
+    trips round a building to a goal behind its outer walls (test above), so the count restarts
+    every outside_steady_m of driving. Here the robot follows its plan out of the room's far door
+    for 8 m with the map unchanged: with the count never restarting (100 m) it is given up after
+    outside_patience_m (4 m), as the old rule did."""
+    from services.planner.follower import point_at, project_on_path
+
+    nav = Navigator(NavigatorOptions(outside_patience_m=4.0, outside_steady_m=steady_m))
+    m = _room_with_a_door_out()
+    nav.set_map(m.data, m.resolution, m.origin_x, m.origin_y, 0.0)
+    x, y = 1.0, 1.0
+    nav.set_pose(x, y, 0.0, 0.0)
+    nav.set_goal(-3.0, 2.0, 0.0)
+    nav.update(0.0)
+    detours = 0
+    for k in range(1, 81):  # 0.1 m per step along the current plan: 8 m
+        s, cum = project_on_path(nav.plan.points, x, y)
+        x, y = point_at(nav.plan.points, cum, s + 0.1)
+        nav.set_pose(x, y, 0.0, 0.1 * k)
+        detours += nav._detour_outside(nav._outside_distance(-3.0, 2.0))
+        nav.update(0.1 * k)
+        if nav.state != "navigating":
+            break
+    assert detours >= 40  # the plan went round the map outside it for 4 m of the drive (the patience)
+    if steady_m < 100:
+        assert nav.state == "navigating", nav.message
+        assert x > 6.0  # out of the far door
+    else:
+        assert nav.state == "no_path" and "behind walls" in nav.message, nav.message
+        assert 4.0 <= k * 0.1 <= 4.6
+
+
 def test_goal_outside_the_map_reached_across_its_edge_is_not_given_up():
     """A goal outside the map straight beyond an opening (an unseen room next door): the plan leaves
     the map towards it, so driving without map growth is no reason to give up."""
