@@ -494,7 +494,9 @@ class Navigator:
         3.3 m). Towards a reachable goal behind a dead end the trip grows once, when the dead end is
         seen, and then holds while the robot drives back along the new route (random floor plan 2,
         goal (17.32, 1.53): 50.3 -> 49.3 m over 7 m; counted regardless, that goal was given up 8 m
-        into the way back)."""
+        into the way back; it is now given up 7 m later, when the robot's next route runs round the
+        outside of the building through the planning margin, past an unseen corner of its outer
+        wall, and the trip grows as that wall is seen)."""
         o = self.options
         if out < o.outside_min_m or not o.outside_patience_m > 0:
             self._outside_best = min(self._outside_best, out)
