@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from services.planner import bench
 
@@ -47,3 +48,20 @@ def test_bench_on_a_map_file_runs_and_ends_with_one_json_line(capsys, tmp_path):
     bad = parser.parse_args(["--map", str(tmp_path / "missing.yaml")])
     assert bench.run(bad) == 2
     assert "missing.yaml" in capsys.readouterr().out
+
+
+def test_closed_loop_time_limit_scales_with_the_optimum_and_trace_sees_every_step():
+    """The costmap / floor-plan suites give a goal max(limit, factor x its optimum's length): a
+    goal needing more than the fixed limit is then driven to the end, a short one is not."""
+    from services.planner.scenarios import random_corridors
+
+    sc = random_corridors(0.4, 3.0, 1, seed=0)[0]
+    kw = dict(goal=sc.goal, start=sc.start, use_slam=False, kinematics="omni", map_image=sc.map, planner="costmap")
+    steps = []
+    cut = bench.closed_loop("corridor", max_time_s=2.0, trace=lambda t, world, nav: steps.append(t), **kw)
+    assert cut.state == "navigating" and cut.sim_time_s == pytest.approx(2.0, abs=0.1)
+    assert len(steps) == round(cut.sim_time_s * bench.CONTROL_HZ)
+    assert cut.optimal_m > 2.0  # the goal needs more than the 2 s limit at 0.4 m/s
+    full = bench.closed_loop("corridor", max_time_s=2.0, time_per_optimum_m=10.0, **kw)
+    assert full.state == "reached" and full.success, full.message
+    assert 2.0 < full.sim_time_s <= 10.0 * full.optimal_m
