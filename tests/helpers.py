@@ -22,6 +22,25 @@ def wait_for(predicate: Callable[[], T], timeout_s: float = 10.0, interval_s: fl
         time.sleep(interval_s)
 
 
+def wait_ready(bus, service: str, timeout_s: float = 30.0) -> None:
+    """Wait until ``service``'s config queryable answers on ``bus``.
+
+    A service's liveliness token is declared when its bus opens, before its subscribers: a message
+    published as soon as the token shows may reach nobody. Every service serves its config after
+    declaring its subscribers, and Zenoh handles one session's declarations in order, so once the
+    config answers, the subscribers are routed too (to the router and, through it, to ``bus``)."""
+    from schemas import keys
+
+    wait_for(lambda: bus.get(keys.config_key(service), timeout_s=1.0), timeout_s, interval_s=0.1,
+             what=f"{service}'s config queryable (its subscribers declared)")
+
+
+def declared(bus) -> None:
+    """Return once the subscribers ``bus`` declared so far are known to the router: a round trip
+    through it (a liveliness get) after them; Zenoh handles one session's messages in order."""
+    bus.alive_services(timeout_s=2.0)
+
+
 def free_port() -> int:
     """An ephemeral TCP port on loopback that was free a moment ago."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:

@@ -12,7 +12,7 @@ import msgpack
 import pytest
 
 from schemas import Goal, NavStatus, keys
-from tests.helpers import Collector, wait_for
+from tests.helpers import Collector, wait_for, wait_ready
 
 
 def available(module: str) -> bool:
@@ -109,8 +109,9 @@ def test_goal_and_cancel_with_a_real_planner(services, client):
     statuses = Collector(NavStatus)
     client.bus.subscribe(keys.NAV_STATUS, NavStatus, statuses)
     planner = services.start("planner")
-    wait_for(lambda: "planner" in client.bus.alive_services() or planner.popen.poll() is not None, 30.0,
-             what="planner alive")
+    wait_for(lambda: "planner" in client.bus.alive_services() or planner.popen.poll() is not None, 60.0,
+             what="planner alive")  # its kernels compile first when numba's cache is cold
+    wait_ready(client.bus, "planner")  # its token shows before its goal subscriber; `goal` sends once
     out = services.run("goal", "1.0", "2.0", "--ack-timeout-s", "10")
     assert out.returncode == 0, out.stderr + planner.log()[-2000:]
     assert "planner:" in out.stdout, out.stderr

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from schemas import Goal, NavStatus, Pose, keys
-from tests.helpers import Collector, wait_for
+from tests.helpers import Collector, wait_for, wait_ready
 
 ZENOH = Path(sys.executable).with_name("zenoh")
 pytestmark = pytest.mark.skipif(not ZENOH.exists(), reason="zenoh-cli not installed (pip install -r requirements-dev.txt)")
@@ -62,9 +62,10 @@ def test_planner_accepts_json_and_msgpack_goals_from_the_cli(router, services, c
     statuses = Collector(NavStatus)
     client.bus.subscribe(keys.NAV_STATUS, NavStatus, statuses)
     planner = services.start("planner")
-    wait_for(lambda: "planner" in client.bus.alive_services() or planner.popen.poll() is not None, 30.0,
-             what="planner alive")
+    wait_for(lambda: "planner" in client.bus.alive_services() or planner.popen.poll() is not None, 60.0,
+             what="planner alive")  # its kernels compile first when numba's cache is cold
     assert planner.alive(), planner.log()
+    wait_ready(client.bus, "planner")  # its token shows before its goal subscriber; each goal is put once
     for encoder, (x, y) in (("json", (2.0, 1.5)), ("msgpack", (-1.0, 0.5))):
         def matching(status, x=x, y=y):
             return status.goal is not None and abs(status.goal["x"] - x) < 1e-6 and abs(status.goal["y"] - y) < 1e-6

@@ -51,12 +51,12 @@ def test_explore_stop_halts_then_explores_to_the_end_and_saves(services, client,
     assert replies and replies[0].ok and json.loads(replies[0].payload)["state"] == "stopped"
     wait_for(lambda: nav.last is not None and nav.last.state == "canceled", 10.0, what="planner canceled")
     wait_for(lambda: truth.last is not None and math.hypot(truth.last.vx, truth.last.vy) < 1e-3
-             and abs(truth.last.wz) < 1e-3, 5.0, what="robot at rest after stop")
+             and abs(truth.last.wz) < 1e-3, 10.0, what="robot at rest after stop")
     rest = truth.last
     stopped_count = len(truth.items)
     wait_for(lambda: len(truth.items) > stopped_count + 30, 10.0, what="more truth samples")
     assert math.hypot(truth.last.x - rest.x, truth.last.y - rest.y) < 0.02  # stays put
-    assert status.last.state == "stopped"
+    wait_for(lambda: status.last is not None and status.last.state == "stopped", 10.0, what="explore status stopped")
 
     # started again: runs to the end by itself, saves the map
     replies = client.bus.query(keys.EXPLORE_START, json.dumps({"name": "explored"}).encode(),

@@ -17,7 +17,7 @@ import pytest
 from schemas import Pose, Scan, Twist, keys
 from services.logs.mcap_io import read_all
 from tests.conftest import open_client_bus
-from tests.helpers import Collector, free_port, wait_for
+from tests.helpers import Collector, declared, free_port, wait_for
 
 pytestmark = pytest.mark.integration
 
@@ -56,6 +56,17 @@ class Driver:
         self.thread.join(5)
 
 
+def recorded_scan_seqs(path) -> list[int]:
+    """The scan seqs in a log being written (tolerant read: it has no footer yet)."""
+    from services.logs.mcap_io import LogError
+
+    try:
+        msgs, _report = read_all(path, keys=["scan"], warn=lambda _text: None)
+    except LogError:  # not created yet
+        return []
+    return [m.decode().seq for m in msgs]
+
+
 def wait_recording(proc):
     wait_for(lambda: "recording" in proc.log() or not proc.alive(), 30.0, what="recorder subscribed")
     assert proc.alive(), proc.log()
@@ -71,8 +82,12 @@ def test_record_a_real_run_play_it_into_slam_and_match_slam_replay(services, cli
     wait_recording(rec)
     with Driver(client.bus):
         scans.clear()
-        scans.wait(33, timeout_s=60.0)      # 30 plus a margin for the scans in flight at either end
-    seen = [s.seq for s in scans.items]
+        scans.wait(33, timeout_s=60.0)      # 30 plus a margin for the first ones (below)
+        seen = [s.seq for s in scans.items]
+        # Ctrl-C drops what has not reached the recorder yet, and on a loaded machine it may lag the
+        # test by a few scans: wait until its file (chunks closed every --flush-s) holds all the test saw
+        wait_for(lambda: seen[-1] in recorded_scan_seqs(out), 30.0, interval_s=0.2,
+                 what=f"scan {seen[-1]} in the recorder's file")
     # Ctrl-C closes the file cleanly
     rec.popen.send_signal(signal.SIGINT)
     assert rec.popen.wait(20) == 0, rec.log()
@@ -92,9 +107,9 @@ def test_record_a_real_run_play_it_into_slam_and_match_slam_replay(services, cli
     rec_scans = [m.decode() for m in by_key["scan"]]
     seqs = [s.seq for s in rec_scans]
     assert len(seqs) >= 30 and seqs == list(range(seqs[0], seqs[0] + len(seqs)))     # none lost, in order
-    # all the test saw, recorded: but the scans in flight at Ctrl-C, and the first one or two while the
-    # recorder's subscription reaches the router (its "recording" line is printed once it is declared)
-    assert set(seen[2:-2]) <= set(seqs)
+    # all the test saw, recorded: but the first one or two, in flight to the test when the recorder's
+    # subscription reached the router (its "recording" line follows a round trip through the router)
+    assert set(seen[2:]) <= set(seqs)
     for key in ("scan", "pose", "sim/truth", "cmd_vel"):
         for m in by_key[key]:
             assert m.publish_time_ns == int(round(m.decode().stamp * 1e9))           # producer stamp kept
@@ -122,7 +137,7 @@ def test_record_a_real_run_play_it_into_slam_and_match_slam_replay(services, cli
         assert slam2.alive(), slam2.log()
         poses = Collector(Pose)
         rbus.subscribe(keys.POSE, Pose, poses)
-        time.sleep(0.3)   # let the subscriber's route reach the router before play starts (not a sync of data)
+        declared(rbus)    # the subscriber's route reaches the router before play starts
         play = services.run("play", str(out), "--keys", "scan", "--rate", "0", "--namespace", ns,
                             "--no-progress", timeout_s=300)
         assert play.returncode == 0, play.stderr
@@ -196,7 +211,7 @@ def test_play_selects_keys_and_span_and_serves_latched(services, router, tmp_pat
         poses, truths = Collector(Pose), Collector(Truth)
         bus.subscribe(keys.POSE, Pose, poses)
         bus.subscribe(keys.SIM_TRUTH, Truth, truths)
-        time.sleep(0.3)   # subscriber routes reach the router first (not a data sync)
+        declared(bus)     # subscriber routes reach the router before play starts
         proc = services.run("play", str(src), "--keys", "pose", "map", "--start", "0.5", "--end", "1.5",
                             "--rate", "4", "--namespace", "p2", "--no-progress", timeout_s=120)
         assert proc.returncode == 0, proc.stderr
@@ -230,7 +245,9 @@ def test_play_selects_keys_and_span_and_serves_latched(services, router, tmp_pat
         bus.close()
 
 
-async def _foxglove_client(port: int, seconds: float) -> tuple[str, dict, dict]:
+async def _foxglove_client(port: int, enough, timeout_s: float) -> tuple[str, dict, dict]:
+    """Subscribe to every channel the bridge advertises; read until ``enough(topics, counts)`` (or the
+    timeout) and return the subprotocol, the channels by topic and (count, [(log time, size)]) by topic."""
     import websockets
 
     async with websockets.connect(f"ws://127.0.0.1:{port}",
@@ -240,8 +257,9 @@ async def _foxglove_client(port: int, seconds: float) -> tuple[str, dict, dict]:
         times: dict[int, list] = {}
         subscribed: dict[int, int] = {}
         loop = asyncio.get_running_loop()
-        end = loop.time() + seconds
-        while loop.time() < end:
+        end = loop.time() + timeout_s
+        while loop.time() < end and not enough({c["topic"] for c in channels.values()},
+                                                 {channels[c]["topic"]: n for c, n in counts.items()}):
             try:
                 frame = await asyncio.wait_for(ws.recv(), 0.5)
             except asyncio.TimeoutError:
@@ -270,11 +288,16 @@ def test_live_foxglove_bridge_seen_by_a_real_websocket_client(services, client):
     bridge = services.start("foxglove", "--port", str(port))
     wait_for(lambda: "foxglove bridge: ws://" in bridge.log() or not bridge.alive(), 30.0, what="bridge listening")
     assert bridge.alive(), bridge.log()
-    with Driver(client.bus):
-        proto, channels, data = asyncio.run(_foxglove_client(port, 6.0))
-    assert proto in ("foxglove.sdk.v1", "foxglove.websocket.v1")
     expect = {"/scan": "foxglove.LaserScan", "/pose": "foxglove.PoseInFrame", "/tf": "foxglove.FrameTransform",
               "/map": "foxglove.Grid", "/sim/truth": "foxglove.PoseInFrame"}
+
+    def enough(topics, counts):
+        return (set(expect) <= topics and counts.get("/scan", 0) >= 5 and counts.get("/pose", 0) >= 5
+                and counts.get("/sim/truth", 0) > counts["/scan"])
+
+    with Driver(client.bus):
+        proto, channels, data = asyncio.run(_foxglove_client(port, enough, 60.0))
+    assert proto in ("foxglove.sdk.v1", "foxglove.websocket.v1")
     for topic, schema in expect.items():
         assert topic in channels, sorted(channels)
         assert channels[topic]["schemaName"] == schema and channels[topic]["encoding"] == "protobuf"

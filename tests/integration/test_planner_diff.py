@@ -14,7 +14,7 @@ import pytest
 
 from schemas import Goal, NavStatus, Truth, keys
 from tests.conftest import REPO, Router, _env, lasernav_cmd, open_client_bus
-from tests.helpers import Collector, free_port, wait_for
+from tests.helpers import Collector, free_port, wait_for, wait_ready
 
 pytestmark = pytest.mark.integration
 
@@ -38,6 +38,7 @@ def test_up_kinematics_diff_reaches_a_goal_with_its_heading(tmp_path):
         planner_log = (tmp_path / "logs" / "planner.log")
         wait_for(lambda: planner_log.exists() and "diff base" in planner_log.read_text(), 30.0,
                  what="planner started as diff")
+        wait_ready(bus, "planner")  # the log line can come before its goal subscriber reaches the router
         goal = (1.5, 4.5, math.pi)  # behind the wall at y = 3, facing -x at the end
         bus.publish(keys.GOAL, Goal(x=goal[0], y=goal[1], theta=goal[2]))
         final = wait_for(lambda: status.last if status.last is not None and status.last.goal is not None

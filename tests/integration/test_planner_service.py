@@ -13,7 +13,7 @@ import time
 import pytest
 
 from schemas import CellGrid, Goal, NavStatus, OccupancyGrid, Path, Truth, Twist, keys
-from tests.helpers import Collector, wait_for
+from tests.helpers import Collector, wait_for, wait_ready
 
 pytestmark = pytest.mark.integration
 START = "1.5,1.5,0"
@@ -24,7 +24,8 @@ def start_stack(services, client, *planner_args: str):
     services.start("slam", "--initial-pose", START)
     services.start("safety")  # the planner drives the sim through it (cmd_vel/planner -> cmd_vel)
     planner = services.start("planner", *planner_args)
-    wait_for(lambda: {"sim", "slam", "safety", "planner"} <= client.bus.alive_services(timeout_s=0.5), 30.0,
+    # 60 s: four processes start on two cores, and the planner's kernels compile first when numba's cache is cold
+    wait_for(lambda: {"sim", "slam", "safety", "planner"} <= client.bus.alive_services(timeout_s=0.5), 60.0,
              what="sim, slam, safety and planner liveliness")
     status, truth, cmds = Collector(NavStatus), Collector(Truth), Collector(Twist)
     client.bus.subscribe(keys.NAV_STATUS, NavStatus, status)
@@ -32,6 +33,7 @@ def start_stack(services, client, *planner_args: str):
     client.bus.subscribe(keys.cmd_vel_source_key("planner"), Twist, cmds)  # the planner's own commands
     truth.wait(1, 10.0)
     wait_for(lambda: client.bus.get_latest(keys.MAP, OccupancyGrid, timeout_s=0.5), 15.0, what="a SLAM map")
+    wait_ready(client.bus, "planner")  # its token shows before its goal subscriber; goals are put once
     return planner, status, truth, cmds
 
 

@@ -16,13 +16,17 @@ import pytest
 
 from schemas import Goal, NavStatus, OccupancyGrid, SafetyStatus, Truth, Twist, keys
 from tests.conftest import open_client_bus
-from tests.helpers import Collector, wait_for
+from tests.helpers import Collector, wait_for, wait_ready
 
 pytestmark = pytest.mark.integration
 MAZE_START = "1.5,1.5,0"
 
 
-def start(services, client, *safety_args: str, sim_args=("--map", "generic")):
+def start(services, client, *safety_args: str, sim_args=("--map", "generic"), scan_timeout_s: str | None = "1.0"):
+    """sim + safety. The scan timeout is 1 s but where staleness is the subject (``None``: the
+    0.25 s default, under two scan periods: on a loaded machine a late scan stops the robot)."""
+    if scan_timeout_s is not None:
+        safety_args = ("--scan-timeout-s", scan_timeout_s, *safety_args)
     truths, outs, statuses = Collector(Truth), Collector(Twist), Collector(SafetyStatus)
     client.bus.subscribe(keys.SIM_TRUTH, Truth, truths)
     client.bus.subscribe(keys.CMD_VEL, Twist, outs)
@@ -41,6 +45,7 @@ class Source:
     def __init__(self, bus, name: str, vx: float = 0.0, vy: float = 0.0, rate_hz: float = 10.0) -> None:
         self.bus, self.name, self.v, self.rate_hz = bus, name, (vx, vy, 0.0), rate_hz
         self.sent = 0
+        self.last_sent = 0.0  # time.monotonic() of the last put
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
@@ -57,6 +62,7 @@ class Source:
         while not self._stop.is_set():
             vx, vy, wz = self.v
             self.bus.publish(keys.cmd_vel_source_key(self.name), Twist(time.time(), vx, vy, wz, self.name))
+            self.last_sent = time.monotonic()
             self.sent += 1
             if period:
                 self._stop.wait(period)
@@ -71,17 +77,17 @@ def test_teleop_overrides_planner_and_planner_resumes_when_teleop_times_out(serv
     with Source(client.bus, "planner", vx=0.2):
         wait_for(lambda: truths.last.vx > 0.15, 10.0, what="the planner driving forward")
         assert outs.last.source == "planner"
-        with Source(client.bus, "teleop", vy=0.2):
+        with Source(client.bus, "teleop", vy=0.2) as teleop:
             wait_for(lambda: truths.last.vy > 0.15 and abs(truths.last.vx) < 1e-6, 10.0,
                      what="teleop strafing, the planner overridden")
             assert statuses.wait(1, 5.0, where=lambda s: s.source == "teleop")
             n = len(outs.items)
             time.sleep(0.5)  # an observation window: while teleop is fresh the planner never drives
             assert {o.source for o in outs.items[n:]} == {"teleop"}
-        t_teleop_end = time.monotonic()
         wait_for(lambda: truths.last.vx > 0.15 and abs(truths.last.vy) < 1e-6, 10.0,
                  what="the planner resumed after teleop timed out")
-        assert time.monotonic() - t_teleop_end >= 0.3  # not before teleop's 0.5 s timeout (minus scheduling slack)
+        # not before teleop's 0.5 s timeout, counted from its last put (a late join or poll only adds to it)
+        assert time.monotonic() - teleop.last_sent >= 0.3
         statuses.wait(1, 5.0, where=lambda s: s.source == "planner" and s.stamp > time.time() - 2.0)
     # every source gone: the deadman brings the robot to rest, the last output is a zero
     wait_for(lambda: speed(truths.last) < 1e-6, 10.0, what="robot at rest after the deadman")
@@ -114,7 +120,7 @@ def test_flood_from_a_lower_source_cannot_starve_teleop(services, client, router
 
 
 def test_stale_scan_stops_the_robot_and_fresh_scans_let_it_go(services, client):
-    safety, truths, outs, statuses = start(services, client)
+    safety, truths, outs, statuses = start(services, client, scan_timeout_s=None)
     with Source(client.bus, "teleop", vx=0.2):
         wait_for(lambda: truths.last.vx > 0.15, 10.0, what="driving")
         client.bus.get("sim/config", json.dumps({"rate_hz": 0.1}).encode())  # the lidar goes quiet
@@ -166,7 +172,11 @@ def test_limits_are_read_only_over_the_bus_unless_allowed(services, client):
     assert safety.stop() == 0
 
     open_ = services.start("safety", "--allow-limit-changes", "--max-vx-mps", "0.3", namespace="robot")
-    wait_for(lambda: "--allow" in open_.log() or "WRITABLE" in open_.log(), 20.0, what="second safety up")
+    # the second one's config answers (the log line can come before its queryable reaches the router)
+    wait_for(lambda: any(json.loads(p)["max_vx_mps"] == pytest.approx(0.3)
+                         for p in client.bus.get("safety/config", timeout_s=1.0)) or not open_.alive(), 30.0,
+             interval_s=0.1, what="second safety's config")
+    assert open_.alive(), open_.log()
     new = json.loads(client.bus.get("safety/config", json.dumps({"max_vx_mps": 0.2}).encode())[0])
     assert new["max_vx_mps"] == pytest.approx(0.2)
     bad = client.bus.query("safety/config", json.dumps({"max_vx_mps": 20.0}).encode())
@@ -227,6 +237,7 @@ def test_slam_paused_stops_the_planner_driven_robot_and_it_resumes(services, cli
     client.bus.subscribe(keys.NAV_STATUS, NavStatus, nav)
     wait_for(lambda: {"slam", "planner"} <= client.bus.alive_services(timeout_s=0.5), 60.0, what="slam + planner")
     wait_for(lambda: client.bus.get_latest(keys.MAP, OccupancyGrid, timeout_s=0.5), 30.0, what="a SLAM map")
+    wait_ready(client.bus, "planner")  # its token shows before its goal subscriber; the goal is put once
     client.bus.publish(keys.GOAL, Goal(x=4.5, y=1.5))  # along the first corridor
     wait_for(lambda: speed(truths.last) > 0.1, 30.0, what="the planner driving")
     os.kill(slam.popen.pid, signal.SIGSTOP)

@@ -14,7 +14,7 @@ from services.bus import Bus, BusError
 from services.cli import COMMANDS
 from services.secure.profile import ProfileOptions, init_profile, role_config
 from tests.conftest import Router, Services, _port_open, start_process
-from tests.helpers import Collector, free_port, wait_for
+from tests.helpers import Collector, free_port, wait_for, wait_ready
 
 
 def _router(profile, log_dir) -> Router:
@@ -149,7 +149,7 @@ def test_normal_stack_works_under_the_profile(secure_services, secure_router, pr
     operator = open_bus(secure_router, role_config(profile, "operator"), name="cli/operator")
     try:
         expected = {"sim", "slam", "planner", *(["safety"] if has_safety else [])}
-        wait_for(lambda: expected <= viewer.alive_services(0.5), 40.0, what="stack liveliness")
+        wait_for(lambda: expected <= viewer.alive_services(0.5), 60.0, what="stack liveliness")
         poses, status = Collector(Pose), Collector(NavStatus)
         viewer.subscribe(keys.POSE, Pose, poses)
         viewer.subscribe(keys.NAV_STATUS, NavStatus, status)
@@ -159,6 +159,7 @@ def test_normal_stack_works_under_the_profile(secure_services, secure_router, pr
         assert grid.width > 0
         from schemas import Goal
 
+        wait_ready(operator, "planner")  # its token shows before its goal subscriber; the goal is put once
         operator.publish(keys.GOAL, Goal(x=2.5, y=2.0, stamp=time.time()))
         if has_safety:  # the base obeys the safety layer's cmd_vel: the goal is reached
             wait_for(lambda: status.last is not None and status.last.state == "reached", 60.0, what="goal reached")

@@ -21,13 +21,18 @@ def test_sim_goes_quiet_while_the_lidar_is_alive_and_resumes_after(router, servi
     lidar = open_client_bus(router, name="a1m8")  # a real liveliness token {ns}/alive/a1m8
     try:
         wait_for(lambda: "pausing" in sim.log(), 10.0, what="sim pausing for the a1m8")
-        scans.clear()
-        wait_for(lambda: "a1m8" in client.bus.alive_services(timeout_s=1.0) and not scans.items, 10.0,
-                 what="no sim scans while the a1m8 is alive")
-        quiet_since = time.monotonic()
-        wait_for(lambda: time.monotonic() - quiet_since > 1.0, 5.0, what="a second of silence")
-        assert not scans.items, f"{len(scans.items)} sim scans while the a1m8 was alive"
+        paused_at = time.monotonic()
+        assert "a1m8" in client.bus.alive_services(timeout_s=1.0)
+
+        def quiet_for_a_second() -> bool:
+            return time.monotonic() - max([paused_at, *scans.times[-1:]]) > 1.0
+
+        # the scan the sim's loop was casting when it paused may still arrive; none after it
+        wait_for(quiet_for_a_second, 10.0, what="a second without sim scans while the a1m8 is alive")
+        late = [t for t in scans.times if t > paused_at]
+        assert len(late) <= 1, f"{len(late)} sim scans after it paused for the a1m8"
     finally:
         lidar.close()
-    scans.wait(2, 15.0)  # the token is gone: scans again
-    assert "resuming" in sim.log()
+    n = len(scans.items)
+    scans.wait(n + 2, 15.0)  # the token is gone: scans again
+    wait_for(lambda: "resuming" in sim.log(), 10.0, what="sim resuming")

@@ -37,14 +37,16 @@ def test_up_drives_forward_space_stops_and_release_stops(router, services, clien
         async with app.run_test(size=(120, 40)) as pilot:
             x0, y0, th0 = truths.last.x, truths.last.y, truths.last.theta
             await hold_key(app, "up", 0.7)  # hold "up": the terminal's key-repeat
-            moving = [t for t in twists.items if t.vx > 0]
-            assert moving and all(t.source == "teleop" and t.vy == 0 and t.wz == 0 for t in moving)
+            moving = await until(pilot, lambda: [t for t in twists.items if t.vx > 0], 5.0, "forward Twists")
+            assert all(t.source == "teleop" and t.vy == 0 and t.wz == 0 for t in moving)
             assert moving[0].vx == app.teleop.linear_mps
 
             def moved():
                 t = truths.last
                 return (t.x - x0) * math.cos(th0) + (t.y - y0) * math.sin(th0) > 0.05
             await until(pilot, moved, 10.0, "truth to move forward")
+            moving = [t for t in twists.items if t.vx > 0]  # all of the hold now
+            assert all(t.source == "teleop" and t.vy == 0 and t.wz == 0 for t in moving)
 
             n_before = len(twists.items)
             await pilot.press("space")
@@ -94,7 +96,7 @@ def test_click_publishes_goal_at_map_coordinates(router, services, client):
             mv.set_view(ViewTransform(5.0, 4.0, 0.1, w, h))
             col, row = 20, 10
             await pilot.click("#map", offset=(col, row))
-            got = goals.wait(1, 5.0)[0]
+            got = (await until(pilot, lambda: goals.items, 5.0, "the clicked goal"))[0]
             # character centre: x = cx + (col + 0.5 - W/2) * m, y = cy - (2*row + 1 - H) * m
             assert math.isclose(got.x, 5.0 + (col + 0.5 - w / 2) * 0.1, abs_tol=1e-6)
             assert math.isclose(got.y, 4.0 - (2 * row + 1 - h) * 0.1, abs_tol=1e-6)
@@ -105,7 +107,7 @@ def test_click_publishes_goal_at_map_coordinates(router, services, client):
             assert mv.follow
             goals.clear()
             await pilot.click("#map", offset=(w // 2, h // 2))
-            got = goals.wait(1, 5.0)[0]
+            got = (await until(pilot, lambda: goals.items, 5.0, "the goal at the robot"))[0]
             t = truths.last
             assert abs(got.x - t.x) <= 0.05 + 0.02 and abs(got.y - t.y) <= 0.1 + 0.02
 
@@ -139,7 +141,7 @@ def test_late_joiner_gets_map_pose_true_map_and_kinematics(router, services, cli
             await until(pilot, lambda: mv.true_layer is not None, 10.0, "the simulator's true map")
             await until(pilot, lambda: app.ui.kinematics == "diff", 5.0, "the simulator's kinematics")
             await hold_key(app, "left", 0.1)  # a differential base turns on left/right
-            got = twists.wait(1, 5.0, where=lambda t: t.wz != 0)[0]
+            got = (await until(pilot, lambda: [t for t in twists.items if t.wz != 0], 5.0, "a turning Twist"))[0]
             assert got.wz > 0 and got.vy == 0 and got.vx == 0
             await until(pilot, lambda: "sim" in app.ui.alive, 5.0, "sim alive")
 

@@ -40,4 +40,6 @@ def test_explore_key_starts_and_stops_and_the_panel_shows_it(router, services, c
         run(scenario())
     finally:
         tui_bus.close()
-    assert [s.state for s in status.items][-1] == "stopped"
+    # the test's own subscriber hears it too (it may lag the TUI's)
+    wait_for(lambda: status.last is not None and status.last.state == "stopped", 10.0,
+             what="stopped as the last explore status")

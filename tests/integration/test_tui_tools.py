@@ -58,7 +58,7 @@ def test_planner_no_path_for_a_goal_in_a_wall(router, services, client):
     services.start("planner", "--map-key", "sim/map", "--pose-key", "sim/truth")
     status = Collector(NavStatus)
     client.bus.subscribe(keys.NAV_STATUS, NavStatus, status)
-    wait_for(lambda: "planner" in client.bus.alive_services(0.5), 30.0, interval_s=0.2, what="planner alive")
+    wait_for(lambda: "planner" in client.bus.alive_services(0.5), 60.0, interval_s=0.2, what="planner alive")
     tui_bus = open_client_bus(router, name="tui")
 
     async def scenario():
@@ -83,7 +83,7 @@ def test_parameters_screen_changes_planner_safety_distance(router, services, cli
     # no simulator here: Pilot waits for an idle process after each key, and 30 Hz truth
     # would make every key cost a second (the no_path test above runs planner + sim)
     services.start("planner", "--map-key", "sim/map", "--pose-key", "sim/truth")
-    wait_for(lambda: client.bus.get(keys.config_key("planner"), timeout_s=0.5), 30.0, interval_s=0.2,
+    wait_for(lambda: client.bus.get(keys.config_key("planner"), timeout_s=0.5), 60.0, interval_s=0.2,
              what="planner config queryable")
     tui_bus = open_client_bus(router, name="tui")
     field = widget_id("planner", "safety_distance_m")
@@ -263,7 +263,7 @@ def test_distance_tool_typed_goal_cancel_and_help(router, client):
             assert "number" in str(app.screen.query_one("#goal-error").render())
             app.screen.query_one("#goal-text").value = "2.5 -1 90"
             await pilot.press("enter")
-            got = goals.wait(1, 5.0)[0]
+            got = (await until(pilot, lambda: goals.items, 5.0, "the typed goal"))[0]
             assert (got.x, got.y) == (2.5, -1.0) and abs(got.theta - 1.5707963) < 1e-6
             assert not goals.items[1:] and not isinstance(app.screen, GoalInputScreen)
             # cancel, then help
@@ -322,9 +322,10 @@ def test_mouse_drag_pans_without_a_goal_and_wheel_zooms_at_the_cursor(router, cl
                 app.post_message(ev(cls, mv, col, row))
             await until(pilot, lambda: abs(mv.view.center_x_m - (-1.0)) < 1e-9 and abs(mv.view.center_y_m - 0.6) < 1e-9,
                         5.0, "the map to follow the drag")
-            await pilot.pause(0.2)  # observation window: the Click Textual makes of the pair is processed too
+            # Textual does send a Click for the pair; it is dropped (clears the drag flag), not made a goal
+            await until(pilot, lambda: not mv._dragged, 5.0, "the Click that ends the drag")
+            await pilot.pause(0.2)  # observation window: no goal on the bus from it
             assert not goals.items and mv.goal_xy is None  # the click that ends a drag is not a goal
-            assert not mv._dragged  # ... because Textual did send that Click, and it was dropped
             # wheel up at (10, 5): zoom in, the map point under the cursor stays put
             x0, y0 = mv.char_to_world(10, 5)
             app.post_message(ev(events.MouseScrollUp, mv, 10, 5, button=0))
@@ -335,7 +336,7 @@ def test_mouse_drag_pans_without_a_goal_and_wheel_zooms_at_the_cursor(router, cl
             await until(pilot, lambda: abs(mv.view.m_per_px - 0.1) < 1e-9, 5.0, "wheel zoom back out")
             # an ordinary click still sends a goal
             await pilot.click("#map", offset=(3, 3))
-            goals.wait(1, 5.0)
+            await until(pilot, lambda: goals.items, 5.0, "a goal from the click")
 
     try:
         run(scenario())

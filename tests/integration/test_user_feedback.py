@@ -8,7 +8,7 @@ import json
 import pytest
 
 from schemas import keys
-from tests.helpers import Collector, wait_for
+from tests.helpers import Collector, wait_for, wait_ready
 
 pytestmark = pytest.mark.integration
 
@@ -17,7 +17,8 @@ def test_two_bad_goals_within_a_second_are_both_reported_on_the_log_key(services
     lines = Collector()
     client.bus.subscribe_raw(keys.LOG, lambda payload: lines(json.loads(payload)))
     planner = services.start("planner")
-    wait_for(lambda: "planner" in client.bus.alive_services(), 30.0, what="planner alive")
+    wait_for(lambda: "planner" in client.bus.alive_services(), 60.0, what="planner alive")  # cold numba cache: compiles
+    wait_ready(client.bus, "planner")  # its token shows before its goal subscriber: one put each, no resend
     client.bus.publish(keys.GOAL, b'{"x": "north", "y": 1.0}')  # as `zenoh put -k robot/goal -v ...` does
     client.bus.publish(keys.GOAL, b'{"x": 1.0}')
     first = lines.wait(1, 10.0)[0]
@@ -33,9 +34,10 @@ def test_goal_wait_prints_remaining_distance_and_eta(services, client):
     services.start("slam", "--initial-pose", "2.0,2.0,0.0")
     services.start("safety")  # the planner drives the sim through it (cmd_vel/planner -> cmd_vel)
     services.start("planner")
-    wait_for(lambda: {"sim", "slam", "safety", "planner"} <= client.bus.alive_services(), 30.0,
+    wait_for(lambda: {"sim", "slam", "safety", "planner"} <= client.bus.alive_services(), 60.0,
              what="sim, slam, safety, planner")
     wait_for(lambda: client.bus.get(keys.MAP, timeout_s=1.0), 30.0, what="a SLAM map")
+    wait_ready(client.bus, "planner")  # `goal` sends once, when the planner's token shows
     out = services.run("goal", "4.0", "2.0", "--wait", "--timeout-s", "90", "--feedback-s", "0.5", timeout_s=120)
     assert out.returncode == 0, out.stdout + out.stderr
     feedback = [line for line in out.stdout.splitlines() if "ETA" in line]
@@ -64,9 +66,10 @@ def test_goal_beyond_the_outer_walls_ends_in_no_path_and_an_unseen_goal_inside_i
     services.start("slam", "--initial-pose", "2.0,2.0,0.0")
     services.start("safety")
     services.start("planner")
-    wait_for(lambda: {"sim", "slam", "safety", "planner"} <= client.bus.alive_services(), 30.0,
+    wait_for(lambda: {"sim", "slam", "safety", "planner"} <= client.bus.alive_services(), 60.0,
              what="sim, slam, safety, planner")
     wait_for(lambda: client.bus.get(keys.MAP, timeout_s=1.0), 30.0, what="a SLAM map")
+    wait_ready(client.bus, "planner")  # `goal` sends once, when the planner's token shows
     truths = Collector(Truth)
     client.bus.subscribe(keys.SIM_TRUTH, Truth, truths)
     truths.wait(1, timeout_s=10.0)
