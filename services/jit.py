@@ -6,7 +6,9 @@ path (e.g. on a Raspberry Pi, where the driver never needs either).
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Callable, TypeVar
+
+T = TypeVar("T")
 
 _error: str | None = None
 
@@ -16,18 +18,42 @@ def numba_error() -> str | None:
     return _error
 
 
-def lazy_kernel(fn: Callable, **options) -> Callable[[], Callable | None]:
-    """A getter that compiles ``fn`` (:func:`compile_kernel`) at its first call and then returns
-    the same compiled function, or None when numba is not importable: a module's kernel is
-    compiled only when first needed, so importing the module stays cheap."""
-    compiled: list = []
+def lazy(build: Callable[[], T]) -> Callable[[], T]:
+    """A getter that runs ``build()`` at its first call and then returns that same result: a
+    module's kernels are compiled only when first needed, so importing the module stays cheap.
 
-    def get() -> Callable | None:
-        if not compiled:
-            compiled.append(compile_kernel(fn, **options))
-        return compiled[0]
+    ``build`` compiles with :func:`compile_kernel` and returns what the module uses: one kernel
+    (:func:`lazy_kernel`), or a group compiled together, where a kernel calls another through a
+    module global that ``build`` binds to the compiled version before compiling the caller
+    (numba resolves globals at compile time); None (or the plain functions) without numba."""
+    built: list = []
+
+    def get() -> T:
+        if not built:
+            built.append(build())
+        return built[0]
 
     return get
+
+
+def lazy_kernel(fn: Callable, **options) -> Callable[[], Callable | None]:
+    """A getter that compiles ``fn`` (:func:`compile_kernel`) at its first call and then returns
+    the same compiled function, or None when numba is not importable."""
+    return lazy(lambda: compile_kernel(fn, **options))
+
+
+def bind_compiled(namespace: dict, kernels: dict[str, Callable], **options) -> bool:
+    """Compile each of ``kernels`` (name -> function, :func:`compile_kernel` with ``options``) and
+    bind it as ``namespace[name]`` (a module's ``globals()``), so kernels calling one another
+    through those module globals run the compiled versions. False (nothing bound) without numba."""
+    compiled = {}
+    for name, fn in kernels.items():
+        kernel = compile_kernel(fn, **options)
+        if kernel is None:
+            return False
+        compiled[name] = kernel
+    namespace.update(compiled)
+    return True
 
 
 def compile_kernel(fn: Callable, **options) -> Callable | None:

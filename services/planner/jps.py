@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from services.jit import compile_kernel
+from services.jit import bind_compiled, compile_kernel, lazy
 
 from . import heap
 
@@ -265,20 +265,15 @@ def boards(pad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return out[0], out[1]
 
 
-_kernel = None
-
-
-def kernel():
+def _compile_kernel():
     """The compiled kernel, or None without numba."""
-    global _kernel, _scan
-    if _kernel is None:
-        scan = compile_kernel(_scan, error_model="numpy")
-        if scan is None:
-            return None
-        heap.bind(globals())
-        _scan = scan  # the kernel calls the compiled scan
-        _kernel = compile_kernel(_jps_kernel, error_model="numpy")
-    return _kernel
+    if not bind_compiled(globals(), {"_scan": _scan}, error_model="numpy"):  # the kernel calls the compiled scan
+        return None
+    heap.bind(globals())
+    return compile_kernel(_jps_kernel, error_model="numpy")
+
+
+kernel = lazy(_compile_kernel)  # the compiled kernel (at the first call), or None without numba
 
 
 def fill_cells(jump_rows: np.ndarray, jump_cols: np.ndarray) -> np.ndarray:

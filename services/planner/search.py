@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 
-from services.jit import compile_kernel, numba_error
+from services.jit import compile_kernel, lazy, numba_error
 
 from . import heap
 
@@ -218,19 +218,16 @@ def _walk_kernel(parent, start, root):
     return out
 
 
-_kernels = None
+def _compile_kernels():
+    """(search, walk, repair) compiled with numba, or the plain Python functions without it."""
+    heap.bind(globals())  # the kernels call the compiled heap helpers
+    s = compile_kernel(_search_kernel)
+    w = compile_kernel(_walk_kernel)
+    r = compile_kernel(_repair_kernel)
+    return (s, w, r) if s is not None else (_search_kernel, _walk_kernel, _repair_kernel)
 
 
-def kernels():
-    """(search, walk) compiled with numba, or the plain Python functions without it."""
-    global _kernels
-    if _kernels is None:
-        heap.bind(globals())  # the kernels call the compiled heap helpers
-        s = compile_kernel(_search_kernel)
-        w = compile_kernel(_walk_kernel)
-        r = compile_kernel(_repair_kernel)
-        _kernels = (s, w, r) if s is not None else (_search_kernel, _walk_kernel, _repair_kernel)
-    return _kernels
+kernels = lazy(_compile_kernels)  # (search, walk, repair), compiled at the first call
 
 
 def compiled() -> bool:

@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from services.jit import bind_compiled, compile_kernel, lazy
+
 from .likelihood import LikelihoodPatch
 
 
@@ -141,8 +143,7 @@ def _children_kernel(ai, sx, sy, best, half, wc, out_ai, out_sx, out_sy):
     return m
 
 
-_score_nb = _score_kernel   # rebound to the compiled version by _scorer
-_compiled = None            # (score, level, children) kernels, or False without numba
+_score_nb = _score_kernel   # rebound to the compiled version by _kernels
 
 
 def _scorer():
@@ -151,19 +152,15 @@ def _scorer():
     return k[0] if k else None
 
 
-def _kernels():
-    global _compiled, _score_nb
-    if _compiled is None:
-        from services.jit import compile_kernel, numba_error  # noqa: PLC0415
+def _compile_kernels():
+    """(score, level, children, cells) kernels compiled, or None without numba."""
+    if not bind_compiled(globals(), {"_score_nb": _score_kernel}, error_model="numpy"):  # _level_kernel calls it
+        return None
+    return (_score_nb, compile_kernel(_level_kernel, error_model="numpy"),
+            compile_kernel(_children_kernel, error_model="numpy"), compile_kernel(_cells_kernel))
 
-        fn = compile_kernel(_score_kernel, error_model="numpy") if numba_error() is None else None
-        if fn is None:
-            _compiled = False
-        else:
-            _score_nb = fn      # _level_kernel calls it: bind before it compiles
-            _compiled = (fn, compile_kernel(_level_kernel, error_model="numpy"),
-                         compile_kernel(_children_kernel, error_model="numpy"), compile_kernel(_cells_kernel))
-    return _compiled or None
+
+_kernels = lazy(_compile_kernels)
 
 
 _ready = False      # the compiled path is used once warm_up() has run (bit-identical: numpy before)

@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 
 from schemas import OccupancyGrid
+from services.jit import bind_compiled, compile_kernel, lazy
 
 _SHIFT = 4            # fractional bits for cv2 drawing (sub-cell ray endpoints)
 _SCALE = 1 << _SHIFT
@@ -343,6 +344,35 @@ def _stable_argsort(key):
 _stable_argsort_nb = _stable_argsort     # rebound to the compiled version by _apply_fn
 
 
+def _group_sums(keys, xs, ys, out_key, out_sx, out_sy, out_n):
+    """Equal ``keys`` grouped, ascending (a stable sort): per group its key, the sums of its ``xs``
+    and ``ys`` in index order (as ``np.bincount``) and its size into ``out_*``; returns how many
+    groups. Shared by ``_apply_kernel`` (a cell's returns) and slam's ``_voxel_kernel``."""
+    n = keys.shape[0]
+    order = _stable_argsort_nb(keys)
+    m = 0
+    i = 0
+    while i < n:
+        key = keys[order[i]]
+        sx = 0.0
+        sy = 0.0
+        cnt = 0
+        while i < n and keys[order[i]] == key:
+            sx += xs[order[i]]
+            sy += ys[order[i]]
+            cnt += 1
+            i += 1
+        out_key[m] = key
+        out_sx[m] = sx
+        out_sy[m] = sy
+        out_n[m] = cnt
+        m += 1
+    return m
+
+
+_group_sums_nb = _group_sums             # rebound to the compiled version by _apply_fn
+
+
 def _apply_kernel(code, hfc, hfr, r0, c0, value, known, hit_x, hit_y, hit_n, logodds, mul_lut, add_lut, clamp, cap):
     """The per-cell part of ``GridMap.integrate`` after the rays are drawn into ``code`` (the
     patch at r0, c0): return cells get code 2 and their running mean position (sums in return
@@ -364,24 +394,19 @@ def _apply_kernel(code, hfc, hfr, r0, c0, value, known, hit_x, hit_y, hit_n, log
             offy[m] = hfr[k] - (r0 + hr)
             m += 1
     if m > 0:
-        order = _stable_argsort_nb(keys[:m])               # stable: a cell's returns in order
-        i = 0
-        while i < m:
-            key = keys[order[i]]
-            sx = 0.0
-            sy = 0.0
-            cnt = 0
-            while i < m and keys[order[i]] == key:
-                sx += offx[order[i]]
-                sy += offy[order[i]]
-                cnt += 1
-                i += 1
+        cell = np.empty(m, np.int64)
+        sums_x = np.empty(m)
+        sums_y = np.empty(m)
+        counts = np.empty(m, np.int64)
+        cells = _group_sums_nb(keys[:m], offx[:m], offy[:m], cell, sums_x, sums_y, counts)  # a cell's returns in order
+        for g in range(cells):
+            key = cell[g]
             r = key // width
             c = key - r * width
             n_old = np.float64(hit_n[r, c])
-            tot = n_old + cnt
-            hit_x[r, c] = np.float32((np.float64(hit_x[r, c]) * n_old + sx) / tot)
-            hit_y[r, c] = np.float32((np.float64(hit_y[r, c]) * n_old + sy) / tot)
+            tot = n_old + counts[g]
+            hit_x[r, c] = np.float32((np.float64(hit_x[r, c]) * n_old + sums_x[g]) / tot)
+            hit_y[r, c] = np.float32((np.float64(hit_y[r, c]) * n_old + sums_y[g]) / tot)
             hit_n[r, c] = np.uint8(min(tot, cap))
     for i in range(ph):
         for j in range(pw):
@@ -454,33 +479,17 @@ def _segments_kernel(hits, free, rx, ry, free_stop, origin_x, origin_y, res, h, 
     return True
 
 
-_apply_compiled = None
-_segments_compiled = None
+def _compile_apply():
+    """The compiled ``_apply_kernel`` (with the compiled ``_group_sums`` and ``_stable_argsort`` it
+    calls), or None without numba."""
+    if not bind_compiled(globals(), {"_stable_argsort_nb": _stable_argsort, "_group_sums_nb": _group_sums}):
+        return None
+    return compile_kernel(_apply_kernel)
 
 
-def _apply_fn():
-    """The compiled ``_apply_kernel``, or None without numba."""
-    global _apply_compiled, _stable_argsort_nb
-    if _apply_compiled is None:
-        from services.jit import compile_kernel, numba_error  # noqa: PLC0415
-
-        srt = compile_kernel(_stable_argsort) if numba_error() is None else None
-        if srt is not None:
-            _stable_argsort_nb = srt
-        fn = compile_kernel(_apply_kernel) if srt is not None else None
-        _apply_compiled = fn if fn is not None else False
-    return _apply_compiled or None
-
-
-def _segments_fn():
-    """The compiled ``_segments_kernel`` (with ``_apply_kernel``), or None without numba."""
-    global _segments_compiled
-    if _segments_compiled is None:
-        from services.jit import compile_kernel  # noqa: PLC0415
-
-        fn = compile_kernel(_segments_kernel) if _apply_fn() is not None else None
-        _segments_compiled = fn if fn is not None else False
-    return _segments_compiled or None
+_apply_fn = lazy(_compile_apply)
+# the compiled ``_segments_kernel`` (once ``_apply_kernel`` compiled), or None without numba
+_segments_fn = lazy(lambda: compile_kernel(_segments_kernel) if _apply_fn() is not None else None)
 
 
 _ready = False      # the compiled integrate is used once warm_up() has run (bit-identical: OpenCV before)

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.jit import compile_kernel, numba_error
+from services.jit import bind_compiled, compile_kernel, lazy, numba_error
 
 from .likelihood import LikelihoodPatch
 
@@ -431,7 +431,6 @@ def _lm_kernel(px, py, var, x, y, theta, iterations, tol_m, tol_rad, p0, pw, use
         result[6 + k] = hg[k]
 
 
-_numba_kernel = None
 _numba_lm = None
 _numba_score = None         # the compiled _score_kernel (score_at uses it once loaded)
 _pairwise_sum_nb = _pairwise_sum
@@ -441,29 +440,22 @@ _eval_prior_nb = _eval_prior
 _solve3_nb = _solve3
 
 
-def _get_numba_kernel():
-    """Compile (or load from numba's on-disk cache) the evaluation kernel; None without numba."""
-    global _numba_kernel, _numba_lm, _sum25_nb, _fit_line_nb, _eval_nb, _eval_prior_nb, _solve3_nb, _numba_score
-    global _pairwise_sum_nb, _pairwise_block_nb
-    if _numba_kernel is None and numba_error() is None:
-        sum25 = compile_kernel(_sum25)
-        if sum25 is None:
-            return None
-        # the kernels call these module globals: bind the compiled versions before they compile
-        _sum25_nb = sum25
-        _fit_line_nb = compile_kernel(_fit_line)
-        kernel = compile_kernel(_eval_kernel)
-        _eval_nb = kernel
-        _solve3_nb = compile_kernel(_solve3)
-        _eval_prior_nb = compile_kernel(_eval_prior)
-        _numba_lm = compile_kernel(_lm_kernel)
-        _pairwise_block_nb = compile_kernel(_pairwise_block)
-        _pairwise_sum_nb = compile_kernel(_pairwise_sum)
-        score = compile_kernel(_score_kernel)
-        _numba_kernel = kernel
-        _warm_score(score)
-        _numba_score = score
-    return _numba_kernel
+def _compile_kernels():
+    """Compile (or load from numba's on-disk cache) the evaluation kernel and the kernels it and
+    the LM loop call; the evaluation kernel, or None without numba."""
+    global _numba_score
+    # the kernels call these module globals: bound to the compiled versions before they first run
+    if not bind_compiled(globals(), {"_sum25_nb": _sum25, "_fit_line_nb": _fit_line, "_eval_nb": _eval_kernel,
+                                     "_solve3_nb": _solve3, "_eval_prior_nb": _eval_prior, "_numba_lm": _lm_kernel,
+                                     "_pairwise_block_nb": _pairwise_block, "_pairwise_sum_nb": _pairwise_sum}):
+        return None
+    score = compile_kernel(_score_kernel)
+    _warm_score(score)
+    _numba_score = score        # score_at uses it from now on
+    return _eval_nb
+
+
+_get_numba_kernel = lazy(_compile_kernels)
 
 
 def _warm_score(fn) -> None:

@@ -34,7 +34,7 @@ from dataclasses import replace
 import numpy as np
 
 from schemas import OccupancyGrid, Pose
-from services.jit import lazy_kernel
+from services.jit import compile_kernel, lazy, lazy_kernel
 
 from .bruteforce_matcher import match_bruteforce
 from .correlative_matcher import match_correlative
@@ -97,30 +97,27 @@ def voxel_filter(points: np.ndarray, voxel_m: float) -> np.ndarray:
 
 
 def _voxel_kernel(points, voxel_m, out):
-    """``voxel_filter`` compiled: keys as there, a stable sort groups them (ascending key, as
-    ``np.unique``) and each voxel's sums run in point order (as ``np.bincount``); returns the count."""
+    """``voxel_filter`` compiled: keys as there, grouped by occupancy_grid's ``_group_sums``
+    (ascending key, as ``np.unique``; each voxel's sums in point order, as ``np.bincount``);
+    returns the count."""
     n = points.shape[0]
     key = np.empty(n, np.int64)
+    xs = np.empty(n)
+    ys = np.empty(n)
     for i in range(n):
         kx = np.int64(math.floor(points[i, 0] / voxel_m))
         ky = np.int64(math.floor(points[i, 1] / voxel_m))
         key[i] = (kx << 32) + (ky & 0xFFFFFFFF)
-    order = _stable_argsort_nb(key)
-    m = 0
-    i = 0
-    while i < n:
-        k = key[order[i]]
-        sx = 0.0
-        sy = 0.0
-        c = 0
-        while i < n and key[order[i]] == k:
-            sx += points[order[i], 0]
-            sy += points[order[i], 1]
-            c += 1
-            i += 1
-        out[m, 0] = sx / c
-        out[m, 1] = sy / c
-        m += 1
+        xs[i] = points[i, 0]
+        ys[i] = points[i, 1]
+    voxel = np.empty(n, np.int64)
+    sums_x = np.empty(n)
+    sums_y = np.empty(n)
+    counts = np.empty(n, np.int64)
+    m = _group_sums_nb(key, xs, ys, voxel, sums_x, sums_y, counts)
+    for j in range(m):
+        out[j, 0] = sums_x[j] / counts[j]
+        out[j, 1] = sums_y[j] / counts[j]
     return m
 
 
@@ -155,7 +152,6 @@ def _walls_kernel(pts, sums):
 _walls_fn = lazy_kernel(_walls_kernel)
 
 
-_voxel_compiled = None
 _voxel_ready = False          # set by warm_up_voxel (bit-identical: numpy before)
 
 
@@ -179,21 +175,22 @@ def warm_up_front_end() -> None:
     warm_up_field()
 
 
-_stable_argsort_nb = None     # occupancy_grid's compiled stable sort, bound by _voxel_fn
+_group_sums_nb = None         # occupancy_grid's compiled _group_sums, bound by _voxel_fn
 
 
-def _voxel_fn():
-    global _voxel_compiled, _stable_argsort_nb
-    if _voxel_compiled is None:
-        from services.jit import compile_kernel  # noqa: PLC0415
+def _compile_voxel():
+    """The compiled ``_voxel_kernel``, or None without numba."""
+    global _group_sums_nb
+    from . import occupancy_grid  # noqa: PLC0415
 
-        from . import occupancy_grid  # noqa: PLC0415
+    occupancy_grid._apply_fn()       # compiles the shared grouping
+    _group_sums_nb = occupancy_grid._group_sums_nb
+    if _group_sums_nb is occupancy_grid._group_sums:
+        return None
+    return compile_kernel(_voxel_kernel)
 
-        occupancy_grid._apply_fn()       # compiles the shared stable sort
-        _stable_argsort_nb = occupancy_grid._stable_argsort_nb
-        sort_compiled = _stable_argsort_nb is not occupancy_grid._stable_argsort
-        _voxel_compiled = (compile_kernel(_voxel_kernel) or False) if sort_compiled else False
-    return _voxel_compiled or None
+
+_voxel_fn = lazy(_compile_voxel)
 
 
 class _GridWorker:

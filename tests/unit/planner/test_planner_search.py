@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import heapq
 import math
+from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -129,19 +130,40 @@ def test_workspace_reuse_voids_the_previous_search_and_bad_costs_are_refused():
         PaddedGrid(free, -np.ones((10, 10)))
 
 
+class SearchedWorld(NamedTuple):
+    rng: np.random.Generator
+    free: np.ndarray
+    cost: np.ndarray
+    cells: np.ndarray
+    goal: tuple[int, int]
+    grid: PaddedGrid
+    search: GoalSearch
+
+
+def random_cell(cells: np.ndarray, rng: np.random.Generator) -> tuple[int, int]:
+    return tuple(int(v) for v in cells[rng.integers(len(cells))])
+
+
+def searched_world(seed: int, h: int, w: int, blocked: float, max_cost: float, searches: int) -> SearchedWorld:
+    """A seeded random costmap (``blocked`` of it lethal, costs 0..``max_cost``), a GoalSearch to a
+    random free goal on it, and ``searches`` searches from random free cells."""
+    rng = np.random.default_rng(seed)
+    free = rng.random((h, w)) > blocked
+    cost = rng.random((h, w)) * max_cost
+    cells = np.argwhere(free)
+    goal = random_cell(cells, rng)
+    grid = PaddedGrid(free, cost)
+    search = GoalSearch(grid, goal)
+    for _ in range(searches):
+        search.path_from(random_cell(cells, rng))
+    return SearchedWorld(rng, free, cost, cells, goal, grid, search)
+
+
 @pytest.mark.parametrize("seed", range(15))
 def test_search_kept_after_costs_rise_where_it_never_reached_stays_exact(seed):
     """The rule CostmapPlanner._keep_search relies on: raising the cost of (or blocking) pixels the
     search has not touched, in place, keeps every later answer optimal for the new costs."""
-    rng = np.random.default_rng(100 + seed)
-    h, w = 30, 40
-    free = rng.random((h, w)) > 0.2
-    cost = rng.random((h, w)) * 4.0
-    cells = np.argwhere(free)
-    goal = tuple(int(v) for v in cells[rng.integers(len(cells))])
-    grid = PaddedGrid(free, cost)
-    search = GoalSearch(grid, goal)
-    search.path_from(tuple(int(v) for v in cells[rng.integers(len(cells))]))
+    rng, free, cost, cells, goal, grid, search = searched_world(100 + seed, 30, 40, 0.2, 4.0, searches=1)
     rows, cols = np.nonzero(free)
     untouched = ~search.touched(grid.flat_many(rows, cols))
     pick = rng.random(len(rows)) < 0.3
@@ -159,16 +181,7 @@ def test_repaired_search_after_costs_rise_where_it_went_stays_exact(seed):
     """GoalSearch.repair: pixels the search DID reach get dearer (or blocked), three times with
     searches in between (nodes reopened by one repair depend on the next); every later answer
     is still optimal for the new costs (Dijkstra)."""
-    rng = np.random.default_rng(500 + seed)
-    h, w = 35, 45
-    free = rng.random((h, w)) > 0.15
-    cost = rng.random((h, w)) * 3.0
-    cells = np.argwhere(free)
-    goal = tuple(int(v) for v in cells[rng.integers(len(cells))])
-    grid = PaddedGrid(free, cost)
-    search = GoalSearch(grid, goal)
-    for _ in range(2):
-        search.path_from(tuple(int(v) for v in cells[rng.integers(len(cells))]))
+    rng, free, cost, cells, goal, grid, search = searched_world(500 + seed, 35, 45, 0.15, 3.0, searches=2)
     new_free, new_cost = free.copy(), cost.copy()
     for _round in range(3):
         rows, cols = np.nonzero(new_free)
@@ -181,7 +194,7 @@ def test_repaired_search_after_costs_rise_where_it_went_stays_exact(seed):
         new_cost[rr, cc] += rng.random(len(rr)) * 4.0
         grid.update(rr, cc, new_free[rr, cc], new_cost[rr, cc])
         assert search.repair(grid.flat_many(rr, cc))
-        search.path_from(tuple(int(v) for v in cells[rng.integers(len(cells))]))  # partly re-expands
+        search.path_from(random_cell(cells, rng))  # partly re-expands
     _assert_answers_match_dijkstra(search, new_free, new_cost, goal, cells, rng, 10)
 
 
@@ -190,16 +203,8 @@ def test_search_after_costs_fall_and_rise_stays_exact(seed):
     """GoalSearch.relax (pixels got cheaper or freed) together with repair (dearer or blocked),
     three rounds with searches in between: every later answer is optimal for the new costs
     (Dijkstra), and the path's own cost equals the answer."""
-    rng = np.random.default_rng(900 + seed)
-    h, w = 30, 40
-    free = rng.random((h, w)) > 0.25
-    cost = rng.random((h, w)) * 4.0
-    cells = np.argwhere(free)
-    goal = tuple(int(v) for v in cells[rng.integers(len(cells))])
-    grid = PaddedGrid(free, cost)
-    search = GoalSearch(grid, goal)
-    for _ in range(2):
-        search.path_from(tuple(int(v) for v in cells[rng.integers(len(cells))]))
+    rng, free, cost, cells, goal, grid, search = searched_world(900 + seed, 30, 40, 0.25, 4.0, searches=2)
+    h, w = free.shape
     new_free, new_cost = free.copy(), cost.copy()
     near_goal = np.zeros((h, w), bool)
     near_goal[max(0, goal[0] - 1):goal[0] + 2, max(0, goal[1] - 1):goal[1] + 2] = True
@@ -224,5 +229,5 @@ def test_search_after_costs_fall_and_rise_stays_exact(seed):
             assert search.repair(grid.flat_many(ur, uc)[touched])
         dr, dc = np.nonzero(down)
         assert search.relax(grid.flat_many(dr, dc))
-        search.path_from(tuple(int(v) for v in cells[rng.integers(len(cells))]))
+        search.path_from(random_cell(cells, rng))
     _assert_answers_match_dijkstra(search, new_free, new_cost, goal, np.argwhere(new_free), rng, 12)
