@@ -479,7 +479,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--drop-rate", type=_rate, default=0.0,
                         help="chance per packet that it is lost or truncated [0..1]")
     parser.add_argument("--disconnect-after", type=float, default=0.0, metavar="S",
-                        help="unplug the link S seconds after each (re)connection; 0 = never [s]")
+                        help="unplug the link S seconds after each (re)connection (a pty: after the host's "
+                             "first bytes, so a slow-starting host still sees it plugged in); 0 = never [s]")
     parser.add_argument("--reconnect-after", type=float, default=1.0, metavar="S",
                         help="after an unplug, the device is back after S seconds [s]")
     parser.add_argument("--seed", type=int, default=0, help="random seed (scan noise and faults)")
@@ -568,11 +569,13 @@ def _serve(args, stop, map_path: str, pose, source: RevolutionSource, options: E
 
 
 def serve_link(link: _Link, device: EmulatedDevice, stop, disconnect_after_s: float) -> bool:
-    """Pump bytes until stop, the host leaves (TCP) or the unplug time; True when unplugged."""
-    t0 = time.monotonic()
+    """Pump bytes until stop, the host leaves (TCP) or the unplug time; True when unplugged. The unplug
+    time counts from the connection: TCP's accept, or a pty's first bytes from the host (its open
+    cannot be seen)."""
+    t0 = time.monotonic() if isinstance(link, TcpLink) else None
     while not stop.is_set():
         now = time.monotonic()
-        if disconnect_after_s > 0 and now - t0 >= disconnect_after_s:
+        if disconnect_after_s > 0 and t0 is not None and now - t0 >= disconnect_after_s:
             return True
         r, _, _ = select.select([link], [], [], 0.005)
         if r:
@@ -581,6 +584,8 @@ def serve_link(link: _Link, device: EmulatedDevice, stop, disconnect_after_s: fl
                 log.info("host disconnected")
                 return False
             if data:
+                if t0 is None:
+                    t0 = time.monotonic()
                 out = device.receive(data, time.monotonic())
                 if out:
                     link.write(out)

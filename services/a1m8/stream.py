@@ -606,6 +606,9 @@ Q14_180 = 1 << 15  # 180 deg in q14 units
 WRAP_FLAG_SLACK = 16  # samples between an angle wrap and a start flag that still belong together
 
 
+SCAN_TIME_PLAUSIBLE = (0.75, 2.0)  # measured revolution time / (samples x sample period) accepted
+
+
 class RevolutionAssembler:
     """Cuts a node stream at start flags (bit 0) into revolutions.
 
@@ -689,9 +692,15 @@ class RevolutionAssembler:
             self.dropped += 1
             return None
         nodes = Nodes.concat(self._parts)
-        scan_time = max(t_next_s - self._stamp, 0.0)
-        if scan_time > 0:  # measured period refines the per-sample time estimate
+        model = len(nodes) * self.sample_period_s  # the device samples at a fixed rate
+        scan_time = t_next_s - self._stamp
+        if SCAN_TIME_PLAUSIBLE[0] * model <= scan_time <= SCAN_TIME_PLAUSIBLE[1] * model:
+            # measured (lost packets make it longer than the model): it refines the per-sample period
             self.sample_period_s = 0.8 * self.sample_period_s + 0.2 * (scan_time / len(nodes))
+        else:
+            # batches that waited in the port's buffer (a busy host) arrive together: their arrival
+            # times say little about when they were sampled (0 s or a third off was seen at load 27)
+            scan_time = model
         return Revolution(nodes, self._stamp, scan_time)
 
 
