@@ -22,7 +22,11 @@ order of the shortest open path from the robot over costmap path distances (one 
 Dijkstra per candidate) that ends towards the nearest of the other candidates - finish the
 region the robot is in, then move on - and the robot drives to the first of them. The tour
 is re-planned at every selection; the previous tour's next frontier is kept unless the new
-tour is ``tour_hysteresis_m`` shorter (no flip-flopping between directions).
+tour is ``tour_hysteresis_m`` shorter (no flip-flopping between directions). The room comes
+first: while the robot's room (rooms.py: the free space wider than a door) has a candidate,
+every candidate in another room counts ``room_penalty_m`` more path. With ``view_m`` > 0 a
+frontier's goal is a viewpoint instead (viewpoint.py: the cell nearest the robot within
+``view_m`` that sees ``view_share`` of the frontier's unknown edge; off by default).
 ``strategy="nearest"`` is Yamauchi's (1997) nearest-frontier rule: ``cost = d``, and the
 robot drives to its frontier until it arrives (``switch_on_vanish`` off), the baseline of
 ``lasernav bench explore``.
@@ -56,7 +60,9 @@ import numpy as np
 
 from .costmap import Costmap, CostmapOptions
 from .frontiers import Frontier, FrontierOptions, find_frontiers
+from .rooms import room_labels
 from .tour import open_tour, path_matrix, tour_length
+from .viewpoint import first_visible, unknown_edge
 
 STRATEGIES = ("tour", "cost", "nearest")
 ACTIVE = ("exploring", "returning")
@@ -73,6 +79,9 @@ class ExplorerOptions:
     tour_nodes: int = 10  # the tour orders at most this many candidates, the nearest by path distance ...
     tour_radius_m: float = 2.0  # ... within this much more path than the nearest one (0 = no bound); it
     #                             ends towards the nearest of the others (finish this region, then move on)
+    room_penalty_m: float = 8.0  # ours: frontiers outside the robot's room (rooms.py) count this much more
+    #                             path while its room has any left: finish the room first (0 = off)
+    room_door_m: float = 1.0  # rooms are the free space wider than this (doors are narrower) [m]
     tour_hysteresis_m: float = 1.0  # keep the previous tour's next frontier unless a new tour is this much shorter [m]
     gain_weight: float = 0.5  # metres of path one m^2 of expected gain is worth [m / m^2]
     gain_cap_m2: float = 4.0  # gain above this counts as this [m^2]
@@ -80,6 +89,10 @@ class ExplorerOptions:
     #                             it lengthened the complex map's tour in lasernav bench explore)
     switch_on_vanish: bool = True  # a target frontier that disappeared from the map is done
     goal_search_m: float = 0.8  # goal = reachable cell nearest the frontier's middle, at most this far [m]
+    view_m: float = 0.0  # ours (off: see docs/explore.md): the goal is the viewpoint nearest the robot (path) within this of the middle
+    #                      that sees view_share of the frontier's unknown edge (viewpoint.py; 0 = off;
+    #                      the baseline drives onto the frontier)
+    view_share: float = 0.5  # ... of its unknown edge cells visible by ray casting on the live map
     goal_clearance_m: float = 0.0  # ... preferring cells this much clearer than radius + margin [m]
     #                               (0.15 lengthened the generic map's tour by 17 % in bench explore)
     visited_radius_m: float = 0.8  # frontiers this close to a reached / blacklisted goal are never selected [m]
@@ -107,12 +120,14 @@ class ExplorerOptions:
         if self.strategy not in STRATEGIES:
             raise ValueError(f"explore: strategy must be one of {', '.join(STRATEGIES)}, got {self.strategy!r}")
         for name in ("gain_weight", "gain_cap_m2", "turn_weight_m", "goal_search_m", "visited_radius_m",
-                     "vanish_radius_m", "observed_radius_m", "tour_radius_m", "tour_hysteresis_m", "reach_m", "min_goal_m", "stall_timeout_s", "stall_progress_m",
+                     "vanish_radius_m", "observed_radius_m", "view_m", "view_share", "tour_radius_m", "tour_hysteresis_m", "room_penalty_m", "room_door_m", "reach_m", "min_goal_m", "stall_timeout_s", "stall_progress_m",
                      "goal_timeout_base_s", "goal_timeout_speed_mps", "max_pose_jump_m", "retry_after_s", "goal_clearance_m",
                      "status_grace_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"explore: {name} must be a finite number >= 0, got {value!r}")
+        if self.view_share > 1:
+            raise ValueError("explore: view_share must be <= 1")
         if self.goal_timeout_speed_mps <= 0:
             raise ValueError("explore: goal_timeout_speed_mps must be > 0")
         if self.tour_nodes < 1:
@@ -398,10 +413,12 @@ class Explorer:
                              + o.goal_clearance_m)
             nearest_roomy = _nearest_index(roomy)
             k = max(1, int(math.ceil(o.goal_search_m / res)))
+            views = o.view_m > 0 and o.strategy != "nearest"
             for f in frontiers:
+                goal_cell = self._viewpoint(cm, f, dist, roomy) if views else None
                 # prefer a goal with room around it: a robot parked in a tight spot may be one the
                 # planner cannot plan out of
-                goal_cell = _nearest_reachable(nearest_roomy, roomy, f.middle_cell, k) \
+                goal_cell = goal_cell or _nearest_reachable(nearest_roomy, roomy, f.middle_cell, k) \
                     or _nearest_reachable(nearest, reach, f.middle_cell, k)
                 if goal_cell is None:
                     continue
@@ -415,6 +432,36 @@ class Explorer:
         cands.sort(key=lambda c: c.cost)
         self.candidates = cands
         self.frontiers_left = len(cands)
+
+    def _viewpoint(self, cm: Costmap, f: Frontier, dist: np.ndarray, roomy: np.ndarray) -> tuple[int, int] | None:
+        """(row, col) of the roomy reachable cell nearest the robot by path within ``view_m`` of the
+        frontier's middle that sees ``view_share`` of its unknown edge (viewpoint.py) and keeps
+        ``visited_radius_m`` from every reached / blacklisted goal; None if there is none."""
+        o = self.options
+        res = cm.resolution_m
+        h, w = cm.shape
+        kv = int(math.floor(o.view_m / res))
+        mr, mc = f.middle_cell
+        r0, r1, c0, c1 = max(0, mr - kv), min(h, mr + kv + 1), max(0, mc - kv), min(w, mc + kv + 1)
+        rr, cc = np.nonzero(roomy[r0:r1, c0:c1])
+        rr, cc = rr + r0, cc + c0
+        near = (rr - mr) ** 2 + (cc - mc) ** 2 <= kv * kv
+        rr, cc = rr[near], cc[near]
+        if len(rr) and self._excluded:
+            xs, ys = cm.cell_to_world(rr, cc)
+            ex = np.asarray(self._excluded)
+            d2 = (xs[:, None] - ex[None, :, 0]) ** 2 + (ys[:, None] - ex[None, :, 1]) ** 2
+            keep = ~(d2 <= o.visited_radius_m ** 2).any(axis=1)
+            rr, cc = rr[keep], cc[keep]
+        if len(rr) == 0:
+            return None
+        order = np.lexsort((cc, rr, dist[rr, cc]))
+        rr, cc = rr[order], cc[order]
+        tr, tc = unknown_edge(cm.unknown, f.cells)
+        if len(tr) == 0:
+            return None
+        k = first_visible(cm.free, rr, cc, tr, tc, max(1, int(math.ceil(o.view_share * len(tr)))))
+        return None if k < 0 else (int(rr[k]), int(cc[k]))
 
     def _remember_seen(self, cm: Costmap) -> tuple[np.ndarray, np.ndarray]:
         """(ghost, ghost_free) bool[H, W]: cells unknown in this map but known in an earlier one,
@@ -484,9 +531,11 @@ class Explorer:
             self.tour = list(cands[:1])
             return cands[0]
         cm = self.costmap
-        ranked = sorted(cands, key=lambda c: (c.path_m, c.goal))
+        extra = self._room_penalties(cands)
+        key = {id(c): c.path_m + e for c, e in zip(cands, extra)}
+        ranked = sorted(cands, key=lambda c: (key[id(c)], c.goal))
         if o.tour_radius_m > 0:
-            near = [c for c in ranked if c.path_m <= ranked[0].path_m + o.tour_radius_m][:o.tour_nodes]
+            near = [c for c in ranked if key[id(c)] <= key[id(ranked[0])] + o.tour_radius_m][:o.tour_nodes]
             rest = ranked[len(near):len(near) + 2 * o.tour_nodes]
         else:
             near, rest = ranked[:o.tour_nodes], []
@@ -497,7 +546,7 @@ class Explorer:
         cells = [cm.world_to_cell(*c.goal) for c in near + rest]
         between = path_matrix(cm.traversable, cells, sources=len(near)) * cm.resolution_m
         end = between[:, len(near):].min(axis=1) if rest else None
-        start = np.array([c.path_m for c in near])
+        start = np.array([key[id(c)] for c in near])
         square = between[:, :len(near)]
         order = open_tour(start, square, end)
         keep = self._plan_next(near)
@@ -513,6 +562,21 @@ class Explorer:
         self.tour = [pool[k] for k in order]
         self._plan = [c.frontier.middle for c in self.tour[1:]]
         return self.tour[0]
+
+    def _room_penalties(self, cands: list[Candidate]) -> list[float]:
+        """``room_penalty_m`` for every candidate outside the robot's room (rooms.py) while that
+        room has a candidate left, else 0."""
+        o = self.options
+        cm = self.costmap
+        if o.room_penalty_m <= 0 or cm is None or self._pose is None:
+            return [0.0] * len(cands)
+        labels = room_labels(cm, 0.5 * o.room_door_m)
+        r, c = cm.world_to_cell(self._pose[0], self._pose[1])
+        here = int(labels[r, c]) if cm.contains(r, c) else 0
+        rooms = [int(labels[cm.world_to_cell(*k.goal)]) for k in cands]
+        if here == 0 or here not in rooms:
+            return [0.0] * len(cands)
+        return [0.0 if k == here else o.room_penalty_m for k in rooms]
 
     def _plan_next(self, pool: list[Candidate]) -> int | None:
         """Index in ``pool`` of the first frontier of the previous tour (after its target) that is
