@@ -1,12 +1,12 @@
 """Rooms on a live SLAM map, so that the explorer finishes the room it is in before leaving it.
 
-Rooms are the connected parts of the known free space that stay wider than a door: the free
+Rooms are the connected parts of the space that stay wider than a door: the free or unknown
 cells farther than ``door_half_m`` from every wall (the costmap's clearance) form *cores*,
 8-connected components of at least ``min_room_m2``; a door (narrower than ``2 * door_half_m``)
 separates two cores. Every cell then belongs to the room of its nearest core cell (OpenCV
 distance transform with labels); a cell near a wall is much nearer its own room's core than
-the next room's, behind the wall. Unknown space is no room: rooms seen through a doorway are
-separate cores. Deterministic, vectorised. No zenoh, no printing.
+the next room's, behind the wall. Unknown space counts as open: a lidar shadow behind a box
+does not cut a room in two, only mapped walls narrower than a door do. Deterministic, vectorised. No zenoh, no printing.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from .costmap import Costmap
 
 def room_labels(cm: Costmap, door_half_m: float = 0.5, min_room_m2: float = 1.0) -> np.ndarray:
     """i4[H, W]: the room (1..n) of every cell, 0 everywhere when no core is large enough."""
-    core = cm.free & (cm.clearance_m > door_half_m)
+    core = (cm.free | cm.unknown) & (cm.clearance_m > door_half_m)
     n, lab = cv2.connectedComponents(core.astype(np.uint8), connectivity=8)
     if n <= 1:
         return np.zeros(cm.shape, dtype=np.int32)
