@@ -39,8 +39,11 @@ not guess: the candidates that agree well enough become *hypotheses*, tracked as
   times as much, and - in case the right place was never
   among the candidates - the best places elsewhere in the search window for the path's key scans
   together (branch and bound on a field where unknown space is neutral, ``elsewhere_searches``)
-  all agree at least ``path_margin`` less along the path and contradict more mapped space; one
-  that does not becomes a hypothesis too, and nothing is accepted yet.
+  all agree at least ``path_margin`` less along the path and contradict more mapped space (each,
+  and the fix, also checked with ``replay_scans`` older key scans of the path, chained back from
+  it: a place that fits only the last metres is contradicted by the scans from before), and would
+  trail the fix by the hypotheses' margin had they been tracked since the search; one that does
+  not becomes a hypothesis too, and nothing is accepted yet.
 A robot that stands still, or a perfect look-alike, stays refused ("ambiguous") however long.
 
 In ``mapping`` mode the Localizer only matters after a resume (``--load``, autosave) or an
@@ -115,6 +118,9 @@ class LocalizerOptions:
     hyp_merge_m: float = 0.25           # hypotheses closer than this (and hyp_merge_rad) are one [m]
     hyp_merge_rad: float = 0.2          # [rad]
     elsewhere_searches: int = 5         # before a tracked fix: places elsewhere compared (the best first) ...
+    replay_scans: int = 8               # ... each also checked with this many older key scans of the path since the
+    #                                     robot was lost (spread along it, chained back from the place; 0: none)
+    path_scans: int = 64                # key scans of the path kept for that (the newest)
     path_margin: float = 0.02           # ... each must agree this much less than the fix over the path's key scans
     elsewhere_ratio: float = 0.6        # ... places scoring >= this x the fix (unknown space neutral) are compared
     unknown_likelihood: float = 0.5     # ... the score of a point in unknown space there (0..1)
@@ -145,9 +151,11 @@ class LocalizerOptions:
         if not 0 <= self.hint_window_rad <= math.pi:
             raise ValueError(f"localizer option hint_window_rad={self.hint_window_rad!r}: must be in [0, pi]")
         for name in ("depth", "hint_scans", "lost_after", "give_up_scans", "max_candidates", "history_scans",
-                     "max_hypotheses", "hyp_kill_after", "hyp_beams", "elsewhere_searches"):
+                     "max_hypotheses", "hyp_kill_after", "hyp_beams", "elsewhere_searches", "path_scans"):
             if getattr(self, name) < 1:
                 raise ValueError(f"localizer option {name}={getattr(self, name)!r}: must be >= 1")
+        if self.replay_scans < 0:
+            raise ValueError(f"localizer option replay_scans={self.replay_scans!r}: must be >= 0")
 
 
 class BeamModel:
@@ -355,6 +363,7 @@ class Localizer:
         self._beam_key = None
         self._scratch: Slam | None = None    # while lost: a small map of its own, to place the recent scans
         self._history: list = []             # (angles, ranges, points, scratch pose) of the key scans
+        self._path: list = []                # the same, the last path_scans key scans since the robot was lost
         self._scratch_pose = None            # the last scan's pose on the scratch map
         self._hyps: list[Hypothesis] = []    # while lost: the places the robot may be, tracked as it moves
         self._hyp_window = None              # the search window they came from
@@ -720,10 +729,15 @@ class Localizer:
         m = self.matcher()
         scans = current + list(history or [])
         pts = self._cloud(scans)
+        # the cheap checks first (refinement restarts, a corridor): a robot driving along a corridor
+        # would otherwise pay the search elsewhere on every scan until it leaves it
+        fix, why = self._finish(top, points, pts, m, a_next, before, t0, 0)
+        if fix is None:
+            return None, why
         why = self._elsewhere(top, points, pts, scans, m)
         if why:
             return None, why
-        return self._finish(top, points, pts, m, a_next, before, t0, 0)
+        return replace(fix, cpu_s=time.process_time() - t0), ""
 
     def _update_hypothesis(self, h: Hypothesis, pose, score: float, pred, current, live: list) -> None:
         """Ray-cast the current scan at a hypothesis's matched pose; add up its evidence; keep it in
@@ -757,41 +771,95 @@ class Localizer:
         return (agreement >= o.hyp_min_agreement and see_through <= o.hyp_max_see_through
                 and (score >= o.verify_min_score or counted_share < o.min_counted))
 
-    def _is_rival(self, h: Hypothesis, a_top: float, c_top: float) -> bool:
+    def _is_rival(self, h: Hypothesis, a_top: float, c_top: float, top: Hypothesis | None = None) -> bool:
         """A place elsewhere rivals the fix along the path: it fits about as well (agreement within
         ``path_margin``, a good refined score, mapped), or it contradicts the map (beams disagreeing
         with mapped space, per valid beam) no more than the fix does, with at least
         ``rival_min_counted`` of its beams on mapped space - whatever its refined score, which is low
-        where most of its points fall in unknown space."""
+        where most of its points fall in unknown space; and, for a tracked fix (``top`` given), its
+        share of contradicted beams, as if tracked since the search, would not leave it beaten by the
+        rule that accepts a tracked fix among hypotheses (``hyp_margin`` scans' worth and
+        ``hyp_margin_ratio`` x the fix's disagreement): a place tracked since the search would not
+        have held the fix back either."""
         o = self.options
         contradicts = (h.counted - h.good) / h.total if h.total else 1.0
-        return ((h.score >= o.verify_min_score and h.counted_share >= o.min_counted
+        fits = ((h.score >= o.verify_min_score and h.counted_share >= o.min_counted
                  and a_top - h.agreement < o.path_margin)
                 or (h.counted_share >= o.rival_min_counted and contradicts <= c_top + o.rival_contradiction_margin))
+        if not fits or top is None or top.scans == 0:
+            return fits
+        # tracked since the search, it would have this much disagreement: beaten, it would not hold the
+        # fix back (and added as a hypothesis it was dropped and found again on every scan, 0.2-1 s each)
+        est = contradicts * (top.scans + 1)
+        return est - top.disagreement < o.hyp_margin or est < o.hyp_margin_ratio * top.disagreement
+
+    def _path_evidence(self, pose, exclude) -> tuple[float, float, float, float]:
+        """Beam counts (agreeing, counted, valid, seeing through) of up to ``replay_scans`` older key
+        scans of the path since the robot was lost (not the last ``len(exclude)``: the current scan and
+        the history, which the caller ray-casts itself), spread along it, placed by chaining back from ``pose`` (the current scan's)
+        along the scratch map's motion, each matched to the map in the small window of hypothesis
+        tracking (the scratch map drifts over a long path). A place that only fits the last metres
+        of the path is contradicted by the scans from before."""
+        o = self.options
+        # the path's key scans end with the recent ones (the history) and maybe the current scan
+        older = self._path[:max(0, len(self._path) - len(exclude))]
+        if not older or o.replay_scans == 0 or self._scratch_pose is None:
+            return 0.0, 0.0, 0.0, 0.0
+        if len(older) > o.replay_scans:
+            k = np.unique(np.linspace(0, len(older) - 1, o.replay_scans).round().astype(np.int64))
+            older = [older[int(i)] for i in k]
+        s = self.slam
+        saved = s.options
+        if self._track_options is None or self._track_options[0] is not saved:
+            self._track_options = (saved, saved.with_changes(
+                search_linear_m=min(saved.search_linear_m, o.hyp_window_m),
+                search_angular_rad=min(saved.search_angular_rad, o.hyp_window_rad)))
+        per_scan = max(60, 360 // max(1, len(older)))
+        good = counted = total = through = 0.0
+        here, at = pose, self._scratch_pose
+        s.options = self._track_options[1]
+        try:
+            for a_j, r_j, p_j, sp_j in reversed(older):
+                pred = compose(here, relative(at, sp_j))
+                q, score = self._refine(p_j, _Start(*pred))
+                if score <= 0.0:
+                    q = pred
+                g, n, tot, th = self._ray_cast(q, [(a_j, r_j, p_j, (0.0, 0.0, 0.0))], per_scan)
+                good, counted, total, through = good + g, counted + n, total + tot, through + th
+                here, at = q, sp_j
+        finally:
+            s.options = saved
+        return good, counted, total, through
 
     def _elsewhere(self, top: Hypothesis, points: np.ndarray, pts: np.ndarray, scans, m) -> str:
         """"" when no place of the search window outside the hypotheses fits the path's scans about
         as well as ``top``; else why (and the look-alike is tracked as a new hypothesis).
 
         The places are the best by branch and bound on the field where unknown space is neutral
-        (:meth:`open_matcher`, >= ``elsewhere_ratio`` x top's score); a rival agrees within
-        ``path_margin`` of top along the path's key scans, or contradicts (beams disagreeing with
-        mapped space, per valid beam: unknown space is no evidence) no more than top + ``path_margin``."""
+        (:meth:`open_matcher`, >= ``elsewhere_ratio`` x top's score) for the path's key scans; each
+        is ray-cast with those scans and older ones of the path (:meth:`_path_evidence`), as top is;
+        a rival is what :meth:`_is_rival` says."""
         o = self.options
         cx, cy, ct, win, win_t = self._hyp_window
         per_scan = max(60, 360 // len(scans))
-        g, n, tot, _th = self._ray_cast((top.x, top.y, top.theta), scans, per_scan)
+        g, n, tot, th = self._ray_cast((top.x, top.y, top.theta), scans, per_scan)
+        pe = self._path_evidence((top.x, top.y, top.theta), scans)
+        g, n, tot = g + pe[0], n + pe[1], tot + pe[2]
         a_top = g / n if n else 0.0
         c_top = (n - g) / tot if tot else 1.0
         mo = self.open_matcher()
         here = mo.score(pts, top.x, top.y, top.theta)
         discs = [(h.x, h.y, o.ambiguity_radius_m) for h in self._hyps]
+        tracked = top if top.scans > 0 else None
         for _ in range(o.elsewhere_searches):
             c = mo.match(pts, cx, cy, ct, win, win_t, o.elsewhere_ratio * here, exclude=discs)
             if c is None:
                 return ""
             h = self._hypothesis(points, c, scans, per_scan)
-            if self._is_rival(h, a_top, c_top):
+            pe = self._path_evidence((h.x, h.y, h.theta), scans)
+            h.good, h.counted, h.total, h.through = (h.good + pe[0], h.counted + pe[1], h.total + pe[2],
+                                                     h.through + pe[3])
+            if self._is_rival(h, a_top, c_top, tracked):
                 if len(self._hyps) < o.max_hypotheses:
                     # its share of disagreeing beams along the path, as if tracked since the search
                     h.scans = top.scans
@@ -826,6 +894,7 @@ class Localizer:
     def _forget_history(self) -> None:
         self._scratch = None
         self._history = []
+        self._path = []
         self._hyps = []
         self._scratch_pose = None
 
@@ -861,8 +930,11 @@ class Localizer:
         last = self._history[-1][3] if self._history else None
         if last is None or (lambda d: math.hypot(d[0], d[1]) >= o.keyscan_m or abs(d[2]) >= o.keyscan_rad)(
                 relative(last, here)):
-            self._history.append((angles, ranges, pts, here))
+            key = (angles, ranges, pts, here)
+            self._history.append(key)
             del self._history[:-o.history_scans]
+            self._path.append(key)
+            del self._path[:-o.path_scans]
         return delta, out[-o.history_scans:]
 
     def _gap_motion(self, sc: Slam, pts: np.ndarray, dt: float):

@@ -281,3 +281,53 @@ def test_disagreement_counts_contradicted_beams_not_unknown_space():
     assert out["half"].disagreement <= out["whole"].disagreement + 0.01
     assert out["whole"].disagreement < 0.05
     assert out["wrong"].disagreement > 0.2
+
+
+def test_a_rival_elsewhere_must_not_be_beaten_by_the_tracking_rule():
+    """For a tracked fix, a place found elsewhere is a rival only if, tracked since the search with
+    its share of contradicted beams, it would not trail the fix by the margin that accepts a tracked
+    fix (else it was added, dropped and found again on every scan, spending the budget)."""
+    from services.slam.localizer import Hypothesis
+
+    loc = localizer()
+    o = loc.options
+
+    def place(score, agreement, counted_share, total=1000.0):
+        counted = counted_share * total
+        return Hypothesis(0.0, 0.0, 0.0, score=score, good=agreement * counted, counted=counted, total=total)
+
+    top = Hypothesis(0.0, 0.0, 0.0, scans=40, disagreement=0.4)
+    close = place(0.85, 0.99, 0.9)           # contradicts 0.9 % of its beams: ~0.37 over 41 scans
+    far = place(0.85, 0.95, 0.9)             # contradicts 4.5 %: ~1.8 over 41 scans, > 0.4 + 1 and > 2 x 0.4
+    assert loc._is_rival(close, 0.96, 0.01, top)
+    assert loc._is_rival(far, 0.96, 0.01)                    # a single view: no tracking to compare with
+    assert not loc._is_rival(far, 0.96, 0.01, top)
+    # a barely mapped place contradicting little stays a rival, as for a single view
+    assert loc._is_rival(place(0.14, 0.86, 0.12), 0.96, 0.01, top)
+    assert o.hyp_margin > 0
+
+
+def test_older_scans_of_the_path_contradict_a_place_that_fits_only_lately():
+    """The key scans from before are chained back from a place along the scratch map's motion (its
+    own frame, drifting: 4 cm and 1 deg per key scan here, matched away) and ray-cast: at the truth
+    they agree with the map, at a wrong place they contradict it."""
+    from services.slam.slam import compose
+
+    loc = localizer()
+    world = World(MAP, (8.0, 7.0, 0.3), seed=9)
+    frame = (-2.0, 1.0, 0.7)                 # the scratch map's own frame
+    poses = [(8.0 + 0.5 * k, 7.0 + 0.1 * (k % 2), 0.3 + 0.1 * k) for k in range(6)]
+    for k, (x, y, t) in enumerate(poses):
+        assert world.clearance_m(x, y) > 0.3
+        world.set_pose(x, y, t)
+        a, r, _q = world.scan()
+        pts, _ = loc.slam._points(a, r)
+        loc._path.append((a, r, pts, compose(frame, (x + 0.04 * k, y - 0.03 * k, t + math.radians(1.0) * k))))
+    loc._scratch_pose = loc._path[-1][3]
+    recent = [loc._path[-1]]                 # the current scan: the caller ray-casts it itself
+    g, n, tot, _th = loc._path_evidence(poses[-1], recent)
+    assert tot > 0 and n / tot > 0.5 and (n - g) / tot < 0.05, (g, n, tot)
+    g2, n2, tot2, _th = loc._path_evidence((poses[-1][0] + 1.5, poses[-1][1] - 2.0, poses[-1][2] + 1.0), recent)
+    assert tot2 > 0 and (n2 - g2) / tot2 > 0.2, (g2, n2, tot2)
+    # none kept, or none asked for: no evidence
+    assert loc._path_evidence(poses[-1], loc._path) == (0.0, 0.0, 0.0, 0.0)
