@@ -776,8 +776,8 @@ class Localizer:
         ``path_margin``, a good refined score, mapped), or it contradicts the map (beams disagreeing
         with mapped space, per valid beam) no more than the fix does, with at least
         ``rival_min_counted`` of its beams on mapped space - whatever its refined score, which is low
-        where most of its points fall in unknown space; and, for a tracked fix (``top`` given), its
-        share of contradicted beams, as if tracked since the search, would not leave it beaten by the
+        where most of its points fall in unknown space; and, for a tracked fix (``top`` given) and a
+        place whose beams mostly meet mapped space, its share of contradicted beams, as if tracked since the search, would not leave it beaten by the
         rule that accepts a tracked fix among hypotheses (``hyp_margin`` scans' worth and
         ``hyp_margin_ratio`` x the fix's disagreement): a place tracked since the search would not
         have held the fix back either."""
@@ -786,10 +786,13 @@ class Localizer:
         fits = ((h.score >= o.verify_min_score and h.counted_share >= o.min_counted
                  and a_top - h.agreement < o.path_margin)
                 or (h.counted_share >= o.rival_min_counted and contradicts <= c_top + o.rival_contradiction_margin))
-        if not fits or top is None or top.scans == 0:
+        if not fits or top is None or top.scans == 0 or h.counted_share < o.min_counted:
             return fits
         # tracked since the search, it would have this much disagreement: beaten, it would not hold the
-        # fix back (and added as a hypothesis it was dropped and found again on every scan, 0.2-1 s each)
+        # fix back (and added as a hypothesis it was dropped and found again on every scan, 0.2-1 s each).
+        # Only where the map knows the place: where most beams meet unknown space the few mapped ones
+        # (a SLAM tour's corridor, its walls a cell or two off) are too thin a sample to extrapolate
+        # (the truth in a barely mapped corridor was judged beaten that way: 1 wrong fix in 50)
         est = contradicts * (top.scans + 1)
         return est - top.disagreement < o.hyp_margin or est < o.hyp_margin_ratio * top.disagreement
 
