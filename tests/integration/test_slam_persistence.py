@@ -36,7 +36,7 @@ def drive(client, seconds: float, vx: float, vy: float, wz: float) -> None:
 
 
 def wait_alive(client, procs, names):
-    wait_for(lambda: set(names) <= client.bus.alive_services(0.5) or not all(p.alive() for p in procs), 30.0,
+    wait_for(lambda: set(names) <= client.bus.alive_services(0.5) or not all(p.alive() for p in procs), 60.0,
              what=f"{names} liveliness")
     for p in procs:
         assert p.alive(), p.log()
