@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import cv2
@@ -65,10 +66,66 @@ class LoopResult:
     loop_closures: int = 0  # loop-closure edges SLAM accepted
     slam_final_error_m: float = 0.0  # SLAM pose vs truth at the end [m]
     final_grid: object = None
+    then_result: object = None  # what ``then(live)`` returned (explore_closed_loop's ``then``)
 
     def figures(self) -> dict:
         return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in self.__dict__.items()
                 if k not in ("events", "final_grid", "message")}
+
+
+
+class SimSlamNav:
+    """The simulator, SLAM and navigator cores stepped together in sim time (no bus).
+
+    ``sense()`` at the current time: at scan ticks the simulated scan goes to SLAM, SLAM's pose
+    and the scan to the navigator; at map ticks SLAM's occupancy grid to the navigator. Returns
+    (SLAM pose or None, grid or None) for other consumers (the explorer). ``step()``: the
+    navigator's control step, its command to the simulated base, one control period of
+    simulation; the true travelled length and SLAM's largest position error accumulate."""
+
+    def __init__(self, world, slam, nav, *, control_hz: float = CONTROL_HZ, scan_hz: float = SCAN_HZ,
+                 map_hz: float = MAP_HZ):
+        self.world, self.slam, self.nav = world, slam, nav
+        self.dt = 1.0 / control_hz
+        self.scan_period, self.map_period = 1.0 / scan_hz, 1.0 / map_hz
+        self.t = 0.0
+        self.next_scan = self.next_map = 0.0
+        self.travelled = 0.0  # true trajectory length [m]
+        self.slam_max_error_m = 0.0
+        self._last_xy = world.pose[:2]
+
+    def sense(self):
+        p = grid = None
+        t = self.t
+        if t >= self.next_scan - 1e-9:
+            angles, ranges, _q = self.world.scan()
+            ok = ranges > 0
+            try:
+                p = self.slam.update(angles, ranges, t)
+            except ValueError:
+                p = None
+            if p is not None:
+                self.slam_max_error_m = max(self.slam_max_error_m,
+                                            math.hypot(p.x - self.world.pose[0], p.y - self.world.pose[1]))
+                self.nav.set_pose(p.x, p.y, p.theta, t)
+            self.nav.set_scan(angles[ok], ranges[ok], t)
+            if t >= self.next_map - 1e-9:
+                grid = self.slam.occupancy_grid(t)
+                self.nav.set_map(grid.data, grid.resolution, grid.origin_x, grid.origin_y, t)
+                self.next_map += self.map_period
+            self.next_scan += self.scan_period
+        return p, grid
+
+    def step(self):
+        out = self.nav.update(self.t)
+        if out.cmd is not None:
+            self.world.command(*out.cmd, self.t)
+        self.world.step(self.dt)
+        self.t += self.dt
+        xy = self.world.pose[:2]
+        self.travelled += math.hypot(xy[0] - self._last_xy[0], xy[1] - self._last_xy[1])
+        self._last_xy = xy
+        return out
 
 
 def make_navigator(kinematics: str, robot_radius_m: float):
@@ -133,12 +190,17 @@ def explore_closed_loop(map_image: MapImage, start: tuple[float, float, float], 
                         options: ExplorerOptions | None = None, kinematics: str = "omni", seed: int = 0,
                         max_time_s: float = 900.0, glass: np.ndarray | None = None, robot_radius_m: float = 0.2,
                         scan_hz: float = SCAN_HZ, map_hz: float = MAP_HZ, control_hz: float = CONTROL_HZ,
-                        stop_at_s: float | None = None, loop_closure: bool = True) -> LoopResult:
+                        stop_at_s: float | None = None, loop_closure: bool = True,
+                        then: Callable[[SimSlamNav], object] | None = None) -> LoopResult:
     """Explore ``map_image`` from ``start`` until the explorer ends (or ``max_time_s`` of sim time).
 
     ``stop_at_s``: ask the explorer to stop at this sim time (what ``{ns}/explore/stop`` does).
     ``loop_closure``: SLAM's back end (pose graph, loop closure: ``lasernav slam``'s default), run
     inline (``loop_background`` off) so a run stays deterministic for a seed; False = front end only.
+    ``then``: called with the still running cores (``SimSlamNav``: world, SLAM, navigator) once
+    the exploration has ended, before SLAM is closed (e.g. to drive goals on the map just built,
+    SLAM still in the loop: bench_costmap.premap_suite); its return value is the result's
+    ``then_result``. The figures (coverage, distance, ...) are those of the exploration alone.
     """
     from services.sim.scan_model import ScanModel, ScanModelOptions
     from services.sim.world import SimOptions, World
@@ -159,32 +221,15 @@ def explore_closed_loop(map_image: MapImage, start: tuple[float, float, float], 
     ex = Explorer(o)
     reachable = reachable_free(collide_map, start[:2], robot_radius_m)
     reachable_margin = reachable_free(collide_map, start[:2], robot_radius_m + SAFE_MARGIN_M)
-    t, dt = 0.0, 1.0 / control_hz
-    next_scan, next_map = 0.0, 0.0
-    last_xy = world.pose[:2]
-    travelled = 0.0
-    slam_err = 0.0
+    live = SimSlamNav(world, slam, nav, control_hz=control_hz, scan_hz=scan_hz, map_hz=map_hz)
     started = False
-    grid = None
-    while t < max_time_s:
-        if t >= next_scan - 1e-9:
-            angles, ranges, _q = world.scan()
-            ok = ranges > 0
-            try:
-                p = slam.update(angles, ranges, t)
-            except ValueError:
-                p = None
-            if p is not None:
-                slam_err = max(slam_err, math.hypot(p.x - world.pose[0], p.y - world.pose[1]))
-                nav.set_pose(p.x, p.y, p.theta, t)
-                ex.set_pose(p.x, p.y, p.theta, t)
-            nav.set_scan(angles[ok], ranges[ok], t)
-            if t >= next_map - 1e-9:
-                grid = slam.occupancy_grid(t)
-                nav.set_map(grid.data, grid.resolution, grid.origin_x, grid.origin_y, t)
-                ex.set_map(grid.data, grid.resolution, grid.origin_x, grid.origin_y, t)
-                next_map += 1.0 / map_hz
-            next_scan += 1.0 / scan_hz
+    while live.t < max_time_s:
+        t = live.t
+        p, grid = live.sense()
+        if p is not None:
+            ex.set_pose(p.x, p.y, p.theta, t)
+        if grid is not None:
+            ex.set_map(grid.data, grid.resolution, grid.origin_x, grid.origin_y, t)
         if not started:
             ex.start(t)
             started = True
@@ -202,33 +247,30 @@ def explore_closed_loop(map_image: MapImage, start: tuple[float, float, float], 
         if ex.state not in ("exploring", "returning") and nav.state != "navigating":
             if stop_at_s is None or t >= stop_at_s + 2.0:
                 break
-        cmd = nav.update(t).cmd
-        if cmd is not None:
-            world.command(*cmd, t)
-        world.step(dt)
-        t += dt
-        xy = world.pose[:2]
-        travelled += math.hypot(xy[0] - last_xy[0], xy[1] - last_xy[1])
-        last_xy = xy
+        live.step()
+    t = live.t
+    travelled, slam_err = live.travelled, live.slam_max_error_m
     final = slam.occupancy_grid(t)  # what a save would write now
     closures = int(slam.loop_closures)
     backend_on = slam.backend is not None
     sx, sy = slam.pose[0], slam.pose[1]
     final_err = math.hypot(sx - world.pose[0], sy - world.pose[1])
+    collisions = world.collisions
+    then_result = then(live) if then is not None else None  # the same cores, still running
     slam.close()
     coverage, recall = map_figures(map_image, final, reachable)
     coverage_margin, _ = map_figures(map_image, final, reachable_margin)
     events = list(ex.events)
     state = ex.state if ex.state not in ("exploring", "returning") else "timeout"
     return LoopResult(state=state, message=ex.message, sim_time_s=t, wall_time_s=time.perf_counter() - t_wall,
-                      distance_m=travelled, collisions=world.collisions, coverage=coverage,
+                      distance_m=travelled, collisions=collisions, coverage=coverage,
                       coverage_margin=coverage_margin, wall_recall=recall,
                       goals=sum(e.kind == "selected" for e in events),
                       blacklisted=sum(e.kind == "blacklisted" for e in events),
                       deferred=sum(e.kind == "deferred" for e in events),
                       reselected=count_reselected(events, o.visited_radius_m), explored_m2=ex.explored_m2,
                       events=events, slam_max_error_m=slam_err, final_grid=final, loop_closure=backend_on,
-                      loop_closures=closures, slam_final_error_m=final_err)
+                      loop_closures=closures, slam_final_error_m=final_err, then_result=then_result)
 
 
 def glass_world(resolution_m: float = 0.05) -> tuple[MapImage, np.ndarray, tuple[float, float, float]]:

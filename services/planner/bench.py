@@ -71,6 +71,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--corridor-res", default="0.05,0.025",
                         help="corridor sweep map resolutions [m/px], comma-separated")
     parser.add_argument("--no-slam", action="store_true", help="costmap / floor-plan suites on the true map + pose")
+    parser.add_argument("--premap", action="store_true",
+                        help="floor-plan part on buildings SLAM has mapped first: per plan the explorer + SLAM map "
+                             "it (services/explore/loop.py), then, the same SLAM still in the loop, the robot drives "
+                             "the random reachable goals one after another from where it is; each leg's length "
+                             "against the optimum with clearance from the leg's true start (default: each goal "
+                             "from an EMPTY map, the reach test)")
     parser.add_argument("--scale-px", type=int, default=2000, help="scale part: costmap side [px]")
     parser.add_argument("--kinematics", choices=("omni", "diff"), default="omni", help="robot base")
     parser.add_argument("--queries", type=int, default=20, help="raw speed: queries per grid")
@@ -529,6 +535,9 @@ def run(args: argparse.Namespace) -> int:
     skip = {s.strip() for s in args.skip.split(",") if s.strip()}
     parts = {p.strip() for p in args.parts.split(",") if p.strip()} or (
         {"costmap"} if args.map else set(PARTS))
+    if args.premap and args.no_slam:
+        print("bench planner: --premap maps each floor plan with SLAM first; it cannot go with --no-slam")
+        return 2
     bad = (parts | skip) - set(PARTS)
     if bad:
         print(f"bench planner: unknown part(s) {', '.join(sorted(bad))}; use {', '.join(PARTS)}")
@@ -587,7 +596,10 @@ def run(args: argparse.Namespace) -> int:
         report["corridor_sweep"] = {f"{r:g}": bc.corridor_sweep(factors, 3 if args.quick else args.corridors,
                                                                  args.seed, args.kinematics, r)
                                     for r in corridor_res}
-    if "floorplans" not in skip:
+    if "floorplans" not in skip and args.premap:
+        report["floorplan_premap"] = bc.premap_suite(1 if args.quick else args.floorplans, n_cm, args.seed,
+                                                     args.kinematics, size_m=(10.0, 8.0) if args.quick else (20.0, 15.0))
+    elif "floorplans" not in skip:
         report["floorplan_suite"] = bc.floorplan_suite(1 if args.quick else args.floorplans, n_cm, args.seed,
                                                        not args.no_slam, args.kinematics)
     if "scale" not in skip:

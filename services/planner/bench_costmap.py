@@ -18,6 +18,7 @@ costmap does not mark lethal (cost weight 0), string-pulled within the lethal cl
 
 from __future__ import annotations
 
+import json
 import math
 import statistics
 import time
@@ -115,10 +116,10 @@ SUITE_HEADER = (f"{'map':22} {'goals':>5} {'reached':>7} {'success %':>9} {'coll
                 f"{'max over %':>10} {'replan med ms':>13} {'p95 ms':>7} {'slam err m':>10} {'wall s':>7}")
 
 
-def _print_row(name, o):
+def _print_row(name, o, tail=""):
     print(f"{name:22} {o['goals']:5d} {o['reached']:7d} {o['success_pct']:9.1f} {o['collisions']:4d} "
           f"{o['mean_overhead_pct']:11.2f} {o['max_overhead_pct']:10.2f} {o['replan_median_ms']:13.3f} "
-          f"{o['replan_p95_ms']:7.3f} {o['slam_max_error_m']:10.3f} {o['wall_s']:7.1f}")
+          f"{o['replan_p95_ms']:7.3f} {o['slam_max_error_m']:10.3f} {o['wall_s']:7.1f}{tail}")
     for state, msg in o["failures"]:
         print(f"    failed: {state}: {msg}")
 
@@ -153,6 +154,107 @@ def floorplan_suite(n_plans: int, n_goals: int, seed: int, use_slam: bool, kinem
         plan = random_floor_plan(seed + k)
         maps[f"floorplan {seed + k}"] = (plan.map, plan.start)
     return map_suite(maps, n_goals, seed, use_slam, kinematics)
+
+
+PREMAP_EXPLORE_TIME_S = 1500.0  # sim-time limit of the mapping run (as ``lasernav bench explore``)
+
+
+def drive_legs(live, map_image, n_goals: int, seed: int, start, options: CostmapOptions = CostmapOptions(),
+               min_goal_time_s: float = GOAL_TIME_S) -> list:
+    """Drive ``n_goals`` random reachable goals one after another from where the robot is, with the
+    running cores of ``live`` (loop.SimSlamNav: SLAM's pose and map drive the navigator).
+
+    Leg k's goal is a random reachable goal (seed + k, >= 2 m away, 0.1 m more than the lethal
+    clearance) from the previous goal (the first from the robot's true position, or ``start`` if
+    that lies within the lethal clearance); each leg's driven length (true trajectory) is compared
+    with the optimum with clearance on the TRUE map from the leg's TRUE start. Time limit per leg:
+    ``min_goal_time_s`` or GOAL_TIME_OPTIMUM_FACTOR x the optimum's driving time, if longer.
+    Returns one bench.RunResult per leg."""
+    from .bench import RunResult
+
+    world, nav = live.world, live.nav
+    cm = true_costmap(map_image, options)
+    here = world.pose[:2]
+    cell = cm.world_to_cell(*here)
+    ref = here if cm.contains(*cell) and cm.labels[cell] > 0 else start[:2]
+    per_m = GOAL_TIME_OPTIMUM_FACTOR / FollowerOptions().max_speed_mps
+    legs = []
+    for k in range(n_goals):
+        found = random_reachable_goals(map_image, ref, 1, seed + k, options)
+        if not found:
+            break
+        goal = found[0]
+        x0, y0, _ = world.pose
+        _cells, opt_m = optimum_with_clearance(map_image, (x0, y0), goal, options)
+        limit = max(min_goal_time_s, per_m * opt_m) if math.isfinite(opt_m) else min_goal_time_s
+        t0, d0, c0, n0 = live.t, live.travelled, world.collisions, len(nav.plan_times_ms)
+        err0, live.slam_max_error_m = live.slam_max_error_m, 0.0
+        nav.set_goal(goal[0], goal[1], live.t)
+        while live.t - t0 < limit:
+            live.sense()
+            live.step()
+            if nav.state != "navigating":
+                break
+        x, y, _ = world.pose
+        legs.append(RunResult(map_name=f"leg {k}", heuristic="costmap", state=nav.state, message=nav.message,
+                              sim_time_s=live.t - t0, collisions=world.collisions - c0,
+                              length_m=live.travelled - d0, cells_traversed=0, optimal_cells=_cells,
+                              optimal_m=opt_m, plan_ms=list(nav.plan_times_ms[n0:]),
+                              final_error_m=math.hypot(x - goal[0], y - goal[1]),
+                              slam_max_error_m=live.slam_max_error_m))
+        live.slam_max_error_m = max(err0, live.slam_max_error_m)
+        if nav.state == "navigating":
+            nav.cancel(live.t)
+        ref = goal
+    return legs
+
+
+PREMAP_HEADER = SUITE_HEADER + f" {'map cover %':>11} {'map coll':>8} {'map sim s':>9}"
+
+
+def premap_one(name: str, map_image, start, n_goals: int, seed: int, kinematics: str,
+               explore_time_s: float = PREMAP_EXPLORE_TIME_S, min_goal_time_s: float = GOAL_TIME_S) -> dict:
+    """Map the building first (services/explore/loop.py: sim + SLAM + explorer + navigator cores),
+    then, with the same SLAM still running, drive random reachable goals one after another."""
+    from services.explore.loop import explore_closed_loop
+
+    t0 = time.perf_counter()
+    r = explore_closed_loop(map_image, start, kinematics=kinematics, seed=seed, max_time_s=explore_time_s,
+                            then=lambda live: drive_legs(live, map_image, n_goals, seed, start,
+                                                         min_goal_time_s=min_goal_time_s))
+    legs = r.then_result
+    o = _summarise(legs, time.perf_counter() - t0)
+    o.update(start=list(start), mapping={"state": r.state, "coverage": r.coverage, "collisions": r.collisions,
+                                         "distance_m": r.distance_m, "sim_time_s": r.sim_time_s,
+                                         "slam_max_error_m": r.slam_max_error_m},
+             legs=[{"state": g.state, "length_m": g.length_m, "optimal_m": g.optimal_m,
+                    "overhead_pct": g.overhead_pct, "collisions": g.collisions, "sim_time_s": g.sim_time_s,
+                    "final_error_m": g.final_error_m, "slam_max_error_m": g.slam_max_error_m} for g in legs])
+    return o
+
+
+def premap_suite(n_plans: int, n_goals: int, seed: int, kinematics: str, size_m=(20.0, 15.0)) -> dict:
+    """Random floor plans, each mapped first by SLAM + the explorer, then navigated with SLAM in the
+    loop (its pose and its map drive the planner): legs reached, collisions, overhead, SLAM error."""
+    from services.maps.floorplan import random_floor_plan
+
+    print(f"\n== Floor plans mapped first (explorer + SLAM), then {n_goals} random reachable goals driven one "
+          f"after another, SLAM still in the loop ({kinematics}; per leg {GOAL_TIME_S:g} s or "
+          f"{GOAL_TIME_OPTIMUM_FACTOR:g}x the optimum's driving time; over % against the optimum with clearance "
+          f"on the true map from the leg's true start) ==")
+    print(PREMAP_HEADER)
+    out = {}
+    for k in range(n_plans):
+        plan = random_floor_plan(seed + k, width_m=size_m[0], height_m=size_m[1])
+        name = f"floorplan {seed + k}" + ("" if tuple(size_m) == (20.0, 15.0) else f" {size_m[0]:g}x{size_m[1]:g}")
+        o = premap_one(name, plan.map, plan.start, n_goals, seed, kinematics)
+        out[name] = o
+        m = o["mapping"]
+        _print_row(name + " premap", o, tail=f" {100 * m['coverage']:11.2f} {m['collisions']:8d} "
+                                              f"{m['sim_time_s']:9.0f}")
+        print(json.dumps({"premap": name, "kinematics": kinematics, "seed": seed, **o},
+                         default=lambda v: None if isinstance(v, float) and not math.isfinite(v) else v))
+    return out
 
 
 def corridor_sweep(factors, per_width: int, seed: int, kinematics: str, resolution_m: float) -> dict:
