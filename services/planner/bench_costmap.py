@@ -160,7 +160,7 @@ PREMAP_EXPLORE_TIME_S = 1500.0  # sim-time limit of the mapping run (as ``lasern
 
 
 def drive_legs(live, map_image, n_goals: int, seed: int, start, options: CostmapOptions = CostmapOptions(),
-               min_goal_time_s: float = GOAL_TIME_S) -> list:
+               min_goal_time_s: float = GOAL_TIME_S, log=None) -> list:
     """Drive ``n_goals`` random reachable goals one after another from where the robot is, with the
     running cores of ``live`` (loop.SimSlamNav: SLAM's pose and map drive the navigator).
 
@@ -169,7 +169,7 @@ def drive_legs(live, map_image, n_goals: int, seed: int, start, options: Costmap
     that lies within the lethal clearance); each leg's driven length (true trajectory) is compared
     with the optimum with clearance on the TRUE map from the leg's TRUE start. Time limit per leg:
     ``min_goal_time_s`` or GOAL_TIME_OPTIMUM_FACTOR x the optimum's driving time, if longer.
-    Returns one bench.RunResult per leg."""
+    Returns one bench.RunResult per leg; ``log(text)``, if given, gets a line per leg."""
     from .bench import RunResult
 
     world, nav = live.world, live.nav
@@ -203,6 +203,11 @@ def drive_legs(live, map_image, n_goals: int, seed: int, start, options: Costmap
                               final_error_m=math.hypot(x - goal[0], y - goal[1]),
                               slam_max_error_m=live.slam_max_error_m))
         live.slam_max_error_m = max(err0, live.slam_max_error_m)
+        if log is not None:
+            g = legs[-1]
+            log(f"    leg {k}: ({x0:.2f}, {y0:.2f}) -> ({goal[0]:.2f}, {goal[1]:.2f}) {g.state}, {g.length_m:.2f} m "
+                f"driven / {g.optimal_m:.2f} m optimum ({g.overhead_pct:+.1f} %), {g.collisions} collisions, "
+                f"{g.sim_time_s:.0f} s, SLAM error max {g.slam_max_error_m:.3f} m")
         if nav.state == "navigating":
             nav.cancel(live.t)
         ref = goal
@@ -213,15 +218,22 @@ PREMAP_HEADER = SUITE_HEADER + f" {'map cover %':>11} {'map coll':>8} {'map sim 
 
 
 def premap_one(name: str, map_image, start, n_goals: int, seed: int, kinematics: str,
-               explore_time_s: float = PREMAP_EXPLORE_TIME_S, min_goal_time_s: float = GOAL_TIME_S) -> dict:
+               explore_time_s: float = PREMAP_EXPLORE_TIME_S, min_goal_time_s: float = GOAL_TIME_S,
+               log=None) -> dict:
     """Map the building first (services/explore/loop.py: sim + SLAM + explorer + navigator cores),
     then, with the same SLAM still running, drive random reachable goals one after another."""
     from services.explore.loop import explore_closed_loop
 
     t0 = time.perf_counter()
+
+    def then(live):
+        if log is not None:
+            log(f"    {name}: mapped after {live.t:.0f} s sim, {live.travelled:.1f} m driven, "
+                f"{live.world.collisions} collisions, {time.perf_counter() - t0:.0f} s wall")
+        return drive_legs(live, map_image, n_goals, seed, start, min_goal_time_s=min_goal_time_s, log=log)
+
     r = explore_closed_loop(map_image, start, kinematics=kinematics, seed=seed, max_time_s=explore_time_s,
-                            then=lambda live: drive_legs(live, map_image, n_goals, seed, start,
-                                                         min_goal_time_s=min_goal_time_s))
+                            then=then)
     legs = r.then_result
     o = _summarise(legs, time.perf_counter() - t0)
     o.update(start=list(start), mapping={"state": r.state, "coverage": r.coverage, "collisions": r.collisions,
@@ -247,7 +259,7 @@ def premap_suite(n_plans: int, n_goals: int, seed: int, kinematics: str, size_m=
     for k in range(n_plans):
         plan = random_floor_plan(seed + k, width_m=size_m[0], height_m=size_m[1])
         name = f"floorplan {seed + k}" + ("" if tuple(size_m) == (20.0, 15.0) else f" {size_m[0]:g}x{size_m[1]:g}")
-        o = premap_one(name, plan.map, plan.start, n_goals, seed, kinematics)
+        o = premap_one(name, plan.map, plan.start, n_goals, seed, kinematics, log=lambda m: print(m, flush=True))
         out[name] = o
         m = o["mapping"]
         _print_row(name + " premap", o, tail=f" {100 * m['coverage']:11.2f} {m['collisions']:8d} "
