@@ -107,6 +107,8 @@ class RunResult:
     plan_ms: list[float] = field(default_factory=list)
     final_error_m: float = math.nan
     slam_max_error_m: float = 0.0
+    start_xy: tuple | None = None  # true start and goal (set by bench_costmap.drive_legs)
+    goal_xy: tuple | None = None
 
     @property
     def success(self) -> bool:

@@ -201,7 +201,7 @@ def drive_legs(live, map_image, n_goals: int, seed: int, start, options: Costmap
                               length_m=live.travelled - d0, cells_traversed=0, optimal_cells=_cells,
                               optimal_m=opt_m, plan_ms=list(nav.plan_times_ms[n0:]),
                               final_error_m=math.hypot(x - goal[0], y - goal[1]),
-                              slam_max_error_m=live.slam_max_error_m))
+                              slam_max_error_m=live.slam_max_error_m, start_xy=(x0, y0), goal_xy=goal))
         live.slam_max_error_m = max(err0, live.slam_max_error_m)
         if log is not None:
             g = legs[-1]
@@ -239,7 +239,7 @@ def premap_one(name: str, map_image, start, n_goals: int, seed: int, kinematics:
     o.update(start=list(start), mapping={"state": r.state, "coverage": r.coverage, "collisions": r.collisions,
                                          "distance_m": r.distance_m, "sim_time_s": r.sim_time_s,
                                          "slam_max_error_m": r.slam_max_error_m},
-             legs=[{"state": g.state, "length_m": g.length_m, "optimal_m": g.optimal_m,
+             legs=[{"start": list(g.start_xy), "goal": list(g.goal_xy), "state": g.state, "length_m": g.length_m, "optimal_m": g.optimal_m,
                     "overhead_pct": g.overhead_pct, "collisions": g.collisions, "sim_time_s": g.sim_time_s,
                     "final_error_m": g.final_error_m, "slam_max_error_m": g.slam_max_error_m} for g in legs])
     return o

@@ -65,3 +65,41 @@ def test_closed_loop_time_limit_scales_with_the_optimum_and_trace_sees_every_ste
     full = bench.closed_loop("corridor", max_time_s=2.0, time_per_optimum_m=10.0, **kw)
     assert full.state == "reached" and full.success, full.message
     assert 2.0 < full.sim_time_s <= 10.0 * full.optimal_m
+
+
+def test_premap_maps_the_plan_then_drives_chained_legs_with_slam_in_the_loop():
+    """--premap plumbing on a 6 x 5 m floor plan: the explorer + SLAM map it, then two legs are
+    driven one after another from where the robot is, SLAM still in the loop."""
+    from services.maps.floorplan import random_floor_plan
+    from services.planner import bench_costmap as bc
+
+    plan = random_floor_plan(0, width_m=6.0, height_m=5.0)
+    lines = []
+    o = bc.premap_one("tiny", plan.map, plan.start, 2, 0, "omni", log=lines.append)
+    m = o["mapping"]
+    assert m["state"] == "done" and m["coverage"] >= 0.95 and m["collisions"] == 0, m
+    assert lines[0].startswith("    tiny: mapped after") and len(lines) == 3, lines
+    legs = o["legs"]
+    assert [g["state"] for g in legs] == ["reached", "reached"], legs
+    assert o["reached"] == 2 and o["collisions"] == 0
+    # the first leg starts where the mapping run left the robot, the second where the first ended
+    assert math.hypot(legs[1]["start"][0] - legs[0]["goal"][0], legs[1]["start"][1] - legs[0]["goal"][1]) <= 0.3
+    for g in legs:
+        # >= 2 m from the previous goal, which the robot reached within 0.3 m
+        assert math.hypot(g["start"][0] - g["goal"][0], g["start"][1] - g["goal"][1]) >= 1.7
+        assert g["final_error_m"] <= 0.3
+        # the map is known: the driven length is the optimum's within a few %, never far off
+        assert math.isfinite(g["overhead_pct"]) and -10.0 < g["overhead_pct"] < 10.0, g
+        # SLAM's pose drove the planner: off the truth, but by centimetres
+        assert 0.0 < g["slam_max_error_m"] < 0.1
+    assert math.isclose(o["mean_overhead_pct"], sum(g["overhead_pct"] for g in legs) / 2)
+
+
+def test_premap_refuses_no_slam(capsys):
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    bench.add_arguments(parser)
+    args = parser.parse_args(["--parts", "floorplans", "--premap", "--no-slam"])
+    assert bench.run(args) == 2
+    assert "--premap" in capsys.readouterr().out
