@@ -7,7 +7,10 @@
   offsets (true map + true pose): pass rate per width, next to how many the simulator's own
   collision rule lets through at all (``scenarios.sim_passable``).
 - ``floorplan_suite``: random floor plans (services/maps/floorplan.py: rooms, 0.7-0.9 m doors,
-  furniture), SLAM in the loop.
+  furniture), SLAM in the loop, each goal from an empty map (the reach test of first visits).
+- ``premap_suite`` (``--premap``): the same floor plans, each mapped first by the explorer + SLAM
+  (services/explore/loop.py), then the goals driven one after another with the same SLAM still
+  in the loop; each leg against the optimum with clearance from its true start.
 - ``scale``: a 2000 x 2000 costmap (100 m x 100 m at 5 cm): build, first search, replans while
   driving along the path (with map changes), an unreachable goal.
 
