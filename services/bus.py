@@ -51,16 +51,42 @@ docs/bus.md). A process that never puts such a payload never maps the 16 MB pool
 
 
 ZENOH_RUNTIME = "(rx: (handover: app), acc: (handover: app), net: (handover: app), app: (worker_threads: 2))"
-"""A Zenoh thread layout for a client or peer (env ``ZENOH_RUNTIME``, RON, read by Zenoh once, when the
-process first opens a session), measured by ``lasernav bench bus`` (variants ``rtclient``, ``rtstack``)
-and **not applied by default**. Zenoh's default has five tokio runtimes, each with its own epoll
-reactor: a link's socket belongs to the runtime that connected (``app``, a client) or accepted
-(``acc``) it, while its reader task runs on ``rx``; so every received message wakes two threads
-(strace). Here ``rx``, ``acc`` and ``net`` share ``app``'s runtime: one wake-up less per received
-message. Under load 16-23 it gave 42-146 us less for zenoh-python's threaded subscribers but nothing
-measurable (median -2 us) for the stack's direct callbacks, and in a router it stalled and lost
-40-60 % of raw-grid bursts (docs/bus.md): not worth changing every process's threads for. Export it
-yourself in a client's environment to try it."""
+"""Zenoh's thread layout for a lasernav client or peer (env ``ZENOH_RUNTIME``, RON, read by Zenoh
+once, when the process first opens a session; :func:`apply_runtime_default`). Zenoh's default has
+five tokio runtimes, each with its own epoll reactor: a link's socket belongs to the runtime that
+connected (``app``, a client) or accepted (``acc``) it, while its reader task runs on ``rx``; so every
+received message woke two threads, the reactor's and then an ``rx`` worker (strace of a router and a
+client). Here ``rx``, ``acc`` and ``net`` share ``app``'s runtime (two workers, as ``rx`` had): the
+thread woken by the socket reads it itself, one wake-up less per received message (and two Zenoh
+threads fewer). Measured through the router under load 16-23 (``lasernav bench bus --variants
+default,rtclient,stack,stack+rtzenoh``): 42-146 us less for zenoh-python's threaded subscribers, within
+the noise (median -2 us) for the stack's direct ones. ``tx`` keeps its own thread (handed over too, a
+router's forward blocks on its own full queue and bursts are lost).
+
+**Not for a router** (:func:`apply_runtime_default` skips router mode): there a reader task that
+blocks on a full outgoing queue (congestion control BLOCK: declarations, replies, other tools'
+puts) holds a worker of the very runtime whose reactor the outgoing links' writers wait on, and in
+bursts of raw grids through the Unix socket the router stalled for seconds and lost 40-60 % of them
+(docs/bus.md, ``rtstack``). A client's reader blocks only in its own callbacks, which are short.
+Set ``ZENOH_RUNTIME`` yourself to override it (``ZENOH_RUNTIME='()'``: Zenoh's own layout)."""
+
+_RUNTIME_MARK = "LASERNAV_ZENOH_RUNTIME_DEFAULT"  # set next to ZENOH_RUNTIME when it is ours, not the user's
+
+
+def apply_runtime_default(mode: str = "client") -> None:
+    """Set :data:`ZENOH_RUNTIME` in this process's environment unless the user set it (its children
+    inherit it), for a client or peer; a router drops the one it inherited from a lasernav parent
+    (``lasernav up``) and keeps Zenoh's layout. Zenoh reads the variable when the process first opens a
+    session: afterwards this changes nothing."""
+    ours = os.environ.get(_RUNTIME_MARK) == "1" and os.environ.get("ZENOH_RUNTIME") == ZENOH_RUNTIME
+    if mode == "router":
+        if ours:
+            os.environ.pop("ZENOH_RUNTIME", None)
+            os.environ.pop(_RUNTIME_MARK, None)
+        return
+    if "ZENOH_RUNTIME" not in os.environ:
+        os.environ["ZENOH_RUNTIME"] = ZENOH_RUNTIME
+        os.environ[_RUNTIME_MARK] = "1"
 
 
 SHM_THRESHOLD_KEY = "transport/shared_memory/transport_optimization/message_size_threshold"
@@ -185,7 +211,8 @@ def validate_namespace(namespace: str) -> str:
 
 
 def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
-    """Build a zenoh.Config: the --zenoh-config file first, then the flags."""
+    """Build a zenoh.Config: the --zenoh-config file first, then the flags (and set Zenoh's thread
+    layout, :func:`apply_runtime_default`, before the first session of the process opens)."""
     path = getattr(args, "zenoh_config", None)
     try:
         conf = zenoh.Config.from_file(path) if path else zenoh.Config()
@@ -193,6 +220,7 @@ def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
         raise BusError(f"Zenoh config file '{path}': {exc}") from exc
     mode = getattr(args, "mode", None) or (_config_value(conf, "mode") if path else None) or "peer"
     args.mode = mode  # a secure profile's client config keeps its client mode unless --mode says otherwise
+    apply_runtime_default(mode)
     connect = getattr(args, "connect", None) or _env_list("LASERNAV_CONNECT")
     listen = getattr(args, "listen", None) or _env_list("LASERNAV_LISTEN")
     if mode == "client" and not connect and not (path and _config_value(conf, "connect/endpoints")):

@@ -86,14 +86,14 @@ VARIANTS: dict[str, dict] = {
     "rtrx": {"runtime": "(tx: (handover: rx))"},
     # Zenoh's default thread layout: five runtimes, each with its own reactor, so a received message
     # wakes the socket's reactor (acc in a router, app in a client) and then an rx worker. "stack"
-    # runs Zenoh's layout as lasernav does; "rtclient" / "rtstack" try services.bus.ZENOH_RUNTIME
-    # (rx, acc, net on app's runtime, tx apart) in the clients / in the router too (measured, not the default)
+    # runs services.bus.ZENOH_RUNTIME (rx, acc, net on app's runtime, tx apart); "stack+rtzenoh"
+    # is the stack with Zenoh's layout, "rtstack" the bench's base settings with the stack's layout
     "rtzenoh": {"runtime": "()"},
-    "rtstack": {"runtime": "stack"},  # services.bus.ZENOH_RUNTIME in the router too (it stalls there)
-    "rtclient": {"runtime": "stack", "router_runtime": "()"},  # services.bus.ZENOH_RUNTIME in the clients only
+    "rtstack": {"runtime": "stack"},  # in the router too (rejected there: it stalls, services.bus)
+    "rtclient": {"runtime": "stack", "router_runtime": "()"},  # the stack's layout in the clients only
     "rtaccrx": {"runtime": "(acc: (handover: rx), net: (handover: rx))"},  # the router's reactor only
     "rtrx1": {"runtime": "(rx: (handover: app), acc: (handover: app), net: (handover: app))"},  # one worker
-    # the client layout with tx on app's runtime too (two workers): a router's forward on one thread
+    # the stack's layout with tx on app's runtime too (two workers): a router's forward on one thread
     "rtall": {"runtime": "(rx: (handover: app), acc: (handover: app), net: (handover: app), tx: (handover: app), "
                          "app: (worker_threads: 2))"},
     "rtapp": {"runtime": "(rx: (handover: app), tx: (handover: app), net: (handover: app), acc: (handover: app))"},
@@ -755,13 +755,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="add the express variant to --variants (no batching: lower latency, lower throughput)")
 
 
-_USER_RUNTIME = os.environ.get("ZENOH_RUNTIME")  # the caller's own (the stack variant runs it, as lasernav would)
+_USER_RUNTIME = os.environ.get("ZENOH_RUNTIME")  # the caller's own (it wins over the stack's default)
 
 
 def _runtime_of(variant: dict, router: bool = False) -> str:
     """The ZENOH_RUNTIME a variant's subscriber (or router) runs with: the variant's own, else for the
-    stack what lasernav runs (the caller's ZENOH_RUNTIME, else Zenoh's own layout), else Zenoh's
-    defaults ("()", for every process the bench starts)."""
+    stack what lasernav runs (services.bus.ZENOH_RUNTIME in clients, or the caller's ZENOH_RUNTIME;
+    Zenoh's own layout in the router), else Zenoh's defaults ("()", for every process the bench starts)."""
     from services.bus import ZENOH_RUNTIME
     runtime = variant.get("router_runtime", variant.get("runtime")) if router else variant.get("runtime")
     if runtime == "stack":
@@ -769,12 +769,13 @@ def _runtime_of(variant: dict, router: bool = False) -> str:
     if runtime:
         return runtime
     if variant.get("stack"):
-        return _USER_RUNTIME or "()"
+        return _USER_RUNTIME or ("()" if router else ZENOH_RUNTIME)
     return "()"
 
 
 def _child_env(variant: dict, router: bool = False, **extra: str) -> dict[str, str]:
     env = dict(os.environ, ZENOH_RUNTIME=_runtime_of(variant, router), **extra)
+    env.pop("LASERNAV_ZENOH_RUNTIME_DEFAULT", None)  # an explicit layout: `lasernav router` keeps it
     return env
 
 
