@@ -108,22 +108,16 @@ def room_source(rate_hz: float = 7.0, seed: int = 0, map_name: str = ROOM_MAP):
         return (cx + ROOM_ORBIT_M * np.cos(w * t), cy + ROOM_ORBIT_M * np.sin(w * t),
                 w * t + np.pi / 2 + amp * np.sin(freq * t))
 
-    cast = map_source(grid, pose, rate_hz, seed)
+    return _recording_truth(map_source(grid, pose, rate_hz, seed))
+
+
+def _recording_truth(cast):
+    """(source, truth): ``source()`` returns ``cast()``'s (deg, mm, quality) revolution and appends its
+    (deg, mm) to ``truth``, the emulated revolutions to compare the driver's output with."""
     truth: list[tuple[np.ndarray, np.ndarray]] = []
 
     def source():
         deg, mm, quality = cast()
-        truth.append((deg, mm))
-        return deg, mm, quality
-
-    return source, truth
-
-
-def _random_source_with_truth():
-    truth: list[tuple[np.ndarray, np.ndarray]] = []
-
-    def source():
-        deg, mm, quality = _source()
         truth.append((deg, mm))
         return deg, mm, quality
 
@@ -155,7 +149,7 @@ def fault_accuracy(mode: str, garbage_rate: float, drop_rate: float, seconds: fl
     from .driver import DriverOptions, RevolutionCleaner
     if scene not in SCENES:
         raise ValueError(f"scene must be one of {SCENES}, got {scene!r}")
-    source, truth = room_source(seed=seed) if scene == "room" else _random_source_with_truth()
+    source, truth = room_source(seed=seed) if scene == "room" else _recording_truth(_source)
     dev = EmulatedDevice(source, EmulatorOptions(garbage_rate=garbage_rate, drop_rate=drop_rate, seed=seed))
     cmd = express_scan_request() if mode == "express" else build_request(Cmd.SCAN)
     data = dev.receive(cmd, 0.0) + dev.poll(seconds)
