@@ -120,7 +120,9 @@ class ExplorerOptions:
         if self.strategy not in STRATEGIES:
             raise ValueError(f"explore: strategy must be one of {', '.join(STRATEGIES)}, got {self.strategy!r}")
         for name in ("gain_weight", "gain_cap_m2", "turn_weight_m", "goal_search_m", "visited_radius_m",
-                     "vanish_radius_m", "observed_radius_m", "view_m", "view_share", "tour_radius_m", "tour_hysteresis_m", "room_penalty_m", "room_door_m", "reach_m", "min_goal_m", "stall_timeout_s", "stall_progress_m",
+                     "vanish_radius_m", "observed_radius_m", "view_m", "view_share", "tour_radius_m",
+                     "tour_hysteresis_m", "room_penalty_m", "room_door_m", "reach_m", "min_goal_m",
+                     "stall_timeout_s", "stall_progress_m",
                      "goal_timeout_base_s", "goal_timeout_speed_mps", "max_pose_jump_m", "retry_after_s", "goal_clearance_m",
                      "status_grace_s"):
             value = getattr(self, name)
