@@ -24,9 +24,7 @@ region the robot is in, then move on - and the robot drives to the first of them
 is re-planned at every selection; the previous tour's next frontier is kept unless the new
 tour is ``tour_hysteresis_m`` shorter (no flip-flopping between directions). The room comes
 first: while the robot's room (rooms.py: the free space wider than a door) has a candidate,
-every candidate in another room counts ``room_penalty_m`` more path. With ``view_m`` > 0 a
-frontier's goal is a viewpoint instead (viewpoint.py: the cell nearest the robot within
-``view_m`` that sees ``view_share`` of the frontier's unknown edge; off by default).
+every candidate in another room counts ``room_penalty_m`` more path.
 ``strategy="nearest"`` is Yamauchi's (1997) nearest-frontier rule: ``cost = d``, and the
 robot drives to its frontier until it arrives (``switch_on_vanish`` off), the baseline of
 ``lasernav bench explore``.
@@ -62,7 +60,6 @@ from .costmap import Costmap, CostmapOptions
 from .frontiers import Frontier, FrontierOptions, find_frontiers
 from .rooms import room_labels
 from .tour import open_tour, path_matrix, tour_length
-from .viewpoint import first_visible, unknown_edge
 
 STRATEGIES = ("tour", "cost", "nearest")
 ACTIVE = ("exploring", "returning")
@@ -89,10 +86,6 @@ class ExplorerOptions:
     #                             it lengthened the complex map's tour in lasernav bench explore)
     switch_on_vanish: bool = True  # a target frontier that disappeared from the map is done
     goal_search_m: float = 0.8  # goal = reachable cell nearest the frontier's middle, at most this far [m]
-    view_m: float = 0.0  # ours (off: see docs/explore.md): the goal is the viewpoint nearest the robot (path) within this of the middle
-    #                      that sees view_share of the frontier's unknown edge (viewpoint.py; 0 = off;
-    #                      the baseline drives onto the frontier)
-    view_share: float = 0.5  # ... of its unknown edge cells visible by ray casting on the live map
     goal_clearance_m: float = 0.0  # ... preferring cells this much clearer than radius + margin [m]
     #                               (0.15 lengthened the generic map's tour by 17 % in bench explore)
     visited_radius_m: float = 0.8  # frontiers this close to a reached / blacklisted goal are never selected [m]
@@ -120,7 +113,7 @@ class ExplorerOptions:
         if self.strategy not in STRATEGIES:
             raise ValueError(f"explore: strategy must be one of {', '.join(STRATEGIES)}, got {self.strategy!r}")
         for name in ("gain_weight", "gain_cap_m2", "turn_weight_m", "goal_search_m", "visited_radius_m",
-                     "vanish_radius_m", "observed_radius_m", "view_m", "view_share", "tour_radius_m",
+                     "vanish_radius_m", "observed_radius_m", "tour_radius_m",
                      "tour_hysteresis_m", "room_penalty_m", "room_door_m", "reach_m", "min_goal_m",
                      "stall_timeout_s", "stall_progress_m",
                      "goal_timeout_base_s", "goal_timeout_speed_mps", "max_pose_jump_m", "retry_after_s", "goal_clearance_m",
@@ -128,8 +121,6 @@ class ExplorerOptions:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"explore: {name} must be a finite number >= 0, got {value!r}")
-        if self.view_share > 1:
-            raise ValueError("explore: view_share must be <= 1")
         if self.goal_timeout_speed_mps <= 0:
             raise ValueError("explore: goal_timeout_speed_mps must be > 0")
         if self.tour_nodes < 1:
@@ -415,12 +406,10 @@ class Explorer:
                              + o.goal_clearance_m)
             nearest_roomy = _nearest_index(roomy)
             k = max(1, int(math.ceil(o.goal_search_m / res)))
-            views = o.view_m > 0 and o.strategy != "nearest"
             for f in frontiers:
-                goal_cell = self._viewpoint(cm, f, dist, roomy) if views else None
                 # prefer a goal with room around it: a robot parked in a tight spot may be one the
                 # planner cannot plan out of
-                goal_cell = goal_cell or _nearest_reachable(nearest_roomy, roomy, f.middle_cell, k) \
+                goal_cell = _nearest_reachable(nearest_roomy, roomy, f.middle_cell, k) \
                     or _nearest_reachable(nearest, reach, f.middle_cell, k)
                 if goal_cell is None:
                     continue
@@ -434,36 +423,6 @@ class Explorer:
         cands.sort(key=lambda c: c.cost)
         self.candidates = cands
         self.frontiers_left = len(cands)
-
-    def _viewpoint(self, cm: Costmap, f: Frontier, dist: np.ndarray, roomy: np.ndarray) -> tuple[int, int] | None:
-        """(row, col) of the roomy reachable cell nearest the robot by path within ``view_m`` of the
-        frontier's middle that sees ``view_share`` of its unknown edge (viewpoint.py) and keeps
-        ``visited_radius_m`` from every reached / blacklisted goal; None if there is none."""
-        o = self.options
-        res = cm.resolution_m
-        h, w = cm.shape
-        kv = int(math.floor(o.view_m / res))
-        mr, mc = f.middle_cell
-        r0, r1, c0, c1 = max(0, mr - kv), min(h, mr + kv + 1), max(0, mc - kv), min(w, mc + kv + 1)
-        rr, cc = np.nonzero(roomy[r0:r1, c0:c1])
-        rr, cc = rr + r0, cc + c0
-        near = (rr - mr) ** 2 + (cc - mc) ** 2 <= kv * kv
-        rr, cc = rr[near], cc[near]
-        if len(rr) and self._excluded:
-            xs, ys = cm.cell_to_world(rr, cc)
-            ex = np.asarray(self._excluded)
-            d2 = (xs[:, None] - ex[None, :, 0]) ** 2 + (ys[:, None] - ex[None, :, 1]) ** 2
-            keep = ~(d2 <= o.visited_radius_m ** 2).any(axis=1)
-            rr, cc = rr[keep], cc[keep]
-        if len(rr) == 0:
-            return None
-        order = np.lexsort((cc, rr, dist[rr, cc]))
-        rr, cc = rr[order], cc[order]
-        tr, tc = unknown_edge(cm.unknown, f.cells)
-        if len(tr) == 0:
-            return None
-        k = first_visible(cm.free, rr, cc, tr, tc, max(1, int(math.ceil(o.view_share * len(tr)))))
-        return None if k < 0 else (int(rr[k]), int(cc[k]))
 
     def _remember_seen(self, cm: Costmap) -> tuple[np.ndarray, np.ndarray]:
         """(ghost, ghost_free) bool[H, W]: cells unknown in this map but known in an earlier one,
