@@ -24,7 +24,10 @@ region the robot is in, then move on - and the robot drives to the first of them
 is re-planned at every selection; the previous tour's next frontier is kept unless the new
 tour is ``tour_hysteresis_m`` shorter (no flip-flopping between directions). The room comes
 first: while the robot's room (rooms.py: the free space wider than a door) has a candidate,
-every candidate in another room counts ``room_penalty_m`` more path.
+every candidate in another room counts ``room_penalty_m`` more path. Ours skips a frontier whose
+unknown side is an enclosed pocket smaller than ``min_pocket_m2`` (frontiers.py: the largest
+connected unknown region it borders): a shadow behind a box or a sliver along a wall, which no
+trip can turn into more than that much map.
 ``strategy="nearest"`` is Yamauchi's (1997) nearest-frontier rule: ``cost = d``, and the
 robot drives to its frontier until it arrives (``switch_on_vanish`` off), the baseline of
 ``lasernav bench explore``.
@@ -85,6 +88,10 @@ class ExplorerOptions:
     turn_weight_m: float = 0.0  # metres of path one radian of turning away is worth [m / rad] (off:
     #                             it lengthened the complex map's tour in lasernav bench explore)
     switch_on_vanish: bool = True  # a target frontier that disappeared from the map is done
+    min_pocket_m2: float = 2.0  # ours: a frontier bordering only an enclosed unknown pocket smaller than
+    #                             this (frontiers.py: a shadow behind a box, a sliver by a wall) is not
+    #                             worth the trip: it can reveal no more (0 = off; the baseline takes
+    #                             every frontier; 0.5 / 1 / 2 m^2: see docs/explore.md) [m^2]
     goal_search_m: float = 0.8  # goal = reachable cell nearest the frontier's middle, at most this far [m]
     goal_clearance_m: float = 0.0  # ... preferring cells this much clearer than radius + margin [m]
     #                               (0.15 lengthened the generic map's tour by 17 % in bench explore)
@@ -114,7 +121,7 @@ class ExplorerOptions:
             raise ValueError(f"explore: strategy must be one of {', '.join(STRATEGIES)}, got {self.strategy!r}")
         for name in ("gain_weight", "gain_cap_m2", "turn_weight_m", "goal_search_m", "visited_radius_m",
                      "vanish_radius_m", "observed_radius_m", "tour_radius_m",
-                     "tour_hysteresis_m", "room_penalty_m", "room_door_m", "reach_m", "min_goal_m",
+                     "tour_hysteresis_m", "room_penalty_m", "min_pocket_m2", "room_door_m", "reach_m", "min_goal_m",
                      "stall_timeout_s", "stall_progress_m",
                      "goal_timeout_base_s", "goal_timeout_speed_mps", "max_pose_jump_m", "retry_after_s", "goal_clearance_m",
                      "status_grace_s"):
@@ -397,6 +404,8 @@ class Explorer:
             ax0, ay0, ax1, ay1 = o.area
             frontiers = [f for f in frontiers if ax0 <= f.middle[0] <= ax1 and ay0 <= f.middle[1] <= ay1]
         self._last_frontiers = frontiers
+        if o.min_pocket_m2 > 0 and o.strategy != "nearest":
+            frontiers = [f for f in frontiers if f.pocket_m2 >= o.min_pocket_m2]
         dist = cm.distances_from(x, y)
         cands: list[Candidate] = []
         if dist is not None and frontiers:

@@ -11,7 +11,10 @@ yields several goals instead of one centroid far from any of it.
 Each ``Frontier`` carries its cells, its centroid, its *middle* (the member cell nearest the
 centroid: a point that is on the frontier, unlike the centroid of a curved one) and its
 *expected information gain*: the unknown area [m^2] within ``gain_radius_m`` (a square
-window, from an integral image) of the middle - what a scan from there could reveal.
+window, from an integral image) of the middle - what a scan from there could reveal - and its
+*pocket*: the area [m^2] of the largest 8-connected unknown region it borders. A small pocket is
+unknown space enclosed by what is mapped around it (a lidar shadow behind a box, a sliver along
+a wall): whatever the robot drives there for, it cannot see more than that.
 Everything is vectorised; the only Python loop runs over components, not cells.
 No zenoh, no printing.
 """
@@ -50,6 +53,11 @@ class Frontier:
     middle: tuple[float, float]  # the member cell nearest the centroid (x, y) [m]
     middle_cell: tuple[int, int]  # its (row, col)
     gain_m2: float  # unknown area within gain_radius_m of the middle [m^2]
+    pocket_m2: float = math.inf  # area of the largest connected unknown region it borders [m^2]
+
+
+_DR = np.array([-1, -1, -1, 0, 0, 1, 1, 1])  # the 8 neighbours
+_DC = np.array([-1, 0, 1, -1, 1, -1, 0, 1])
 
 
 def frontier_mask(costmap: Costmap) -> np.ndarray:
@@ -103,6 +111,11 @@ def find_frontiers(costmap: Costmap, options: FrontierOptions | None = None) -> 
     rows, cols, lab = rows[order], cols[order], lab[order]
     bounds = np.searchsorted(lab, np.arange(1, n + 1))
     integral = cv2.integral(costmap.unknown.astype(np.uint8)).astype(np.int64)
+    _n, unknown_labels, unknown_stats, _c = cv2.connectedComponentsWithStats(
+        costmap.unknown.astype(np.uint8), connectivity=8)
+    pocket_area = unknown_stats[:, cv2.CC_STAT_AREA].astype(np.float64) * res * res
+    pocket_area[0] = 0.0  # label 0: known cells
+    h, w = costmap.shape
     k = int(round(o.gain_radius_m / res))
     min_cells = o.min_size_m / res
     max_cells = max(1.0, o.max_length_m / res)
@@ -122,8 +135,11 @@ def find_frontiers(costmap: Costmap, options: FrontierOptions | None = None) -> 
             mx, my = costmap.cell_to_world(middle_cell[0], middle_cell[1])
             gain = float(_box_sum(integral, np.array([middle_cell[0]]), np.array([middle_cell[1]]), k,
                                   costmap.shape)[0]) * res * res
+            nr = np.clip(pr[:, None] + _DR[None, :], 0, h - 1)
+            nc = np.clip(pc[:, None] + _DC[None, :], 0, w - 1)
+            pocket = float(pocket_area[unknown_labels[nr, nc]].max())
             out.append(Frontier(cells=np.stack([pr, pc], axis=1).astype(np.int64), size_m=len(part) * res,
                                 centroid=(float(cx), float(cy)), middle=(float(mx), float(my)),
-                                middle_cell=middle_cell, gain_m2=gain))
+                                middle_cell=middle_cell, gain_m2=gain, pocket_m2=pocket))
     out.sort(key=lambda f: -f.size_m)
     return out

@@ -32,9 +32,12 @@ def test_frontiers_behind_glass_are_blacklisted_not_retried():
     assert r.reselected == 0
     behind = [e for e in r.events if e.kind == "selected" and e.goal[0] > 5.5]
     assert behind, "the shadows behind the glass should look like reachable frontiers"
-    # each frontier behind the glass was tried at most once, and each try ended blacklisted
+    # each frontier behind the glass was tried at most once, and each try ended blacklisted, or
+    # observed (the lidar sees through the glass: a shadow there can get mapped on the way)
     closed = {e.goal for e in r.events if e.kind == "blacklisted"}
-    assert all(e.goal in closed for e in behind)
+    seen = {e.goal for e in r.events if e.kind == "observed"}
+    assert all(e.goal in closed | seen for e in behind)
+    assert any(e.goal in closed for e in behind)
     assert len({e.goal for e in behind}) == len(behind)
     assert r.coverage >= 0.95  # the reachable side got mapped
 

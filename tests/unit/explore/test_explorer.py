@@ -11,6 +11,12 @@ from services.explore.loop import count_reselected
 RES = 0.05
 
 
+def opts(**kw) -> ExplorerOptions:
+    """ExplorerOptions for the hand-made grids: their unknown pockets (1-3 m^2) are smaller than the
+    default ``min_pocket_m2``, so the rule is off unless a test sets it (it has its own test)."""
+    return ExplorerOptions(**{"min_pocket_m2": 0.0, **kw})
+
+
 def two_pockets(left_unknown=True, right_unknown=True):
     """6 x 3 m walled room, known free in the middle; unknown pockets at both ends."""
     d = np.zeros((60, 120), dtype=np.int8)
@@ -24,7 +30,7 @@ def two_pockets(left_unknown=True, right_unknown=True):
 
 
 def started(options=None, pose=(2.0, 1.5, 0.0), grid=None):
-    ex = Explorer(options or ExplorerOptions())
+    ex = Explorer(options or opts())
     ex.set_pose(*pose, 0.0)
     ex.set_map(two_pockets() if grid is None else grid, RES, 0.0, 0.0, 0.0)
     assert ex.start(0.0)
@@ -38,7 +44,7 @@ def verdict(ex, state, goal, t):
 
 
 def test_nearest_picks_the_closer_frontier_and_reached_is_never_reselected():
-    ex = started(ExplorerOptions(strategy="nearest", switch_on_vanish=False))
+    ex = started(opts(strategy="nearest", switch_on_vanish=False))
     out = ex.update(0.1)
     assert out.goal is not None and out.goal[0] < 1.0  # left pocket edge (x = 0.6), 1.4 m away
     assert ex.state == "exploring" and ex.frontiers_left == 2
@@ -54,7 +60,7 @@ def test_nearest_picks_the_closer_frontier_and_reached_is_never_reselected():
 
 
 def test_planner_failure_defers_then_blacklists_and_exploration_ends():
-    ex = started(ExplorerOptions(max_no_path=2))
+    ex = started(opts(max_no_path=2))
     first = ex.update(0.1).goal
     verdict(ex, "no_path", first, 1.0)
     second = ex.update(1.1).goal
@@ -100,7 +106,7 @@ def test_status_of_another_goal_is_ignored():
 
 
 def test_stall_blacklists_and_cancels():
-    ex = started(ExplorerOptions(stall_timeout_s=5.0))
+    ex = started(opts(stall_timeout_s=5.0))
     goal = ex.update(0.1).goal
     t = 0.1
     while t < 4.5:
@@ -115,7 +121,7 @@ def test_stall_blacklists_and_cancels():
 
 
 def test_vanished_frontier_is_done_on_the_way():
-    ex = started(ExplorerOptions(strategy="nearest", switch_on_vanish=True))
+    ex = started(opts(strategy="nearest", switch_on_vanish=True))
     goal = ex.update(0.1).goal
     ex.set_map(two_pockets(left_unknown=False), RES, 0.0, 0.0, 1.0)  # left pocket observed from afar
     out = ex.update(1.1)
@@ -128,7 +134,7 @@ def test_an_observed_place_that_comes_back_is_not_selected_again(radius):
     # the observed left pocket's frontier comes back (cells at its edge flicker between free and
     # wall; here without the seen-cells memory, which alone would hide a re-rendered hole): with
     # the observed radius on it is the same place, not new space; off, it is selected again
-    ex = started(ExplorerOptions(observed_radius_m=radius, remember_seen=False))
+    ex = started(opts(observed_radius_m=radius, remember_seen=False))
     first = ex.update(0.1).goal
     assert first[0] < 1.0
     ex.set_map(two_pockets(left_unknown=False), RES, 0.0, 0.0, 1.0)
@@ -150,15 +156,15 @@ def test_cost_strategy_trades_distance_for_gain():
     grid = two_pockets()
     grid[2:-2, 2:10] = 0  # left pocket only 2 cells wide: little unknown around it
     grid[2:-2, 12:14] = -1
-    near_small = ExplorerOptions(strategy="nearest", switch_on_vanish=False)
+    near_small = opts(strategy="nearest", switch_on_vanish=False)
     ex = started(near_small, pose=(2.4, 1.5, 0.0), grid=grid)
     assert ex.update(0.1).goal[0] < 1.0
-    ex = started(ExplorerOptions(strategy="cost", gain_weight=2.0, turn_weight_m=0.0), pose=(2.4, 1.5, 0.0), grid=grid)
+    ex = started(opts(strategy="cost", gain_weight=2.0, turn_weight_m=0.0), pose=(2.4, 1.5, 0.0), grid=grid)
     assert ex.update(0.1).goal[0] > 4.5
 
 
 def test_area_bound_ignores_outside_frontiers():
-    ex = started(ExplorerOptions(area=(1.0, 0.0, 6.0, 3.0)))
+    ex = started(opts(area=(1.0, 0.0, 6.0, 3.0)))
     out = ex.update(0.1)
     assert out.goal[0] > 4.5 and ex.frontiers_left == 1
 
@@ -183,7 +189,7 @@ def test_manual_override_stops_exploring():
 
 def test_return_to_start_then_done():
     grid = two_pockets(left_unknown=False, right_unknown=False)
-    ex = started(ExplorerOptions(return_to_start=True, done_confirm_maps=1), pose=(3.0, 1.5, 0.0), grid=grid)
+    ex = started(opts(return_to_start=True, done_confirm_maps=1), pose=(3.0, 1.5, 0.0), grid=grid)
     ex.start_pose = (2.0, 1.5, 0.0)
     out = ex.update(0.1)
     assert ex.state == "returning" and out.goal == (2.0, 1.5)
@@ -206,9 +212,9 @@ def test_distance_driven_counts_while_active_only():
 
 def test_bad_options():
     with pytest.raises(ValueError, match="strategy"):
-        ExplorerOptions(strategy="random")
+        opts(strategy="random")
     with pytest.raises(ValueError, match="area"):
-        ExplorerOptions(area=(1.0, 0.0, 0.0, 1.0))
+        opts(area=(1.0, 0.0, 0.0, 1.0))
 
 
 def test_no_path_twice_from_one_spot_repositions_without_charging_the_frontiers():
@@ -234,7 +240,7 @@ def test_a_hole_reopened_in_explored_space_is_no_frontier_but_a_new_map_is():
     holed = explored.copy()
     holed[20:40, 50:70] = -1  # a 1 x 1 m hole in the middle of the explored room
     for remember, frontiers in ((True, 0), (False, 1)):
-        ex = started(ExplorerOptions(remember_seen=remember), grid=explored)
+        ex = started(opts(remember_seen=remember), grid=explored)
         ex.update(0.1)
         assert ex.frontiers_left == 0
         ex.set_map(holed, RES, 0.0, 0.0, 1.0)
@@ -243,7 +249,7 @@ def test_a_hole_reopened_in_explored_space_is_no_frontier_but_a_new_map_is():
     # the same room on a grid grown by 1 m to the left (new origin): the memory lines up
     grown = np.full((60, 140), -1, dtype=np.int8)
     grown[:, 20:] = holed
-    ex = started(ExplorerOptions(), grid=explored)
+    ex = started(opts(), grid=explored)
     ex.update(0.1)
     ex.set_map(grown, RES, -1.0, 0.0, 1.0)
     ex.update(1.1)
@@ -251,8 +257,26 @@ def test_a_hole_reopened_in_explored_space_is_no_frontier_but_a_new_map_is():
     # a fresh map (SLAM reset): mostly unknown, so the memory starts afresh and its frontier counts
     fresh = np.full((60, 120), -1, dtype=np.int8)
     fresh[15:45, 10:70] = 0  # 3 x 1.5 m seen around the robot
-    ex = started(ExplorerOptions(), grid=explored)
+    ex = started(opts(), grid=explored)
     ex.update(0.1)
     ex.set_map(fresh, RES, 0.0, 0.0, 1.0)
     ex.update(1.1)
     assert ex.state == "exploring" and ex.frontiers_left >= 1
+
+
+def test_a_small_enclosed_pocket_is_not_worth_the_trip():
+    from services.explore.costmap import Costmap
+    from services.explore.frontiers import find_frontiers
+
+    grid = two_pockets()  # left pocket 56 x 10 cells (1.4 m^2), right 56 x 18 (2.52 m^2)
+    grid[28:34, 50:56] = -1  # a 0.3 x 0.3 m unknown island 0.5 m ahead of the robot (a shadow)
+    pockets = sorted(round(f.pocket_m2, 4) for f in find_frontiers(Costmap.from_grid(grid, RES, 0.0, 0.0)))
+    assert pockets == [0.09, 1.4, 2.52]
+    base = started(opts(strategy="nearest", switch_on_vanish=False, min_pocket_m2=0.5), grid=grid)
+    goal = base.update(0.1).goal
+    assert base.frontiers_left == 3 and 2.0 < goal[0] < 3.3  # the baseline takes every frontier: the island
+    ours = started(opts(min_pocket_m2=0.5), grid=grid)
+    goal = ours.update(0.1).goal
+    assert ours.frontiers_left == 2 and goal[0] < 1.0  # the island is skipped: the left pocket
+    big = started(opts(min_pocket_m2=2.0), grid=grid)
+    assert big.update(0.1).goal[0] > 4.5 and big.frontiers_left == 1

@@ -12,6 +12,12 @@ from services.explore.rooms import room_labels
 RES = 0.05
 
 
+def opts(**kw) -> ExplorerOptions:
+    """ExplorerOptions for the hand-made grids: their unknown pockets (1-3 m^2) are smaller than the
+    default ``min_pocket_m2``, so the rule is off unless a test sets it (it has its own test)."""
+    return ExplorerOptions(**{"min_pocket_m2": 0.0, **kw})
+
+
 def two_rooms(door_rows=(25, 43)):
     """6 x 3 m, a wall at x = 2.9-3.1 m with a 0.9 m door; all known free."""
     d = np.zeros((60, 120), dtype=np.int8)
@@ -33,7 +39,7 @@ def test_a_door_splits_two_rooms_and_cells_by_a_wall_belong_to_their_own_side():
 
 
 def explore_once(grid, pose, **options):
-    ex = Explorer(ExplorerOptions(**options))
+    ex = Explorer(opts(**options))
     ex.set_pose(*pose, 0.0)
     ex.set_map(grid, RES, 0.0, 0.0, 0.0)
     assert ex.start(0.0)

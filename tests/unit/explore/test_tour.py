@@ -11,6 +11,13 @@ from services.explore.costmap import geodesic_cells
 from services.explore.explorer import Explorer, ExplorerOptions
 from services.explore.tour import EXACT_MAX, open_tour, path_matrix, tour_length
 
+
+def opts(**kw) -> ExplorerOptions:
+    """ExplorerOptions for the hand-made grids: their unknown pockets (1-3 m^2) are smaller than the
+    default ``min_pocket_m2``, so the rule is off unless a test sets it (it has its own test)."""
+    return ExplorerOptions(**{"min_pocket_m2": 0.0, **kw})
+
+
 RES = 0.05
 
 
@@ -107,7 +114,7 @@ def test_tour_strategy_goes_to_the_far_end_first_when_that_saves_the_way_back(ra
     grid = corridor_with_notch()
     firsts = {}
     for strategy in ("nearest", "tour"):
-        ex = Explorer(ExplorerOptions(strategy=strategy, switch_on_vanish=strategy != "nearest", tour_radius_m=radius))
+        ex = Explorer(opts(strategy=strategy, switch_on_vanish=strategy != "nearest", tour_radius_m=radius))
         ex.set_pose(4.0, 1.5, 0.0, 0.0)
         ex.set_map(grid, RES, 0.0, 0.0, 0.0)
         assert ex.start(0.0)
@@ -139,7 +146,7 @@ def test_hysteresis_keeps_the_previous_tours_next_frontier_unless_the_new_tour_i
     # from (4, 1.5) the best tour is left, notch, right (11 m); starting with the notch, as a
     # previous tour planned, costs 2 m more: kept with a 3 m hysteresis, not with 1 m
     grid = corridor_with_notch()
-    options = ExplorerOptions(tour_radius_m=0.0, tour_hysteresis_m=hysteresis)
+    options = opts(tour_radius_m=0.0, tour_hysteresis_m=hysteresis)
     probe = Explorer(options)
     probe.set_pose(4.0, 1.5, 0.0, 0.0)
     probe.set_map(grid, RES, 0.0, 0.0, 0.0)
