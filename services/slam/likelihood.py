@@ -109,36 +109,46 @@ def build_likelihood(grid: GridMap, x0: float, y0: float, x1: float, y1: float,
     r0 = int(math.floor((y0 - grid.origin_y) / res)) - margin
     r1 = int(math.floor((y1 - grid.origin_y) / res)) + 1 + margin
     window = _window_fn() if _ready and "numba" in sys.modules else None
+    h, w = r1 - r0, c1 - c0
+    near = 3.0 * sigma_m / res + 1.5
+    margin_rows = int(math.ceil(near)) + 4          # beyond near, plus the 5x5 mask's reach
     if window is not None:      # occupied(), hit_offsets(), flatnonzero and divmod in one compiled pass
-        h, w = r1 - r0, c1 - c0
-        occ = np.empty((h, w), np.uint8)
-        ox = np.empty((h, w), np.float32)
-        oy = np.empty((h, w), np.float32)
+        # only over the grid's observed cells plus margin_rows: every other cell is unknown (free,
+        # offsets 0.5), so the field there is 0 / label -1 (below) and the distance transform of
+        # the crop gives the whole patch's values: a pixel's field only depends on occupied cells
+        # within ``near``, the crop holds every occupied cell (its labels: the patch's numbering)
+        a0, a1, b0, b1 = _observed_crop(grid, r0, c0, h, w, margin_rows)
+        occ = np.zeros((h, w), np.uint8)
+        ox = np.full((h, w), 0.5, np.float32)
+        oy = np.full((h, w), 0.5, np.float32)
         z, zr, zc = window(grid.value, grid.hit_x, grid.hit_y, r0, c0, 0.0 if grid.mode == "logodds" else 0.5,
-                           occ, ox, oy)
+                           a0, a1, b0, b1, occ, ox, oy)
     else:
         occ = grid.occupied(r0, r1, c0, c1)
-        h, w = occ.shape
         z = np.flatnonzero(occ)
     fn = _field_fn() if _ready and len(z) and "numba" in sys.modules else None
     if fn is not None:          # the field from the distance transform in one compiled pass (same values)
         data = np.empty((h, w), np.float32)
         labels = np.empty(h * w, np.int64)
         patch = LikelihoodPatch(data, r0, c0, res, grid.origin_x, grid.origin_y, sigma_m, labels)
-        if window is None:
+        k2 = -0.5 * (res / sigma_m) ** 2
+        rows_fn = _rows_fn() if window is not None else None
+        if rows_fn is not None:
+            data[:a0] = 0.0
+            data[a1:] = 0.0
+            labels[:a0 * w] = -1
+            labels[a1 * w:] = -1
+            args = (b0, b1, occ, z, zr, zc, oy.ravel(), ox.ravel(), w, near, k2, data.ravel(), labels, rows_fn)
+            if submit is not None and a1 - a0 >= 4 * margin_rows:     # top half on the worker
+                mid = (a0 + a1) // 2
+                job = submit(_field_rows, a0, mid + margin_rows, a0, mid, *args)
+                _field_rows(mid - margin_rows, a1, mid, a1, *args)
+                job.wait()
+            else:
+                _field_rows(a0, a1, a0, a1, *args)
+        else:
             ox, oy = grid.hit_offsets(r0, r1, c0, c1)
             zr, zc = np.divmod(z, w)
-        near = 3.0 * sigma_m / res + 1.5
-        k2 = -0.5 * (res / sigma_m) ** 2
-        rows_fn = _rows_fn() if submit is not None and window is not None else None
-        margin_rows = int(math.ceil(near)) + 4          # beyond near, plus the 5x5 mask's reach
-        if rows_fn is not None and h >= 4 * margin_rows:
-            mid = h // 2
-            args = (occ, z, zr, zc, oy.ravel(), ox.ravel(), w, near, k2, data.ravel(), labels, rows_fn)
-            job = submit(_field_rows, 0, mid + margin_rows, 0, mid, *args)
-            _field_rows(mid - margin_rows, h, mid, h, *args)
-            job.wait()
-        else:
             dist, lab_img = cv2.distanceTransformWithLabels(1 - occ, cv2.DIST_L2, cv2.DIST_MASK_5,
                                                             labelType=cv2.DIST_LABEL_PIXEL)
             fn(dist.ravel(), lab_img.ravel(), z, zr, zc, oy.ravel(), ox.ravel(), w, near, k2, data.ravel(), labels)
@@ -197,21 +207,41 @@ def _field_kernel(dist, lab_img, z, zr, zc, oy, ox, w, near_cells, k2, data, lab
             labels[k] = -1
 
 
-def _field_rows(s, e, o0, o1, occ, z, zr, zc, oy, ox, w, near, k2, data, labels, rows_fn):
-    """Rows o0:o1 of the field from the distance transform of rows s:e (s <= o0 <= o1 <= e)."""
-    dist, lab_img = cv2.distanceTransformWithLabels(1 - occ[s:e], cv2.DIST_L2, cv2.DIST_MASK_5,
+def _observed_crop(grid: GridMap, r0: int, c0: int, h: int, w: int, pad: int) -> tuple[int, int, int, int]:
+    """Patch rows [a0, a1) x cols [b0, b1): the grid's observed cells (``known_bbox``: every cell
+    that is not unknown lies inside) grown by ``pad`` cells, within the h x w patch at (r0, c0)."""
+    b = grid.known_bbox()
+    if b is None:
+        return 0, 0, 0, 0
+    a0, a1 = min(max(b[0] - pad - r0, 0), h), min(max(b[1] + pad - r0, 0), h)
+    b0, b1 = min(max(b[2] - pad - c0, 0), w), min(max(b[3] + pad - c0, 0), w)
+    if a1 <= a0 or b1 <= b0:
+        return 0, 0, 0, 0
+    return a0, a1, b0, b1
+
+
+def _field_rows(s, e, o0, o1, b0, b1, occ, z, zr, zc, oy, ox, w, near, k2, data, labels, rows_fn):
+    """Rows o0:o1 of the field from the distance transform of rows s:e, cols b0:b1 (s <= o0 <= o1
+    <= e; the columns hold every occupied cell of those rows)."""
+    dist, lab_img = cv2.distanceTransformWithLabels(1 - occ[s:e, b0:b1], cv2.DIST_L2, cv2.DIST_MASK_5,
                                                     labelType=cv2.DIST_LABEL_PIXEL)
     off = int(np.searchsorted(z, s * w))       # occupied cells before row s: the label shift
-    rows_fn(dist.ravel(), lab_img.ravel(), s, o0, o1, off, z, zr, zc, oy, ox, w, near, k2, data, labels)
+    rows_fn(dist.ravel(), lab_img.ravel(), s, o0, o1, b0, b1, off, z, zr, zc, oy, ox, w, near, k2, data, labels)
 
 
-def _field_rows_kernel(dist, lab_img, s, o0, o1, off, z, zr, zc, oy, ox, w, near_cells, k2, data, labels):
-    """``_field_kernel`` for patch rows o0:o1 from the transform of rows s:e (numba): the same
-    operations per pixel; a sub-image label L is occupied cell L - 1 + off of the patch."""
+def _field_rows_kernel(dist, lab_img, s, o0, o1, b0, b1, off, z, zr, zc, oy, ox, w, near_cells, k2, data, labels):
+    """``_field_kernel`` for patch rows o0:o1 from the transform of rows s:e, cols b0:b1 (numba): the
+    same operations per pixel; a sub-image label L is occupied cell L - 1 + off of the patch; the
+    columns outside b0:b1 get 0 / -1."""
+    bw = b1 - b0
     for r in range(o0, o1):
         for c in range(w):
-            ks = (r - s) * w + c
             k = r * w + c
+            if c < b0 or c >= b1:
+                data[k] = 0.0
+                labels[k] = -1
+                continue
+            ks = (r - s) * bw + (c - b0)
             if np.float64(dist[ks]) <= near_cells:
                 lab = np.int64(lab_img[ks]) - 1 + off
                 zk = z[lab]
@@ -228,18 +258,19 @@ _rows_fn = lazy_kernel(_field_rows_kernel)
 _field_fn = lazy_kernel(_field_kernel)
 
 
-def _window_kernel(value, hit_x, hit_y, r0, c0, thr, occ, ox, oy):
-    """``GridMap.occupied`` and ``hit_offsets`` of the patch [r0, r0 + h) x [c0, c0 + w) (numba; cells
-    outside the allocation: free, offsets 0.5); returns ``np.flatnonzero(occ)`` and its ``divmod`` by w
-    (grown as needed: no patch-sized index buffer, whose fresh pages cost more than the pass)."""
+def _window_kernel(value, hit_x, hit_y, r0, c0, thr, a0, a1, b0, b1, occ, ox, oy):
+    """``GridMap.occupied`` and ``hit_offsets`` of the patch [r0, r0 + h) x [c0, c0 + w) over its rows
+    a0:a1, cols b0:b1 (numba; the caller fills the rest: free, offsets 0.5; so are cells outside the
+    allocation); returns ``np.flatnonzero(occ)`` and its ``divmod`` by w (grown as needed: no
+    patch-sized index buffer, whose fresh pages cost more than the pass)."""
     gh, gw = value.shape
-    h, w = occ.shape
+    w = occ.shape[1]
     cap = 1024
     zbuf = np.empty((3, cap), np.int64)
     m = 0
-    for i in range(h):
+    for i in range(a0, a1):
         r = r0 + i
-        for j in range(w):
+        for j in range(b0, b1):
             c = c0 + j
             if r >= 0 and r < gh and c >= 0 and c < gw:
                 o = value[r, c] > thr
@@ -319,10 +350,10 @@ def warm_up() -> None:
            5.0, -0.3, np.zeros(1, np.float32), np.zeros(1, np.int64))
         rows = _rows_fn()
         if rows is not None:
-            rows(np.zeros(1, np.float32), np.ones(1, np.int32), 0, 0, 1, 0, i, i, i, np.zeros(1, np.float32),
+            rows(np.zeros(1, np.float32), np.ones(1, np.int32), 0, 0, 1, 0, 1, 0, i, i, i, np.zeros(1, np.float32),
                  np.zeros(1, np.float32), 1, 5.0, -0.3, np.zeros(1, np.float32), np.zeros(1, np.int64))
         window = _window_fn()
         if window is not None:
             f1 = np.zeros((2, 2), np.float32)
-            window(f1, f1, f1, 0, 0, 0.0, np.zeros((2, 2), np.uint8), f1.copy(), f1.copy())
+            window(f1, f1, f1, 0, 0, 0.0, 0, 2, 0, 2, np.zeros((2, 2), np.uint8), f1.copy(), f1.copy())
         _ready = True

@@ -284,7 +284,9 @@ class GridMap:
         return v.copy()
 
     def known_bbox(self) -> tuple[int, int, int, int] | None:
-        """[r0, r1, c0, c1) of every cell ever observed, or None before the first scan."""
+        """[r0, r1, c0, c1) of every cell ever observed, or None before the first scan. Every cell
+        whose value, offsets or counts are not the unknown ones lies inside (the likelihood field
+        computes its distance transform there only)."""
         return None if self._bbox is None else tuple(self._bbox)  # type: ignore[return-value]
 
     def to_message(self, stamp: float, seq: int = 0, margin_cells: int = 5) -> OccupancyGrid:

@@ -121,6 +121,33 @@ def test_field_window_and_halves_compiled_equal_numpy(monkeypatch):
             np.testing.assert_array_equal(x, y)
 
 
+def test_field_on_the_observed_crop_equals_the_whole_patch(monkeypatch):
+    """The compiled field computes the distance transform on the grid's observed cells plus a
+    margin only: the same arrays as over the whole patch, split in halves or not."""
+    from services.slam import likelihood
+
+    likelihood.warm_up()
+    rng = np.random.default_rng(8)
+    crops = []
+    real = likelihood._observed_crop
+    monkeypatch.setattr(likelihood, "_observed_crop", lambda *a: crops.append(real(*a)) or crops[-1])
+    for k in range(4):
+        g, _ = mapped(clear_pose(rng), np.random.default_rng(20 + k))
+        box = (-7.0 + 0.3 * k, -6.0, 17.0, 15.0 - 0.5 * k)      # the patch reaches far beyond the room
+        for submit in (None, core._worker().submit):
+            a = likelihood.build_likelihood(g, *box, 0.06, submit)
+            a0, a1, b0, b1 = crops[-1]
+            h, w = a.data.shape
+            assert (a1 - a0) * (b1 - b0) < 0.7 * h * w and (a.labels >= 0).sum() > 100
+            with monkeypatch.context() as m:
+                m.setattr(likelihood, "_observed_crop", lambda grid, r0, c0, h, w, pad: (0, h, 0, w))
+                b = likelihood.build_likelihood(g, *box, 0.06, submit)
+            np.testing.assert_array_equal(a.data, b.data)
+            np.testing.assert_array_equal(a.labels, b.labels)
+            for x, y in zip(a._occ_ctx, b._occ_ctx):
+                np.testing.assert_array_equal(x, y)
+
+
 def test_score_and_cells_compiled_equal_numpy(monkeypatch):
     rng = np.random.default_rng(7)
     for k in range(5):
