@@ -174,9 +174,12 @@ def warm_up() -> None:
         z = np.zeros(1, np.int64)
         lv = np.zeros((2, 2), np.float32)
         k[0](lv, np.zeros((1, 1), np.int64), np.zeros((1, 1), np.int64), z, z, z, np.zeros(1))
-        k[1](lv, np.zeros((1, 1), np.int64), np.zeros((1, 1), np.int64), z, z, z, True, 0.1, np.zeros(1), 1,
-             np.zeros(1), np.zeros(1))
-        k[2](z, z, z, z, 1, 2, np.zeros(4, np.int64), np.zeros(4, np.int64), np.zeros(4, np.int64))
+        top = z.copy()
+        top.flags.writeable = False     # the cached top level's arrays (_top_candidates): their own signature
+        for c in (z, top):              # (loaded from the cache on the first scan otherwise: ~20-45 ms in the loop)
+            k[1](lv, np.zeros((1, 1), np.int64), np.zeros((1, 1), np.int64), c, c, c, True, 0.1, np.zeros(1), 1,
+                 np.zeros(1), np.zeros(1))
+            k[2](c, c, c, z, 1, 2, np.zeros(4, np.int64), np.zeros(4, np.int64), np.zeros(4, np.int64))
         k[3](np.ones(1), np.zeros(1), np.zeros((1, 2)), 0.0, 0.0, 0.0, 0.0, 0.05, 0, 0, np.zeros((1, 1), np.int64),
              np.zeros((1, 1), np.int64))
         _ready = True
