@@ -289,3 +289,32 @@ def test_exit_while_the_grid_worker_is_inside_opencv_does_not_abort():
                          env={**os.environ, "PYTHONPATH": root})
     assert out.returncode == 0 and "terminate called" not in out.stderr, (out.returncode, out.stderr[-500:])
     assert out.stdout.strip() == "exiting"
+
+
+def test_no_kernel_is_compiled_or_loaded_inside_the_scan_loop(monkeypatch):
+    """After ``Slam.warm_up`` (and the background warm-up it starts) every front-end kernel has
+    the signatures the scans use: none is compiled or loaded from numba's cache by a scan (one
+    such load, of a read-only array variant, cost 20-45 ms inside the first matched scan)."""
+    import numba.core.dispatcher as dispatcher
+
+    from services.jit import wait_warm
+    from services.slam import synthetic as syn
+    from services.slam.options import SlamOptions
+
+    room = syn.room(10.0, 8.0, seed=3)
+    slam = core.Slam(SlamOptions(initial_x_m=1.5, initial_y_m=4.0, loop_closure=False))
+    slam.warm_up()
+    wait_warm()
+    loaded = []
+    real = dispatcher.Dispatcher._compile_for_args
+    monkeypatch.setattr(dispatcher.Dispatcher, "_compile_for_args",
+                        lambda self, *a, **k: loaded.append(self.py_func.__name__) or real(self, *a, **k))
+    rng = np.random.default_rng(9)
+    x, th = 1.5, 0.0
+    for k in range(30):
+        angles = syn.a1m8_angles(int(rng.integers(530, 631)), seed=k)
+        slam.update(angles, syn.noisy_scan(room, (x, 4.0, th), angles, rng), k / 7.0)
+        x += 0.3 / 7.0
+        th += 0.02
+    assert slam.lf_builds >= 2 and slam.grid.updates == 30
+    assert loaded == []
