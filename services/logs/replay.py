@@ -179,6 +179,32 @@ def resolve_prior(inp: ReplayInput, prior: str) -> str:
     return prior
 
 
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3      # glibc mallopt parameters (malloc.h)
+_kept_freed_memory: bool | None = None
+
+
+def keep_freed_memory() -> bool:
+    """glibc only: freed blocks up to 32 MB stay in the process's heaps for the next allocation of
+    their size (``M_MMAP_THRESHOLD`` fixed at 32 MB, ``M_TRIM_THRESHOLD`` 1 GiB) rather than going
+    back to the OS. Each scan allocates some MB (fields, grid patches; the loop-closure thread a
+    ~2 MB submap grid per search): with glibc's defaults the scan threads' heaps hand those pages
+    back and fault them in again (~20 000 page faults, ~0.1 s of system time per 424-scan replay).
+    For a batch run (``slam --replay``), whose memory only grows with the map anyway; the live
+    service keeps the defaults. Once per process; False where there is no glibc ``mallopt``."""
+    global _kept_freed_memory
+    if _kept_freed_memory is None:
+        _kept_freed_memory = False
+        try:
+            import ctypes  # noqa: PLC0415
+
+            mallopt = ctypes.CDLL(None).mallopt
+            mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+        except (OSError, AttributeError):
+            return False
+        _kept_freed_memory = mallopt(_M_MMAP_THRESHOLD, 32 << 20) == 1 and mallopt(_M_TRIM_THRESHOLD, 1 << 30) == 1
+    return _kept_freed_memory
+
+
 def replay_slam(inp: ReplayInput, options, *, lidar_yaw_rad: float = 0.0, prior: str = "none",
                 max_scans: int = 0, progress=None) -> ReplayResult:
     """Feed the log's scans to a fresh Slam(options); the core loop of ``slam --replay``."""
@@ -187,6 +213,7 @@ def replay_slam(inp: ReplayInput, options, *, lidar_yaw_rad: float = 0.0, prior:
 
     scans = inp.scans[:max_scans] if max_scans > 0 else inp.scans
     prior_of = _prior_fn(inp, prior)
+    keep_freed_memory()       # before the Slam's threads make their heaps
     slam = Slam(options)
     slam.warm_up()            # compiles / loads the numba kernels: not part of the timed loop
     from services.jit import wait_warm

@@ -197,3 +197,32 @@ def test_render_map_places_points_in_the_map_frame():
     assert abs(xs.mean() - 19.5) < 1.5 and abs(ys.mean() - 0.5) < 1.5   # (8.75, 2.75) m: top-right cell
     s = map_stats(data, 0.5)
     assert s["occupied_cells"] == 1 and s["free_cells"] == 199 and s["free_m2"] == pytest.approx(49.75)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc mallopt")
+def test_replay_keeps_freed_memory_for_reuse_in_threads():
+    """``keep_freed_memory`` (called by replay_slam): a thread that allocates and frees blocks of
+    mixed MB sizes reuses them instead of faulting fresh pages in every time."""
+    code = """
+import resource, sys, threading
+import numpy as np
+from services.logs.replay import keep_freed_memory
+if sys.argv[1] == "1":
+    assert keep_freed_memory() and keep_freed_memory()
+def work():
+    rng = np.random.default_rng(0)
+    f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(200):
+        a = np.ones(int(rng.integers(1 << 15, 1 << 19)))
+        del a
+    print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0)
+t = threading.Thread(target=work)
+t.start()
+t.join()
+"""
+    faults = {}
+    for mode in ("0", "1"):
+        out = subprocess.run([sys.executable, "-c", code, mode], capture_output=True, text=True, timeout=60, cwd=REPO)
+        assert out.returncode == 0, out.stderr
+        faults[mode] = int(out.stdout.split()[-1])
+    assert faults["1"] < 0.5 * faults["0"], faults
