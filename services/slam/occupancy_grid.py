@@ -410,24 +410,32 @@ def _apply_kernel(code, hfc, hfr, r0, c0, value, known, hit_x, hit_y, hit_n, log
             hit_x[r, c] = np.float32((np.float64(hit_x[r, c]) * n_old + sums_x[g]) / tot)
             hit_y[r, c] = np.float32((np.float64(hit_y[r, c]) * n_old + sums_y[g]) / tot)
             hit_n[r, c] = np.uint8(min(tot, cap))
+    lo = np.float32(-clamp)
+    hi = np.float32(clamp)
     for i in range(ph):
+        crow = code[i]
+        vrow = value[r0 + i, c0:c0 + pw]
+        krow = known[r0 + i, c0:c0 + pw]
         for j in range(pw):
-            k = code[i, j]
+            k = crow[j]
+            v = vrow[j]
             if k == 0:          # untouched: the tables add +0 (x1) there, so the value keeps its bits unless
-                v = value[r0 + i, c0 + j]       # it is -0 (+0 after adding) or (log-odds) beyond the clamp
-                if not (v == 0.0 and math.copysign(1.0, v) < 0.0) and (not logodds or -clamp <= v <= clamp):
+                if v != 0.0:    # it is -0 (+0 after adding) or (log-odds) beyond the clamp (or NaN)
+                    if not logodds or (v >= -clamp and v <= clamp):
+                        continue
+                elif math.copysign(1.0, v) > 0.0:
                     continue
             if logodds:
-                v = value[r0 + i, c0 + j] + add_lut[k]
+                v = v + add_lut[k]
                 if v > clamp:
-                    v = np.float32(clamp)
+                    v = hi
                 if v < -clamp:
-                    v = np.float32(-clamp)
-                value[r0 + i, c0 + j] = v
+                    v = lo
+                vrow[j] = v
             else:
-                value[r0 + i, c0 + j] = value[r0 + i, c0 + j] * mul_lut[k] + add_lut[k]
-            if k > 0 and known[r0 + i, c0 + j] < 1:
-                known[r0 + i, c0 + j] = 1
+                vrow[j] = v * mul_lut[k] + add_lut[k]
+            if k > 0 and krow[j] < 1:
+                krow[j] = 1
 
 
 def _segments_kernel(hits, free, rx, ry, free_stop, origin_x, origin_y, res, h, w, scale, seg, hfc, hfr, box):
