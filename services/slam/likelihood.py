@@ -97,8 +97,9 @@ def build_likelihood(grid: GridMap, x0: float, y0: float, x1: float, y1: float,
     Distances are measured to the mean position of the returns in the nearest occupied
     cell (sub-cell), so a wall that thickened to two cells still peaks where it is.
 
-    ``submit(fn, *args) -> job`` (``job.wait()``), e.g. the SLAM's grid worker: the top half of
-    the patch is computed there while this thread does the bottom half (the same values: a pixel's
+    ``submit(fn, *args) -> job`` (``job.wait()`` returns fn's result), e.g. the SLAM's grid worker:
+    the top half of the patch (its window pass, then its field) is computed there while this
+    thread does the bottom half (the same values: a pixel's
     field only depends on occupied cells within ``near`` cells, and each half's distance transform
     covers its rows plus a margin beyond that, its labels shifted to the whole patch's numbering).
     """
@@ -121,8 +122,14 @@ def build_likelihood(grid: GridMap, x0: float, y0: float, x1: float, y1: float,
         occ = np.zeros((h, w), np.uint8)
         ox = np.full((h, w), 0.5, np.float32)
         oy = np.full((h, w), 0.5, np.float32)
-        z, zr, zc = window(grid.value, grid.hit_x, grid.hit_y, r0, c0, 0.0 if grid.mode == "logodds" else 0.5,
-                           a0, a1, b0, b1, occ, ox, oy)
+        args = (grid.value, grid.hit_x, grid.hit_y, r0, c0, 0.0 if grid.mode == "logodds" else 0.5)
+        if submit is not None and a1 - a0 >= 4 * margin_rows:     # the top rows on the worker
+            mid = (a0 + a1) // 2
+            job = submit(window, *args, a0, mid, b0, b1, occ, ox, oy)
+            bottom = window(*args, mid, a1, b0, b1, occ, ox, oy)
+            z, zr, zc = (np.concatenate(pair) for pair in zip(job.wait(), bottom))   # raster order
+        else:
+            z, zr, zc = window(*args, a0, a1, b0, b1, occ, ox, oy)
     else:
         occ = grid.occupied(r0, r1, c0, c1)
         z = np.flatnonzero(occ)

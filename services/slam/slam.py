@@ -216,7 +216,7 @@ class _GridWorker:
             if job is None:         # stop(): every job queued before has run
                 return
             try:
-                job.fn(*job.args)
+                job.result = job.fn(*job.args)
             except BaseException as exc:  # noqa: BLE001 - re-raised in the scan thread by wait()
                 job.error = exc
             job.done.set()
@@ -235,18 +235,20 @@ class _GridWorker:
 
 
 class _GridJob:
-    __slots__ = ("fn", "args", "done", "error")
+    __slots__ = ("fn", "args", "done", "error", "result")
 
     def __init__(self, fn, args) -> None:
         import threading  # noqa: PLC0415
 
-        self.fn, self.args, self.error = fn, args, None
+        self.fn, self.args, self.error, self.result = fn, args, None, None
         self.done = threading.Event()
 
-    def wait(self) -> None:
+    def wait(self):
+        """Wait for the job; its return value (re-raises its exception)."""
         self.done.wait()
         if self.error is not None:
             raise self.error
+        return self.result
 
 
 _grid_worker: _GridWorker | None = None

@@ -190,7 +190,7 @@ class _Inline:
 
     def submit(self, fn, *args):
         job = core._GridJob(fn, args)
-        fn(*args)
+        job.result = fn(*args)
         job.done.set()
         return job
 
