@@ -94,21 +94,59 @@ def _score(level: np.ndarray, rows: np.ndarray, cols: np.ndarray, ai: np.ndarray
 def _score_kernel(level, rows, cols, ai, sx, sy, out):
     """``_score`` as one compiled loop (numba): no (candidates x points) temporaries. The sums
     are bit-identical to numpy's whatever the order: float32 field values >= ~1e-5 (the field
-    is 0 beyond ~6 cells of a wall) summed in float64 are exact up to ~2^11 points."""
+    is 0 beyond ~6 cells of a wall) summed in float64 are exact up to ~2^11 points.
+
+    Candidates are taken in runs of up to 16 with the same angle (the top level's 9 blocks per
+    angle, the 4 children of a block): each point's cell is read once per run and each candidate's
+    sum still goes over the points in order; a run whose cells all lie inside ``level`` skips the
+    clamping."""
     h, w = level.shape
+    flat = level.ravel()
     n = rows.shape[1]
-    for k in range(ai.shape[0]):
-        a = ai[k]
-        dy = sy[k]
-        dx = sx[k]
-        t = 0.0
-        for i in range(n):
-            r = rows[a, i] + dy
-            c = cols[a, i] + dx
-            r = 0 if r < 0 else (h - 1 if r >= h else r)
-            c = 0 if c < 0 else (w - 1 if c >= w else c)
-            t += np.float64(level[r, c])
-        out[k] = t
+    m = ai.shape[0]
+    acc = np.empty(16)
+    off = np.empty(16, np.int64)
+    k0 = 0
+    while k0 < m:
+        a = ai[k0]
+        k1 = k0 + 1
+        while k1 < m and k1 - k0 < 16 and ai[k1] == a:
+            k1 += 1
+        nk = k1 - k0
+        ra = rows[a]
+        ca = cols[a]
+        rmin = ra[0]
+        rmax = ra[0]
+        cmin = ca[0]
+        cmax = ca[0]
+        for i in range(1, n):
+            rmin = min(rmin, ra[i])
+            rmax = max(rmax, ra[i])
+            cmin = min(cmin, ca[i])
+            cmax = max(cmax, ca[i])
+        inside = True
+        for j in range(nk):
+            k = k0 + j
+            acc[j] = 0.0
+            off[j] = sy[k] * w + sx[k]
+            if rmin + sy[k] < 0 or rmax + sy[k] >= h or cmin + sx[k] < 0 or cmax + sx[k] >= w:
+                inside = False
+        if inside:
+            for i in range(n):
+                base = ra[i] * w + ca[i]
+                for j in range(nk):
+                    acc[j] += np.float64(flat[base + off[j]])
+        else:
+            for i in range(n):
+                for j in range(nk):
+                    r = ra[i] + sy[k0 + j]
+                    c = ca[i] + sx[k0 + j]
+                    r = 0 if r < 0 else (h - 1 if r >= h else r)
+                    c = 0 if c < 0 else (w - 1 if c >= w else c)
+                    acc[j] += np.float64(level[r, c])
+        for j in range(nk):
+            out[k0 + j] = acc[j]
+        k0 = k1
 
 
 def _level_kernel(level, rows, cols, ai, sx, sy, use_cost, kt, ang_cost, span, raw, scores):

@@ -57,6 +57,27 @@ def test_correlative_search_compiled_equals_numpy():
             assert math.hypot(a.x - pose[0], a.y - pose[1]) < 0.1
 
 
+def test_search_score_kernel_equals_numpy_inside_and_beyond_the_level():
+    """The compiled candidate sums (runs of one angle, the clamping skipped where every cell is
+    inside) equal numpy's ``_score`` with its clipping, for any order of candidates."""
+    rng = np.random.default_rng(12)
+    score = cm._kernels()[0]
+    level = rng.random((60, 70)).astype(np.float32)
+    # cells inside; beyond one side only (rows below, above; cols left, right); beyond every side
+    spans = [((2, 58), (2, 68)), ((-8, 50), (2, 68)), ((5, 66), (2, 68)), ((2, 58), (-8, 60)), ((2, 58), (5, 76)),
+             ((-8, 66), (-8, 76))]
+    for k in range(2 * len(spans)):
+        n = int(rng.integers(1, 300))
+        (r0, r1), (c0, c1) = spans[k % len(spans)]
+        rows, cols = rng.integers(r0, r1, (5, n)), rng.integers(c0, c1, (5, n))
+        m = int(rng.integers(1, 60))
+        ai = np.sort(rng.integers(0, 5, m)) if k < len(spans) else rng.integers(0, 5, m)    # runs, or any order
+        sx, sy = rng.integers(-2, 3, m), rng.integers(-2, 3, m)
+        out = np.empty(m)
+        score(level, rows, cols, ai, sx, sy, out)
+        np.testing.assert_array_equal(out, cm._score(level, rows, cols, ai, sx, sy))
+
+
 def test_lm_loop_compiled_matches_the_python_loop():
     rng = np.random.default_rng(4)
     for k in range(5):
