@@ -57,6 +57,27 @@ def test_correlative_search_compiled_equals_numpy():
             assert math.hypot(a.x - pose[0], a.y - pose[1]) < 0.1
 
 
+def test_search_score_kernel_equals_numpy_inside_and_beyond_the_level():
+    """The compiled candidate sums (runs of one angle, the clamping skipped where every cell is
+    inside) equal numpy's ``_score`` with its clipping, for any order of candidates."""
+    rng = np.random.default_rng(12)
+    score = cm._kernels()[0]
+    level = rng.random((60, 70)).astype(np.float32)
+    # cells inside; beyond one side only (rows below, above; cols left, right); beyond every side
+    spans = [((2, 58), (2, 68)), ((-8, 50), (2, 68)), ((5, 66), (2, 68)), ((2, 58), (-8, 60)), ((2, 58), (5, 76)),
+             ((-8, 66), (-8, 76))]
+    for k in range(2 * len(spans)):
+        n = int(rng.integers(1, 300))
+        (r0, r1), (c0, c1) = spans[k % len(spans)]
+        rows, cols = rng.integers(r0, r1, (5, n)), rng.integers(c0, c1, (5, n))
+        m = int(rng.integers(1, 60))
+        ai = np.sort(rng.integers(0, 5, m)) if k < len(spans) else rng.integers(0, 5, m)    # runs, or any order
+        sx, sy = rng.integers(-2, 3, m), rng.integers(-2, 3, m)
+        out = np.empty(m)
+        score(level, rows, cols, ai, sx, sy, out)
+        np.testing.assert_array_equal(out, cm._score(level, rows, cols, ai, sx, sy))
+
+
 def test_lm_loop_compiled_matches_the_python_loop():
     rng = np.random.default_rng(4)
     for k in range(5):
@@ -121,6 +142,33 @@ def test_field_window_and_halves_compiled_equal_numpy(monkeypatch):
             np.testing.assert_array_equal(x, y)
 
 
+def test_field_on_the_observed_crop_equals_the_whole_patch(monkeypatch):
+    """The compiled field computes the distance transform on the grid's observed cells plus a
+    margin only: the same arrays as over the whole patch, split in halves or not."""
+    from services.slam import likelihood
+
+    likelihood.warm_up()
+    rng = np.random.default_rng(8)
+    crops = []
+    real = likelihood._observed_crop
+    monkeypatch.setattr(likelihood, "_observed_crop", lambda *a: crops.append(real(*a)) or crops[-1])
+    for k in range(4):
+        g, _ = mapped(clear_pose(rng), np.random.default_rng(20 + k))
+        box = (-7.0 + 0.3 * k, -6.0, 17.0, 15.0 - 0.5 * k)      # the patch reaches far beyond the room
+        for submit in (None, core._worker().submit):
+            a = likelihood.build_likelihood(g, *box, 0.06, submit)
+            a0, a1, b0, b1 = crops[-1]
+            h, w = a.data.shape
+            assert (a1 - a0) * (b1 - b0) < 0.7 * h * w and (a.labels >= 0).sum() > 100
+            with monkeypatch.context() as m:
+                m.setattr(likelihood, "_observed_crop", lambda grid, r0, c0, h, w, pad: (0, h, 0, w))
+                b = likelihood.build_likelihood(g, *box, 0.06, submit)
+            np.testing.assert_array_equal(a.data, b.data)
+            np.testing.assert_array_equal(a.labels, b.labels)
+            for x, y in zip(a._occ_ctx, b._occ_ctx):
+                np.testing.assert_array_equal(x, y)
+
+
 def test_score_and_cells_compiled_equal_numpy(monkeypatch):
     rng = np.random.default_rng(7)
     for k in range(5):
@@ -163,7 +211,7 @@ class _Inline:
 
     def submit(self, fn, *args):
         job = core._GridJob(fn, args)
-        fn(*args)
+        job.result = fn(*args)
         job.done.set()
         return job
 
@@ -262,3 +310,32 @@ def test_exit_while_the_grid_worker_is_inside_opencv_does_not_abort():
                          env={**os.environ, "PYTHONPATH": root})
     assert out.returncode == 0 and "terminate called" not in out.stderr, (out.returncode, out.stderr[-500:])
     assert out.stdout.strip() == "exiting"
+
+
+def test_no_kernel_is_compiled_or_loaded_inside_the_scan_loop(monkeypatch):
+    """After ``Slam.warm_up`` (and the background warm-up it starts) every front-end kernel has
+    the signatures the scans use: none is compiled or loaded from numba's cache by a scan (one
+    such load, of a read-only array variant, cost 20-45 ms inside the first matched scan)."""
+    import numba.core.dispatcher as dispatcher
+
+    from services.jit import wait_warm
+    from services.slam import synthetic as syn
+    from services.slam.options import SlamOptions
+
+    room = syn.room(10.0, 8.0, seed=3)
+    slam = core.Slam(SlamOptions(initial_x_m=1.5, initial_y_m=4.0, loop_closure=False))
+    slam.warm_up()
+    wait_warm()
+    loaded = []
+    real = dispatcher.Dispatcher._compile_for_args
+    monkeypatch.setattr(dispatcher.Dispatcher, "_compile_for_args",
+                        lambda self, *a, **k: loaded.append(self.py_func.__name__) or real(self, *a, **k))
+    rng = np.random.default_rng(9)
+    x, th = 1.5, 0.0
+    for k in range(30):
+        angles = syn.a1m8_angles(int(rng.integers(530, 631)), seed=k)
+        slam.update(angles, syn.noisy_scan(room, (x, 4.0, th), angles, rng), k / 7.0)
+        x += 0.3 / 7.0
+        th += 0.02
+    assert slam.lf_builds >= 2 and slam.grid.updates == 30
+    assert loaded == []
