@@ -83,6 +83,8 @@ class LocalizerOptions:
     min_agreement: float = 0.9          # share of beams agreeing with the map at the fix (ray casting)
     max_see_through: float = 0.05       # share of beams seeing past a mapped obstacle at the fix (ray casting)
     beam_occupied_logodds: float = 1.5  # ray casting: a cell stops a ray above this log-odds (~2 net hits)
+    wall_slack_m: float = 0.15          # ray casting: a return inside the wall it entered, up to this deep across
+    #                                     its surface, agrees (a SLAM map's walls lie a cell or two inwards) [m]
     agreement_margin: float = 0.15      # the fix must agree by this much more than any other candidate
     max_next_agreement: float = 0.75    # ... and no other candidate may agree more than this
     close_next_agreement: float = 0.6   # when another candidate agrees at least this much, the fix
@@ -156,6 +158,8 @@ class LocalizerOptions:
                 raise ValueError(f"localizer option {name}={getattr(self, name)!r}: must be >= 1")
         if self.replay_scans < 0:
             raise ValueError(f"localizer option replay_scans={self.replay_scans!r}: must be >= 0")
+        if not (math.isfinite(self.wall_slack_m) and self.wall_slack_m >= 0):
+            raise ValueError(f"localizer option wall_slack_m={self.wall_slack_m!r}: must be >= 0")
 
 
 class BeamModel:
@@ -168,10 +172,13 @@ class BeamModel:
 
     def __init__(self, occupied: np.ndarray, known: np.ndarray, resolution_m: float, origin_x_m: float,
                  origin_y_m: float, range_max_m: float = 8.0, hit_x: np.ndarray | None = None,
-                 hit_y: np.ndarray | None = None) -> None:
+                 hit_y: np.ndarray | None = None, wall_slack_m: float = 0.0, clear: np.ndarray | None = None) -> None:
         # codes: 0 free, 1 occupied, 2 unknown; outside the map = unknown
         code = np.where(occupied, 1, np.where(known, 0, 2)).astype(np.uint8)
         self.code = np.pad(code, 1, constant_values=2)
+        # cells seen free (not merely not occupied enough to stop a ray): a wall ends there
+        self.clear = (np.pad(np.asarray(clear, bool) & np.asarray(known, bool), 1, constant_values=False)
+                      if clear is not None else self.code == 0)
         # where in its cell the wall surface is (mean return position, 0..1 cells; centre without)
         self.hit_x = np.pad(np.asarray(hit_x, np.float32), 1, constant_values=0.5) if hit_x is not None else None
         self.hit_y = np.pad(np.asarray(hit_y, np.float32), 1, constant_values=0.5) if hit_y is not None else None
@@ -181,6 +188,7 @@ class BeamModel:
         self.range_max_m = float(range_max_m)
         self.last_valid = 0
         self.max_unknown_m = 0.2   # unknown space a short return may follow before it is not evidence [m]
+        self.wall_slack_m = wall_slack_m
         self.last_through = 0.0
 
     def _march(self, angles_map_rad: np.ndarray, x: float, y: float):
@@ -238,13 +246,13 @@ class BeamModel:
             cx = np.roll(px, -1) - np.roll(px, 1)
             cy = np.roll(py, -1) - np.roll(py, 1)
             chord = np.hypot(cx, cy)
-            sin_inc = np.abs(np.cos(a) * cy - np.sin(a) * cx) / np.maximum(chord, 1e-9)
-            sin_inc = np.where(chord > 0.5, 1.0, sin_inc)        # a depth jump: no surface there
+            sin_raw = np.abs(np.cos(a) * cy - np.sin(a) * cx) / np.maximum(chord, 1e-9)
+            sin_inc = np.where(chord > 0.5, 1.0, sin_raw)        # a depth jump: no surface there
         else:
-            sin_inc = np.ones(len(a))
+            sin_raw = sin_inc = np.ones(len(a))
         if len(a) > max_beams:
             k = np.linspace(0, len(a) - 1, max_beams).astype(np.int64)
-            a, r, sin_inc = a[k], r[k], sin_inc[k]
+            a, r, sin_inc, sin_raw = a[k], r[k], sin_inc[k], sin_raw[k]
         self.last_through = 0.0
         self.last_valid = len(a)
         if len(a) == 0:
@@ -256,7 +264,25 @@ class BeamModel:
         exp = self._surface_range(first, a + pose[2], pose[0], pose[1], s[first])
         tol = (0.05 + 0.02 * r) / np.maximum(sin_inc, 0.25)
         good = hit & (np.abs(r - exp) <= tol)
-        through = hit & (r > exp + tol)
+        past = hit & (r > exp + tol)
+        if self.wall_slack_m > 0 and past.any():
+            # a return inside the wall the ray entered (no cell seen free from its first occupied
+            # cell to the return) and at most wall_slack_m deep into it across the surface: the
+            # surface is there, mapped a cell or two inwards (a SLAM map's walls, thickened by
+            # grazing returns); grazing beams cross such a wall over a long range. Only a return
+            # past the wall (free space between) sees through it.
+            k = np.nonzero(past)[0]
+            kr = np.clip((r[k] / step).astype(np.int64) - 1, 0, len(s) - 1)
+            cols = np.arange(len(s))[None, :]
+            inside = (cols >= first[k, None]) & (cols <= kr[:, None])
+            rr, cc = self._cells
+            solid = ~(inside & self.clear[rr[k], cc[k]]).any(axis=1)
+            deep = (r[k] - exp[k]) * np.maximum(sin_raw[k], 0.1) <= self.wall_slack_m
+            wall = np.zeros(len(a), bool)
+            wall[k] = solid & deep
+            good = good | wall
+            past = past & ~wall
+        through = past
         short = hit & (r < exp - tol)
         unk = np.cumsum(code == 2, axis=1)
         km = np.clip((r / step).astype(np.int64) - 1, 0, len(s) - 1)
@@ -495,7 +521,9 @@ class Localizer:
             thr = self.options.beam_occupied_logodds if g.mode == "logodds" else 0.5 + self.options.beam_occupied_logodds / 10
             occ = g.value > thr
             self._beam = BeamModel(occ, g.known > 0, g.resolution, g.origin_x, g.origin_y,
-                                   self.slam.options.range_max_m, hit_x=g.hit_x, hit_y=g.hit_y)
+                                   self.slam.options.range_max_m, hit_x=g.hit_x, hit_y=g.hit_y,
+                                   wall_slack_m=self.options.wall_slack_m,
+                                   clear=g.value < (0.0 if g.mode == "logodds" else 0.5))
             self._beam_key = key
         return self._beam
 

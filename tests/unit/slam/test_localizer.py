@@ -105,11 +105,56 @@ def test_beam_model_agreement():
     assert agree2 < 0.6 and bm.see_through() > 0.1
 
 
+
+def test_beam_model_wall_slack_takes_returns_inside_a_thickened_wall():
+    """A SLAM map's walls lie a cell or two inwards (grazing returns thicken them): at the true pose
+    the beams return inside the mapped wall, past its first cell. With ``wall_slack_m`` such returns
+    agree; a wrong pose still disagrees and sees through walls."""
+    import cv2
+
+    thick = cv2.dilate(MAP.occupied.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)   # 2 cells inwards
+    known = ~MAP.unknown | thick
+    world = World(MAP, (10.0, 7.0, 0.3), seed=0)
+    a, r, _q = world.scan()
+    strict = BeamModel(thick, known, MAP.resolution, MAP.origin_x, MAP.origin_y)
+    agree0, _ = strict.agreement(a, r, (10.0, 7.0, 0.3))
+    through0 = strict.see_through()
+    slack = BeamModel(thick, known, MAP.resolution, MAP.origin_x, MAP.origin_y, wall_slack_m=0.15)
+    agree1, counted1 = slack.agreement(a, r, (10.0, 7.0, 0.3))
+    assert through0 > 0.2 and agree0 < 0.8                  # 0.1 m past the mapped surface: "through"
+    # (the dilation also closes a few gaps and doors the lidar sees through: those stay "through")
+    assert agree1 > 0.9 and counted1 > 0.9 and slack.see_through() < through0 / 3
+    agree2, _ = slack.agreement(a, r, (10.4, 7.0, 0.3))
+    assert agree2 < 0.6 and slack.see_through() > 0.1
+
+
+def test_beam_model_wall_slack_does_not_excuse_seeing_through():
+    """A return beyond a thin wall (free space between) or deep inside a solid block sees through
+    it, slack or not."""
+    res = 0.05
+    occ = np.zeros((80, 120), bool)                   # 6 m x 4 m, origin (0, 0)
+    occ[:, 60] = True                                 # a one-cell wall at x = 3.0 .. 3.05
+    occ[:, 62:] = True                                # and solid from x = 3.1 on
+    known = np.ones_like(occ)
+    a = np.radians(np.linspace(-20.0, 20.0, 41))
+    bm = BeamModel(occ, known, res, 0.0, 0.0, wall_slack_m=0.15, clear=~occ)
+    r = 1.0 / np.cos(a)                               # from (2, 2) facing +x: the thin wall's surface
+    assert bm.agreement(a, r, (2.0, 2.0, 0.0))[0] > 0.95
+    r_behind = 1.1 / np.cos(a)                        # the surface behind it (free cell x = 3.05 .. 3.1 between)
+    assert bm.agreement(a, r_behind, (2.0, 2.0, 0.0))[0] < 0.1 and bm.see_through() > 0.9
+    deep = np.zeros_like(occ)
+    deep[:, 60:] = True                               # solid from x = 3.0: a return 0.5 m inside it
+    bm = BeamModel(deep, known, res, 0.0, 0.0, wall_slack_m=0.15, clear=~deep)
+    assert bm.agreement(a, 1.5 / np.cos(a), (2.0, 2.0, 0.0))[0] < 0.1 and bm.see_through() > 0.9
+    assert bm.agreement(a, 1.08 / np.cos(a), (2.0, 2.0, 0.0))[0] > 0.95       # 8 cm inside: the surface
+
 def test_options_are_validated():
     with pytest.raises(ValueError, match="min_agreement"):
         LocalizerOptions(min_agreement=1.5)
     with pytest.raises(ValueError, match="lost_after"):
         LocalizerOptions(lost_after=0)
+    with pytest.raises(ValueError, match="wall_slack_m"):
+        LocalizerOptions(wall_slack_m=-0.1)
     with pytest.raises(ValueError, match="mode"):
         Localizer(Slam(), "dancing")
 
