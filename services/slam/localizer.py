@@ -179,6 +179,8 @@ class BeamModel:
         # cells seen free (not merely not occupied enough to stop a ray): a wall ends there
         self.clear = (np.pad(np.asarray(clear, bool) & np.asarray(known, bool), 1, constant_values=False)
                       if clear is not None else self.code == 0)
+        # known cells neither seen free nor occupied enough to stop a ray (faint occupied evidence)
+        self.weak = ((self.code == 0) & ~self.clear) if clear is not None else np.zeros_like(self.clear)
         # where in its cell the wall surface is (mean return position, 0..1 cells; centre without)
         self.hit_x = np.pad(np.asarray(hit_x, np.float32), 1, constant_values=0.5) if hit_x is not None else None
         self.hit_y = np.pad(np.asarray(hit_y, np.float32), 1, constant_values=0.5) if hit_y is not None else None
@@ -284,6 +286,20 @@ class BeamModel:
             past = past & ~wall
         through = past
         short = hit & (r < exp - tol)
+        if self.wall_slack_m > 0 and short.any() and self.weak.any():
+            # a return short of the wall the ray stops at, where the map holds some occupied evidence
+            # too little to stop a ray (a SLAM map's weakly seen edge): that surface is mapped, only
+            # faintly - no contradiction (a cell around the return, within the range tolerance)
+            k = np.nonzero(short)[0]
+            rr, cc = self._cells
+            span = np.arange(-2, 3)[None, :]
+            js = np.clip((r[k] / step).astype(np.int64)[:, None] - 1 + span, 0, len(s) - 1)
+            kk = k[:, None]
+            faint = (self.weak[rr[kk, js], cc[kk, js]] | (code[kk, js] == 1)).any(axis=1)
+            ok = np.zeros(len(a), bool)
+            ok[k] = faint
+            good = good | ok
+            short = short & ~ok
         unk = np.cumsum(code == 2, axis=1)
         km = np.clip((r / step).astype(np.int64) - 1, 0, len(s) - 1)
         unknown_before_return = unk[np.arange(len(km)), km] * step > self.max_unknown_m

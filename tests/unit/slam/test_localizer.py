@@ -148,6 +148,27 @@ def test_beam_model_wall_slack_does_not_excuse_seeing_through():
     assert bm.agreement(a, 1.5 / np.cos(a), (2.0, 2.0, 0.0))[0] < 0.1 and bm.see_through() > 0.9
     assert bm.agreement(a, 1.08 / np.cos(a), (2.0, 2.0, 0.0))[0] > 0.95       # 8 cm inside: the surface
 
+
+def test_beam_model_faint_edge_is_no_contradiction():
+    """A return short of the wall a ray stops at, on cells with occupied evidence too faint to stop
+    a ray (a SLAM map's weakly seen edge), agrees with ``wall_slack_m``; one in space seen free
+    still contradicts the map."""
+    res = 0.05
+    occ = np.zeros((80, 120), bool)
+    occ[:, 80] = True                                 # a wall at x = 4.0
+    faint = np.zeros_like(occ)
+    faint[:, 60] = True                               # faint evidence at x = 3.0 .. 3.05
+    known = np.ones_like(occ)
+    a = np.radians(np.linspace(-20.0, 20.0, 41))
+    r = 1.02 / np.cos(a)                              # from (2, 2) facing +x: returns on the faint edge
+    strict = BeamModel(occ, known, res, 0.0, 0.0, clear=~(occ | faint))
+    slack = BeamModel(occ, known, res, 0.0, 0.0, wall_slack_m=0.15, clear=~(occ | faint))
+    assert strict.agreement(a, r, (2.0, 2.0, 0.0))[0] < 0.1
+    assert slack.agreement(a, r, (2.0, 2.0, 0.0))[0] > 0.95
+    r_free = 0.6 / np.cos(a)                          # short returns in space seen free: contradiction
+    agree, counted = slack.agreement(a, r_free, (2.0, 2.0, 0.0))
+    assert agree < 0.1 and counted > 0.9
+
 def test_options_are_validated():
     with pytest.raises(ValueError, match="min_agreement"):
         LocalizerOptions(min_agreement=1.5)
