@@ -131,10 +131,31 @@ def _excluded(x0, y0, w, ex_x, ex_y, ex_r2):
     return False
 
 
-def _bnb_kernel(grids, rows, cols, top_a, top_sx, top_sy, top_key, depth_top, wc, nx, k_mul, best_key0,
-                ex_x, ex_y, ex_r2):
+def _flat_score(flat, base, idx, a, off):
+    """``_node_score`` on the flattened, widely padded grids: sum over points of
+    flat[base + idx[a, i] + off] (idx = padded row * width + col; base = level offset, off = sy *
+    width + sx). No clipping: ``match`` uses it only when every index of the window lies inside."""
+    n = idx.shape[1]
+    s = 0
+    for i in range(n):
+        s += flat[base + idx[a, i] + off]
+    return s
+
+
+def _bound(grids, rows, cols, flat, level, wp, idx, h, a, sx, sy):
+    """Score of node (rotation a, offset sx, sy) at depth h: on the flattened grids
+    (``_flat_score``) when ``flat`` is not empty, else on the grids with clipping (``_node_score``)."""
+    if flat.shape[0] > 0:
+        return _flat_score_nb(flat, h * level, idx, a, sy * wp + sx)
+    return _node_score_nb(grids, h, rows, cols, a, sx, sy)
+
+
+def _bnb_kernel(grids, rows, cols, flat, level, wp, idx, top_a, top_sx, top_sy, top_key, depth_top, wc, nx, k_mul,
+                best_key0, ex_x, ex_y, ex_r2):
     """Depth-first branch and bound, best child first. Top candidates come sorted by ascending
-    key (the best is popped first). Offsets inside an exclusion disc are not results. Returns (best_key, a, sx, sy, evaluated); a = -1: none."""
+    key (the best is popped first). Offsets inside an exclusion disc are not results. Nodes are
+    scored by ``_bound`` (the flattened grids when ``flat`` is not empty). Returns (best_key, a,
+    sx, sy, evaluated); a = -1: none."""
     m = top_a.shape[0]
     cap = m + 4 * (depth_top + 2)
     sa = np.empty(cap, np.int64)
@@ -183,7 +204,7 @@ def _bnb_kernel(grids, rows, cols, top_a, top_sx, top_sy, top_key, depth_top, wc
             cy = y0 + half * (q >> 1)
             if cx > wc or cy > wc:
                 continue
-            s = _node_score_nb(grids, h - 1, rows, cols, a, cx, cy)
+            s = _bound_nb(grids, rows, cols, flat, level, wp, idx, h - 1, a, cx, cy)
             evaluated += 1
             kk = s * k_mul - ((a * ny + (cy + wc)) * nx + (cx + wc))
             if kk <= best_key:
@@ -211,8 +232,8 @@ def _bnb_kernel(grids, rows, cols, top_a, top_sx, top_sy, top_key, depth_top, wc
     return best_key, ba, bsx, bsy, evaluated
 
 
-def _top_kernel(grids, rows, cols, starts, depth_top):
-    """Scores (A * S * S,) int64 of the coarsest candidates, order (a, sy, sx)."""
+def _top_kernel(grids, rows, cols, flat, level, wp, idx, starts, depth_top):
+    """Scores (A * S * S,) int64 of the coarsest candidates, order (a, sy, sx) (``_bound``)."""
     na = rows.shape[0]
     ns = starts.shape[0]
     out = np.empty(na * ns * ns, np.int64)
@@ -220,112 +241,7 @@ def _top_kernel(grids, rows, cols, starts, depth_top):
     for a in range(na):
         for iy in range(ns):
             for ix in range(ns):
-                out[k] = _node_score_nb(grids, depth_top, rows, cols, a, starts[ix], starts[iy])
-                k += 1
-    return out
-
-
-def _flat_score(flat, base, idx, a, off):
-    """``_node_score`` on the flattened, widely padded grids: sum over points of
-    flat[base + idx[a, i] + off] (idx = padded row * width + col; base = level offset, off = sy *
-    width + sx). No clipping: ``match`` uses it only when every index of the window lies inside."""
-    n = idx.shape[1]
-    s = 0
-    for i in range(n):
-        s += flat[base + idx[a, i] + off]
-    return s
-
-
-def _flat_bnb_kernel(flat, level, wp, idx, top_a, top_sx, top_sy, top_key, depth_top, wc, nx, k_mul, best_key0,
-                     ex_x, ex_y, ex_r2):
-    """``_bnb_kernel`` on the flattened grids (``_flat_score``): the same search, the same result."""
-    m = top_a.shape[0]
-    cap = m + 4 * (depth_top + 2)
-    sa = np.empty(cap, np.int64)
-    ssx = np.empty(cap, np.int64)
-    ssy = np.empty(cap, np.int64)
-    sh = np.empty(cap, np.int64)
-    sk = np.empty(cap, np.int64)
-    for i in range(m):
-        sa[i] = top_a[i]
-        ssx[i] = top_sx[i]
-        ssy[i] = top_sy[i]
-        sh[i] = depth_top
-        sk[i] = top_key[i]
-    sp = m
-    best_key = best_key0
-    ba = -1
-    bsx = 0
-    bsy = 0
-    evaluated = 0
-    ca = np.empty(4, np.int64)
-    csx = np.empty(4, np.int64)
-    csy = np.empty(4, np.int64)
-    ck = np.empty(4, np.int64)
-    ny = nx
-    while sp > 0:
-        sp -= 1
-        key = sk[sp]
-        if key <= best_key:
-            continue
-        a = sa[sp]
-        x0 = ssx[sp]
-        y0 = ssy[sp]
-        h = sh[sp]
-        if _excluded_nb(x0, y0, 1 << h, ex_x, ex_y, ex_r2):
-            continue
-        if h == 0:
-            best_key = key
-            ba = a
-            bsx = x0
-            bsy = y0
-            continue
-        half = 1 << (h - 1)
-        nc = 0
-        base = (h - 1) * level
-        for q in range(4):
-            cx = x0 + half * (q & 1)
-            cy = y0 + half * (q >> 1)
-            if cx > wc or cy > wc:
-                continue
-            s = _flat_score_nb(flat, base, idx, a, cy * wp + cx)
-            evaluated += 1
-            kk = s * k_mul - ((a * ny + (cy + wc)) * nx + (cx + wc))
-            if kk <= best_key:
-                continue
-            j = nc
-            while j > 0 and ck[j - 1] > kk:
-                ca[j] = ca[j - 1]
-                csx[j] = csx[j - 1]
-                csy[j] = csy[j - 1]
-                ck[j] = ck[j - 1]
-                j -= 1
-            ca[j] = a
-            csx[j] = cx
-            csy[j] = cy
-            ck[j] = kk
-            nc += 1
-        for j in range(nc):
-            sa[sp] = ca[j]
-            ssx[sp] = csx[j]
-            ssy[sp] = csy[j]
-            sh[sp] = h - 1
-            sk[sp] = ck[j]
-            sp += 1
-    return best_key, ba, bsx, bsy, evaluated
-
-
-def _flat_top_kernel(flat, level, wp, idx, starts, depth_top):
-    """``_top_kernel`` on the flattened grids."""
-    na = idx.shape[0]
-    ns = starts.shape[0]
-    out = np.empty(na * ns * ns, np.int64)
-    base = depth_top * level
-    k = 0
-    for a in range(na):
-        for iy in range(ns):
-            for ix in range(ns):
-                out[k] = _flat_score_nb(flat, base, idx, a, starts[iy] * wp + starts[ix])
+                out[k] = _bound_nb(grids, rows, cols, flat, level, wp, idx, depth_top, a, starts[ix], starts[iy])
                 k += 1
     return out
 
@@ -333,15 +249,17 @@ def _flat_top_kernel(flat, level, wp, idx, starts, depth_top):
 # the kernels call these module globals: the Python scorers, or their compiled versions once bound
 _node_score_nb = _node_score
 _flat_score_nb = _flat_score
+_bound_nb = _bound
 _excluded_nb = _excluded
 _kernels: tuple | None = None
+_NO_FLAT = np.zeros(0, np.uint8)            # "no flattened grids": the kernels clip on the grids
+_NO_IDX = np.zeros((1, 1), np.int64)
 FLAT_MAX_CELLS = 1 << 26       # widely padded grids (flat kernels) up to this many cells per level
 
 
 def _get_kernels():
-    """(top, bnb, flat top, flat bnb) numba kernels, or None without numba (first call compiles or
-    loads the cache)."""
-    global _kernels, _node_score_nb, _excluded_nb, _flat_score_nb
+    """(top, bnb) numba kernels, or None without numba (first call compiles or loads the cache)."""
+    global _kernels, _node_score_nb, _excluded_nb, _flat_score_nb, _bound_nb
     if _kernels is None and numba_error() is None:
         node = compile_kernel(_node_score)
         if node is None:
@@ -349,8 +267,8 @@ def _get_kernels():
         _node_score_nb = node      # bound before the kernels compile: they call the compiled ones
         _flat_score_nb = compile_kernel(_flat_score)
         _excluded_nb = compile_kernel(_excluded)
-        _kernels = (compile_kernel(_top_kernel), compile_kernel(_bnb_kernel), compile_kernel(_flat_top_kernel),
-                    compile_kernel(_flat_bnb_kernel))
+        _bound_nb = compile_kernel(_bound)
+        _kernels = (compile_kernel(_top_kernel), compile_kernel(_bnb_kernel))
     return _kernels
 
 
@@ -508,6 +426,8 @@ class BranchAndBoundMatcher:
         a_t, sy_t, sx_t = a_g.ravel(), sy_g.ravel(), sx_g.ravel()
         kernels = _get_kernels() if self.kernel in ("auto", "numba") else None
         flat = None
+        level = wpe = 0
+        idx = _NO_IDX
         if kernels is not None:
             # every cell the window reads, (rows + sy, cols + sx) for |sy|, |sx| <= wc, inside the
             # widely padded grids: the flat kernels (no clipping; points sorted by cell per rotation
@@ -524,10 +444,9 @@ class BranchAndBoundMatcher:
         cache_key = (pts.tobytes(), float(x), float(y), float(theta), wc, len(thetas), step, flat is not None)
         if self._top_cache is not None and self._top_cache[0] == cache_key:
             scores = self._top_cache[1]     # the same points and window (the next-best searches)
-        elif flat is not None:
-            scores = kernels[2](flat, level, wpe, idx, starts, top_h)
         elif kernels is not None:
-            scores = kernels[0](self.grids, rows, cols, starts, top_h)
+            scores = kernels[0](self.grids, rows, cols, _NO_FLAT if flat is None else flat, level, wpe, idx, starts,
+                                top_h)
         else:
             scores = _score_nodes(self.grids, top_h, rows, cols, a_t, sx_t, sy_t)
         self._top_cache = (cache_key, scores)
@@ -547,12 +466,10 @@ class BranchAndBoundMatcher:
         order = np.argsort(keys[keep], kind="stable")
         a_t, sx_t, sy_t, keys = a_t[keep][order], sx_t[keep][order], sy_t[keep][order], keys[keep][order]
         evaluated = len(thetas) * ns * ns
-        if flat is not None:
-            best_key, ba, bsx, bsy, ev = kernels[3](flat, level, wpe, idx, a_t, sx_t, sy_t, keys, top_h, wc,
-                                                    nx, k_mul, best0, ex_x, ex_y, ex_r2)
-        elif kernels is not None:
-            best_key, ba, bsx, bsy, ev = kernels[1](self.grids, rows, cols, a_t, sx_t, sy_t, keys, top_h, wc,
-                                                    nx, k_mul, best0, ex_x, ex_y, ex_r2)
+        if kernels is not None:
+            best_key, ba, bsx, bsy, ev = kernels[1](self.grids, rows, cols, _NO_FLAT if flat is None else flat, level,
+                                                    wpe, idx, a_t, sx_t, sy_t, keys, top_h, wc, nx, k_mul, best0,
+                                                    ex_x, ex_y, ex_r2)
         else:
             best_key, ba, bsx, bsy, ev = _numpy_search(self.grids, rows, cols, a_t, sx_t, sy_t, keys, top_h,
                                                        wc, nx, k_mul, best0, ex_x, ex_y, ex_r2)
