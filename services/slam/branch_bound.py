@@ -254,7 +254,7 @@ _excluded_nb = _excluded
 _kernels: tuple | None = None
 _NO_FLAT = np.zeros(0, np.uint8)            # "no flattened grids": the kernels clip on the grids
 _NO_IDX = np.zeros((1, 1), np.int64)
-FLAT_MAX_CELLS = 1 << 26       # widely padded grids (flat kernels) up to this many cells per level
+FLAT_MAX_CELLS = 1 << 26       # widely padded grids (the kernels read them flat) up to this many cells per level
 
 
 def _get_kernels():
@@ -430,7 +430,7 @@ class BranchAndBoundMatcher:
         idx = _NO_IDX
         if kernels is not None:
             # every cell the window reads, (rows + sy, cols + sx) for |sy|, |sx| <= wc, inside the
-            # widely padded grids: the flat kernels (no clipping; points sorted by cell per rotation
+            # widely padded grids: the kernels read them flat (no clipping; points sorted by cell per rotation
             # for locality - integer sums, the same scores)
             _d, hp, wp = self.grids.shape
             extra = max(wc - int(rows.min()), int(rows.max()) + wc - (hp - 1),

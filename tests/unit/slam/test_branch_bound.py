@@ -81,8 +81,8 @@ def test_precomputation_grids_are_block_maxima():
 
 @pytest.fixture
 def kernel_path(request, monkeypatch):
-    """"numpy", "numba" (the flat kernels on the widely padded grids) or "numba-clipped" (the
-    clipping kernels, used when the padded grids would be too large) -> the matcher's kernel."""
+    """"numpy", "numba" (the kernels on the flattened, widely padded grids) or "numba-clipped" (the
+    kernels clipping on the grids, used when the padded grids would be too large) -> the matcher's kernel."""
     if request.param == "numba-clipped":
         monkeypatch.setattr(bb, "FLAT_MAX_CELLS", 0)
         return "numba"
