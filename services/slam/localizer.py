@@ -235,7 +235,10 @@ class BeamModel:
         A beam counts when a mapped wall lies along it within range, except when it returned
         short of that wall after crossing unknown space (something the map never saw may be
         there). A return past a mapped wall (see-through) always counts, against the pose; its
-        share is :meth:`see_through`."""
+        share is :meth:`see_through`. With ``wall_slack_m`` > 0 (the Localizer's default: a SLAM map's
+        walls lie a cell or two inwards, some edges are seen only faintly) a return inside the wall the ray entered (no
+        cell seen free between, <= ``wall_slack_m`` deep across the surface) and a return short of
+        it on cells with faint occupied evidence agree."""
         valid = np.isfinite(ranges_m) & (ranges_m > 0) & (ranges_m < self.range_max_m) & np.isfinite(angles_rad)
         a, r = angles_rad[valid], ranges_m[valid]
         order = np.argsort(a)
