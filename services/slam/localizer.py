@@ -84,7 +84,8 @@ class LocalizerOptions:
     max_see_through: float = 0.05       # share of beams seeing past a mapped obstacle at the fix (ray casting)
     beam_occupied_logodds: float = 1.5  # ray casting: a cell stops a ray above this log-odds (~2 net hits)
     wall_slack_m: float = 0.15          # ray casting: a return inside the wall it entered, up to this deep across
-    #                                     its surface, agrees (a SLAM map's walls lie a cell or two inwards) [m]
+    #                                     its surface, agrees (a SLAM map's walls lie a cell or two inwards), and
+    #                                     so does one short of it on faint occupied evidence (> 0) [m]; 0: strict
     agreement_margin: float = 0.15      # the fix must agree by this much more than any other candidate
     max_next_agreement: float = 0.75    # ... and no other candidate may agree more than this
     close_next_agreement: float = 0.6   # when another candidate agrees at least this much, the fix
@@ -235,10 +236,10 @@ class BeamModel:
         A beam counts when a mapped wall lies along it within range, except when it returned
         short of that wall after crossing unknown space (something the map never saw may be
         there). A return past a mapped wall (see-through) always counts, against the pose; its
-        share is :meth:`see_through`. With ``wall_slack_m`` > 0 (the Localizer's default: a SLAM map's
-        walls lie a cell or two inwards, some edges are seen only faintly) a return inside the wall the ray entered (no
-        cell seen free between, <= ``wall_slack_m`` deep across the surface) and a return short of
-        it on cells with faint occupied evidence agree."""
+        share is :meth:`see_through`. With ``wall_slack_m`` > 0 (the Localizer's default: a SLAM
+        map's walls lie a cell or two inwards, some edges are seen only faintly) a return inside
+        the wall the ray entered (no cell seen free between, <= ``wall_slack_m`` deep across the
+        surface) and a return short of it on cells with faint occupied evidence agree."""
         valid = np.isfinite(ranges_m) & (ranges_m > 0) & (ranges_m < self.range_max_m) & np.isfinite(angles_rad)
         a, r = angles_rad[valid], ranges_m[valid]
         order = np.argsort(a)
