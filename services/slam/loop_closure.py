@@ -11,7 +11,9 @@ the whole window with the exact branch-and-bound matcher (services/slam/branch_b
 Cartographer's fast_correlative_scan_matcher_2d; ``loop_matcher="correlative"``: the beam
 search of services/slam/correlative_matcher.py with a deep pyramid) and refined by
 Levenberg-Marquardt. Verification: at least ``loop_min_overlap`` of the scan's points land on
-cells the submap observed, and their score is >= ``loop_min_score`` (points beyond the submap's
+cells the submap observed, seen from the same side (``loop_overlap_same_side``: the beam's cell
+just short of the point observed free), and the score of the points on observed cells is >=
+``loop_min_score`` (points beyond the submap's
 coverage say nothing about the fit: counted in the score, a true closure that half leaves the
 submap looked as bad as a false one; orebro's return to its start was refused so); not ambiguous
 (branch and bound again with the best pose's 0.5 m disc excluded: no other pose may reach
@@ -124,7 +126,13 @@ def match_submap(o: SlamOptions, poses: np.ndarray, frames: list[KeyFrame], grap
     # scored where the submap can judge: points on cells its key frames observed (a scan that
     # half leaves the submap is not a worse fit for it), with a minimum share of such points
     seen = _seen(sub, ref_pts, r.x, r.y, r.theta)
-    overlap = float(seen.mean())
+    # the overlap counts a point only where the submap saw its surface from the same side: a
+    # wall the submap saw from one room and the scan from the next lies a wall's thickness off,
+    # and matching one face onto the other passed as a closure 0.19 m / 1.1 deg off (maze:
+    # 49 % of the points on observed cells there, 10 % at the truth)
+    face = _seen_same_side(sub, ref_pts, r.x, r.y, r.theta, kf.sensor_xy, o.free_stop_m + res) \
+        if o.loop_overlap_same_side else seen
+    overlap = float(face.mean())
     if overlap < o.loop_min_overlap:
         return refuse(f"overlap {overlap:.2f}")
     score = score_at(lf, ref_pts[seen], r.x, r.y, r.theta)
@@ -156,6 +164,34 @@ def _seen(grid, points: np.ndarray, x: float, y: float, theta: float) -> np.ndar
     out = np.zeros(len(points), bool)
     out[ok] = grid.known[i[ok], j[ok]] > 0
     return out
+
+
+def _seen_same_side(grid, points: np.ndarray, x: float, y: float, theta: float, sensor_xy: tuple[float, float],
+                    beyond_m: float) -> np.ndarray:
+    """Mask of the robot-frame ``points`` that land, at the pose, on cells the grid observed, except
+    those whose beam, continued ``beyond_m`` past the point, reaches a cell the grid observed free:
+    a surface the grid saw from the far side (the wall between two rooms, seen from the next).
+    ``beyond_m`` must pass the free space the grid leaves unmarked before a return (``free_stop_m``)."""
+    c, s = math.cos(theta), math.sin(theta)
+    wx = c * points[:, 0] - s * points[:, 1] + x
+    wy = s * points[:, 0] + c * points[:, 1] + y
+    sx = x + c * sensor_xy[0] - s * sensor_xy[1]
+    sy = y + s * sensor_xy[0] + c * sensor_xy[1]
+    dx, dy = wx - sx, wy - sy
+    d = np.maximum(np.hypot(dx, dy), 1e-9)
+    h, w = grid.known.shape
+    fr, fc = grid.world_to_cell(wx, wy)
+    i, j = np.floor(fr).astype(np.int64), np.floor(fc).astype(np.int64)
+    ok = (i >= 0) & (i < h) & (j >= 0) & (j < w)
+    out = np.zeros(len(points), bool)
+    out[ok] = grid.known[i[ok], j[ok]] > 0
+    br, bc = grid.world_to_cell(wx + beyond_m * dx / d, wy + beyond_m * dy / d)
+    bi, bj = np.floor(br).astype(np.int64), np.floor(bc).astype(np.int64)
+    ok = out & (bi >= 0) & (bi < h) & (bj >= 0) & (bj < w)
+    thr = 0.0 if grid.mode == "logodds" else 0.5
+    far_side = np.zeros(len(points), bool)
+    far_side[ok] = (grid.known[bi[ok], bj[ok]] > 0) & (grid.value[bi[ok], bj[ok]] <= thr)
+    return out & ~far_side
 
 
 def search(o: SlamOptions, poses: np.ndarray, frames: list[KeyFrame], graph: PoseGraph, n: int) -> list[Closure]:

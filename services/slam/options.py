@@ -132,7 +132,8 @@ class SlamOptions:
     loop_matcher: str = "bnb"             # loop search: bnb (exact branch and bound) | correlative (beam)
     loop_ambiguity_ratio: float = 0.9     # bnb: refused when a pose 0.5 m+ away reaches this share of the best score
     loop_min_score: float = 0.55          # a closure candidate needs at least this score on the submap's observed cells ...
-    loop_min_overlap: float = 0.4         # ... with at least this share of its points on them [1]
+    loop_min_overlap: float = 0.4         # ... with at least this share of its points on them [1] ...
+    loop_overlap_same_side: bool = True   # ... counted where the submap saw the surface from the scan's side
     loop_chi2_gate: float = 16.3          # ... and a correction inside the chain's uncertainty (chi^2, 3 dof, 99.9 %)
     loop_submap_keyframes: int = 10       # key frames either side of the candidate in its submap
     loop_every_keyframes: int = 2         # search from every n-th key frame

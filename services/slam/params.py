@@ -151,6 +151,7 @@ _SPECS: dict[str, Param] = {
                             help="closure candidate minimum score on the submap's observed cells"),
     "loop_min_overlap": _spec(float, min=0.0, max=1.0, unit="1",
                               help="closure candidate: share of its points on the submap's observed cells"),
+    "loop_overlap_same_side": _spec(bool, help="... counted only where the submap saw the surface from the scan's side"),
     "loop_chi2_gate": _spec(float, min=0.0, max=10000.0, unit="chi2", help="closure vs chain uncertainty"),
     "loop_submap_keyframes": _spec(int, min=1, max=1000, unit="key frames", help="either side in a submap"),
     "loop_every_keyframes": _spec(int, min=1, max=1000, unit="key frames", help="search from every n-th"),

@@ -201,13 +201,16 @@ def _partial_overlap_closure():
 def test_a_closure_is_scored_on_the_submaps_observed_cells():
     """A true closure whose scan half leaves the submap: its score over all points is below
     loop_min_score (the old rule refused it); over the points on observed cells it passes and
-    the measured pose is the true one; a higher loop_min_overlap refuses it, saying why."""
+    the measured pose is the true one; a higher loop_min_overlap refuses it, saying why.
+    (This world's boxes are zero-thickness segments, seen by the closing scan from the side the
+    submap never saw: only the observed-cell count applies, not the same-side one.)"""
     from services.slam.keyframes import render
     from services.slam.likelihood import build_likelihood
     from services.slam.loop_closure import _seen, match_submap
     from services.slam.refine import score_at
 
     o, est, frames, g, truth = _partial_overlap_closure()
+    o = o.with_changes(loop_overlap_same_side=False)
     n, cand = len(est) - 1, 4
     sub = render(o, est, frames, range(0, 9), size_m=20.0, cap=False)
     lf = build_likelihood(sub, -2.0, -4.0, 18.0, 12.0, o.likelihood_sigma_m)
@@ -223,6 +226,66 @@ def test_a_closure_is_scored_on_the_submaps_observed_cells():
     why = []
     assert match_submap(o.with_changes(loop_min_overlap=0.9), est, frames, g, n, cand, 1.0, why=why) is None
     assert why and why[0].startswith("overlap")
+
+
+def _two_rooms():
+    """Rooms A (x 0..6) and B (x 6.2..16) of a 20 m deep building, split by a 0.2 m thick wall
+    (faces x = 6.0 and 6.2). Key frames across room A (360 deg scans, 8 m range), then one in
+    room B 1 m from the wall (it sees only the wall's east face), its estimate a wall's thickness
+    west of the truth, where that face lands on the submap's west face. Returns (options,
+    estimated poses, frames, graph, true poses)."""
+    from services.slam.keyframes import KeyFrame
+    from services.slam.pose_graph import PoseGraph
+
+    world = np.array([(0, 0, 16, 0), (16, 0, 16, 20), (16, 20, 0, 20), (0, 20, 0, 0),
+                      (6.0, 0, 6.0, 20), (6.2, 0, 6.2, 20), (2.5, 8.0, 3.0, 8.0), (3.0, 8.0, 3.0, 8.4)], float)
+    angles = np.radians(np.arange(-180.0, 180.0, 1.0))
+    rng = np.random.default_rng(1)
+
+    def frame(pose):
+        r = syn.noisy_scan(world, pose, angles, rng, 0.005)
+        v = (r > 0) & (r < 8.0)
+        return KeyFrame(np.column_stack([r[v] * np.cos(angles[v]), r[v] * np.sin(angles[v])]).astype(np.float32),
+                        angles[~v].astype(np.float32), (0.0, 0.0), 0.0)
+
+    truth = [(x, 10.0, 0.0) for x in np.arange(1.0, 5.01, 0.3)] + [(7.2, 10.0, 0.0)]
+    est = np.array(truth, float)
+    est[-1] += (-0.2, 0.0, 0.0)
+    frames = [frame(p) for p in truth]
+    g = PoseGraph()
+    for k, p in enumerate(est):
+        g.add_node(p, float(k))
+        if k:
+            g.add_edge(Edge(k - 1, k, *relative(est[k - 1], est[k]), 0.05, math.radians(1.0), "seq"))
+    o = SlamOptions(range_max_m=8.0, loop_min_travel_m=3.0, loop_submap_keyframes=4)
+    return o, est, frames, g, truth
+
+
+def test_a_wall_seen_from_the_next_room_does_not_close_a_loop():
+    """The scan from room B sees the dividing wall's east face; the submap saw only its west face,
+    a wall's thickness away. Matched one face onto the other, over 90 % of the scan's points land
+    on observed cells, scoring well: without the same-side rule that passes as a closure 0.2 m off
+    the truth (the maze's 0.19 m / 1.1 deg one folded a corridor by 0.35 m); with it, the
+    overlap counts only surfaces the submap saw from the scan's side and the closure is refused.
+    From room A itself the same-side count equals the observed-cell count."""
+    from services.slam.keyframes import render
+    from services.slam.loop_closure import _seen, _seen_same_side, match_submap
+
+    o, est, frames, g, truth = _two_rooms()
+    n, cand = len(est) - 1, 4
+    off = o.with_changes(loop_overlap_same_side=False)
+    why: list = []
+    c = match_submap(off, est, frames, g, n, cand, 0.1, why=why)
+    assert c is not None, why                      # the failure mode, reproduced
+    true_rel = relative(truth[cand], truth[n])
+    assert math.hypot(c.edge.dx - true_rel[0], c.edge.dy - true_rel[1]) > 0.15
+    why = []
+    assert match_submap(o, est, frames, g, n, cand, 0.1, why=why) is None
+    assert why and why[0].startswith("overlap"), why
+    sub = render(o, est, frames, range(0, 9), size_m=20.0, cap=False)
+    pts = frames[11].points.astype(np.float64)   # a room-A scan at its true pose
+    same, seen = _seen_same_side(sub, pts, *truth[11], (0.0, 0.0), 0.15), _seen(sub, pts, *truth[11])
+    assert seen.mean() > 0.9 and same.mean() >= seen.mean() - 0.02
 
 
 def test_candidates_up_to_loop_candidate_distance():
