@@ -11,8 +11,9 @@ the whole window with the exact branch-and-bound matcher (services/slam/branch_b
 Cartographer's fast_correlative_scan_matcher_2d; ``loop_matcher="correlative"``: the beam
 search of services/slam/correlative_matcher.py with a deep pyramid) and refined by
 Levenberg-Marquardt. Verification: at least ``loop_min_overlap`` of the scan's points land on
-cells the submap observed, seen from the same side (``loop_overlap_same_side``: the beam's cell
-just short of the point observed free), and the score of the points on observed cells is >=
+cells the submap observed, not on a surface it saw only from the far side
+(``loop_overlap_same_side``: observed free just past the point along the beam, not just short
+of it), and the score of the points on observed cells is >=
 ``loop_min_score`` (points beyond the submap's
 coverage say nothing about the fit: counted in the score, a true closure that half leaves the
 submap looked as bad as a false one; orebro's return to its start was refused so); not ambiguous
@@ -167,31 +168,33 @@ def _seen(grid, points: np.ndarray, x: float, y: float, theta: float) -> np.ndar
 
 
 def _seen_same_side(grid, points: np.ndarray, x: float, y: float, theta: float, sensor_xy: tuple[float, float],
-                    beyond_m: float) -> np.ndarray:
+                    step_m: float) -> np.ndarray:
     """Mask of the robot-frame ``points`` that land, at the pose, on cells the grid observed, except
-    those whose beam, continued ``beyond_m`` past the point, reaches a cell the grid observed free:
-    a surface the grid saw from the far side (the wall between two rooms, seen from the next).
-    ``beyond_m`` must pass the free space the grid leaves unmarked before a return (``free_stop_m``)."""
+    those on a surface the grid saw only from the far side: along the beam, ``step_m`` past the
+    point lies a cell the grid observed free and ``step_m`` short of it none (the wall between
+    two rooms, seen from the next). A surface the grid saw from both sides (a thin partition, free
+    on both) still counts. ``step_m`` must pass the free space the grid leaves unmarked before a
+    return (``free_stop_m``)."""
     c, s = math.cos(theta), math.sin(theta)
     wx = c * points[:, 0] - s * points[:, 1] + x
     wy = s * points[:, 0] + c * points[:, 1] + y
     sx = x + c * sensor_xy[0] - s * sensor_xy[1]
     sy = y + s * sensor_xy[0] + c * sensor_xy[1]
-    dx, dy = wx - sx, wy - sy
-    d = np.maximum(np.hypot(dx, dy), 1e-9)
+    d = np.maximum(np.hypot(wx - sx, wy - sy), 1e-9)
+    ux, uy = step_m * (wx - sx) / d, step_m * (wy - sy) / d
     h, w = grid.known.shape
-    fr, fc = grid.world_to_cell(wx, wy)
-    i, j = np.floor(fr).astype(np.int64), np.floor(fc).astype(np.int64)
-    ok = (i >= 0) & (i < h) & (j >= 0) & (j < w)
-    out = np.zeros(len(points), bool)
-    out[ok] = grid.known[i[ok], j[ok]] > 0
-    br, bc = grid.world_to_cell(wx + beyond_m * dx / d, wy + beyond_m * dy / d)
-    bi, bj = np.floor(br).astype(np.int64), np.floor(bc).astype(np.int64)
-    ok = out & (bi >= 0) & (bi < h) & (bj >= 0) & (bj < w)
     thr = 0.0 if grid.mode == "logodds" else 0.5
-    far_side = np.zeros(len(points), bool)
-    far_side[ok] = (grid.known[bi[ok], bj[ok]] > 0) & (grid.value[bi[ok], bj[ok]] <= thr)
-    return out & ~far_side
+
+    def observed_free(px, py):
+        fr, fc = grid.world_to_cell(px, py)
+        i, j = np.floor(fr).astype(np.int64), np.floor(fc).astype(np.int64)
+        ok = (i >= 0) & (i < h) & (j >= 0) & (j < w)
+        out = np.zeros(len(px), bool)
+        out[ok] = (grid.known[i[ok], j[ok]] > 0) & (grid.value[i[ok], j[ok]] <= thr)
+        return out
+
+    far_side = observed_free(wx + ux, wy + uy) & ~observed_free(wx - ux, wy - uy)
+    return _seen(grid, points, x, y, theta) & ~far_side
 
 
 def search(o: SlamOptions, poses: np.ndarray, frames: list[KeyFrame], graph: PoseGraph, n: int) -> list[Closure]:
