@@ -11,14 +11,14 @@ the whole window with the exact branch-and-bound matcher (services/slam/branch_b
 Cartographer's fast_correlative_scan_matcher_2d; ``loop_matcher="correlative"``: the beam
 search of services/slam/correlative_matcher.py with a deep pyramid) and refined by
 Levenberg-Marquardt. Verification: at least ``loop_min_overlap`` of the scan's points land on
-cells the submap observed, not on a surface it saw only from the far side
-(``loop_overlap_same_side``: observed free just past the point along the beam, not just short
-of it), and the score of the points on observed cells is >=
-``loop_min_score`` (points beyond the submap's
+cells the submap observed, and their score is >= ``loop_min_score`` (points beyond the submap's
 coverage say nothing about the fit: counted in the score, a true closure that half leaves the
 submap looked as bad as a false one; orebro's return to its start was refused so); not ambiguous
 (branch and bound again with the best pose's 0.5 m disc excluded: no other pose may reach
-``loop_ambiguity_ratio`` of its score - a corridor's along-axis aliases are refused); the implied
+``loop_ambiguity_ratio`` of its score - a corridor's along-axis aliases are refused); at most
+``loop_max_far_side`` of the points on observed cells on surfaces the submap saw only from the far
+side (along the beam, observed free just past the point and not just short of it: a wall's other
+face, a wall's thickness off); the implied
 correction consistent
 with the uncertainty accumulated along the chain (chi^2 <= ``loop_chi2_gate``); the optimiser
 then checks the closure once more against the whole graph (pose_graph.PoseGraph.optimise).
@@ -127,15 +127,17 @@ def match_submap(o: SlamOptions, poses: np.ndarray, frames: list[KeyFrame], grap
     # scored where the submap can judge: points on cells its key frames observed (a scan that
     # half leaves the submap is not a worse fit for it), with a minimum share of such points
     seen = _seen(sub, ref_pts, r.x, r.y, r.theta)
-    # the overlap counts a point only where the submap saw its surface from the same side: a
-    # wall the submap saw from one room and the scan from the next lies a wall's thickness off,
-    # and matching one face onto the other passed as a closure 0.19 m / 1.1 deg off (maze:
-    # 49 % of the points on observed cells there, 10 % at the truth)
-    face = _seen_same_side(sub, ref_pts, r.x, r.y, r.theta, kf.sensor_xy, o.free_stop_m + res) \
-        if o.loop_overlap_same_side else seen
-    overlap = float(face.mean())
+    overlap = float(seen.mean())
     if overlap < o.loop_min_overlap:
         return refuse(f"overlap {overlap:.2f}")
+    # a wall the submap saw from one room and the scan from the next lies a wall's thickness off:
+    # matching one face onto the other passed as a closure 0.19 m / 1.1 deg off (maze: 49 % of the
+    # points on observed cells, 61 % of those on surfaces the submap saw only from the far side)
+    if o.loop_max_far_side < 1.0:
+        far = seen & ~_seen_same_side(sub, ref_pts, r.x, r.y, r.theta, kf.sensor_xy, o.free_stop_m + res)
+        far_share = float(far.sum()) / max(1, int(seen.sum()))
+        if far_share > o.loop_max_far_side:
+            return refuse(f"far side {far_share:.2f} of the points on observed cells")
     score = score_at(lf, ref_pts[seen], r.x, r.y, r.theta)
     if score < o.loop_min_score:
         return refuse(f"score {score:.2f} on the submap's observed cells (overlap {overlap:.2f})")

@@ -133,7 +133,8 @@ class SlamOptions:
     loop_ambiguity_ratio: float = 0.9     # bnb: refused when a pose 0.5 m+ away reaches this share of the best score
     loop_min_score: float = 0.55          # a closure candidate needs at least this score on the submap's observed cells ...
     loop_min_overlap: float = 0.4         # ... with at least this share of its points on them [1] ...
-    loop_overlap_same_side: bool = True   # ... counted where the submap saw the surface from the scan's side
+    loop_max_far_side: float = 0.4        # ... at most this share of those on surfaces the submap saw only
+                                          # from the far side (a wall's other face) [1] (1: off)
     loop_chi2_gate: float = 16.3          # ... and a correction inside the chain's uncertainty (chi^2, 3 dof, 99.9 %)
     loop_submap_keyframes: int = 10       # key frames either side of the candidate in its submap
     loop_every_keyframes: int = 2         # search from every n-th key frame
@@ -223,6 +224,7 @@ class SlamOptions:
             check(getattr(self, name) >= 0, name, "must be >= 0")
         check(0 <= self.loop_min_score <= 1, "loop_min_score", "must be in [0, 1]")
         check(0 <= self.loop_min_overlap <= 1, "loop_min_overlap", "must be in [0, 1]")
+        check(0 <= self.loop_max_far_side <= 1, "loop_max_far_side", "must be in [0, 1]")
         check(self.loop_matcher in ("bnb", "correlative"), "loop_matcher", "must be bnb or correlative")
         check(0 < self.loop_ambiguity_ratio <= 1, "loop_ambiguity_ratio", "must be in (0, 1]")
         for name in ("loop_submap_keyframes", "loop_every_keyframes", "loop_max_candidates"):

@@ -202,15 +202,14 @@ def test_a_closure_is_scored_on_the_submaps_observed_cells():
     """A true closure whose scan half leaves the submap: its score over all points is below
     loop_min_score (the old rule refused it); over the points on observed cells it passes and
     the measured pose is the true one; a higher loop_min_overlap refuses it, saying why.
-    (This world's boxes are zero-thickness segments, seen by the closing scan from the side the
-    submap never saw: only the observed-cell count applies, not the same-side one.)"""
+    (This world's boxes are zero-thickness segments: the closing scan sees 28 % of its observed
+    points on faces the submap saw only from the far side, below loop_max_far_side.)"""
     from services.slam.keyframes import render
     from services.slam.likelihood import build_likelihood
     from services.slam.loop_closure import _seen, match_submap
     from services.slam.refine import score_at
 
     o, est, frames, g, truth = _partial_overlap_closure()
-    o = o.with_changes(loop_overlap_same_side=False)
     n, cand = len(est) - 1, 4
     sub = render(o, est, frames, range(0, 9), size_m=20.0, cap=False)
     lf = build_likelihood(sub, -2.0, -4.0, 18.0, 12.0, o.likelihood_sigma_m)
@@ -264,16 +263,16 @@ def _two_rooms():
 def test_a_wall_seen_from_the_next_room_does_not_close_a_loop():
     """The scan from room B sees the dividing wall's east face; the submap saw only its west face,
     a wall's thickness away. Matched one face onto the other, over 90 % of the scan's points land
-    on observed cells, scoring well: without the same-side rule that passes as a closure 0.2 m off
-    the truth (the maze's 0.19 m / 1.1 deg one folded a corridor by 0.35 m); with it, the
-    overlap counts only surfaces the submap saw from the scan's side and the closure is refused.
-    From room A itself the same-side count equals the observed-cell count."""
+    on observed cells, scoring well: with loop_max_far_side off that passes as a closure 0.2 m
+    off the truth (the maze's 0.19 m / 1.1 deg one folded a corridor by 0.35 m); by default it
+    is refused, nearly all of those points lying on a surface the submap saw only from the far
+    side. From room A itself no point is on a far side."""
     from services.slam.keyframes import render
     from services.slam.loop_closure import _seen, _seen_same_side, match_submap
 
     o, est, frames, g, truth = _two_rooms()
     n, cand = len(est) - 1, 4
-    off = o.with_changes(loop_overlap_same_side=False)
+    off = o.with_changes(loop_max_far_side=1.0)
     why: list = []
     c = match_submap(off, est, frames, g, n, cand, 0.1, why=why)
     assert c is not None, why                      # the failure mode, reproduced
@@ -281,7 +280,7 @@ def test_a_wall_seen_from_the_next_room_does_not_close_a_loop():
     assert math.hypot(c.edge.dx - true_rel[0], c.edge.dy - true_rel[1]) > 0.15
     why = []
     assert match_submap(o, est, frames, g, n, cand, 0.1, why=why) is None
-    assert why and why[0].startswith("overlap"), why
+    assert why and why[0].startswith("far side"), why
     sub = render(o, est, frames, range(0, 9), size_m=20.0, cap=False)
     pts = frames[11].points.astype(np.float64)   # a room-A scan at its true pose
     same, seen = _seen_same_side(sub, pts, *truth[11], (0.0, 0.0), 0.15), _seen(sub, pts, *truth[11])
