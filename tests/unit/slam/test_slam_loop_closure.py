@@ -165,30 +165,33 @@ def test_export_state_carries_the_pose_graph_through_a_state_file(runs):
     assert other._last_kf == pytest.approx(tuple(slam.backend.graph.poses[-1]))
 
 
+def _scan_keyframe(world, pose, angles, rng, noise_std_m):
+    """A key frame of the noisy scan of segment ``world`` from the true ``pose`` (8 m range)."""
+    from services.slam.keyframes import KeyFrame
+
+    r = syn.noisy_scan(world, pose, angles, rng, noise_std_m)
+    v = (r > 0) & (r < 8.0)
+    return KeyFrame(np.column_stack([r[v] * np.cos(angles[v]), r[v] * np.sin(angles[v])]).astype(np.float32),
+                    angles[~v].astype(np.float32), (0.0, 0.0), 0.0)
+
+
 def _partial_overlap_closure():
     """Key frames looking +x along y = 3.6 of a 16 m x 8 m room (x 2..5, 180 deg FOV, 8 m), a
     detour, then back looking -x to x = 7: the last key frame sees the room's west part, which the
     old key frames never saw (fewer than half its points land on their observed cells). Its
     estimate drifted 0.25 / -0.15 m, 3 deg. Returns (options, estimated poses, frames, graph,
     true poses)."""
-    from services.slam.keyframes import KeyFrame
     from services.slam.pose_graph import PoseGraph
 
     world = syn.room(16.0, 8.0, seed=3, boxes=12)
     fov = np.radians(np.arange(-90.0, 90.5, 1.0))
     rng = np.random.default_rng(0)
 
-    def frame(pose):
-        r = syn.noisy_scan(world, pose, fov, rng, 0.01)
-        v = (r > 0) & (r < 8.0)
-        return KeyFrame(np.column_stack([r[v] * np.cos(fov[v]), r[v] * np.sin(fov[v])]).astype(np.float32),
-                        fov[~v].astype(np.float32), (0.0, 0.0), 0.0)
-
     truth = [(x, 3.6, 0.0) for x in np.arange(2.0, 5.01, 0.3)] + [(11.5, 3.8, math.pi / 2)]
     truth += [(x, 3.6, math.pi) for x in np.arange(10.0, 6.99, -0.5)]
     est = np.array(truth, float)
     est[-1] += (0.25, -0.15, math.radians(3.0))
-    frames = [frame(p) for p in truth]
+    frames = [_scan_keyframe(world, p, fov, rng, 0.01) for p in truth]
     g = PoseGraph()
     for k, p in enumerate(est):
         g.add_node(p, float(k))
@@ -233,7 +236,6 @@ def _two_rooms():
     room B 1 m from the wall (it sees only the wall's east face), its estimate a wall's thickness
     west of the truth, where that face lands on the submap's west face. Returns (options,
     estimated poses, frames, graph, true poses)."""
-    from services.slam.keyframes import KeyFrame
     from services.slam.pose_graph import PoseGraph
 
     world = np.array([(0, 0, 16, 0), (16, 0, 16, 20), (16, 20, 0, 20), (0, 20, 0, 0),
@@ -241,16 +243,10 @@ def _two_rooms():
     angles = np.radians(np.arange(-180.0, 180.0, 1.0))
     rng = np.random.default_rng(1)
 
-    def frame(pose):
-        r = syn.noisy_scan(world, pose, angles, rng, 0.005)
-        v = (r > 0) & (r < 8.0)
-        return KeyFrame(np.column_stack([r[v] * np.cos(angles[v]), r[v] * np.sin(angles[v])]).astype(np.float32),
-                        angles[~v].astype(np.float32), (0.0, 0.0), 0.0)
-
     truth = [(x, 10.0, 0.0) for x in np.arange(1.0, 5.01, 0.3)] + [(7.2, 10.0, 0.0)]
     est = np.array(truth, float)
     est[-1] += (-0.2, 0.0, 0.0)
-    frames = [frame(p) for p in truth]
+    frames = [_scan_keyframe(world, p, angles, rng, 0.005) for p in truth]
     g = PoseGraph()
     for k, p in enumerate(est):
         g.add_node(p, float(k))
