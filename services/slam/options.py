@@ -133,7 +133,7 @@ class SlamOptions:
     loop_ambiguity_ratio: float = 0.9     # bnb: refused when a pose 0.5 m+ away reaches this share of the best score
     loop_min_score: float = 0.55          # a closure candidate needs at least this score on the submap's observed cells ...
     loop_min_overlap: float = 0.4         # ... with at least this share of its points on them [1] ...
-    loop_max_far_side: float = 0.4        # ... at most this share of those on surfaces the submap saw only
+    loop_max_far_side: float = 0.45       # ... at most this share of those on surfaces the submap saw only
                                           # from the far side (a wall's other face) [1] (1: off)
     loop_chi2_gate: float = 16.3          # ... and a correction inside the chain's uncertainty (chi^2, 3 dof, 99.9 %)
     loop_submap_keyframes: int = 10       # key frames either side of the candidate in its submap
