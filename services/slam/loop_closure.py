@@ -15,7 +15,10 @@ cells the submap observed, and their score is >= ``loop_min_score`` (points beyo
 coverage say nothing about the fit: counted in the score, a true closure that half leaves the
 submap looked as bad as a false one; orebro's return to its start was refused so); not ambiguous
 (branch and bound again with the best pose's 0.5 m disc excluded: no other pose may reach
-``loop_ambiguity_ratio`` of its score - a corridor's along-axis aliases are refused); the implied
+``loop_ambiguity_ratio`` of its score - a corridor's along-axis aliases are refused); at most
+``loop_max_far_side`` of the points on observed cells on surfaces the submap saw only from the far
+side (along the beam, observed free just past the point and not just short of it: a wall's other
+face, a wall's thickness off); the implied
 correction consistent
 with the uncertainty accumulated along the chain (chi^2 <= ``loop_chi2_gate``); the optimiser
 then checks the closure once more against the whole graph (pose_graph.PoseGraph.optimise).
@@ -127,6 +130,14 @@ def match_submap(o: SlamOptions, poses: np.ndarray, frames: list[KeyFrame], grap
     overlap = float(seen.mean())
     if overlap < o.loop_min_overlap:
         return refuse(f"overlap {overlap:.2f}")
+    # a wall the submap saw from one room and the scan from the next lies a wall's thickness off:
+    # matching one face onto the other passed as a closure 0.19 m / 1.1 deg off (maze: 49 % of the
+    # points on observed cells, 61 % of those on surfaces the submap saw only from the far side)
+    if o.loop_max_far_side < 1.0:
+        far = seen & ~_seen_same_side(sub, ref_pts, r.x, r.y, r.theta, kf.sensor_xy, o.free_stop_m + res)
+        far_share = float(far.sum()) / max(1, int(seen.sum()))
+        if far_share > o.loop_max_far_side:
+            return refuse(f"far side {far_share:.2f} of the points on observed cells")
     score = score_at(lf, ref_pts[seen], r.x, r.y, r.theta)
     if score < o.loop_min_score:
         return refuse(f"score {score:.2f} on the submap's observed cells (overlap {overlap:.2f})")
@@ -156,6 +167,36 @@ def _seen(grid, points: np.ndarray, x: float, y: float, theta: float) -> np.ndar
     out = np.zeros(len(points), bool)
     out[ok] = grid.known[i[ok], j[ok]] > 0
     return out
+
+
+def _seen_same_side(grid, points: np.ndarray, x: float, y: float, theta: float, sensor_xy: tuple[float, float],
+                    step_m: float) -> np.ndarray:
+    """Mask of the robot-frame ``points`` that land, at the pose, on cells the grid observed, except
+    those on a surface the grid saw only from the far side: along the beam, ``step_m`` past the
+    point lies a cell the grid observed free and ``step_m`` short of it none (the wall between
+    two rooms, seen from the next). A surface the grid saw from both sides (a thin partition, free
+    on both) still counts. ``step_m`` must pass the free space the grid leaves unmarked before a
+    return (``free_stop_m``)."""
+    c, s = math.cos(theta), math.sin(theta)
+    wx = c * points[:, 0] - s * points[:, 1] + x
+    wy = s * points[:, 0] + c * points[:, 1] + y
+    sx = x + c * sensor_xy[0] - s * sensor_xy[1]
+    sy = y + s * sensor_xy[0] + c * sensor_xy[1]
+    d = np.maximum(np.hypot(wx - sx, wy - sy), 1e-9)
+    ux, uy = step_m * (wx - sx) / d, step_m * (wy - sy) / d
+    h, w = grid.known.shape
+    thr = 0.0 if grid.mode == "logodds" else 0.5
+
+    def observed_free(px, py):
+        fr, fc = grid.world_to_cell(px, py)
+        i, j = np.floor(fr).astype(np.int64), np.floor(fc).astype(np.int64)
+        ok = (i >= 0) & (i < h) & (j >= 0) & (j < w)
+        out = np.zeros(len(px), bool)
+        out[ok] = (grid.known[i[ok], j[ok]] > 0) & (grid.value[i[ok], j[ok]] <= thr)
+        return out
+
+    far_side = observed_free(wx + ux, wy + uy) & ~observed_free(wx - ux, wy - uy)
+    return _seen(grid, points, x, y, theta) & ~far_side
 
 
 def search(o: SlamOptions, poses: np.ndarray, frames: list[KeyFrame], graph: PoseGraph, n: int) -> list[Closure]:
