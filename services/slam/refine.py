@@ -178,6 +178,15 @@ _sum25_nb = _sum25          # rebound to the compiled versions by _get_numba_ker
 _fit_line_nb = _fit_line
 
 
+def _point_scales(var, sigma2, res, s2k, s2r):
+    """Each point's ``s2 = (sigma2 + var) / res^2`` and ``s2 * res`` (``_eval_points``'s per-point
+    constants: the same operations as inside its loop, done once per LM run instead of per evaluation)."""
+    res2 = res * res
+    for k in range(var.shape[0]):
+        s2k[k] = (sigma2 + var[k]) / res2
+        s2r[k] = s2k[k] * res
+
+
 def _eval_kernel(px, py, var, x, y, theta, labels, lines, done, h, w, r0, c0, origin_x, origin_y,
                  res, sigma2, out, occ, z, zr, zc, oy, ox, tmp):
     """One LM evaluation at pose (x, y, theta) (numba-compiled; same maths as ``sample``).
@@ -187,6 +196,16 @@ def _eval_kernel(px, py, var, x, y, theta, labels, lines, done, h, w, r0, c0, or
     are fitted on the way (``_fit_line``, bit-identical to ``likelihood._wall_lines``; occ ..
     ox: the patch's ``_occ_ctx``, flattened). Returns the number of lines fitted.
     """
+    s2k = np.empty(px.shape[0])
+    s2r = np.empty(px.shape[0])
+    _point_scales_nb(var, sigma2, res, s2k, s2r)
+    return _eval_points_nb(px, py, s2k, s2r, x, y, theta, labels, lines, done, h, w, r0, c0, origin_x, origin_y,
+                           res, out, occ, z, zr, zc, oy, ox, tmp)
+
+
+def _eval_points(px, py, s2k, s2r, x, y, theta, labels, lines, done, h, w, r0, c0, origin_x, origin_y,
+                 res, out, occ, z, zr, zc, oy, ox, tmp):
+    """``_eval_kernel`` with the per-point constants given (``_point_scales``)."""
     c = math.cos(theta)
     s = math.sin(theta)
     n = px.shape[0]
@@ -194,7 +213,6 @@ def _eval_kernel(px, py, var, x, y, theta, labels, lines, done, h, w, r0, c0, or
     cost = 0.0; sr = 0.0
     h00 = 0.0; h01 = 0.0; h02 = 0.0; h11 = 0.0; h12 = 0.0; h22 = 0.0
     g0 = 0.0; g1 = 0.0; g2 = 0.0
-    res2 = res * res
     for k in range(n):
         wx = c * px[k] - s * py[k] + x
         wy = s * px[k] + c * py[k] + y
@@ -217,10 +235,9 @@ def _eval_kernel(px, py, var, x, y, theta, labels, lines, done, h, w, r0, c0, or
         d2 = line * (d_line * d_line) + (1.0 - line) * (dr * dr + dc * dc)
         g_r = line * (d_line * nr) + (1.0 - line) * dr
         g_c = line * (d_line * nc) + (1.0 - line) * dc
-        s2 = (sigma2 + var[k]) / res2
-        e = -0.5 * d2 / s2
+        e = -0.5 * d2 / s2k[k]
         val = math.exp(e if e > -50.0 else -50.0)
-        f = -val / (s2 * res)
+        f = -val / s2r[k]
         gx = f * g_c
         gy = f * g_r
         r = 1.0 - val
@@ -360,12 +377,12 @@ def _solve3(a, b, out):
     return True
 
 
-def _eval_prior(px, py, var, p, pw, use_prior, p0, ev_out, hg, labels, lines, done, h, w, r0, c0,
-                origin_x, origin_y, res, sigma2, occ, z, zr, zc, oy, ox, tmp):
-    """``_eval_kernel`` at pose p plus the prior residuals (as ``_with_prior``); hg[0:9] = J^T J,
+def _eval_prior(px, py, s2k, s2r, p, pw, use_prior, p0, ev_out, hg, labels, lines, done, h, w, r0, c0,
+                origin_x, origin_y, res, occ, z, zr, zc, oy, ox, tmp):
+    """``_eval_points`` at pose p plus the prior residuals (as ``_with_prior``); hg[0:9] = J^T J,
     hg[9:12] = -(J^T r); returns (cost, sum r)."""
-    _eval_nb(px, py, var, p[0], p[1], p[2], labels, lines, done, h, w, r0, c0, origin_x, origin_y, res,
-             sigma2, ev_out, occ, z, zr, zc, oy, ox, tmp)
+    _eval_points_nb(px, py, s2k, s2r, p[0], p[1], p[2], labels, lines, done, h, w, r0, c0, origin_x, origin_y, res,
+                    ev_out, occ, z, zr, zc, oy, ox, tmp)
     cost = ev_out[0]
     for k in range(9):
         hg[k] = ev_out[2 + k]
@@ -384,6 +401,16 @@ def _lm_kernel(px, py, var, x, y, theta, iterations, tol_m, tol_rad, p0, pw, use
                labels, lines, done, h, w, r0, c0, origin_x, origin_y, res, sigma2, occ, z, zr, zc, oy, ox, tmp):
     """``_lm`` with ``_CompiledEval`` (+ ``_with_prior``) in one compiled loop: no Python per
     evaluation. result <- [x, y, theta, sum r, iterations, cost, J^T J (9)]."""
+    s2k = np.empty(px.shape[0])
+    s2r = np.empty(px.shape[0])
+    _point_scales_nb(var, sigma2, res, s2k, s2r)
+    _lm_loop_nb(px, py, s2k, s2r, x, y, theta, iterations, tol_m, tol_rad, p0, pw, use_prior, result,
+                labels, lines, done, h, w, r0, c0, origin_x, origin_y, res, occ, z, zr, zc, oy, ox, tmp)
+
+
+def _lm_loop(px, py, s2k, s2r, x, y, theta, iterations, tol_m, tol_rad, p0, pw, use_prior, result,
+             labels, lines, done, h, w, r0, c0, origin_x, origin_y, res, occ, z, zr, zc, oy, ox, tmp):
+    """``_lm_kernel``'s loop on the per-point constants (``_point_scales``)."""
     ev_out = np.zeros(14)
     hg = np.zeros(12)
     hg2 = np.zeros(12)
@@ -394,8 +421,8 @@ def _lm_kernel(px, py, var, x, y, theta, iterations, tol_m, tol_rad, p0, pw, use
     cand = np.empty(3)
     pose[0] = x; pose[1] = y; pose[2] = theta
     lam = 1e-3
-    cost, sr = _eval_prior_nb(px, py, var, pose, pw, use_prior, p0, ev_out, hg, labels, lines, done, h, w, r0, c0,
-                              origin_x, origin_y, res, sigma2, occ, z, zr, zc, oy, ox, tmp)
+    cost, sr = _eval_prior_nb(px, py, s2k, s2r, pose, pw, use_prior, p0, ev_out, hg, labels, lines, done, h, w, r0,
+                              c0, origin_x, origin_y, res, occ, z, zr, zc, oy, ox, tmp)
     it = 0
     for it in range(1, iterations + 1):
         step_ok = False
@@ -411,8 +438,8 @@ def _lm_kernel(px, py, var, x, y, theta, iterations, tol_m, tol_rad, p0, pw, use
             for i in range(3):
                 delta[i] = -delta[i]
                 cand[i] = pose[i] + delta[i]
-            cost2, sr2 = _eval_prior_nb(px, py, var, cand, pw, use_prior, p0, ev_out, hg2, labels, lines, done, h, w,
-                                        r0, c0, origin_x, origin_y, res, sigma2, occ, z, zr, zc, oy, ox, tmp)
+            cost2, sr2 = _eval_prior_nb(px, py, s2k, s2r, cand, pw, use_prior, p0, ev_out, hg2, labels, lines, done,
+                                        h, w, r0, c0, origin_x, origin_y, res, occ, z, zr, zc, oy, ox, tmp)
             if cost2 < cost:
                 for i in range(3):
                     pose[i] = cand[i]
@@ -431,8 +458,38 @@ def _lm_kernel(px, py, var, x, y, theta, iterations, tol_m, tol_rad, p0, pw, use
         result[6 + k] = hg[k]
 
 
+def _two_stage_kernel(pts, var, x, y, theta, iterations, tol_m, tol_rad, p0, pw, use_prior, sigma2_a, sigma2_b,
+                      score_s2, result, labels, lines, done, h, w, r0, c0, origin_x, origin_y, res, occ, z, zr, zc,
+                      oy, ox, tmp, vals):
+    """``refine_two_stage`` compiled: ``_lm_kernel`` at sigma2_a, then at sigma2_b from its result
+    (the same points, variances and prior), then ``_score_kernel`` (score_s2) at the final pose.
+    result <- [x, y, theta, sum r, iterations, cost, J^T J (9)] of the second stage, then the
+    final score's sum at result[15]."""
+    n = pts.shape[0]
+    px = np.empty(n)
+    py = np.empty(n)
+    for k in range(n):
+        px[k] = pts[k, 0]
+        py[k] = pts[k, 1]
+    s2k = np.empty(n)
+    s2r = np.empty(n)
+    _point_scales_nb(var, sigma2_a, res, s2k, s2r)
+    _lm_loop_nb(px, py, s2k, s2r, x, y, theta, iterations, tol_m, tol_rad, p0, pw, use_prior, result,
+                labels, lines, done, h, w, r0, c0, origin_x, origin_y, res, occ, z, zr, zc, oy, ox, tmp)
+    _point_scales_nb(var, sigma2_b, res, s2k, s2r)
+    _lm_loop_nb(px, py, s2k, s2r, result[0], result[1], result[2], iterations, tol_m, tol_rad, p0, pw, use_prior,
+                result, labels, lines, done, h, w, r0, c0, origin_x, origin_y, res, occ, z, zr, zc, oy, ox, tmp)
+    result[15] = _score_nb(pts, result[0], result[1], result[2], labels, lines, done, h, w, r0, c0, origin_x,
+                           origin_y, res, score_s2, occ, z, zr, zc, oy, ox, tmp, vals)
+
+
 _numba_lm = None
+_numba_two_stage = None     # the compiled _two_stage_kernel (refine_two_stage uses it once loaded)
 _numba_score = None         # the compiled _score_kernel (score_at uses it once loaded)
+_score_nb = _score_kernel
+_point_scales_nb = _point_scales
+_eval_points_nb = _eval_points
+_lm_loop_nb = _lm_loop
 _pairwise_sum_nb = _pairwise_sum
 _pairwise_block_nb = _pairwise_block
 _eval_nb = _eval_kernel     # rebound to the compiled versions by _get_numba_kernel
@@ -443,15 +500,19 @@ _solve3_nb = _solve3
 def _compile_kernels():
     """Compile (or load from numba's on-disk cache) the evaluation kernel and the kernels it and
     the LM loop call; the evaluation kernel, or None without numba."""
-    global _numba_score
+    global _numba_score, _numba_two_stage
     # the kernels call these module globals: bound to the compiled versions before they first run
     if not bind_compiled(globals(), {"_sum25_nb": _sum25, "_fit_line_nb": _fit_line, "_eval_nb": _eval_kernel,
                                      "_solve3_nb": _solve3, "_eval_prior_nb": _eval_prior, "_numba_lm": _lm_kernel,
-                                     "_pairwise_block_nb": _pairwise_block, "_pairwise_sum_nb": _pairwise_sum}):
+                                     "_pairwise_block_nb": _pairwise_block, "_pairwise_sum_nb": _pairwise_sum,
+                                     "_point_scales_nb": _point_scales, "_eval_points_nb": _eval_points,
+                                     "_lm_loop_nb": _lm_loop, "_score_nb": _score_kernel}):
         return None
-    score = compile_kernel(_score_kernel)
-    _warm_score(score)
-    _numba_score = score        # score_at uses it from now on
+    two_stage = compile_kernel(_two_stage_kernel)
+    _warm_score(_score_nb)
+    _numba_score = _score_nb    # score_at uses it from now on
+    _warm_two_stage(two_stage)
+    _numba_two_stage = two_stage
     return _eval_nb
 
 
@@ -467,6 +528,54 @@ def _warm_score(fn) -> None:
     fn(np.zeros((200, 2)), 0.075, 0.075, 0.0, np.zeros(9, np.int64), np.zeros((2, 5), np.float32),
        np.array([False, True]), 3, 3, 0, 0, 0.0, 0.0, 0.05, 1.44, occ, 4 * i1, i1, i1, off, off, np.zeros((5, 25)),
        np.empty(200))
+
+
+def _warm_two_stage(fn) -> None:
+    """Compile / load ``_two_stage_kernel`` (the types refine_two_stage passes) before it is used."""
+    occ = np.zeros(9, np.uint8)
+    occ[4] = 1
+    i1 = np.ones(1, np.int64)
+    off = np.full(9, 0.5, np.float32)
+    fn(np.zeros((3, 2)), np.zeros(3), 0.075, 0.075, 0.0, 2, 5e-4, 5e-5, np.zeros(3), np.ones(3), True, 0.0036,
+       0.0002, 1.44, np.zeros(16), np.zeros(9, np.int64), np.zeros((2, 5), np.float32), np.array([False, True]),
+       3, 3, 0, 0, 0.0, 0.0, 0.05, occ, 4 * i1, i1, i1, off, off, np.zeros((5, 25)), np.empty(3))
+
+
+def refine_two_stage(patch: LikelihoodPatch, sharp_sigma_m: float, points: np.ndarray, x: float, y: float,
+                     theta: float, *, iterations: int, extra_var_m2: np.ndarray, prior: tuple[float, float, float],
+                     prior_weight: np.ndarray, tol_m: float = 5e-4,
+                     tol_rad: float = 5e-5) -> tuple[float, float, float, float] | None:
+    """``refine_lm`` on ``patch``, then on its field at ``sharp_sigma_m`` (a ``dataclasses.replace``
+    of it sharing labels and wall lines) from that result, then ``score_at(patch)`` at the final
+    pose, in one compiled call (bit-identical to those three calls with the numba kernels).
+    Returns (x, y, theta, score), or None where that path does not apply (kernels not loaded
+    yet, a patch without wall labels, a non-diagonal prior weight, no or > 8192 points): then
+    make the three calls."""
+    fn = _numba_two_stage
+    n = len(points)
+    if (fn is None or patch.labels is None or not 0 < n <= 8192 or points.dtype != np.float64
+            or not isinstance(extra_var_m2, np.ndarray) or extra_var_m2.shape != (n,)
+            or extra_var_m2.dtype != np.float64 or prior_weight.shape != (3,)):
+        return None
+    use_prior = prior is not None and any(w > 0 for w in prior_weight)
+    p0 = np.array(prior if use_prior else (0.0, 0.0, 0.0), np.float64)
+    pw = np.ascontiguousarray(prior_weight if use_prior else (0.0, 0.0, 0.0), np.float64)
+    h, w = patch.data.shape
+    if patch._occ_ctx is not None:
+        occ, z, zr, zc, oy, ox = patch._occ_ctx
+        occ, oy, ox = occ.reshape(-1), oy.reshape(-1), ox.reshape(-1)
+    else:       # no occupied cell: every label is -1, nothing to fit
+        z = zr = zc = np.zeros(1, np.int64)
+        occ, oy, ox = np.zeros(1, np.uint8), np.zeros(1, np.float32), np.zeros(1, np.float32)
+    # the scalars as refine_lm / score_at compute them (Python's ** is not always x * x)
+    score_s2 = (patch.sigma_m ** 2 + 0.0) / patch.resolution ** 2
+    out = np.empty(16)
+    fn(np.ascontiguousarray(points), np.ascontiguousarray(extra_var_m2), float(x), float(y), float(theta),
+       int(iterations), float(tol_m), float(tol_rad), p0, pw, use_prior, float(patch.sigma_m) ** 2,
+       float(sharp_sigma_m) ** 2, score_s2, out, patch.labels, patch._lines, patch._done, h, w, patch.r0, patch.c0,
+       float(patch.origin_x), float(patch.origin_y), float(patch.resolution), occ, z, zr, zc, oy, ox,
+       np.zeros((5, 25)), np.empty(n))
+    return float(out[0]), float(out[1]), float(out[2]), float(out[15] / n)
 
 
 def warm_up() -> float:

@@ -45,7 +45,7 @@ from .occupancy_grid import GridMap
 from .occupancy_grid import GridCapError
 from .occupancy_grid import warm_up as warm_up_grid
 from .options import SlamOptions
-from .refine import refine_lm, score_at, warm_up
+from .refine import RefineResult, refine_lm, refine_two_stage, score_at, warm_up
 
 
 MAX_TRAJECTORY = 2_000_000      # poses kept in ``Slam.trajectory`` (~3 days at 7 Hz)
@@ -152,6 +152,54 @@ def _walls_kernel(pts, sums):
 _walls_fn = lazy_kernel(_walls_kernel)
 
 
+def _prep_kernel(pts, search_voxel_m, refine_voxel_m, noise_std_m, noise_frac, search_out, ref_out, var, sums,
+                 counts):
+    """``Slam._match``'s scan preparation in one call (numba; each part the same operations as the
+    call it replaces): ``voxel_filter`` at search_voxel_m (search points) and refine_voxel_m
+    (refinement points) into search_out / ref_out, the refinement points' range-noise variances
+    ``(noise_std_m + noise_frac |p|)^2`` into var, ``_walls_kernel``'s sums of the search points;
+    counts <- [search points, refinement points, wall normals]; returns max |p| of pts."""
+    n = pts.shape[0]
+    rmax = -math.inf
+    for i in range(n):
+        r = math.sqrt(pts[i, 0] * pts[i, 0] + pts[i, 1] * pts[i, 1])
+        if r > rmax:
+            rmax = r
+    if search_voxel_m > 0:
+        counts[0] = _voxel_nb(pts, search_voxel_m, search_out)
+    else:
+        search_out[:n] = pts
+        counts[0] = n
+    if refine_voxel_m > 0:
+        m = _voxel_nb(pts, refine_voxel_m, ref_out)
+    else:
+        ref_out[:n] = pts
+        m = n
+    counts[1] = m
+    for i in range(m):
+        t = noise_std_m + noise_frac * math.sqrt(ref_out[i, 0] * ref_out[i, 0] + ref_out[i, 1] * ref_out[i, 1])
+        var[i] = t * t
+    counts[2] = _walls_nb(search_out[:counts[0]], sums)
+    return rmax
+
+
+_voxel_nb = None              # the compiled _voxel_kernel and _walls_kernel, bound by _prep_fn
+_walls_nb = None
+
+
+def _compile_prep():
+    """The compiled ``_prep_kernel`` (its voxel and wall kernels bound first), or None without numba."""
+    global _voxel_nb, _walls_nb
+    voxel, walls = _voxel_fn(), _walls_fn()
+    if voxel is None or walls is None:
+        return None
+    _voxel_nb, _walls_nb = voxel, walls
+    return compile_kernel(_prep_kernel)
+
+
+_prep_fn = lazy(_compile_prep)
+
+
 _voxel_ready = False          # set by warm_up_voxel (bit-identical: numpy before)
 
 
@@ -164,6 +212,11 @@ def warm_up_voxel() -> None:
         walls = _walls_fn()
         if walls is not None:
             walls(np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]]), np.zeros(3))
+        prep = _prep_fn()
+        if prep is not None:
+            pts = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+            prep(pts, 0.1, 0.03, 0.01, 0.01, np.empty((4, 2)), np.empty((4, 2)), np.empty(4), np.zeros(3),
+                 np.zeros(3, np.int64))
         _voxel_ready = True
 
 
@@ -566,22 +619,34 @@ class Slam:
         if given:       # a given prior: the window covers search_window_sigma of its stds (capped)
             lin_w = max(lin_w, min(o.search_window_sigma * sxy, o.search_linear_max_m))
             ang_w = max(ang_w, min(o.search_window_sigma * sth, o.search_angular_max_rad))
-        if o.matcher == "bruteforce":
-            lin = max(o.range_x_cells, o.range_y_cells) / 2 * res + res
-            search_pts = pts
-        else:
-            lin = lin_w + (1 << (o.search_levels - 1)) * res
-            search_pts = voxel_filter(pts, o.search_voxel_m)
-        reach = float(np.sqrt((pts * pts).sum(axis=1)).max()) + lin + 2 * res
-        # what needs no field first: a field rebuild waits for the previous scan's grid update
-        ref_pts = voxel_filter(pts, o.refine_voxel_m)
-
         def noise_var(p: np.ndarray) -> np.ndarray:
             return (o.range_noise_std_m + o.range_noise_frac * np.sqrt((p * p).sum(axis=1))) ** 2
 
-        if o.uses_refinement:
-            var = noise_var(ref_pts)
-            walls = self._wall_information(search_pts)
+        prep = _prep_fn() if (_voxel_ready and o.matcher != "bruteforce" and o.uses_refinement
+                              and o.refine_prior_degenerate_weight <= 0 and pts.dtype == np.float64) else None
+        # what needs no field first: a field rebuild waits for the previous scan's grid update
+        if prep is not None:    # the lines below in one compiled call (same values)
+            lin = lin_w + (1 << (o.search_levels - 1)) * res
+            n = len(pts)
+            search_buf, ref_buf, var, sums = np.empty((n, 2)), np.empty((n, 2)), np.empty(n), np.zeros(3)
+            counts = np.zeros(3, np.int64)
+            rmax = prep(np.ascontiguousarray(pts), float(o.search_voxel_m), float(o.refine_voxel_m),
+                        float(o.range_noise_std_m), float(o.range_noise_frac), search_buf, ref_buf, var, sums, counts)
+            reach = float(rmax) + lin + 2 * res
+            search_pts, ref_pts, var = search_buf[:counts[0]], ref_buf[:counts[1]], var[:counts[1]]
+            walls = self._wall_matrix(sums) if counts[2] >= 3 else np.zeros((2, 2))
+        else:
+            if o.matcher == "bruteforce":
+                lin = max(o.range_x_cells, o.range_y_cells) / 2 * res + res
+                search_pts = pts
+            else:
+                lin = lin_w + (1 << (o.search_levels - 1)) * res
+                search_pts = voxel_filter(pts, o.search_voxel_m)
+            reach = float(np.sqrt((pts * pts).sum(axis=1)).max()) + lin + 2 * res
+            ref_pts = voxel_filter(pts, o.refine_voxel_m)
+            if o.uses_refinement:
+                var = noise_var(ref_pts)
+                walls = self._wall_information(search_pts)
         lf = self._likelihood(pred, reach)
         if o.matcher == "bruteforce":
             if lf.cache.get("u8") is None:
@@ -601,12 +666,20 @@ class Slam:
             kw = {"kernel": o.refine_kernel}
             if o.refine_prior_weight > 0 or o.refine_prior_rotation_weight > 0 or o.refine_prior_degenerate_weight > 0:
                 kw |= {"prior": pred, "prior_weight": self._prior_weights(walls, pred[2], len(ref_pts), sxy, sth)}
-            if o.refine_final_sigma_m > 0 and o.refine_coarse_on_search_points:
+            two = None
+            if (o.refine_final_sigma_m > 0 and not o.refine_coarse_on_search_points and "prior" in kw
+                    and o.refine_kernel != "numpy"):
+                # both stages and the final score in one compiled call (None: not applicable / not loaded)
+                two = refine_two_stage(lf, o.refine_final_sigma_m, ref_pts, *pose, iterations=o.refine_iterations,
+                                       extra_var_m2=var, prior=kw["prior"], prior_weight=kw["prior_weight"])
+            if two is not None:
+                r = RefineResult(two[0], two[1], two[2], two[3], 0)
+            elif o.refine_final_sigma_m > 0 and o.refine_coarse_on_search_points:
                 r = refine_lm(lf, search_pts, *pose, iterations=o.refine_iterations,
                               extra_var_m2=noise_var(search_pts), **kw)
             else:
                 r = refine_lm(lf, ref_pts, *pose, iterations=o.refine_iterations, extra_var_m2=var, **kw)
-            if o.refine_final_sigma_m > 0:
+            if o.refine_final_sigma_m > 0 and two is None:
                 sharp = self._sharp[1] if self._sharp is not None and self._sharp[0] is lf else None
                 if sharp is None:       # shares data, wall lines and cache; one per field (not in lf.cache:
                     sharp = replace(lf, sigma_m=o.refine_final_sigma_m)   # a cycle would keep old fields alive)
@@ -647,8 +720,7 @@ class Slam:
             sums = np.zeros(3)
             if fn(np.ascontiguousarray(pts), sums) < 3:
                 return np.zeros((2, 2))
-            ref = self.options.match_points_ref
-            return np.array([[sums[0], sums[1]], [sums[1], sums[2]]]) / ref
+            return self._wall_matrix(sums)
         ang = np.arctan2(pts[:, 1], pts[:, 0])
         p = pts[np.argsort(ang)]
         if len(p) >= 3:     # t[i] = p[i + 1] - p[i - 1], cyclic (np.roll's values, without its copies)
@@ -665,6 +737,10 @@ class Slam:
             n = np.column_stack([-t[ok, 1], t[ok, 0]]) / ln[ok, None]
             m = n.T @ n / self.options.match_points_ref
         return m
+
+    def _wall_matrix(self, sums: np.ndarray) -> np.ndarray:
+        """``_wall_information`` from the compiled sums (xx, xy, yy) of its normals."""
+        return np.array([[sums[0], sums[1]], [sums[1], sums[2]]]) / self.options.match_points_ref
 
     def _prior_weights(self, m: np.ndarray, theta: float, n: int, sxy: float, sth: float) -> np.ndarray:
         """LM prior weights (map-frame axes; the diagonal (3,) when the degenerate term is off, else
