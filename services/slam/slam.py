@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from _thread import allocate_lock as _allocate_lock
 from dataclasses import replace
 
 import numpy as np
@@ -183,6 +184,40 @@ def _prep_kernel(pts, search_voxel_m, refine_voxel_m, noise_std_m, noise_frac, s
     return rmax
 
 
+def _split_kernel(a, r, yaw, range_min, range_max, av, rv, no_ret, counts):
+    """``Slam._points``' filter for a full field of view without the ignored sector (numba): the
+    finite angles (+ yaw) of the valid returns (finite, range_min..range_max, > 0) into av / rv and
+    of the others into no_ret, in scan order; counts <- [valid, no return]."""
+    nv = 0
+    nn = 0
+    for i in range(a.shape[0]):
+        ai = a[i]
+        if not math.isfinite(ai):
+            continue
+        ay = ai + yaw
+        ri = r[i]
+        if math.isfinite(ri) and ri >= range_min and ri <= range_max and ri > 0:
+            av[nv] = ay
+            rv[nv] = ri
+            nv += 1
+        else:
+            no_ret[nn] = ay
+            nn += 1
+    counts[0] = nv
+    counts[1] = nn
+
+
+def _polar_kernel(rv, c, s, x0, y0, pts):
+    """pts <- (rv c + x0, rv s + y0) (numba; ``Slam._points``' column_stack)."""
+    for i in range(rv.shape[0]):
+        pts[i, 0] = rv[i] * c[i] + x0
+        pts[i, 1] = rv[i] * s[i] + y0
+
+
+_split_fn = lazy_kernel(_split_kernel)
+_polar_fn = lazy_kernel(_polar_kernel)
+
+
 _voxel_nb = None              # the compiled _voxel_kernel and _walls_kernel, bound by _prep_fn
 _walls_nb = None
 
@@ -212,6 +247,12 @@ def warm_up_voxel() -> None:
         walls = _walls_fn()
         if walls is not None:
             walls(np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]]), np.zeros(3))
+        split, polar = _split_fn(), _polar_fn()
+        if split is not None and polar is not None:
+            z = np.zeros(3)
+            split(np.array([0.0, 1.0, np.nan]), np.array([1.0, 0.0, 2.0]), 0.0, 0.1, 12.0, z.copy(), z.copy(),
+                  z.copy(), np.zeros(2, np.int64))
+            polar(z, z, z, 0.0, 0.0, np.empty((3, 2)))
         prep = _prep_fn()
         if prep is not None:
             pts = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
@@ -272,7 +313,7 @@ class _GridWorker:
                 job.result = job.fn(*job.args)
             except BaseException as exc:  # noqa: BLE001 - re-raised in the scan thread by wait()
                 job.error = exc
-            job.done.set()
+            job.finish()
 
     def stop(self, timeout_s: float = 10.0) -> None:
         """Run the queued jobs, then end the thread (at exit: a daemon thread still inside OpenCV
@@ -291,14 +332,18 @@ class _GridJob:
     __slots__ = ("fn", "args", "done", "error", "result")
 
     def __init__(self, fn, args) -> None:
-        import threading  # noqa: PLC0415
-
         self.fn, self.args, self.error, self.result = fn, args, None, None
-        self.done = threading.Event()
+        self.done = _allocate_lock()    # held until the job ran (a bare lock: an Event's Condition costs more)
+        self.done.acquire()
+
+    def finish(self) -> None:
+        """Mark the job done (the worker, after setting result / error)."""
+        self.done.release()
 
     def wait(self):
         """Wait for the job; its return value (re-raises its exception)."""
-        self.done.wait()
+        self.done.acquire()
+        self.done.release()             # later waits return at once
         if self.error is not None:
             raise self.error
         return self.result
@@ -445,6 +490,20 @@ class Slam:
         r = np.asarray(ranges_m, np.float64).ravel()
         if a.shape != r.shape:
             raise SlamInputError(f"scan angles ({a.size}) and ranges ({r.size}) differ in length")
+        split = _split_fn() if _voxel_ready and o.fov_width_rad >= 2 * math.pi and not o.ignore_human else None
+        if split is not None:   # the lines below in two compiled passes around numpy's cos / sin (same values)
+            n = len(a)
+            av, rv, no_ret = np.empty(n), np.empty(n), np.empty(n)
+            counts = np.zeros(2, np.int64)
+            split(a, r, float(o.lidar_yaw_rad), float(o.range_min_m), float(o.range_max_m), av, rv, no_ret, counts)
+            n_valid = int(counts[0])
+            if n_valid < o.min_valid_points:
+                raise SlamInputError(f"scan has {n_valid} valid returns of {a.size} samples "
+                                     f"(< min_valid_points {o.min_valid_points}); skipped")
+            av, rv = av[:n_valid], rv[:n_valid]
+            pts = np.empty((n_valid, 2))
+            _polar_fn()(rv, np.cos(av), np.sin(av), float(o.lidar_x_m), float(o.lidar_y_m), pts)
+            return pts, no_ret[:counts[1]]
         keep = np.isfinite(a)
         if o.fov_width_rad < 2 * math.pi:
             d = np.abs((a - o.fov_center_rad + math.pi) % (2 * math.pi) - math.pi)
@@ -542,7 +601,9 @@ class Slam:
                 pose, score, accepted = self.pose, 1.0, True
             else:
                 pred, sxy, sth = self._prediction(stamp)
-                self.last_cov = np.diag([sxy * sxy, sxy * sxy, sth * sth])
+                self.last_cov = cov = np.zeros((3, 3))     # np.diag's values, without its list
+                cov[0, 0] = cov[1, 1] = sxy * sxy
+                cov[2, 2] = sth * sth
                 pose, score, accepted = self._match(pts, pred, sxy, sth)
                 if not accepted:
                     status = "lost" if self._rejects_in_row >= o.lost_after_rejects else "rejected"

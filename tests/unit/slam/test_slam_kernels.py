@@ -212,7 +212,7 @@ class _Inline:
     def submit(self, fn, *args):
         job = core._GridJob(fn, args)
         job.result = fn(*args)
-        job.done.set()
+        job.finish()
         return job
 
 
@@ -339,3 +339,86 @@ def test_no_kernel_is_compiled_or_loaded_inside_the_scan_loop(monkeypatch):
         th += 0.02
     assert slam.lf_builds >= 2 and slam.grid.updates == 30
     assert loaded == []
+
+
+def test_two_stage_refinement_kernel_equals_its_three_calls():
+    """``refine_two_stage`` (one compiled call) gives bit for bit what ``Slam._match`` computed with
+    refine_lm on the field, refine_lm on its sharper copy and score_at (fresh fields for each path:
+    the wall lines are fitted lazily on the way)."""
+    from dataclasses import replace
+
+    assert refine._numba_two_stage is not None
+    rng = np.random.default_rng(14)
+    for k in range(6):
+        pose = clear_pose(rng)
+        make = fresh(k, pose)
+        pts = core.voxel_filter(points(pose, rng), 0.03)
+        var = (0.01 + 0.01 * np.sqrt((pts * pts).sum(axis=1))) ** 2
+        start = (pose[0] + 0.03, pose[1] - 0.02, pose[2] + 0.015)
+        pw = np.array([0.0, 0.0, 0.0]) if k == 0 else np.array([4.0, 4.0, 40.0 * k])
+        kw = dict(iterations=12, extra_var_m2=var, prior=start, prior_weight=pw)
+        got = refine.refine_two_stage(make(), 0.015, pts, *start, **kw)
+        lf = make()
+        r = refine.refine_lm(lf, pts, *start, **kw)
+        r = refine.refine_lm(replace(lf, sigma_m=0.015), pts, r.x, r.y, r.theta, **kw)
+        assert got == (r.x, r.y, r.theta, refine.score_at(lf, pts, r.x, r.y, r.theta))
+        assert math.hypot(got[0] - pose[0], got[1] - pose[1]) < 0.02
+    assert refine.refine_two_stage(make(), 0.015, pts, *start, **(kw | {"prior_weight": np.eye(3)})) is None
+
+
+def test_scan_preparation_kernels_equal_numpy(monkeypatch):
+    """``Slam._points``' compiled filter and ``_match``'s preparation kernel (voxels, noise
+    variances, wall sums, reach) equal the numpy lines they replace."""
+    slam = core.Slam(core.SlamOptions(loop_closure=False))
+    o = slam.options
+    rng = np.random.default_rng(15)
+    for k in range(6):
+        r = np.where(rng.random(600) < 0.1, 0.0, rng.uniform(0.05, 14.0, 600))     # no returns, out of range
+        r[rng.integers(0, 600, 5)] = np.nan
+        r[rng.integers(0, 600, 5)] = np.inf
+        a = np.sort(rng.uniform(-math.pi, math.pi, 600))
+        a[rng.integers(0, 600, 3)] = np.nan
+        pts, no_ret = slam._points(a, r)
+        with monkeypatch.context() as m:
+            m.setattr(core, "_voxel_ready", False)
+            ref_pts, ref_no = slam._points(a, r)
+        np.testing.assert_array_equal(pts, ref_pts)
+        np.testing.assert_array_equal(no_ret, ref_no)
+        n = len(pts)
+        bufs = np.empty((n, 2)), np.empty((n, 2)), np.empty(n), np.zeros(3), np.zeros(3, np.int64)
+        rmax = core._prep_fn()(pts, 0.1, 0.03, 0.01, 0.01, *bufs)
+        s, q, var, sums, counts = bufs
+        assert rmax == np.sqrt((pts * pts).sum(axis=1)).max()
+        np.testing.assert_array_equal(s[:counts[0]], core.voxel_filter(pts, 0.1))
+        ref = core.voxel_filter(pts, 0.03)
+        np.testing.assert_array_equal(q[:counts[1]], ref)
+        np.testing.assert_array_equal(var[:counts[1]], (0.01 + 0.01 * np.sqrt((ref * ref).sum(axis=1))) ** 2)
+        np.testing.assert_array_equal(slam._wall_matrix(sums), slam._wall_information(core.voxel_filter(pts, 0.1)))
+    assert o.fov_width_rad >= 2 * math.pi and not o.ignore_human      # the compiled filter's case
+
+
+def test_slam_with_the_fused_kernels_gives_the_unfused_poses(monkeypatch):
+    """A run of Slam.update with the fused kernels (scan filter, preparation, two-stage refinement)
+    gives the poses and scores of the same run through the calls they replace, bit for bit."""
+    from services.slam import synthetic as syn
+    from tests.unit.slam.room_scans import ANGLES, ROOM
+
+    def run():
+        slam = core.Slam(core.SlamOptions(loop_closure=False, initial_x_m=2.0, initial_y_m=2.0))
+        slam.warm_up()
+        rng = np.random.default_rng(16)
+        out = []
+        for i in range(30):
+            truth = (2.0 + 0.05 * i, 2.0 + 0.03 * i, 0.02 * i)
+            r = syn.noisy_scan(ROOM, truth, ANGLES, rng, noise_std_m=0.01)
+            p = slam.update(ANGLES, r, 0.1 * i)
+            out.append((p.x, p.y, p.theta, p.score, p.status))
+        return out
+
+    a = run()
+    with monkeypatch.context() as m:
+        m.setattr(core, "_split_fn", lambda: None)
+        m.setattr(core, "_prep_fn", lambda: None)
+        m.setattr(refine, "_numba_two_stage", None)
+        b = run()
+    assert a == b and sum(p[4] == "matched" for p in a) >= 25
