@@ -120,8 +120,13 @@ def build_likelihood(grid: GridMap, x0: float, y0: float, x1: float, y1: float,
         # within ``near``, the crop holds every occupied cell (its labels: the patch's numbering)
         a0, a1, b0, b1 = _observed_crop(grid, r0, c0, h, w, margin_rows)
         occ = np.zeros((h, w), np.uint8)
-        ox = np.full((h, w), 0.5, np.float32)
-        oy = np.full((h, w), 0.5, np.float32)
+        ox = np.empty((h, w), np.float32)       # the window pass writes every cell of the crop,
+        oy = np.empty((h, w), np.float32)       # these fills the rest (np.full's values, written once)
+        for a in (ox, oy):
+            a[:a0] = 0.5
+            a[a1:] = 0.5
+            a[a0:a1, :b0] = 0.5
+            a[a0:a1, b1:] = 0.5
         args = (grid.value, grid.hit_x, grid.hit_y, r0, c0, 0.0 if grid.mode == "logodds" else 0.5)
         if submit is not None and a1 - a0 >= 4 * margin_rows:     # the top rows on the worker
             mid = (a0 + a1) // 2

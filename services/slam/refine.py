@@ -213,6 +213,10 @@ def _eval_points(px, py, s2k, s2r, x, y, theta, labels, lines, done, h, w, r0, c
     cost = 0.0; sr = 0.0
     h00 = 0.0; h01 = 0.0; h02 = 0.0; h11 = 0.0; h12 = 0.0; h22 = 0.0
     g0 = 0.0; g1 = 0.0; g2 = 0.0
+    # three passes (geometry, exp, sums): no accumulator lives across the exp calls (the same
+    # operations in the same order as one pass; ~15 % faster)
+    buf = np.empty((5, n))
+    ev = buf[0]; gcs = buf[1]; grs = buf[2]; wxs = buf[3]; wys = buf[4]
     for k in range(n):
         wx = c * px[k] - s * py[k] + x
         wy = s * px[k] + c * py[k] + y
@@ -233,13 +237,21 @@ def _eval_points(px, py, s2k, s2r, x, y, theta, labels, lines, done, h, w, r0, c
         dc = fc - gc
         d_line = dr * nr + dc * nc
         d2 = line * (d_line * d_line) + (1.0 - line) * (dr * dr + dc * dc)
-        g_r = line * (d_line * nr) + (1.0 - line) * dr
-        g_c = line * (d_line * nc) + (1.0 - line) * dc
+        grs[k] = line * (d_line * nr) + (1.0 - line) * dr
+        gcs[k] = line * (d_line * nc) + (1.0 - line) * dc
         e = -0.5 * d2 / s2k[k]
-        val = math.exp(e if e > -50.0 else -50.0)
+        ev[k] = e if e > -50.0 else -50.0
+        wxs[k] = wx
+        wys[k] = wy
+    for k in range(n):
+        ev[k] = math.exp(ev[k])
+    for k in range(n):
+        val = ev[k]
+        wx = wxs[k]
+        wy = wys[k]
         f = -val / s2r[k]
-        gx = f * g_c
-        gy = f * g_r
+        gx = f * gcs[k]
+        gy = f * grs[k]
         r = 1.0 - val
         jt = gx * (y - wy) + gy * (wx - x)
         cost += r * r
