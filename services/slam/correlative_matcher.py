@@ -131,7 +131,26 @@ def _score_kernel(level, rows, cols, ai, sx, sy, out):
             off[j] = sy[k] * w + sx[k]
             if rmin + sy[k] < 0 or rmax + sy[k] >= h or cmin + sx[k] < 0 or cmax + sx[k] >= w:
                 inside = False
-        if inside:
+        if inside and nk == 9:      # a top-level angle's 9 blocks: the sums in registers (same order)
+            o0 = off[0]; o1 = off[1]; o2 = off[2]; o3 = off[3]; o4 = off[4]; o5 = off[5]; o6 = off[6]; o7 = off[7]
+            o8 = off[8]
+            s0 = 0.0; s1 = 0.0; s2 = 0.0; s3 = 0.0; s4 = 0.0; s5 = 0.0; s6 = 0.0; s7 = 0.0; s8 = 0.0
+            for i in range(n):
+                base = ra[i] * w + ca[i]
+                s0 += np.float64(flat[base + o0]); s1 += np.float64(flat[base + o1]); s2 += np.float64(flat[base + o2])
+                s3 += np.float64(flat[base + o3]); s4 += np.float64(flat[base + o4]); s5 += np.float64(flat[base + o5])
+                s6 += np.float64(flat[base + o6]); s7 += np.float64(flat[base + o7]); s8 += np.float64(flat[base + o8])
+            acc[0] = s0; acc[1] = s1; acc[2] = s2; acc[3] = s3; acc[4] = s4; acc[5] = s5; acc[6] = s6; acc[7] = s7
+            acc[8] = s8
+        elif inside and nk == 4:    # a block's 4 children
+            o0 = off[0]; o1 = off[1]; o2 = off[2]; o3 = off[3]
+            s0 = 0.0; s1 = 0.0; s2 = 0.0; s3 = 0.0
+            for i in range(n):
+                base = ra[i] * w + ca[i]
+                s0 += np.float64(flat[base + o0]); s1 += np.float64(flat[base + o1])
+                s2 += np.float64(flat[base + o2]); s3 += np.float64(flat[base + o3])
+            acc[0] = s0; acc[1] = s1; acc[2] = s2; acc[3] = s3
+        elif inside:
             for i in range(n):
                 base = ra[i] * w + ca[i]
                 for j in range(nk):

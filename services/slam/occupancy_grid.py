@@ -308,11 +308,21 @@ class GridMap:
 
 def _stable_argsort(key):
     """Indices sorting ``key`` ascending, equal keys in index order (``np.argsort(kind="stable")``):
-    a bottom-up merge sort (compiles in a fraction of numba's generic np.argsort)."""
+    insertion sorts of runs of 16, then a bottom-up merge sort (compiles in a fraction of numba's
+    generic np.argsort; a stable order is unique, so any stable sort gives these indices)."""
     n = key.shape[0]
     idx = np.arange(n)
     tmp = np.empty(n, np.int64)
-    width = 1
+    width = 16
+    for s in range(0, n, width):        # scan order is mostly in runs: few moves
+        for i in range(s + 1, min(s + width, n)):
+            v = idx[i]
+            kv = key[v]
+            j = i - 1
+            while j >= s and key[idx[j]] > kv:      # strictly: equal keys stay in index order
+                idx[j + 1] = idx[j]
+                j -= 1
+            idx[j + 1] = v
     while width < n:
         i = 0
         while i < n:

@@ -76,6 +76,12 @@ def test_search_score_kernel_equals_numpy_inside_and_beyond_the_level():
         out = np.empty(m)
         score(level, rows, cols, ai, sx, sy, out)
         np.testing.assert_array_equal(out, cm._score(level, rows, cols, ai, sx, sy))
+        for run in (9, 4):      # the search's runs (a top-level angle's 9 blocks, 4 children): own loops
+            ai = np.repeat(np.arange(5), run)
+            sx, sy = rng.integers(-2, 3, len(ai)), rng.integers(-2, 3, len(ai))
+            out = np.empty(len(ai))
+            score(level, rows, cols, ai, sx, sy, out)
+            np.testing.assert_array_equal(out, cm._score(level, rows, cols, ai, sx, sy))
 
 
 def test_lm_loop_compiled_matches_the_python_loop():

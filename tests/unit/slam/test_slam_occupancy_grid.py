@@ -134,3 +134,21 @@ def test_compiled_update_is_bit_identical_to_the_opencv_path(mode):
     assert (b.hit_n > 1).sum() > 50                         # running means exercised
     if mode == "logodds":
         assert (b.value == 1.0).any() and (b.value == -1.0).any()   # both clamps reached
+
+
+def test_compiled_stable_argsort_equals_numpy_stable():
+    """The grouping's sort (insertion-sorted runs, then merges) gives np.argsort(kind="stable")'s
+    indices: sizes around the run length, many ties, runs as in scan order, any order."""
+    pytest.importorskip("numba")
+    from services.slam import occupancy_grid as og
+
+    og._apply_fn()
+    sort = og._stable_argsort_nb
+    assert sort is not og._stable_argsort
+    rng = np.random.default_rng(3)
+    for n in [0, 1, 2, 15, 16, 17, 31, 32, 33, 47, 600, 1025]:
+        for top in (2, 40, 10**12):
+            k = rng.integers(0, top, n).astype(np.int64)
+            np.testing.assert_array_equal(sort(k), np.argsort(k, kind="stable"))
+        runs = np.concatenate([np.sort(rng.integers(0, 50, 23))[::s] for s in (1, -1, 1)]).astype(np.int64)
+        np.testing.assert_array_equal(sort(runs), np.argsort(runs, kind="stable"))
