@@ -222,23 +222,30 @@ class _Inline:
         return job
 
 
-def test_grid_update_off_the_scan_thread_gives_the_serial_results(monkeypatch):
-    """Slam.update hands the grid update to the worker thread; poses, scores and the grid are those
-    of the serial order (every read of Slam.grid waits for the pending update)."""
+def _room_run(seed: int, scans: int, step: tuple[float, float, float]):
+    """A Slam (closures off) fed noisy scans of the test room along a straight drive: the
+    (x, y, theta, score, status) of each update, and the Slam."""
     from services.slam import synthetic as syn
     from tests.unit.slam.room_scans import ANGLES, ROOM
 
+    slam = core.Slam(core.SlamOptions(loop_closure=False, initial_x_m=2.0, initial_y_m=2.0))
+    slam.warm_up()
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(scans):
+        truth = (2.0 + step[0] * i, 2.0 + step[1] * i, step[2] * i)
+        r = syn.noisy_scan(ROOM, truth, ANGLES, rng, noise_std_m=0.01)
+        p = slam.update(ANGLES, r, 0.1 * i)
+        out.append((p.x, p.y, p.theta, p.score, p.status))
+    return out, slam
+
+
+def test_grid_update_off_the_scan_thread_gives_the_serial_results(monkeypatch):
+    """Slam.update hands the grid update to the worker thread; poses, scores and the grid are those
+    of the serial order (every read of Slam.grid waits for the pending update)."""
+
     def run():
-        slam = core.Slam(core.SlamOptions(loop_closure=False, initial_x_m=2.0, initial_y_m=2.0))
-        slam.warm_up()
-        rng = np.random.default_rng(9)
-        out = []
-        for i in range(40):
-            truth = (2.0 + 0.06 * i, 2.0 + 0.02 * i, 0.01 * i)
-            r = syn.noisy_scan(ROOM, truth, ANGLES, rng, noise_std_m=0.01)
-            p = slam.update(ANGLES, r, 0.1 * i)
-            out.append((p.x, p.y, p.theta, p.score))
-        return out, slam
+        return _room_run(9, 40, (0.06, 0.02, 0.01))
 
     from services.jit import wait_warm
 
@@ -406,20 +413,9 @@ def test_scan_preparation_kernels_equal_numpy(monkeypatch):
 def test_slam_with_the_fused_kernels_gives_the_unfused_poses(monkeypatch):
     """A run of Slam.update with the fused kernels (scan filter, preparation, two-stage refinement)
     gives the poses and scores of the same run through the calls they replace, bit for bit."""
-    from services.slam import synthetic as syn
-    from tests.unit.slam.room_scans import ANGLES, ROOM
 
     def run():
-        slam = core.Slam(core.SlamOptions(loop_closure=False, initial_x_m=2.0, initial_y_m=2.0))
-        slam.warm_up()
-        rng = np.random.default_rng(16)
-        out = []
-        for i in range(30):
-            truth = (2.0 + 0.05 * i, 2.0 + 0.03 * i, 0.02 * i)
-            r = syn.noisy_scan(ROOM, truth, ANGLES, rng, noise_std_m=0.01)
-            p = slam.update(ANGLES, r, 0.1 * i)
-            out.append((p.x, p.y, p.theta, p.score, p.status))
-        return out
+        return _room_run(16, 30, (0.05, 0.03, 0.02))[0]
 
     a = run()
     with monkeypatch.context() as m:
