@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from _thread import allocate_lock as _allocate_lock
 from dataclasses import replace
 
 import numpy as np
@@ -45,7 +46,7 @@ from .occupancy_grid import GridMap
 from .occupancy_grid import GridCapError
 from .occupancy_grid import warm_up as warm_up_grid
 from .options import SlamOptions
-from .refine import refine_lm, score_at, warm_up
+from .refine import RefineResult, refine_lm, refine_two_stage, score_at, warm_up
 
 
 MAX_TRAJECTORY = 2_000_000      # poses kept in ``Slam.trajectory`` (~3 days at 7 Hz)
@@ -152,6 +153,88 @@ def _walls_kernel(pts, sums):
 _walls_fn = lazy_kernel(_walls_kernel)
 
 
+def _prep_kernel(pts, search_voxel_m, refine_voxel_m, noise_std_m, noise_frac, search_out, ref_out, var, sums,
+                 counts):
+    """``Slam._match``'s scan preparation in one call (numba; each part the same operations as the
+    call it replaces): ``voxel_filter`` at search_voxel_m (search points) and refine_voxel_m
+    (refinement points) into search_out / ref_out, the refinement points' range-noise variances
+    ``(noise_std_m + noise_frac |p|)^2`` into var, ``_walls_kernel``'s sums of the search points;
+    counts <- [search points, refinement points, wall normals]; returns max |p| of pts."""
+    n = pts.shape[0]
+    rmax = -math.inf
+    for i in range(n):
+        r = math.sqrt(pts[i, 0] * pts[i, 0] + pts[i, 1] * pts[i, 1])
+        if r > rmax:
+            rmax = r
+    if search_voxel_m > 0:
+        counts[0] = _voxel_nb(pts, search_voxel_m, search_out)
+    else:
+        search_out[:n] = pts
+        counts[0] = n
+    if refine_voxel_m > 0:
+        m = _voxel_nb(pts, refine_voxel_m, ref_out)
+    else:
+        ref_out[:n] = pts
+        m = n
+    counts[1] = m
+    for i in range(m):
+        t = noise_std_m + noise_frac * math.sqrt(ref_out[i, 0] * ref_out[i, 0] + ref_out[i, 1] * ref_out[i, 1])
+        var[i] = t * t
+    counts[2] = _walls_nb(search_out[:counts[0]], sums)
+    return rmax
+
+
+def _split_kernel(a, r, yaw, range_min, range_max, av, rv, no_ret, counts):
+    """``Slam._points``' filter for a full field of view without the ignored sector (numba): the
+    finite angles (+ yaw) of the valid returns (finite, range_min..range_max, > 0) into av / rv and
+    of the others into no_ret, in scan order; counts <- [valid, no return]."""
+    nv = 0
+    nn = 0
+    for i in range(a.shape[0]):
+        ai = a[i]
+        if not math.isfinite(ai):
+            continue
+        ay = ai + yaw
+        ri = r[i]
+        if math.isfinite(ri) and ri >= range_min and ri <= range_max and ri > 0:
+            av[nv] = ay
+            rv[nv] = ri
+            nv += 1
+        else:
+            no_ret[nn] = ay
+            nn += 1
+    counts[0] = nv
+    counts[1] = nn
+
+
+def _polar_kernel(rv, c, s, x0, y0, pts):
+    """pts <- (rv c + x0, rv s + y0) (numba; ``Slam._points``' column_stack)."""
+    for i in range(rv.shape[0]):
+        pts[i, 0] = rv[i] * c[i] + x0
+        pts[i, 1] = rv[i] * s[i] + y0
+
+
+_split_fn = lazy_kernel(_split_kernel)
+_polar_fn = lazy_kernel(_polar_kernel)
+
+
+_voxel_nb = None              # the compiled _voxel_kernel and _walls_kernel, bound by _prep_fn
+_walls_nb = None
+
+
+def _compile_prep():
+    """The compiled ``_prep_kernel`` (its voxel and wall kernels bound first), or None without numba."""
+    global _voxel_nb, _walls_nb
+    voxel, walls = _voxel_fn(), _walls_fn()
+    if voxel is None or walls is None:
+        return None
+    _voxel_nb, _walls_nb = voxel, walls
+    return compile_kernel(_prep_kernel)
+
+
+_prep_fn = lazy(_compile_prep)
+
+
 _voxel_ready = False          # set by warm_up_voxel (bit-identical: numpy before)
 
 
@@ -164,6 +247,17 @@ def warm_up_voxel() -> None:
         walls = _walls_fn()
         if walls is not None:
             walls(np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]]), np.zeros(3))
+        split, polar = _split_fn(), _polar_fn()
+        if split is not None and polar is not None:
+            z = np.zeros(3)
+            split(np.array([0.0, 1.0, np.nan]), np.array([1.0, 0.0, 2.0]), 0.0, 0.1, 12.0, z.copy(), z.copy(),
+                  z.copy(), np.zeros(2, np.int64))
+            polar(z, z, z, 0.0, 0.0, np.empty((3, 2)))
+        prep = _prep_fn()
+        if prep is not None:
+            pts = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+            prep(pts, 0.1, 0.03, 0.01, 0.01, np.empty((4, 2)), np.empty((4, 2)), np.empty(4), np.zeros(3),
+                 np.zeros(3, np.int64))
         _voxel_ready = True
 
 
@@ -219,7 +313,7 @@ class _GridWorker:
                 job.result = job.fn(*job.args)
             except BaseException as exc:  # noqa: BLE001 - re-raised in the scan thread by wait()
                 job.error = exc
-            job.done.set()
+            job.finish()
 
     def stop(self, timeout_s: float = 10.0) -> None:
         """Run the queued jobs, then end the thread (at exit: a daemon thread still inside OpenCV
@@ -238,14 +332,18 @@ class _GridJob:
     __slots__ = ("fn", "args", "done", "error", "result")
 
     def __init__(self, fn, args) -> None:
-        import threading  # noqa: PLC0415
-
         self.fn, self.args, self.error, self.result = fn, args, None, None
-        self.done = threading.Event()
+        self.done = _allocate_lock()    # held until the job ran (a bare lock: an Event's Condition costs more)
+        self.done.acquire()
+
+    def finish(self) -> None:
+        """Mark the job done (the worker, after setting result / error)."""
+        self.done.release()
 
     def wait(self):
         """Wait for the job; its return value (re-raises its exception)."""
-        self.done.wait()
+        self.done.acquire()
+        self.done.release()             # later waits return at once
         if self.error is not None:
             raise self.error
         return self.result
@@ -392,6 +490,20 @@ class Slam:
         r = np.asarray(ranges_m, np.float64).ravel()
         if a.shape != r.shape:
             raise SlamInputError(f"scan angles ({a.size}) and ranges ({r.size}) differ in length")
+        split = _split_fn() if _voxel_ready and o.fov_width_rad >= 2 * math.pi and not o.ignore_human else None
+        if split is not None:   # the lines below in two compiled passes around numpy's cos / sin (same values)
+            n = len(a)
+            av, rv, no_ret = np.empty(n), np.empty(n), np.empty(n)
+            counts = np.zeros(2, np.int64)
+            split(a, r, float(o.lidar_yaw_rad), float(o.range_min_m), float(o.range_max_m), av, rv, no_ret, counts)
+            n_valid = int(counts[0])
+            if n_valid < o.min_valid_points:
+                raise SlamInputError(f"scan has {n_valid} valid returns of {a.size} samples "
+                                     f"(< min_valid_points {o.min_valid_points}); skipped")
+            av, rv = av[:n_valid], rv[:n_valid]
+            pts = np.empty((n_valid, 2))
+            _polar_fn()(rv, np.cos(av), np.sin(av), float(o.lidar_x_m), float(o.lidar_y_m), pts)
+            return pts, no_ret[:counts[1]]
         keep = np.isfinite(a)
         if o.fov_width_rad < 2 * math.pi:
             d = np.abs((a - o.fov_center_rad + math.pi) % (2 * math.pi) - math.pi)
@@ -489,7 +601,9 @@ class Slam:
                 pose, score, accepted = self.pose, 1.0, True
             else:
                 pred, sxy, sth = self._prediction(stamp)
-                self.last_cov = np.diag([sxy * sxy, sxy * sxy, sth * sth])
+                self.last_cov = cov = np.zeros((3, 3))     # np.diag's values, without its list
+                cov[0, 0] = cov[1, 1] = sxy * sxy
+                cov[2, 2] = sth * sth
                 pose, score, accepted = self._match(pts, pred, sxy, sth)
                 if not accepted:
                     status = "lost" if self._rejects_in_row >= o.lost_after_rejects else "rejected"
@@ -566,22 +680,34 @@ class Slam:
         if given:       # a given prior: the window covers search_window_sigma of its stds (capped)
             lin_w = max(lin_w, min(o.search_window_sigma * sxy, o.search_linear_max_m))
             ang_w = max(ang_w, min(o.search_window_sigma * sth, o.search_angular_max_rad))
-        if o.matcher == "bruteforce":
-            lin = max(o.range_x_cells, o.range_y_cells) / 2 * res + res
-            search_pts = pts
-        else:
-            lin = lin_w + (1 << (o.search_levels - 1)) * res
-            search_pts = voxel_filter(pts, o.search_voxel_m)
-        reach = float(np.sqrt((pts * pts).sum(axis=1)).max()) + lin + 2 * res
-        # what needs no field first: a field rebuild waits for the previous scan's grid update
-        ref_pts = voxel_filter(pts, o.refine_voxel_m)
-
         def noise_var(p: np.ndarray) -> np.ndarray:
             return (o.range_noise_std_m + o.range_noise_frac * np.sqrt((p * p).sum(axis=1))) ** 2
 
-        if o.uses_refinement:
-            var = noise_var(ref_pts)
-            walls = self._wall_information(search_pts)
+        prep = _prep_fn() if (_voxel_ready and o.matcher != "bruteforce" and o.uses_refinement
+                              and o.refine_prior_degenerate_weight <= 0 and pts.dtype == np.float64) else None
+        # what needs no field first: a field rebuild waits for the previous scan's grid update
+        if prep is not None:    # the lines below in one compiled call (same values)
+            lin = lin_w + (1 << (o.search_levels - 1)) * res
+            n = len(pts)
+            search_buf, ref_buf, var, sums = np.empty((n, 2)), np.empty((n, 2)), np.empty(n), np.zeros(3)
+            counts = np.zeros(3, np.int64)
+            rmax = prep(np.ascontiguousarray(pts), float(o.search_voxel_m), float(o.refine_voxel_m),
+                        float(o.range_noise_std_m), float(o.range_noise_frac), search_buf, ref_buf, var, sums, counts)
+            reach = float(rmax) + lin + 2 * res
+            search_pts, ref_pts, var = search_buf[:counts[0]], ref_buf[:counts[1]], var[:counts[1]]
+            walls = self._wall_matrix(sums) if counts[2] >= 3 else np.zeros((2, 2))
+        else:
+            if o.matcher == "bruteforce":
+                lin = max(o.range_x_cells, o.range_y_cells) / 2 * res + res
+                search_pts = pts
+            else:
+                lin = lin_w + (1 << (o.search_levels - 1)) * res
+                search_pts = voxel_filter(pts, o.search_voxel_m)
+            reach = float(np.sqrt((pts * pts).sum(axis=1)).max()) + lin + 2 * res
+            ref_pts = voxel_filter(pts, o.refine_voxel_m)
+            if o.uses_refinement:
+                var = noise_var(ref_pts)
+                walls = self._wall_information(search_pts)
         lf = self._likelihood(pred, reach)
         if o.matcher == "bruteforce":
             if lf.cache.get("u8") is None:
@@ -601,12 +727,20 @@ class Slam:
             kw = {"kernel": o.refine_kernel}
             if o.refine_prior_weight > 0 or o.refine_prior_rotation_weight > 0 or o.refine_prior_degenerate_weight > 0:
                 kw |= {"prior": pred, "prior_weight": self._prior_weights(walls, pred[2], len(ref_pts), sxy, sth)}
-            if o.refine_final_sigma_m > 0 and o.refine_coarse_on_search_points:
+            two = None
+            if (o.refine_final_sigma_m > 0 and not o.refine_coarse_on_search_points and "prior" in kw
+                    and o.refine_kernel != "numpy"):
+                # both stages and the final score in one compiled call (None: not applicable / not loaded)
+                two = refine_two_stage(lf, o.refine_final_sigma_m, ref_pts, *pose, iterations=o.refine_iterations,
+                                       extra_var_m2=var, prior=kw["prior"], prior_weight=kw["prior_weight"])
+            if two is not None:
+                r = RefineResult(two[0], two[1], two[2], two[3], 0)
+            elif o.refine_final_sigma_m > 0 and o.refine_coarse_on_search_points:
                 r = refine_lm(lf, search_pts, *pose, iterations=o.refine_iterations,
                               extra_var_m2=noise_var(search_pts), **kw)
             else:
                 r = refine_lm(lf, ref_pts, *pose, iterations=o.refine_iterations, extra_var_m2=var, **kw)
-            if o.refine_final_sigma_m > 0:
+            if o.refine_final_sigma_m > 0 and two is None:
                 sharp = self._sharp[1] if self._sharp is not None and self._sharp[0] is lf else None
                 if sharp is None:       # shares data, wall lines and cache; one per field (not in lf.cache:
                     sharp = replace(lf, sigma_m=o.refine_final_sigma_m)   # a cycle would keep old fields alive)
@@ -647,8 +781,7 @@ class Slam:
             sums = np.zeros(3)
             if fn(np.ascontiguousarray(pts), sums) < 3:
                 return np.zeros((2, 2))
-            ref = self.options.match_points_ref
-            return np.array([[sums[0], sums[1]], [sums[1], sums[2]]]) / ref
+            return self._wall_matrix(sums)
         ang = np.arctan2(pts[:, 1], pts[:, 0])
         p = pts[np.argsort(ang)]
         if len(p) >= 3:     # t[i] = p[i + 1] - p[i - 1], cyclic (np.roll's values, without its copies)
@@ -665,6 +798,10 @@ class Slam:
             n = np.column_stack([-t[ok, 1], t[ok, 0]]) / ln[ok, None]
             m = n.T @ n / self.options.match_points_ref
         return m
+
+    def _wall_matrix(self, sums: np.ndarray) -> np.ndarray:
+        """``_wall_information`` from the compiled sums (xx, xy, yy) of its normals."""
+        return np.array([[sums[0], sums[1]], [sums[1], sums[2]]]) / self.options.match_points_ref
 
     def _prior_weights(self, m: np.ndarray, theta: float, n: int, sxy: float, sth: float) -> np.ndarray:
         """LM prior weights (map-frame axes; the diagonal (3,) when the degenerate term is off, else
