@@ -82,6 +82,8 @@ class ExplorerOptions:
     room_penalty_m: float = 8.0  # ours: frontiers outside the robot's room (rooms.py) count this much more
     #                             path while its room has any left: finish the room first (0 = off)
     room_door_m: float = 1.0  # rooms are the free space wider than this (doors are narrower) [m]
+    room_open_unknown_m2: float = 4.0  # unknown regions smaller than this count as open in rooms (shadows);
+    #                                    larger ones (the unexplored rest) do not (inf = all, as before) [m^2]
     room_tour: bool = True  # ours: when the robot's room has no candidate left, the next room is the
     #                         first of the shortest open tour over the rooms with candidates (one per
     #                         room, its nearest; path distances), not simply the nearest frontier's:
@@ -133,6 +135,8 @@ class ExplorerOptions:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"explore: {name} must be a finite number >= 0, got {value!r}")
+        if not self.room_open_unknown_m2 >= 0:  # inf allowed (every unknown region open)
+            raise ValueError(f"explore: room_open_unknown_m2 must be >= 0, got {self.room_open_unknown_m2!r}")
         if self.goal_timeout_speed_mps <= 0:
             raise ValueError("explore: goal_timeout_speed_mps must be > 0")
         if self.tour_nodes < 1:
@@ -548,7 +552,7 @@ class Explorer:
         cm = self.costmap
         if o.room_penalty_m <= 0 or cm is None or self._pose is None:
             return [0.0] * len(cands)
-        labels = room_labels(cm, 0.5 * o.room_door_m)
+        labels = room_labels(cm, 0.5 * o.room_door_m, open_unknown_m2=o.room_open_unknown_m2)
         r, c = cm.world_to_cell(self._pose[0], self._pose[1])
         here = int(labels[r, c]) if cm.contains(r, c) else 0
         rooms = [int(labels[cm.world_to_cell(*k.goal)]) for k in cands]

@@ -38,6 +38,20 @@ def test_a_door_splits_two_rooms_and_cells_by_a_wall_belong_to_their_own_side():
     assert len(np.unique(wide)) == 1
 
 
+def test_a_large_unknown_region_does_not_join_the_rooms_it_borders():
+    grid = two_rooms()
+    grid[10:52, 40:80] = -1  # 4.2 m^2 unseen across the wall and its door: the unexplored rest
+    cm = Costmap.from_grid(grid, RES, 0.0, 0.0)
+    joined = room_labels(cm)  # every unknown region open: one room through the unknown
+    assert joined[30, 20] == joined[30, 100] > 0
+    split = room_labels(cm, open_unknown_m2=4.0)
+    assert split[30, 20] > 0 and split[30, 100] > 0 and split[30, 20] != split[30, 100]
+    grid = two_rooms()
+    grid[20:32, 20:32] = -1  # a 0.36 m^2 shadow inside the left room stays open: still two rooms
+    labels = room_labels(Costmap.from_grid(grid, RES, 0.0, 0.0), open_unknown_m2=4.0)
+    assert len(np.unique(labels)) == 2 and labels[26, 26] == labels[30, 10]
+
+
 def explore_once(grid, pose, **options):
     ex = Explorer(opts(**options))
     ex.set_pose(*pose, 0.0)
