@@ -24,7 +24,9 @@ region the robot is in, then move on - and the robot drives to the first of them
 is re-planned at every selection; the previous tour's next frontier is kept unless the new
 tour is ``tour_hysteresis_m`` shorter (no flip-flopping between directions). The room comes
 first: while the robot's room (rooms.py: the free space wider than a door) has a candidate,
-every candidate in another room counts ``room_penalty_m`` more path. Ours skips a frontier whose
+every candidate in another room counts ``room_penalty_m`` more path; when it has none, the
+room to finish next is the first of the shortest open tour over the rooms with candidates
+(``room_tour``), and the same penalty applies outside it. Ours skips a frontier whose
 unknown side is an enclosed pocket smaller than ``min_pocket_m2`` (frontiers.py: the largest
 connected unknown region it borders): a shadow behind a box or a sliver along a wall, which no
 trip can turn into more than that much map.
