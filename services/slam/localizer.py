@@ -112,7 +112,14 @@ class LocalizerOptions:
     hyp_margin: float = 1.0             # a tracked fix: every other hypothesis disagrees more by this many
     #                                     scans' worth of beams (summed shares of disagreeing beams)
     hyp_margin_ratio: float = 2.0       # ... and at least this many times as much as the fix
+    unmapped_weight: float = 0.5        # ... the fix's disagreement taken at its worst case there: plus this share of
+    #                                     its beams into unknown space (no evidence either way, so they may be wrong:
+    #                                     a look-alike judged on few mapped beams must not beat a place judged on
+    #                                     many; the others' best case, without them); 0: unknown space is neutral
     hyp_min_travel_m: float = 1.0       # a tracked fix needs the robot to have moved this far since the search [m]
+    hyp_min_counted: float = 0.85       # ... and this share of its beams since the search to meet mapped space: the
+    #                                     rest the map cannot explain, and the truth may be a place it never saw (a
+    #                                     fix with 74 % was a look-alike of a barely mapped corner, turned 90 deg)
     hyp_drop_margin: float = 2.0        # a hypothesis disagreeing this many scans' worth more than the best is dropped
     hyp_kill_after: int = 2             # misses in a row drop a hypothesis
     hyp_beams: int = 180                # beams ray-cast per hypothesis and tracked scan
@@ -146,7 +153,7 @@ class LocalizerOptions:
                      "agreement_margin", "min_counted", "max_see_through", "max_next_agreement",
                      "close_next_agreement", "close_min_agreement", "hyp_seed_agreement", "hyp_min_agreement",
                      "path_margin", "elsewhere_ratio", "unknown_likelihood", "rival_min_counted",
-                     "rival_contradiction_margin",
+                     "rival_contradiction_margin", "unmapped_weight", "hyp_min_counted",
                      "hyp_max_see_through"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0 <= v <= 1):
@@ -364,6 +371,8 @@ class Hypothesis:
     #                             the right place on an exact map; beams into unknown space are no evidence
     #                             either way, so a place the map barely saw is not behind for it (per counted
     #                             beam it was, and a well-mapped look-alike won against the truth there)
+    unmapped: float = 0.0       # the same sum of the share of valid beams into unknown space (not counted): what
+    #                             the map cannot check there, so not ahead for it either (Localizer._worst)
 
     @property
     def agreement(self) -> float:
@@ -576,7 +585,8 @@ class Localizer:
         pose, score = self._refine(points, c)
         g, n, tot, th = self._ray_cast(pose, scans, per_scan)
         return Hypothesis(pose[0], pose[1], pose[2], score=score, bnb_score=float(getattr(c, "score", 0.0)),
-                          good=g, counted=n, total=tot, through=th, disagreement=(n - g) / tot if tot else 1.0)
+                          good=g, counted=n, total=tot, through=th, disagreement=(n - g) / tot if tot else 1.0,
+                          unmapped=(tot - n) / tot if tot else 0.0)
 
     def _window(self, m: BranchAndBoundMatcher, hint) -> tuple[float, float, float, float, float]:
         """Search window (centre x, y, theta, +- translation [m], +- rotation [rad]): around the hint, else the map."""
@@ -752,28 +762,30 @@ class Localizer:
         self._hyps = merged
         if not merged:
             return None, f"all {before} hypotheses ruled out as the robot moved; searching again"
-        merged.sort(key=lambda h: h.disagreement)
+        merged, k = self._rank(merged)
         top = merged[0]
-        # a hypothesis far behind the best will not catch up: stop spending CPU on it
-        merged = [h for h in merged if h.disagreement - top.disagreement <= o.hyp_drop_margin]
+        worst = self._worst(top)
         self._hyps = merged
         why = self._check(top)
         if why:
             return None, f"{why}; tracking {len(merged)} hypotheses"
         if top.misses:
             return None, f"best hypothesis ({top.x:.2f}, {top.y:.2f}) disagrees with this scan; tracking {len(merged)}"
+        if top.counted_share < o.hyp_min_counted:
+            # the candidates were places the map knows; a robot in a place it barely saw (the truth, never
+            # among them) can look like one of those and be unexplained only where its beams meet unknown space
+            return None, (f"best hypothesis ({top.x:.2f}, {top.y:.2f}): only {top.counted_share:.0%} of its beams "
+                          f"since the search meet mapped space (< {o.hyp_min_counted:.0%}); tracking {len(merged)}")
         if self._travel < o.hyp_min_travel_m:
             # a 360 deg lidar turning on the spot sees nothing new: only moving tells places apart
             return None, (f"ambiguous: {len(merged)} hypotheses, the robot moved {self._travel:.2f} m since the "
                           f"search (< {o.hyp_min_travel_m:g} m)")
-        if len(merged) > 1 and (merged[1].disagreement - top.disagreement < o.hyp_margin
-                                or merged[1].disagreement < o.hyp_margin_ratio * top.disagreement):
-            k = merged[1]
+        if k is not None and self._holds_back(k, top):
             return None, (f"ambiguous: ({top.x:.2f}, {top.y:.2f}) and ({k.x:.2f}, {k.y:.2f}) disagree with "
-                          f"{top.disagreement:.2f} and {k.disagreement:.2f} scans' worth of beams over {top.scans} "
-                          f"scans (< {o.hyp_margin:g} or x{o.hyp_margin_ratio:g} apart); "
-                          f"tracking {len(merged)} hypotheses")
-        a_next = merged[1].agreement if len(merged) > 1 else 0.0
+                          f"{worst:.2f} (worst case, {top.unmapped:.1f} unmapped) and {k.disagreement:.2f} scans' "
+                          f"worth of beams over {top.scans} scans (< {o.hyp_margin:g} or x{o.hyp_margin_ratio:g} "
+                          f"apart); tracking {len(merged)} hypotheses")
+        a_next = k.agreement if k is not None else 0.0
         m = self.matcher()
         scans = current + list(history or [])
         pts = self._cloud(scans)
@@ -786,6 +798,38 @@ class Localizer:
         if why:
             return None, why
         return replace(fix, cpu_s=time.process_time() - t0), ""
+
+    def _worst(self, h: Hypothesis) -> float:
+        """A hypothesis's disagreement at its worst case: its beams into unknown space (which the map
+        cannot check) taken as disagreeing at ``unmapped_weight`` [scans' worth of beams]."""
+        return h.disagreement + self.options.unmapped_weight * h.unmapped
+
+    def _rank(self, hyps: list[Hypothesis]) -> tuple[list[Hypothesis], Hypothesis | None]:
+        """(the hypotheses worth tracking on, the best first; the closest other at its best case, or None).
+
+        The best is the one least in disagreement at its worst case (:meth:`_worst`: its beams into
+        unknown space may disagree), the others are judged at their best (those beams agree): a
+        look-alike judged on few mapped beams neither beats nor drops a place judged on many - the
+        truth, which every mapped beam a SLAM map's small errors can cost (a barely mapped look-alike,
+        ahead on contradicted beams only for lack of mapped ones, was accepted that way: 1 wrong fix in
+        50 on the SLAM-made map). A hypothesis that trails the best by ``hyp_drop_margin`` even at its
+        best will not catch up and is dropped (it stops costing CPU)."""
+        ranked = sorted(hyps, key=self._worst)
+        if not ranked:
+            return ranked, None
+        top = ranked[0]
+        worst = self._worst(top)
+        kept = [top] + [h for h in ranked[1:] if h.disagreement - worst <= self.options.hyp_drop_margin]
+        k = min(kept[1:], key=lambda h: h.disagreement) if len(kept) > 1 else None
+        return kept, k
+
+    def _holds_back(self, k: Hypothesis, top: Hypothesis) -> bool:
+        """``k`` at its best case (its disagreement, unknown space neutral) does not trail ``top`` at
+        its worst (:meth:`_worst`) by ``hyp_margin`` scans' worth and ``hyp_margin_ratio`` times as much:
+        ``top`` is not a fix yet."""
+        o = self.options
+        worst = self._worst(top)
+        return k.disagreement - worst < o.hyp_margin or k.disagreement < o.hyp_margin_ratio * worst
 
     def _update_hypothesis(self, h: Hypothesis, pose, score: float, pred, current, live: list) -> None:
         """Ray-cast the current scan at a hypothesis's matched pose; add up its evidence; keep it in
@@ -807,6 +851,7 @@ class Localizer:
         h.through += th
         h.scans += 1
         h.disagreement += (n - g) / tot if tot else 1.0
+        h.unmapped += (tot - n) / tot if tot else 0.0
         h.misses = 0 if ok else h.misses + 1
         if h.misses < o.hyp_kill_after:
             live.append(h)
@@ -841,8 +886,8 @@ class Localizer:
         # Only where the map knows the place: where most beams meet unknown space the few mapped ones
         # (a SLAM tour's corridor, its walls a cell or two off) are too thin a sample to extrapolate
         # (the truth in a barely mapped corridor was judged beaten that way: 1 wrong fix in 50)
-        est = contradicts * (top.scans + 1)
-        return est - top.disagreement < o.hyp_margin or est < o.hyp_margin_ratio * top.disagreement
+        est = replace(h, disagreement=contradicts * (top.scans + 1))
+        return self._holds_back(est, top)
 
     def _path_evidence(self, pose, exclude) -> tuple[float, float, float, float]:
         """Beam counts (agreeing, counted, valid, seeing through) of up to ``replay_scans`` older key
@@ -915,6 +960,7 @@ class Localizer:
                     # its share of disagreeing beams along the path, as if tracked since the search
                     h.scans = top.scans
                     h.disagreement = (h.counted - h.good) / h.total * (top.scans + 1) if h.total else top.scans + 1.0
+                    h.unmapped = (1.0 - h.counted_share) * (top.scans + 1)
                     self._hyps.append(h)
                 return (f"ambiguous: ({top.x:.2f}, {top.y:.2f}) agrees {a_top:.0%} along the path, "
                         f"({h.x:.2f}, {h.y:.2f}) {h.agreement:.0%} of {h.counted_share:.0%} mapped; "

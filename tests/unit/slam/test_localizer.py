@@ -397,3 +397,82 @@ def test_older_scans_of_the_path_contradict_a_place_that_fits_only_lately():
     assert tot2 > 0 and (n2 - g2) / tot2 > 0.2, (g2, n2, tot2)
     # none kept, or none asked for: no evidence
     assert loc._path_evidence(poses[-1], loc._path) == (0.0, 0.0, 0.0, 0.0)
+
+
+def test_a_look_alike_judged_on_few_mapped_beams_does_not_beat_the_truth():
+    """Hypotheses are compared with the best at its worst case (its beams into unknown space taken as
+    disagreeing at ``unmapped_weight``) and the others at their best: a barely mapped look-alike, ahead
+    on contradicted beams only for lack of mapped ones, neither beats nor drops the truth, whose every
+    mapped beam a SLAM map's small errors can cost (the wrong fix on the SLAM-made map: the truth at
+    1.73 scans' worth of contradicted beams over 49 scans, the look-alike at 0.5 with 81 % of its beams
+    unmapped, accepted as 1.2 ahead); a look-alike contradicted on mapped space still loses."""
+    from services.slam.localizer import Hypothesis
+
+    loc = localizer()
+    o = loc.options
+    assert o.unmapped_weight > 0
+
+    def hyp(disagreement, unmapped, scans=49):
+        return Hypothesis(0.0, 0.0, 0.0, scans=scans, disagreement=disagreement, unmapped=unmapped)
+
+    truth = hyp(1.73, 1.5)                  # 97 % of its beams mapped, a SLAM map's 3.5 % contradicted
+    barely = hyp(0.5, 0.81 * 50)            # 19 % mapped: little to contradict
+    # the rule it replaced (unknown space neutral for the best too) would accept the look-alike
+    assert barely.disagreement + o.hyp_margin <= truth.disagreement
+    assert truth.disagreement >= o.hyp_margin_ratio * barely.disagreement
+    kept, k = loc._rank([barely, truth])
+    assert kept[0] is truth and k is barely                # the truth ranks first, the look-alike kept
+    assert loc._holds_back(barely, truth)                  # ... and holds it back: no fix yet
+    assert loc._holds_back(truth, barely)                  # nor the other way round
+    # a look-alike far behind even at its best, with the truth well mapped, is dropped: the truth may win
+    wrong = hyp(1.73 + o.hyp_drop_margin + 1.0, 1.5)
+    kept, k = loc._rank([wrong, hyp(0.3, 1.0)])
+    assert len(kept) == 1 and kept[0] is not wrong and k is None
+    kept, k = loc._rank([hyp(0.3, 1.0), hyp(2.0, 1.0)])    # well mapped both: 1.5 ahead, x4 - a fix
+    assert not loc._holds_back(k, kept[0])
+    # the barely mapped place ranking first would not drop the truth either (the truth 2.5 ahead at its best)
+    kept, k = loc._rank([hyp(0.1, 2.0), hyp(2.6, 1.0), hyp(0.05, 40.0)])
+    assert len(kept) == 3
+
+
+def test_a_rival_elsewhere_is_judged_against_the_fixs_worst_case():
+    """A place found elsewhere rivals a tracked fix whose beams partly meet unknown space when, tracked
+    since the search, it would not trail the fix's worst case by the margin."""
+    from services.slam.localizer import Hypothesis
+
+    loc = localizer()
+    counted = 0.9 * 1000.0
+    far = Hypothesis(0.0, 0.0, 0.0, score=0.85, good=0.95 * counted, counted=counted, total=1000.0)  # ~1.8 over 41
+    mapped = Hypothesis(0.0, 0.0, 0.0, scans=40, disagreement=0.4, unmapped=0.0)
+    partly = Hypothesis(0.0, 0.0, 0.0, scans=40, disagreement=0.4, unmapped=0.3 * 41)
+    assert not loc._is_rival(far, 0.96, 0.01, mapped)
+    assert loc._is_rival(far, 0.96, 0.01, partly)
+
+
+def test_a_tracked_fix_needs_most_of_its_beams_on_mapped_space():
+    """A hypothesis left alone after tracking is not accepted while much of its evidence since the
+    search fell on unknown space (< ``hyp_min_counted``): the map cannot explain those beams, and the
+    truth may be a place the map barely saw - never a candidate - that looks like this one (74 %:
+    a look-alike of a barely mapped corner, turned 90 deg). With its beams mapped it is a fix."""
+    from services.slam.localizer import Hypothesis
+
+    truth = (6.5, 3.5, 2.0)
+    world = World(MAP, truth, seed=2)
+    a, r, _q = world.scan()
+    out = {}
+    for share in (0.7, 0.97):
+        loc = localizer()
+        assert loc.options.hyp_min_counted > 0.7
+        pts, _ = loc.slam._points(a, r)
+        loc._hyp_window = loc._window(loc.matcher(), None)
+        loc._travel = 2.0
+        scans, total = 30, 30 * 400.0
+        counted = share * total
+        loc._hyps = [Hypothesis(*truth, score=0.9, good=0.995 * counted, counted=counted, total=total, scans=scans,
+                                disagreement=0.005 * counted / 400.0, unmapped=(1.0 - share) * scans)]
+        out[share] = loc._track_hypotheses(np.asarray(a), np.asarray(r), pts, (0.0, 0.0, 0.0), [])
+    fix, why = out[0.7]
+    assert fix is None and "mapped space" in why, why
+    fix, why = out[0.97]
+    assert fix is not None, why
+    assert math.hypot(fix.x - truth[0], fix.y - truth[1]) < 0.05
