@@ -33,15 +33,21 @@ not guess: the candidates that agree well enough become *hypotheses*, tracked as
   an exact map; beams into unknown space count neither way); ``hyp_kill_after`` contradicted
   scans in a row (agreement < ``hyp_min_agreement``, beams through walls, a low refined score
   where the map knows the place) drop it, and so does falling ``hyp_drop_margin`` behind the best;
+  the best is judged at its worst case (its beams into unknown space added as disagreeing at
+  ``unmapped_weight``), the others at their best (without them): a look-alike judged on few mapped
+  beams neither beats nor drops a place judged on many;
 - a fix: the robot moved at least ``hyp_min_travel_m`` since the search (a 360 deg lidar turning
   on the spot sees nothing new), the best hypothesis passes the single-view checks over its
-  scans, every other one disagrees at least ``hyp_margin`` scans' worth and ``hyp_margin_ratio``
-  times as much, and - in case the right place was never
+  scans, every other one
+  disagrees at least ``hyp_margin`` scans' worth and ``hyp_margin_ratio`` times as much as the
+  best's worst case, and - in case the right place was never
   among the candidates - the best places elsewhere in the search window for the path's key scans
   together (branch and bound on a field where unknown space is neutral, ``elsewhere_searches``)
   all agree at least ``path_margin`` less along the path and contradict more mapped space (each,
   and the fix, also checked with ``replay_scans`` older key scans of the path, chained back from
-  it: a place that fits only the last metres is contradicted by the scans from before), and would
+  it: a place that fits only the last metres is contradicted by the scans from before; a fix with
+  less than ``path_min_counted`` of its beams on mapped space needs that much for its own older key
+  scans: the truth may be a place the map barely saw, never a candidate, that looks like it), and would
   trail the fix by the hypotheses' margin had they been tracked since the search; one that does
   not becomes a hypothesis too, and nothing is accepted yet.
 A robot that stands still, or a perfect look-alike, stays refused ("ambiguous") however long.
@@ -112,14 +118,11 @@ class LocalizerOptions:
     hyp_margin: float = 1.0             # a tracked fix: every other hypothesis disagrees more by this many
     #                                     scans' worth of beams (summed shares of disagreeing beams)
     hyp_margin_ratio: float = 2.0       # ... and at least this many times as much as the fix
-    unmapped_weight: float = 0.5        # ... the fix's disagreement taken at its worst case there: plus this share of
+    unmapped_weight: float = 0.2        # ... the fix's disagreement taken at its worst case there: plus this share of
     #                                     its beams into unknown space (no evidence either way, so they may be wrong:
     #                                     a look-alike judged on few mapped beams must not beat a place judged on
     #                                     many; the others' best case, without them); 0: unknown space is neutral
     hyp_min_travel_m: float = 1.0       # a tracked fix needs the robot to have moved this far since the search [m]
-    hyp_min_counted: float = 0.85       # ... and this share of its beams since the search to meet mapped space: the
-    #                                     rest the map cannot explain, and the truth may be a place it never saw (a
-    #                                     fix with 74 % was a look-alike of a barely mapped corner, turned 90 deg)
     hyp_drop_margin: float = 2.0        # a hypothesis disagreeing this many scans' worth more than the best is dropped
     hyp_kill_after: int = 2             # misses in a row drop a hypothesis
     hyp_beams: int = 180                # beams ray-cast per hypothesis and tracked scan
@@ -132,6 +135,11 @@ class LocalizerOptions:
     #                                     robot was lost (spread along it, chained back from the place; 0: none)
     path_scans: int = 64                # key scans of the path kept for that (the newest)
     path_margin: float = 0.02           # ... each must agree this much less than the fix over the path's key scans
+    path_min_counted: float = 0.85      # a fix with less than this share of its beams on mapped space (its scans since
+    #                                     the search) needs it for its own older key scans, chained back from it: a
+    #                                     look-alike of a place the map barely saw (the truth, never a candidate) is
+    #                                     judged on few mapped beams, and the path that led to it runs through unmapped
+    #                                     space too (a fix 74 % mapped, its path less, was turned 90 deg)
     elsewhere_ratio: float = 0.6        # ... places scoring >= this x the fix (unknown space neutral) are compared
     unknown_likelihood: float = 0.5     # ... the score of a point in unknown space there (0..1)
     rival_min_counted: float = 0.08     # ... one contradicting no more than the fix is a rival if this share is mapped
@@ -153,7 +161,7 @@ class LocalizerOptions:
                      "agreement_margin", "min_counted", "max_see_through", "max_next_agreement",
                      "close_next_agreement", "close_min_agreement", "hyp_seed_agreement", "hyp_min_agreement",
                      "path_margin", "elsewhere_ratio", "unknown_likelihood", "rival_min_counted",
-                     "rival_contradiction_margin", "unmapped_weight", "hyp_min_counted",
+                     "rival_contradiction_margin", "unmapped_weight", "path_min_counted",
                      "hyp_max_see_through"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0 <= v <= 1):
@@ -771,11 +779,6 @@ class Localizer:
             return None, f"{why}; tracking {len(merged)} hypotheses"
         if top.misses:
             return None, f"best hypothesis ({top.x:.2f}, {top.y:.2f}) disagrees with this scan; tracking {len(merged)}"
-        if top.counted_share < o.hyp_min_counted:
-            # the candidates were places the map knows; a robot in a place it barely saw (the truth, never
-            # among them) can look like one of those and be unexplained only where its beams meet unknown space
-            return None, (f"best hypothesis ({top.x:.2f}, {top.y:.2f}): only {top.counted_share:.0%} of its beams "
-                          f"since the search meet mapped space (< {o.hyp_min_counted:.0%}); tracking {len(merged)}")
         if self._travel < o.hyp_min_travel_m:
             # a 360 deg lidar turning on the spot sees nothing new: only moving tells places apart
             return None, (f"ambiguous: {len(merged)} hypotheses, the robot moved {self._travel:.2f} m since the "
@@ -940,6 +943,14 @@ class Localizer:
         per_scan = max(60, 360 // len(scans))
         g, n, tot, th = self._ray_cast((top.x, top.y, top.theta), scans, per_scan)
         pe = self._path_evidence((top.x, top.y, top.theta), scans)
+        if top.counted_share < o.path_min_counted and pe[2] > 0 and pe[1] < o.path_min_counted * pe[2]:
+            # judged on few mapped beams, and the path that led there (the older key scans, chained back
+            # from it) runs through space the map barely saw too: the robot may be somewhere the map never
+            # saw that looks like this place (the truth in a barely mapped corner is no candidate). One of
+            # the two mapped is enough: the truth's path may cross unmapped space, and its view may look
+            # into it
+            return (f"the path to ({top.x:.2f}, {top.y:.2f}): {top.counted_share:.0%} of its beams and "
+                    f"{pe[1] / pe[2]:.0%} of its older scans' meet mapped space (< {o.path_min_counted:.0%})")
         g, n, tot = g + pe[0], n + pe[1], tot + pe[2]
         a_top = g / n if n else 0.0
         c_top = (n - g) / tot if tot else 1.0

@@ -430,9 +430,10 @@ def test_a_look_alike_judged_on_few_mapped_beams_does_not_beat_the_truth():
     assert len(kept) == 1 and kept[0] is not wrong and k is None
     kept, k = loc._rank([hyp(0.3, 1.0), hyp(2.0, 1.0)])    # well mapped both: 1.5 ahead, x4 - a fix
     assert not loc._holds_back(k, kept[0])
-    # the barely mapped place ranking first would not drop the truth either (the truth 2.5 ahead at its best)
-    kept, k = loc._rank([hyp(0.1, 2.0), hyp(2.6, 1.0), hyp(0.05, 40.0)])
-    assert len(kept) == 3
+    # nor is the truth dropped for trailing a barely mapped place by more than hyp_drop_margin at its best
+    barely, truth = hyp(0.05, 40.0), hyp(o.hyp_drop_margin + 0.3, 1.0)
+    kept, k = loc._rank([barely, truth])
+    assert kept == [truth, barely] and k is barely
 
 
 def test_a_rival_elsewhere_is_judged_against_the_fixs_worst_case():
@@ -449,30 +450,53 @@ def test_a_rival_elsewhere_is_judged_against_the_fixs_worst_case():
     assert loc._is_rival(far, 0.96, 0.01, partly)
 
 
-def test_a_tracked_fix_needs_most_of_its_beams_on_mapped_space():
-    """A hypothesis left alone after tracking is not accepted while much of its evidence since the
-    search fell on unknown space (< ``hyp_min_counted``): the map cannot explain those beams, and the
-    truth may be a place the map barely saw - never a candidate - that looks like this one (74 %:
-    a look-alike of a barely mapped corner, turned 90 deg). With its beams mapped it is a fix."""
-    from services.slam.localizer import Hypothesis
 
-    truth = (6.5, 3.5, 2.0)
-    world = World(MAP, truth, seed=2)
-    a, r, _q = world.scan()
-    out = {}
-    for share in (0.7, 0.97):
-        loc = localizer()
-        assert loc.options.hyp_min_counted > 0.7
-        pts, _ = loc.slam._points(a, r)
+def test_a_fix_whose_path_runs_through_unmapped_space_is_not_accepted():
+    """A fix judged on few mapped beams (< ``path_min_counted`` of them over its scans) needs its older
+    key scans of the path, chained back from it, mapped: a place the map knows can look like one it
+    barely saw (the truth, never a candidate there), and the path that led to the look-alike then runs
+    through unmapped space (a fix 74 % mapped was turned 90 deg). The same path on the whole map
+    passes, and so does the fix on the half map when its own beams are mostly mapped."""
+    from dataclasses import replace as dc_replace
+
+    from services.slam.localizer import Hypothesis
+    from services.slam.slam import compose
+
+    unknown = MAP.unknown.copy()
+    occupied = MAP.occupied.copy()
+    cols = int((10.5 - MAP.origin_x) / MAP.resolution)
+    unknown[:, cols:] = True                  # the map never saw x > 10.5 m
+    occupied[:, cols:] = False
+    half = dc_replace(MAP, unknown=unknown, occupied=occupied)
+    world = World(MAP, (8.0, 7.0, 3.1), seed=9)
+    frame = (-2.0, 1.0, 0.7)                  # the scratch map's own frame
+    poses = [(14.0 - 1.0 * k, 7.0 + 0.05 * (k % 2), 3.1) for k in range(7)]     # driving west, to x = 8 m
+    whys = {}
+    for name, image in (("whole", MAP), ("half", half)):
+        opts = SlamOptions(grow=False)
+        slam = Slam(opts)
+        slam.import_state(grid_state_from_map(image, opts))
+        loc = Localizer(slam, "localizing", need_fix=True)
+        assert loc.options.path_min_counted > 0.5
+        for x, y, t in poses:
+            assert world.clearance_m(x, y) > 0.3
+            world.set_pose(x, y, t)
+            a, r, _q = world.scan()
+            pts, _ = slam._points(a, r)
+            loc._path.append((a, r, pts, compose(frame, (x, y, t))))
+        loc._scratch_pose = loc._path[-1][3]
+        a, r, pts, _p = loc._path[-1]
+        scans = [(a, r, pts, (0.0, 0.0, 0.0))]
         loc._hyp_window = loc._window(loc.matcher(), None)
-        loc._travel = 2.0
-        scans, total = 30, 30 * 400.0
-        counted = share * total
-        loc._hyps = [Hypothesis(*truth, score=0.9, good=0.995 * counted, counted=counted, total=total, scans=scans,
-                                disagreement=0.005 * counted / 400.0, unmapped=(1.0 - share) * scans)]
-        out[share] = loc._track_hypotheses(np.asarray(a), np.asarray(r), pts, (0.0, 0.0, 0.0), [])
-    fix, why = out[0.7]
-    assert fix is None and "mapped space" in why, why
-    fix, why = out[0.97]
-    assert fix is not None, why
-    assert math.hypot(fix.x - truth[0], fix.y - truth[1]) < 0.05
+        top = loc._hypothesis(pts, Hypothesis(*poses[-1]), scans, 360)
+        top.scans = 10
+        loc._hyps = [top]
+        whys[name] = loc._elsewhere(top, pts, loc._cloud(scans), scans, loc.matcher())
+        if name == "half":
+            assert top.counted_share < loc.options.path_min_counted
+            mapped = dc_replace(top, counted=top.total, good=top.total)
+            loc._hyps = [mapped]
+            whys["half, mapped view"] = loc._elsewhere(mapped, pts, loc._cloud(scans), scans, loc.matcher())
+    assert "older scans" in whys["half"] and "mapped space" in whys["half"], whys
+    assert "older scans" not in whys["whole"], whys
+    assert "older scans" not in whys["half, mapped view"], whys
