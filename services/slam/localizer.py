@@ -45,7 +45,7 @@ not guess: the candidates that agree well enough become *hypotheses*, tracked as
   together (branch and bound on a field where unknown space is neutral, ``elsewhere_searches``)
   all agree at least ``path_margin`` less along the path and contradict more mapped space (each,
   and the fix, also checked with ``replay_scans`` older key scans of the path, chained back from
-  it: a place that fits only the last metres is contradicted by the scans from before; a fix with
+  it: a place that fits only the last metres is contradicted by the scans from before; a lone fix with
   less than ``path_min_counted`` of its beams on mapped space needs that much for its own older key
   scans: the truth may be a place the map barely saw, never a candidate, that looks like it), and would
   trail the fix by the hypotheses' margin had they been tracked since the search; one that does
@@ -135,8 +135,8 @@ class LocalizerOptions:
     #                                     robot was lost (spread along it, chained back from the place; 0: none)
     path_scans: int = 64                # key scans of the path kept for that (the newest)
     path_margin: float = 0.02           # ... each must agree this much less than the fix over the path's key scans
-    path_min_counted: float = 0.85      # a fix with less than this share of its beams on mapped space (its scans since
-    #                                     the search) needs it for its own older key scans, chained back from it: a
+    path_min_counted: float = 0.75      # a lone fix (no other hypothesis) with less than this share of its beams on mapped
+    #                                     space (its scans since the search) needs it for its older key scans, chained back from it: a
     #                                     look-alike of a place the map barely saw (the truth, never a candidate) is
     #                                     judged on few mapped beams, and the path that led to it runs through unmapped
     #                                     space too (a fix 74 % mapped, its path less, was turned 90 deg)
@@ -715,7 +715,7 @@ class Localizer:
         # map saw only partly can score less and still be where the robot is: the completeness check
         self._hyps = list(hyps)
         try:
-            why = self._elsewhere(top, points, pts, scans, m)
+            why = self._elsewhere(top, points, pts, scans, m, lone=len(hyps) == 1)
             extra = self._hyps[len(hyps):]
         finally:
             self._hyps = []
@@ -797,7 +797,7 @@ class Localizer:
         fix, why = self._finish(top, points, pts, m, a_next, before, t0, 0)
         if fix is None:
             return None, why
-        why = self._elsewhere(top, points, pts, scans, m)
+        why = self._elsewhere(top, points, pts, scans, m, lone=k is None)
         if why:
             return None, why
         return replace(fix, cpu_s=time.process_time() - t0), ""
@@ -930,25 +930,27 @@ class Localizer:
             s.options = saved
         return good, counted, total, through
 
-    def _elsewhere(self, top: Hypothesis, points: np.ndarray, pts: np.ndarray, scans, m) -> str:
+    def _elsewhere(self, top: Hypothesis, points: np.ndarray, pts: np.ndarray, scans, m, lone: bool = True) -> str:
         """"" when no place of the search window outside the hypotheses fits the path's scans about
         as well as ``top``; else why (and the look-alike is tracked as a new hypothesis).
 
         The places are the best by branch and bound on the field where unknown space is neutral
         (:meth:`open_matcher`, >= ``elsewhere_ratio`` x top's score) for the path's key scans; each
         is ray-cast with those scans and older ones of the path (:meth:`_path_evidence`), as top is;
-        a rival is what :meth:`_is_rival` says."""
+        a rival is what :meth:`_is_rival` says. ``lone``: no other candidate or hypothesis was compared
+        with ``top`` - then one judged on few mapped beams needs its path mapped (``path_min_counted``)."""
         o = self.options
         cx, cy, ct, win, win_t = self._hyp_window
         per_scan = max(60, 360 // len(scans))
         g, n, tot, th = self._ray_cast((top.x, top.y, top.theta), scans, per_scan)
         pe = self._path_evidence((top.x, top.y, top.theta), scans)
-        if top.counted_share < o.path_min_counted and pe[2] > 0 and pe[1] < o.path_min_counted * pe[2]:
+        if lone and top.counted_share < o.path_min_counted and pe[2] > 0 and pe[1] < o.path_min_counted * pe[2]:
             # judged on few mapped beams, and the path that led there (the older key scans, chained back
             # from it) runs through space the map barely saw too: the robot may be somewhere the map never
             # saw that looks like this place (the truth in a barely mapped corner is no candidate). One of
             # the two mapped is enough: the truth's path may cross unmapped space, and its view may look
-            # into it
+            # into it. With a rival tracked, the worst-case rule (_rank) holds a look-alike back: only a
+            # fix with none to compare (the truth, unmapped, never a candidate) needs this
             return (f"the path to ({top.x:.2f}, {top.y:.2f}): {top.counted_share:.0%} of its beams and "
                     f"{pe[1] / pe[2]:.0%} of its older scans' meet mapped space (< {o.path_min_counted:.0%})")
         g, n, tot = g + pe[0], n + pe[1], tot + pe[2]

@@ -452,7 +452,7 @@ def test_a_rival_elsewhere_is_judged_against_the_fixs_worst_case():
 
 
 def test_a_fix_whose_path_runs_through_unmapped_space_is_not_accepted():
-    """A fix judged on few mapped beams (< ``path_min_counted`` of them over its scans) needs its older
+    """A lone fix judged on few mapped beams (< ``path_min_counted`` of them over its scans) needs its older
     key scans of the path, chained back from it, mapped: a place the map knows can look like one it
     barely saw (the truth, never a candidate there), and the path that led to the look-alike then runs
     through unmapped space (a fix 74 % mapped was turned 90 deg). The same path on the whole map
@@ -494,9 +494,12 @@ def test_a_fix_whose_path_runs_through_unmapped_space_is_not_accepted():
         whys[name] = loc._elsewhere(top, pts, loc._cloud(scans), scans, loc.matcher())
         if name == "half":
             assert top.counted_share < loc.options.path_min_counted
+            # with another hypothesis compared (the worst-case rule holds a look-alike back) it is not needed
+            whys["half, not lone"] = loc._elsewhere(top, pts, loc._cloud(scans), scans, loc.matcher(), lone=False)
             mapped = dc_replace(top, counted=top.total, good=top.total)
             loc._hyps = [mapped]
             whys["half, mapped view"] = loc._elsewhere(mapped, pts, loc._cloud(scans), scans, loc.matcher())
     assert "older scans" in whys["half"] and "mapped space" in whys["half"], whys
     assert "older scans" not in whys["whole"], whys
     assert "older scans" not in whys["half, mapped view"], whys
+    assert "older scans" not in whys["half, not lone"], whys
