@@ -118,7 +118,7 @@ class LocalizerOptions:
     hyp_margin: float = 1.0             # a tracked fix: every other hypothesis disagrees more by this many
     #                                     scans' worth of beams (summed shares of disagreeing beams)
     hyp_margin_ratio: float = 2.0       # ... and at least this many times as much as the fix
-    unmapped_weight: float = 0.2        # ... the fix's disagreement taken at its worst case there: plus this share of
+    unmapped_weight: float = 0.05       # ... the fix's disagreement taken at its worst case there: plus this share of
     #                                     its beams into unknown space (no evidence either way, so they may be wrong:
     #                                     a look-alike judged on few mapped beams must not beat a place judged on
     #                                     many; the others' best case, without them); 0: unknown space is neutral
