@@ -38,9 +38,8 @@ not guess: the candidates that agree well enough become *hypotheses*, tracked as
   beams neither beats nor drops a place judged on many;
 - a fix: the robot moved at least ``hyp_min_travel_m`` since the search (a 360 deg lidar turning
   on the spot sees nothing new), the best hypothesis passes the single-view checks over its
-  scans, every other one
-  disagrees at least ``hyp_margin`` scans' worth and ``hyp_margin_ratio`` times as much as the
-  best's worst case, and - in case the right place was never
+  scans, every other one disagrees at least ``hyp_margin`` scans' worth and ``hyp_margin_ratio``
+  times as much as the best's worst case, and - in case the right place was never
   among the candidates - the best places elsewhere in the search window for the path's key scans
   together (branch and bound on a field where unknown space is neutral, ``elsewhere_searches``)
   all agree at least ``path_margin`` less along the path and contradict more mapped space (each,
@@ -135,11 +134,11 @@ class LocalizerOptions:
     #                                     robot was lost (spread along it, chained back from the place; 0: none)
     path_scans: int = 64                # key scans of the path kept for that (the newest)
     path_margin: float = 0.02           # ... each must agree this much less than the fix over the path's key scans
-    path_min_counted: float = 0.75      # a lone fix (no other hypothesis) with less than this share of its beams on mapped
-    #                                     space (its scans since the search) needs it for its older key scans, chained back from it: a
-    #                                     look-alike of a place the map barely saw (the truth, never a candidate) is
-    #                                     judged on few mapped beams, and the path that led to it runs through unmapped
-    #                                     space too (a fix 74 % mapped, its path less, was turned 90 deg)
+    path_min_counted: float = 0.75      # a lone fix (no other hypothesis) with less than this share of its beams on
+    #                                     mapped space (its scans since the search) needs it for its older key scans,
+    #                                     chained back from it: a look-alike of a place the map barely saw (the
+    #                                     truth, never a candidate) is judged on few mapped beams, and the path that
+    #                                     led to it runs through unmapped space too (a fix 74 % mapped: turned 90 deg)
     elsewhere_ratio: float = 0.6        # ... places scoring >= this x the fix (unknown space neutral) are compared
     unknown_likelihood: float = 0.5     # ... the score of a point in unknown space there (0..1)
     rival_min_counted: float = 0.08     # ... one contradicting no more than the fix is a rival if this share is mapped
