@@ -33,15 +33,20 @@ not guess: the candidates that agree well enough become *hypotheses*, tracked as
   an exact map; beams into unknown space count neither way); ``hyp_kill_after`` contradicted
   scans in a row (agreement < ``hyp_min_agreement``, beams through walls, a low refined score
   where the map knows the place) drop it, and so does falling ``hyp_drop_margin`` behind the best;
+  the best is judged at its worst case (its beams into unknown space added as disagreeing at
+  ``unmapped_weight``), the others at their best (without them): a look-alike judged on few mapped
+  beams neither beats nor drops a place judged on many;
 - a fix: the robot moved at least ``hyp_min_travel_m`` since the search (a 360 deg lidar turning
   on the spot sees nothing new), the best hypothesis passes the single-view checks over its
   scans, every other one disagrees at least ``hyp_margin`` scans' worth and ``hyp_margin_ratio``
-  times as much, and - in case the right place was never
+  times as much as the best's worst case, and - in case the right place was never
   among the candidates - the best places elsewhere in the search window for the path's key scans
   together (branch and bound on a field where unknown space is neutral, ``elsewhere_searches``)
   all agree at least ``path_margin`` less along the path and contradict more mapped space (each,
   and the fix, also checked with ``replay_scans`` older key scans of the path, chained back from
-  it: a place that fits only the last metres is contradicted by the scans from before), and would
+  it: a place that fits only the last metres is contradicted by the scans from before; a lone fix with
+  less than ``path_min_counted`` of its beams on mapped space needs that much for its own older key
+  scans: the truth may be a place the map barely saw, never a candidate, that looks like it), and would
   trail the fix by the hypotheses' margin had they been tracked since the search; one that does
   not becomes a hypothesis too, and nothing is accepted yet.
 A robot that stands still, or a perfect look-alike, stays refused ("ambiguous") however long.
@@ -112,6 +117,10 @@ class LocalizerOptions:
     hyp_margin: float = 1.0             # a tracked fix: every other hypothesis disagrees more by this many
     #                                     scans' worth of beams (summed shares of disagreeing beams)
     hyp_margin_ratio: float = 2.0       # ... and at least this many times as much as the fix
+    unmapped_weight: float = 0.05       # ... the fix's disagreement taken at its worst case there: plus this share of
+    #                                     its beams into unknown space (no evidence either way, so they may be wrong:
+    #                                     a look-alike judged on few mapped beams must not beat a place judged on
+    #                                     many; the others' best case, without them); 0: unknown space is neutral
     hyp_min_travel_m: float = 1.0       # a tracked fix needs the robot to have moved this far since the search [m]
     hyp_drop_margin: float = 2.0        # a hypothesis disagreeing this many scans' worth more than the best is dropped
     hyp_kill_after: int = 2             # misses in a row drop a hypothesis
@@ -125,6 +134,11 @@ class LocalizerOptions:
     #                                     robot was lost (spread along it, chained back from the place; 0: none)
     path_scans: int = 64                # key scans of the path kept for that (the newest)
     path_margin: float = 0.02           # ... each must agree this much less than the fix over the path's key scans
+    path_min_counted: float = 0.75      # a lone fix (no other hypothesis) with less than this share of its beams on
+    #                                     mapped space (its scans since the search) needs it for its older key scans,
+    #                                     chained back from it: a look-alike of a place the map barely saw (the
+    #                                     truth, never a candidate) is judged on few mapped beams, and the path that
+    #                                     led to it runs through unmapped space too (a fix 74 % mapped: turned 90 deg)
     elsewhere_ratio: float = 0.6        # ... places scoring >= this x the fix (unknown space neutral) are compared
     unknown_likelihood: float = 0.5     # ... the score of a point in unknown space there (0..1)
     rival_min_counted: float = 0.08     # ... one contradicting no more than the fix is a rival if this share is mapped
@@ -146,7 +160,7 @@ class LocalizerOptions:
                      "agreement_margin", "min_counted", "max_see_through", "max_next_agreement",
                      "close_next_agreement", "close_min_agreement", "hyp_seed_agreement", "hyp_min_agreement",
                      "path_margin", "elsewhere_ratio", "unknown_likelihood", "rival_min_counted",
-                     "rival_contradiction_margin",
+                     "rival_contradiction_margin", "unmapped_weight", "path_min_counted",
                      "hyp_max_see_through"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0 <= v <= 1):
@@ -364,6 +378,8 @@ class Hypothesis:
     #                             the right place on an exact map; beams into unknown space are no evidence
     #                             either way, so a place the map barely saw is not behind for it (per counted
     #                             beam it was, and a well-mapped look-alike won against the truth there)
+    unmapped: float = 0.0       # the same sum of the share of valid beams into unknown space (not counted): what
+    #                             the map cannot check there, so not ahead for it either (Localizer._worst)
 
     @property
     def agreement(self) -> float:
@@ -576,7 +592,8 @@ class Localizer:
         pose, score = self._refine(points, c)
         g, n, tot, th = self._ray_cast(pose, scans, per_scan)
         return Hypothesis(pose[0], pose[1], pose[2], score=score, bnb_score=float(getattr(c, "score", 0.0)),
-                          good=g, counted=n, total=tot, through=th, disagreement=(n - g) / tot if tot else 1.0)
+                          good=g, counted=n, total=tot, through=th, disagreement=(n - g) / tot if tot else 1.0,
+                          unmapped=(tot - n) / tot if tot else 0.0)
 
     def _window(self, m: BranchAndBoundMatcher, hint) -> tuple[float, float, float, float, float]:
         """Search window (centre x, y, theta, +- translation [m], +- rotation [rad]): around the hint, else the map."""
@@ -697,7 +714,7 @@ class Localizer:
         # map saw only partly can score less and still be where the robot is: the completeness check
         self._hyps = list(hyps)
         try:
-            why = self._elsewhere(top, points, pts, scans, m)
+            why = self._elsewhere(top, points, pts, scans, m, lone=len(hyps) == 1)
             extra = self._hyps[len(hyps):]
         finally:
             self._hyps = []
@@ -752,10 +769,9 @@ class Localizer:
         self._hyps = merged
         if not merged:
             return None, f"all {before} hypotheses ruled out as the robot moved; searching again"
-        merged.sort(key=lambda h: h.disagreement)
+        merged, k = self._rank(merged)
         top = merged[0]
-        # a hypothesis far behind the best will not catch up: stop spending CPU on it
-        merged = [h for h in merged if h.disagreement - top.disagreement <= o.hyp_drop_margin]
+        worst = self._worst(top)
         self._hyps = merged
         why = self._check(top)
         if why:
@@ -766,14 +782,12 @@ class Localizer:
             # a 360 deg lidar turning on the spot sees nothing new: only moving tells places apart
             return None, (f"ambiguous: {len(merged)} hypotheses, the robot moved {self._travel:.2f} m since the "
                           f"search (< {o.hyp_min_travel_m:g} m)")
-        if len(merged) > 1 and (merged[1].disagreement - top.disagreement < o.hyp_margin
-                                or merged[1].disagreement < o.hyp_margin_ratio * top.disagreement):
-            k = merged[1]
+        if k is not None and self._holds_back(k, top):
             return None, (f"ambiguous: ({top.x:.2f}, {top.y:.2f}) and ({k.x:.2f}, {k.y:.2f}) disagree with "
-                          f"{top.disagreement:.2f} and {k.disagreement:.2f} scans' worth of beams over {top.scans} "
-                          f"scans (< {o.hyp_margin:g} or x{o.hyp_margin_ratio:g} apart); "
-                          f"tracking {len(merged)} hypotheses")
-        a_next = merged[1].agreement if len(merged) > 1 else 0.0
+                          f"{worst:.2f} (worst case, {top.unmapped:.1f} unmapped) and {k.disagreement:.2f} scans' "
+                          f"worth of beams over {top.scans} scans (< {o.hyp_margin:g} or x{o.hyp_margin_ratio:g} "
+                          f"apart); tracking {len(merged)} hypotheses")
+        a_next = k.agreement if k is not None else 0.0
         m = self.matcher()
         scans = current + list(history or [])
         pts = self._cloud(scans)
@@ -782,10 +796,42 @@ class Localizer:
         fix, why = self._finish(top, points, pts, m, a_next, before, t0, 0)
         if fix is None:
             return None, why
-        why = self._elsewhere(top, points, pts, scans, m)
+        why = self._elsewhere(top, points, pts, scans, m, lone=k is None)
         if why:
             return None, why
         return replace(fix, cpu_s=time.process_time() - t0), ""
+
+    def _worst(self, h: Hypothesis) -> float:
+        """A hypothesis's disagreement at its worst case: its beams into unknown space (which the map
+        cannot check) taken as disagreeing at ``unmapped_weight`` [scans' worth of beams]."""
+        return h.disagreement + self.options.unmapped_weight * h.unmapped
+
+    def _rank(self, hyps: list[Hypothesis]) -> tuple[list[Hypothesis], Hypothesis | None]:
+        """(the hypotheses worth tracking on, the best first; the closest other at its best case, or None).
+
+        The best is the one least in disagreement at its worst case (:meth:`_worst`: its beams into
+        unknown space may disagree), the others are judged at their best (those beams agree): a
+        look-alike judged on few mapped beams neither beats nor drops a place judged on many - the
+        truth, which every mapped beam a SLAM map's small errors can cost (a barely mapped look-alike,
+        ahead on contradicted beams only for lack of mapped ones, was accepted that way: 1 wrong fix in
+        50 on the SLAM-made map). A hypothesis that trails the best by ``hyp_drop_margin`` even at its
+        best will not catch up and is dropped (it stops costing CPU)."""
+        ranked = sorted(hyps, key=self._worst)
+        if not ranked:
+            return ranked, None
+        top = ranked[0]
+        worst = self._worst(top)
+        kept = [top] + [h for h in ranked[1:] if h.disagreement - worst <= self.options.hyp_drop_margin]
+        k = min(kept[1:], key=lambda h: h.disagreement) if len(kept) > 1 else None
+        return kept, k
+
+    def _holds_back(self, k: Hypothesis, top: Hypothesis) -> bool:
+        """``k`` at its best case (its disagreement, unknown space neutral) does not trail ``top`` at
+        its worst (:meth:`_worst`) by ``hyp_margin`` scans' worth and ``hyp_margin_ratio`` times as much:
+        ``top`` is not a fix yet."""
+        o = self.options
+        worst = self._worst(top)
+        return k.disagreement - worst < o.hyp_margin or k.disagreement < o.hyp_margin_ratio * worst
 
     def _update_hypothesis(self, h: Hypothesis, pose, score: float, pred, current, live: list) -> None:
         """Ray-cast the current scan at a hypothesis's matched pose; add up its evidence; keep it in
@@ -807,6 +853,7 @@ class Localizer:
         h.through += th
         h.scans += 1
         h.disagreement += (n - g) / tot if tot else 1.0
+        h.unmapped += (tot - n) / tot if tot else 0.0
         h.misses = 0 if ok else h.misses + 1
         if h.misses < o.hyp_kill_after:
             live.append(h)
@@ -841,8 +888,8 @@ class Localizer:
         # Only where the map knows the place: where most beams meet unknown space the few mapped ones
         # (a SLAM tour's corridor, its walls a cell or two off) are too thin a sample to extrapolate
         # (the truth in a barely mapped corridor was judged beaten that way: 1 wrong fix in 50)
-        est = contradicts * (top.scans + 1)
-        return est - top.disagreement < o.hyp_margin or est < o.hyp_margin_ratio * top.disagreement
+        est = replace(h, disagreement=contradicts * (top.scans + 1))
+        return self._holds_back(est, top)
 
     def _path_evidence(self, pose, exclude) -> tuple[float, float, float, float]:
         """Beam counts (agreeing, counted, valid, seeing through) of up to ``replay_scans`` older key
@@ -882,19 +929,29 @@ class Localizer:
             s.options = saved
         return good, counted, total, through
 
-    def _elsewhere(self, top: Hypothesis, points: np.ndarray, pts: np.ndarray, scans, m) -> str:
+    def _elsewhere(self, top: Hypothesis, points: np.ndarray, pts: np.ndarray, scans, m, lone: bool = True) -> str:
         """"" when no place of the search window outside the hypotheses fits the path's scans about
         as well as ``top``; else why (and the look-alike is tracked as a new hypothesis).
 
         The places are the best by branch and bound on the field where unknown space is neutral
         (:meth:`open_matcher`, >= ``elsewhere_ratio`` x top's score) for the path's key scans; each
         is ray-cast with those scans and older ones of the path (:meth:`_path_evidence`), as top is;
-        a rival is what :meth:`_is_rival` says."""
+        a rival is what :meth:`_is_rival` says. ``lone``: no other candidate or hypothesis was compared
+        with ``top`` - then one judged on few mapped beams needs its path mapped (``path_min_counted``)."""
         o = self.options
         cx, cy, ct, win, win_t = self._hyp_window
         per_scan = max(60, 360 // len(scans))
         g, n, tot, th = self._ray_cast((top.x, top.y, top.theta), scans, per_scan)
         pe = self._path_evidence((top.x, top.y, top.theta), scans)
+        if lone and top.counted_share < o.path_min_counted and pe[2] > 0 and pe[1] < o.path_min_counted * pe[2]:
+            # judged on few mapped beams, and the path that led there (the older key scans, chained back
+            # from it) runs through space the map barely saw too: the robot may be somewhere the map never
+            # saw that looks like this place (the truth in a barely mapped corner is no candidate). One of
+            # the two mapped is enough: the truth's path may cross unmapped space, and its view may look
+            # into it. With a rival tracked, the worst-case rule (_rank) holds a look-alike back: only a
+            # fix with none to compare (the truth, unmapped, never a candidate) needs this
+            return (f"the path to ({top.x:.2f}, {top.y:.2f}): {top.counted_share:.0%} of its beams and "
+                    f"{pe[1] / pe[2]:.0%} of its older scans' meet mapped space (< {o.path_min_counted:.0%})")
         g, n, tot = g + pe[0], n + pe[1], tot + pe[2]
         a_top = g / n if n else 0.0
         c_top = (n - g) / tot if tot else 1.0
@@ -915,6 +972,7 @@ class Localizer:
                     # its share of disagreeing beams along the path, as if tracked since the search
                     h.scans = top.scans
                     h.disagreement = (h.counted - h.good) / h.total * (top.scans + 1) if h.total else top.scans + 1.0
+                    h.unmapped = (1.0 - h.counted_share) * (top.scans + 1)
                     self._hyps.append(h)
                 return (f"ambiguous: ({top.x:.2f}, {top.y:.2f}) agrees {a_top:.0%} along the path, "
                         f"({h.x:.2f}, {h.y:.2f}) {h.agreement:.0%} of {h.counted_share:.0%} mapped; "

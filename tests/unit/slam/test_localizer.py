@@ -397,3 +397,111 @@ def test_older_scans_of_the_path_contradict_a_place_that_fits_only_lately():
     assert tot2 > 0 and (n2 - g2) / tot2 > 0.2, (g2, n2, tot2)
     # none kept, or none asked for: no evidence
     assert loc._path_evidence(poses[-1], loc._path) == (0.0, 0.0, 0.0, 0.0)
+
+
+def test_a_look_alike_judged_on_few_mapped_beams_does_not_beat_the_truth():
+    """Hypotheses are compared with the best at its worst case (its beams into unknown space taken as
+    disagreeing at ``unmapped_weight``) and the others at their best: a barely mapped look-alike, ahead
+    on contradicted beams only for lack of mapped ones, neither beats nor drops the truth, whose every
+    mapped beam a SLAM map's small errors can cost (the wrong fix on the SLAM-made map: the truth at
+    1.73 scans' worth of contradicted beams over 49 scans, the look-alike at 0.5 with 81 % of its beams
+    unmapped, accepted as 1.2 ahead); a look-alike contradicted on mapped space still loses."""
+    from services.slam.localizer import Hypothesis
+
+    loc = localizer()
+    o = loc.options
+    assert o.unmapped_weight > 0
+
+    def hyp(disagreement, unmapped, scans=49):
+        return Hypothesis(0.0, 0.0, 0.0, scans=scans, disagreement=disagreement, unmapped=unmapped)
+
+    truth = hyp(1.73, 1.5)                  # 97 % of its beams mapped, a SLAM map's 3.5 % contradicted
+    barely = hyp(0.5, 0.81 * 50)            # 19 % mapped: little to contradict
+    # the rule it replaced (unknown space neutral for the best too) would accept the look-alike
+    assert barely.disagreement + o.hyp_margin <= truth.disagreement
+    assert truth.disagreement >= o.hyp_margin_ratio * barely.disagreement
+    kept, k = loc._rank([barely, truth])
+    assert kept[0] is truth and k is barely                # the truth ranks first, the look-alike kept
+    assert loc._holds_back(barely, truth)                  # ... and holds it back: no fix yet
+    assert loc._holds_back(truth, barely)                  # nor the other way round
+    # a look-alike far behind even at its best, with the truth well mapped, is dropped: the truth may win
+    wrong = hyp(1.73 + o.hyp_drop_margin + 1.0, 1.5)
+    kept, k = loc._rank([wrong, hyp(0.3, 1.0)])
+    assert len(kept) == 1 and kept[0] is not wrong and k is None
+    kept, k = loc._rank([hyp(0.3, 1.0), hyp(2.0, 1.0)])    # well mapped both: 1.5 ahead, x4 - a fix
+    assert not loc._holds_back(k, kept[0])
+    # nor is the truth dropped for trailing a barely mapped place by more than hyp_drop_margin at its best
+    barely, truth = hyp(0.05, 40.0), hyp(o.hyp_drop_margin + 0.3, 1.0)
+    kept, k = loc._rank([barely, truth])
+    assert len(kept) == 2 and any(h is truth for h in kept)
+    # (the rule it replaced dropped it: 2.25 behind the best at its best)
+    assert truth.disagreement - barely.disagreement > o.hyp_drop_margin
+
+
+def test_a_rival_elsewhere_is_judged_against_the_fixs_worst_case():
+    """A place found elsewhere rivals a tracked fix whose beams partly meet unknown space when, tracked
+    since the search, it would not trail the fix's worst case by the margin."""
+    from services.slam.localizer import Hypothesis
+
+    loc = localizer()
+    counted = 0.9 * 1000.0
+    far = Hypothesis(0.0, 0.0, 0.0, score=0.85, good=0.95 * counted, counted=counted, total=1000.0)  # ~1.8 over 41
+    mapped = Hypothesis(0.0, 0.0, 0.0, scans=40, disagreement=0.4, unmapped=0.0)
+    partly = Hypothesis(0.0, 0.0, 0.0, scans=40, disagreement=0.4, unmapped=0.3 * 41)
+    assert not loc._is_rival(far, 0.96, 0.01, mapped)
+    assert loc._is_rival(far, 0.96, 0.01, partly)
+
+
+
+def test_a_fix_whose_path_runs_through_unmapped_space_is_not_accepted():
+    """A lone fix judged on few mapped beams (< ``path_min_counted`` of them over its scans) needs its older
+    key scans of the path, chained back from it, mapped: a place the map knows can look like one it
+    barely saw (the truth, never a candidate there), and the path that led to the look-alike then runs
+    through unmapped space (a fix 74 % mapped was turned 90 deg). The same path on the whole map
+    passes, and so does the fix on the half map when its own beams are mostly mapped."""
+    from dataclasses import replace as dc_replace
+
+    from services.slam.localizer import Hypothesis
+    from services.slam.slam import compose
+
+    unknown = MAP.unknown.copy()
+    occupied = MAP.occupied.copy()
+    cols = int((10.5 - MAP.origin_x) / MAP.resolution)
+    unknown[:, cols:] = True                  # the map never saw x > 10.5 m
+    occupied[:, cols:] = False
+    half = dc_replace(MAP, unknown=unknown, occupied=occupied)
+    world = World(MAP, (8.0, 7.0, 3.1), seed=9)
+    frame = (-2.0, 1.0, 0.7)                  # the scratch map's own frame
+    poses = [(14.0 - 1.0 * k, 7.0 + 0.05 * (k % 2), 3.1) for k in range(7)]     # driving west, to x = 8 m
+    whys = {}
+    for name, image in (("whole", MAP), ("half", half)):
+        opts = SlamOptions(grow=False)
+        slam = Slam(opts)
+        slam.import_state(grid_state_from_map(image, opts))
+        loc = Localizer(slam, "localizing", need_fix=True)
+        assert loc.options.path_min_counted > 0.5
+        for x, y, t in poses:
+            assert world.clearance_m(x, y) > 0.3
+            world.set_pose(x, y, t)
+            a, r, _q = world.scan()
+            pts, _ = slam._points(a, r)
+            loc._path.append((a, r, pts, compose(frame, (x, y, t))))
+        loc._scratch_pose = loc._path[-1][3]
+        a, r, pts, _p = loc._path[-1]
+        scans = [(a, r, pts, (0.0, 0.0, 0.0))]
+        loc._hyp_window = loc._window(loc.matcher(), None)
+        top = loc._hypothesis(pts, Hypothesis(*poses[-1]), scans, 360)
+        top.scans = 10
+        loc._hyps = [top]
+        whys[name] = loc._elsewhere(top, pts, loc._cloud(scans), scans, loc.matcher())
+        if name == "half":
+            assert top.counted_share < loc.options.path_min_counted
+            # with another hypothesis compared (the worst-case rule holds a look-alike back) it is not needed
+            whys["half, not lone"] = loc._elsewhere(top, pts, loc._cloud(scans), scans, loc.matcher(), lone=False)
+            mapped = dc_replace(top, counted=top.total, good=top.total)
+            loc._hyps = [mapped]
+            whys["half, mapped view"] = loc._elsewhere(mapped, pts, loc._cloud(scans), scans, loc.matcher())
+    assert "older scans" in whys["half"] and "mapped space" in whys["half"], whys
+    assert "older scans" not in whys["whole"], whys
+    assert "older scans" not in whys["half, mapped view"], whys
+    assert "older scans" not in whys["half, not lone"], whys
