@@ -6,7 +6,7 @@
 
 Each world is explored twice, side by side with the same seed: by our explorer (``--strategy
 tour``, the default: the first frontier of a short tour over grid path distances through the
-region near the robot, the robot's room first, then the first room of a tour over the rooms, frontiers of small enclosed unknown pockets skipped; ``cost``: path distance against expected gain; targets dropped once
+region near the robot, the robot's room first, frontiers of small enclosed unknown pockets skipped; ``cost``: path distance against expected gain; targets dropped once
 observed either way) and by the
 nearest-frontier baseline (Yamauchi 1997: the nearest frontier by path distance, driven to
 until reached), in the closed loop of loop.py (simulator + SLAM + planner + explorer cores,

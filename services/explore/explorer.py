@@ -24,9 +24,7 @@ region the robot is in, then move on - and the robot drives to the first of them
 is re-planned at every selection; the previous tour's next frontier is kept unless the new
 tour is ``tour_hysteresis_m`` shorter (no flip-flopping between directions). The room comes
 first: while the robot's room (rooms.py: the free space wider than a door) has a candidate,
-every candidate in another room counts ``room_penalty_m`` more path; when it has none, the
-room to finish next is the first of the shortest open tour over the rooms with candidates
-(``room_tour``), and the same penalty applies outside it. Ours skips a frontier whose
+every candidate in another room counts ``room_penalty_m`` more path. Ours skips a frontier whose
 unknown side is an enclosed pocket smaller than ``min_pocket_m2`` (frontiers.py: the largest
 connected unknown region it borders): a shadow behind a box or a sliver along a wall, which no
 trip can turn into more than that much map.
@@ -84,13 +82,6 @@ class ExplorerOptions:
     room_penalty_m: float = 8.0  # ours: frontiers outside the robot's room (rooms.py) count this much more
     #                             path while its room has any left: finish the room first (0 = off)
     room_door_m: float = 1.0  # rooms are the free space wider than this (doors are narrower) [m]
-    room_open_unknown_m2: float = 4.0  # unknown regions smaller than this count as open in rooms (shadows);
-    #                                    larger ones (the unexplored rest) do not (inf = all, as before) [m^2]
-    room_tour: bool = True  # ours: when the robot's room has no candidate left, the next room is the
-    #                         first of the shortest open tour over the rooms with candidates (one per
-    #                         room, its nearest; path distances), not simply the nearest frontier's:
-    #                         a dead-end room near the way is finished before crossing to another wing
-    room_hysteresis_m: float = 2.0  # keep the previous next room unless a new room tour is this much shorter [m]
     tour_hysteresis_m: float = 1.0  # keep the previous tour's next frontier unless a new tour is this much shorter [m]
     gain_weight: float = 0.5  # metres of path one m^2 of expected gain is worth [m / m^2]
     gain_cap_m2: float = 4.0  # gain above this counts as this [m^2]
@@ -130,15 +121,13 @@ class ExplorerOptions:
             raise ValueError(f"explore: strategy must be one of {', '.join(STRATEGIES)}, got {self.strategy!r}")
         for name in ("gain_weight", "gain_cap_m2", "turn_weight_m", "goal_search_m", "visited_radius_m",
                      "vanish_radius_m", "observed_radius_m", "tour_radius_m",
-                     "tour_hysteresis_m", "room_penalty_m", "room_hysteresis_m", "min_pocket_m2", "room_door_m", "reach_m", "min_goal_m",
+                     "tour_hysteresis_m", "room_penalty_m", "min_pocket_m2", "room_door_m", "reach_m", "min_goal_m",
                      "stall_timeout_s", "stall_progress_m",
                      "goal_timeout_base_s", "goal_timeout_speed_mps", "max_pose_jump_m", "retry_after_s", "goal_clearance_m",
                      "status_grace_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"explore: {name} must be a finite number >= 0, got {value!r}")
-        if not self.room_open_unknown_m2 >= 0:  # inf allowed (every unknown region open)
-            raise ValueError(f"explore: room_open_unknown_m2 must be >= 0, got {self.room_open_unknown_m2!r}")
         if self.goal_timeout_speed_mps <= 0:
             raise ValueError("explore: goal_timeout_speed_mps must be > 0")
         if self.tour_nodes < 1:
@@ -200,7 +189,6 @@ class Explorer:
         self.candidates: list[Candidate] = []
         self.tour: list[Candidate] = []  # the planned visiting order at the last selection (first = target)
         self._plan: list[tuple[float, float]] = []  # middles of the rest of that tour
-        self._room_goal: tuple[float, float] | None = None  # goal of the room tour's first room's entry
         self._last_frontiers: list[Frontier] = []
         self.target: Candidate | None = None
         self.start_pose: tuple[float, float, float] | None = None
@@ -271,7 +259,6 @@ class Explorer:
         self._excluded = []
         self._observed = []
         self._plan = []
-        self._room_goal = None
         self._deferred = []
         self.events = []
         self.distance_m = 0.0
@@ -547,62 +534,19 @@ class Explorer:
         return self.tour[0]
 
     def _room_penalties(self, cands: list[Candidate]) -> list[float]:
-        """``room_penalty_m`` for every candidate outside the room to finish first: the robot's
-        room (rooms.py) while it has a candidate left, else (``room_tour``) the first room of the
-        room tour (``_next_room``); no penalty without rooms."""
+        """``room_penalty_m`` for every candidate outside the robot's room (rooms.py) while that
+        room has a candidate left, else 0."""
         o = self.options
         cm = self.costmap
         if o.room_penalty_m <= 0 or cm is None or self._pose is None:
             return [0.0] * len(cands)
-        labels = room_labels(cm, 0.5 * o.room_door_m, open_unknown_m2=o.room_open_unknown_m2)
+        labels = room_labels(cm, 0.5 * o.room_door_m)
         r, c = cm.world_to_cell(self._pose[0], self._pose[1])
         here = int(labels[r, c]) if cm.contains(r, c) else 0
         rooms = [int(labels[cm.world_to_cell(*k.goal)]) for k in cands]
-        if here != 0 and here in rooms:
-            target = here
-        elif o.room_tour:
-            target = self._next_room(cands, rooms, labels)
-        else:
-            target = 0
-        if target == 0:
+        if here == 0 or here not in rooms:
             return [0.0] * len(cands)
-        return [0.0 if k == target else o.room_penalty_m for k in rooms]
-
-    def _next_room(self, cands: list[Candidate], rooms: list[int], labels: np.ndarray) -> int:
-        """The room (label) to go to when the robot's own room has no candidate: the first of the
-        shortest open tour from the robot over the rooms that have candidates, each by its
-        candidate nearest the robot, with path distances between those (tour.py); the previous
-        choice is kept unless the new tour is ``room_hysteresis_m`` shorter. 0 = no room."""
-        o = self.options
-        cm = self.costmap
-        entry: dict[int, Candidate] = {}
-        for k, c in zip(rooms, cands):
-            if k != 0 and (k not in entry or c.path_m < entry[k].path_m):
-                entry[k] = c
-        if not entry:
-            self._room_goal = None
-            return 0
-        ids = sorted(entry, key=lambda k: (entry[k].path_m, entry[k].goal))
-        order = [0]
-        if len(ids) > 1:
-            cells = [cm.world_to_cell(*entry[k].goal) for k in ids]
-            between = path_matrix(cm.traversable, cells) * cm.resolution_m
-            start = np.array([entry[k].path_m for k in ids])
-            order = open_tour(start, between)
-            prev = None
-            if self._room_goal is not None:
-                pr, pc = cm.world_to_cell(*self._room_goal)
-                prev = int(labels[pr, pc]) if cm.contains(pr, pc) else 0
-            if prev in ids and ids.index(prev) != order[0] and o.room_hysteresis_m > 0:
-                keep = ids.index(prev)
-                rest = [k for k in range(len(ids)) if k != keep]
-                sub = open_tour(between[keep, rest], between[np.ix_(rest, rest)])
-                kept = [keep] + [rest[k] for k in sub]
-                if tour_length(start, between, kept) <= tour_length(start, between, order) + o.room_hysteresis_m:
-                    order = kept
-        room = ids[order[0]]
-        self._room_goal = entry[room].goal
-        return room
+        return [0.0 if k == here else o.room_penalty_m for k in rooms]
 
     def _plan_next(self, pool: list[Candidate]) -> int | None:
         """Index in ``pool`` of the first frontier of the previous tour (after its target) that is

@@ -5,11 +5,8 @@ cells farther than ``door_half_m`` from every wall (the costmap's clearance) for
 8-connected components of at least ``min_room_m2``; a door (narrower than ``2 * door_half_m``)
 separates two cores. Every cell then belongs to the room of its nearest core cell (OpenCV
 distance transform with labels); a cell near a wall is much nearer its own room's core than
-the next room's, behind the wall. Enclosed unknown space counts as open: a lidar shadow behind a
-box does not cut a room in two, only mapped walls narrower than a door do. Unknown regions of
-``open_unknown_m2`` or more (the unexplored rest of the world, which borders every room with a
-frontier into it) do not: counted as open they joined those rooms into one (a floor plan's
-wings became one "room"). Deterministic, vectorised. No zenoh, no printing.
+the next room's, behind the wall. Unknown space counts as open: a lidar shadow behind a box
+does not cut a room in two, only mapped walls narrower than a door do. Deterministic, vectorised. No zenoh, no printing.
 """
 
 from __future__ import annotations
@@ -20,18 +17,9 @@ import numpy as np
 from .costmap import Costmap
 
 
-def room_labels(cm: Costmap, door_half_m: float = 0.5, min_room_m2: float = 1.0,
-                open_unknown_m2: float = np.inf) -> np.ndarray:
-    """i4[H, W]: the room (1..n) of every cell, 0 everywhere when no core is large enough.
-    Unknown cells count as open when their 8-connected unknown region is smaller than
-    ``open_unknown_m2`` (inf: all of them)."""
-    open_ = cm.unknown
-    if np.isfinite(open_unknown_m2) and open_.any():
-        n_u, lab_u, stats, _c = cv2.connectedComponentsWithStats(open_.astype(np.uint8), connectivity=8)
-        small_u = stats[:, cv2.CC_STAT_AREA] < open_unknown_m2 / (cm.resolution_m ** 2)
-        small_u[0] = False  # label 0: known cells
-        open_ = small_u[lab_u]
-    core = (cm.free | open_) & (cm.clearance_m > door_half_m)
+def room_labels(cm: Costmap, door_half_m: float = 0.5, min_room_m2: float = 1.0) -> np.ndarray:
+    """i4[H, W]: the room (1..n) of every cell, 0 everywhere when no core is large enough."""
+    core = (cm.free | cm.unknown) & (cm.clearance_m > door_half_m)
     n, lab = cv2.connectedComponents(core.astype(np.uint8), connectivity=8)
     if n <= 1:
         return np.zeros(cm.shape, dtype=np.int32)

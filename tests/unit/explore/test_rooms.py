@@ -38,20 +38,6 @@ def test_a_door_splits_two_rooms_and_cells_by_a_wall_belong_to_their_own_side():
     assert len(np.unique(wide)) == 1
 
 
-def test_a_large_unknown_region_does_not_join_the_rooms_it_borders():
-    grid = two_rooms()
-    grid[10:52, 40:80] = -1  # 4.2 m^2 unseen across the wall and its door: the unexplored rest
-    cm = Costmap.from_grid(grid, RES, 0.0, 0.0)
-    joined = room_labels(cm)  # every unknown region open: one room through the unknown
-    assert joined[30, 20] == joined[30, 100] > 0
-    split = room_labels(cm, open_unknown_m2=4.0)
-    assert split[30, 20] > 0 and split[30, 100] > 0 and split[30, 20] != split[30, 100]
-    grid = two_rooms()
-    grid[20:32, 20:32] = -1  # a 0.36 m^2 shadow inside the left room stays open: still two rooms
-    labels = room_labels(Costmap.from_grid(grid, RES, 0.0, 0.0), open_unknown_m2=4.0)
-    assert len(np.unique(labels)) == 2 and labels[26, 26] == labels[30, 10]
-
-
 def explore_once(grid, pose, **options):
     ex = Explorer(opts(**options))
     ex.set_pose(*pose, 0.0)
@@ -72,34 +58,5 @@ def test_the_room_is_finished_before_a_nearer_frontier_behind_the_door(penalty):
     assert nearest.goal[0] > 3.0  # the one behind the door is the nearest by path
     if penalty > 0:
         assert goal[0] < 1.0  # our room first
-    else:
-        assert goal == nearest.goal
-
-
-def four_rooms():
-    """12 x 3 m: rooms A | hall | B | C (x = 0-3, 3-6, 6-9, 9-12 m), walls with 0.9 m doors; known free but
-    for an unknown patch (y 0.1-1.5 m) in A (x 0.1-1.0 m), in B (x 7.0-7.5 m) and in C (x 11.0-11.9 m)."""
-    d = np.zeros((60, 240), dtype=np.int8)
-    d[:2, :] = d[-2:, :] = 100
-    d[:, :2] = d[:, -2:] = 100
-    for col in (60, 120, 180):
-        d[:, col - 2:col + 2] = 100
-        d[25:43, col - 2:col + 2] = 0
-    d[2:30, 2:20] = -1
-    d[2:30, 140:150] = -1
-    d[2:30, 220:238] = -1
-    return d
-
-
-@pytest.mark.parametrize("room_tour", [True, False])
-def test_from_a_room_without_frontiers_the_room_tour_takes_the_dead_end_first(room_tour):
-    # the robot stands in the hall (no frontier): B is the nearest room, but C lies beyond it, so
-    # A (dead end behind the robot) then B then C is shorter than B, C and all the way back to A
-    # (a region of one node: the frontier tour itself would take the nearest)
-    ex, goal = explore_once(four_rooms(), (4.5, 1.5, 0.0), room_tour=room_tour, tour_nodes=1)
-    nearest = min(ex.candidates, key=lambda c: c.path_m)
-    assert 6.0 < nearest.goal[0] < 9.0
-    if room_tour:
-        assert goal[0] < 3.0
     else:
         assert goal == nearest.goal
